@@ -23,6 +23,5 @@ setup(
     maintainer_email='dev@deblursr.local',
     description='Event-based motion deblurring (DeblurSR, AAAI 2024) as a PyTorch library and a ROS 2 node',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={'console_scripts': CONSOLE_SCRIPTS},
 )
