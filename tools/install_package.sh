@@ -25,4 +25,8 @@ for spec in CONSOLE_SCRIPTS:
 PY
 cp "$ROOT/package.xml" "$V/share/deblursr_ros/package.xml"
 cp "$ROOT/resource/deblursr_ros" "$V/share/ament_index/resource_index/packages/deblursr_ros"
-for d in launch config; do rm -rf "$V/share/deblursr_ros/$d"; cp -r "$ROOT/$d" "$V/share/deblursr_ros/$d"; done
+for d in launch config; do
+  rm -rf "$V/share/deblursr_ros/$d"
+  [ -d "$ROOT/$d" ] && cp -r "$ROOT/$d" "$V/share/deblursr_ros/$d"
+done
+exit 0
