@@ -1,0 +1,165 @@
+"""Model benchmark: parameters and milliseconds per frame for each preset and resolution.
+
+    tools/run.sh .venv/bin/python bench/bench_model.py [--device cuda] [--threads 2]
+
+Prints a table (preset x resolution: params, backbone+head ms, render ms for N=14 and N=120, the
+full ``Deblurrer.deblur`` call with 14 frames) and the reference-renderer comparison, and writes
+bench/results/model.json. Timings are medians over ``--repeats`` runs after a warm-up. On a shared
+machine run it with ``nice`` off only briefly and say so next to the numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from deblursr_core.deblurrer import Deblurrer
+from deblursr_core.events import make_events
+from deblursr_core.network import DeblurSRNet, ModelConfig
+from deblursr_core.spiking import keypoints_from_logits, render_spikes, render_spikes_reference
+from deblursr_core.voxel import voxelize_events
+
+RESOLUTIONS = ((180, 240), (260, 346))
+T0, T1 = 0, 40_000_000  # a 40 ms exposure
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == 'cuda':
+        torch.cuda.synchronize()
+
+
+def _median_ms(fn, repeats: int, device: torch.device) -> float:
+    fn()  # warm-up
+    _sync(device)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
+def _scene(h: int, w: int, n_events: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    blurry = rng.random((h, w), dtype=np.float32)
+    events = make_events(
+        rng.integers(T0, T1 + 1, n_events), rng.integers(0, w, n_events),
+        rng.integers(0, h, n_events), rng.choice([-1, 1], n_events),
+    )
+    return blurry, events
+
+
+def _random_head(net: DeblurSRNet) -> None:
+    """Non-zero output weights so that keypoints and slopes are not all trivial."""
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, 0.05)
+
+
+def bench_preset(name: str, h: int, w: int, device: torch.device, repeats: int, n_events: int):
+    cfg = ModelConfig.preset(name)
+    net = DeblurSRNet(cfg)
+    _random_head(net)
+    deblurrer = Deblurrer.from_model(net, cfg, device=device)
+    model = deblurrer.model
+    blurry, events = _scene(h, w, n_events)
+    voxel = voxelize_events(events, T0, T1, h, w, cfg.bins, cfg.voxel_mode)
+    memory = torch.channels_last if device.type == 'cpu' else torch.contiguous_format
+    blurry_t = torch.from_numpy(blurry)[None, None].to(device)
+    voxel_t = torch.from_numpy(voxel)[None].to(device).contiguous(memory_format=memory)
+    with torch.inference_mode():
+        predict_ms = _median_ms(lambda: model.predict(blurry_t, voxel_t), repeats, device)
+        rep = model.predict(blurry_t, voxel_t)
+        render = {}
+        for n in (14, 120):
+            tau = torch.linspace(-1, 1, n, device=device)
+            render[n] = _median_ms(lambda tau=tau: model.render(rep, tau), repeats, device)
+    ts = np.linspace(T0, T1, 14).astype(np.int64)
+    total_ms = _median_ms(
+        lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device
+    )
+    return {
+        'preset': name, 'height': h, 'width': w, 'params': net.parameter_count,
+        'predict_ms': predict_ms, 'render14_ms': render[14], 'render120_ms': render[120],
+        'deblur14_ms': total_ms,
+    }
+
+
+def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 240) -> dict:
+    """The fast renderer against the plain per-timestamp, per-segment, per-tap loop (paper sizes:
+    n = 10, k = 3, N = 14)."""
+    g = torch.Generator().manual_seed(0)
+    n, taps = 10, 9
+    logits = torch.randn(1, n, h, w, generator=g).to(device)
+    slopes = (torch.randn(1, n, taps, h, w, generator=g) * 0.1).to(device)
+    intercepts = (torch.randn(1, n, taps, h, w, generator=g) * 0.1).to(device)
+    blurry = torch.rand(1, 1, h, w, generator=g).to(device)
+    tau = torch.linspace(-1, 1, 14, device=device)
+    kp = keypoints_from_logits(logits)
+    with torch.inference_mode():
+        fast_out = render_spikes(kp, slopes, intercepts, blurry, tau)
+        ref_out = render_spikes_reference(kp, slopes, intercepts, blurry, tau)
+        fast = _median_ms(lambda: render_spikes(kp, slopes, intercepts, blurry, tau), repeats, device)
+        ref = _median_ms(
+            lambda: render_spikes_reference(kp, slopes, intercepts, blurry, tau), repeats, device
+        )
+    return {
+        'height': h, 'width': w, 'n_segments': n, 'kernel': 3, 'frames': 14,
+        'fast_ms': fast, 'reference_ms': ref, 'speedup': ref / fast,
+        'max_abs_difference': float((fast_out - ref_out).abs().max()),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--device', default='cpu', help="'cpu' or 'cuda'")
+    parser.add_argument('--threads', type=int, default=2, help='torch CPU threads')
+    parser.add_argument('--repeats', type=int, default=7)
+    parser.add_argument('--presets', nargs='+', default=['fast', 'base', 'paper'])
+    parser.add_argument('--events', type=int, default=50_000, help='events per exposure')
+    parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'model.json'))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    rows = []
+    header = f"{'preset':>6} {'size':>8} {'params':>11} {'net ms':>8} {'rend14':>7} {'rend120':>8} {'deblur14':>9}"
+    print(header)
+    for name in args.presets:
+        for h, w in RESOLUTIONS:
+            repeats = args.repeats if name != 'paper' or device.type == 'cuda' else 2
+            row = bench_preset(name, h, w, device, repeats, args.events)
+            rows.append(row)
+            print(
+                f"{name:>6} {h}x{w:<4} {row['params']:>11,} {row['predict_ms']:>8.1f} "
+                f"{row['render14_ms']:>7.1f} {row['render120_ms']:>8.1f} {row['deblur14_ms']:>9.1f}",
+                flush=True,
+            )
+    reference = bench_reference(device, 3)
+    print(
+        f"render 180x240, n=10, k=3, N=14: fast {reference['fast_ms']:.1f} ms, reference loop "
+        f"{reference['reference_ms']:.1f} ms ({reference['speedup']:.1f}x), max |diff| "
+        f"{reference['max_abs_difference']:.2e}"
+    )
+    result = {
+        'device': str(device),
+        'threads': args.threads,
+        'torch': torch.__version__,
+        'machine': platform.processor() or platform.machine(),
+        'events_per_exposure': args.events,
+        'rows': rows,
+        'reference_renderer': reference,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + '\n')
+    print(f'wrote {out}')
+
+
+if __name__ == '__main__':
+    main()

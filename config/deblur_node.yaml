@@ -1,0 +1,25 @@
+# deblur_node parameters (defaults). Generated from deblursr_ros/params.py: keep them in step
+# (test/ros/test_layout.py checks). Load with --ros-args --params-file config/deblur_node.yaml.
+/**:
+  ros__parameters:
+    event_msg_type: 'event_packet'
+    event_qos: 'best_effort'
+    event_queue_depth: 1000
+    stamp_position: 'mid'
+    exposure_source: 'auto'
+    exposure_us: 5000
+    frames_per_exposure: 14
+    output_rate_hz: 0.0
+    output_encoding: 'mono8'
+    scale: 1
+    model: 'fast'
+    device: 'cpu'
+    num_threads: 0
+    window_timeout_s: 0.5
+    max_buffer_events: 5000000
+    max_buffer_duration_s: 2.0
+    max_pending_frames: 8
+    max_queued_windows: 2
+    time_jump_s: 1.0
+    diagnostics_period_s: 1.0
+    log_throttle_s: 5.0

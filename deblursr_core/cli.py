@@ -1,0 +1,182 @@
+"""The ``deblursr`` console script: ``simulate``, ``dataset``, ``train`` and ``evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ['main']
+
+
+def _sim_args(p: argparse.ArgumentParser) -> None:
+    from deblursr_core.sim import SimConfig
+
+    d = SimConfig()
+    g = p.add_argument_group('sensor (event simulator)')
+    g.add_argument('--contrast', type=float, default=d.contrast_pos, help='mean contrast threshold (log units)')
+    g.add_argument('--threshold-sigma', type=float, default=None, help='per-pixel threshold mismatch std')
+    g.add_argument('--noise-rate', type=float, default=None, help='background events per pixel per second')
+    g.add_argument('--refractory-us', type=float, default=None, help='refractory period in microseconds')
+    g.add_argument('--hot-pixel-fraction', type=float, default=None)
+    g.add_argument('--hot-pixel-rate', type=float, default=None, help='events per second of a hot pixel')
+
+
+def _sim_config(args: argparse.Namespace, base: Any) -> Any:
+    changes: dict[str, Any] = {'contrast_pos': args.contrast, 'contrast_neg': args.contrast}
+    for arg, field in (('threshold_sigma', 'threshold_sigma'), ('noise_rate', 'noise_rate_hz'),
+                       ('hot_pixel_fraction', 'hot_pixel_fraction'), ('hot_pixel_rate', 'hot_pixel_rate_hz')):
+        if getattr(args, arg) is not None:
+            changes[field] = getattr(args, arg)
+    if args.refractory_us is not None:
+        changes['refractory_ns'] = int(round(args.refractory_us * 1000))
+    return type(base).from_dict({**base.to_dict(), **changes})
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from deblursr_core.sim import SimConfig, simulate_events
+
+    with np.load(args.frames) as z:
+        frames = z['frames'].astype(np.float32)
+        t_ns = z['t_ns'].astype(np.int64)
+    if frames.max() > 1.0:
+        frames = frames / 255.0
+    cfg = _sim_config(args, SimConfig())
+    events = simulate_events(frames, t_ns, cfg, rng=args.seed)
+    np.savez(args.out, events=events, height=frames.shape[1], width=frames.shape[2])
+    print(f'{len(events)} events ({np.mean(events["p"] > 0):.0%} ON) -> {args.out}')
+    return 0
+
+
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from deblursr_core.data import REALISTIC_SENSOR, SampleConfig, generate_split
+
+    cfg = SampleConfig(
+        height=args.height, width=args.width, n_frames=args.frames, internal_rate=args.internal_rate,
+        hr_scale=args.hr_scale, read_noise=args.read_noise, sensor=_sim_config(args, REALISTIC_SENSOR),
+    )
+    for split, n in (('train', args.train), ('test', args.test)):
+        if n > 0:
+            path = generate_split(Path(args.out) / split, split, n, cfg, seed=args.seed, shard_size=args.shard_size)
+            print(f'{split}: {n} samples -> {path}')
+    return 0
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition('=')
+    if not sep:
+        raise argparse.ArgumentTypeError(f'expected KEY=VALUE, got {text!r}')
+    try:
+        parsed = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        parsed = value
+    return key.strip(), parsed
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from deblursr_core.train import TrainConfig, train
+
+    overrides = list(args.set or [])
+    for flag, key, value in (('no_ak', 'keypoints', 'heuristic'), ('no_in', 'normalization', 'none'),
+                             ('no_ks', 'kernel_size', 1)):
+        if getattr(args, flag):
+            overrides.append((key, value))
+    if args.representation:
+        overrides.append(('representation', args.representation))
+    cfg = TrainConfig(
+        data=args.data, out=args.out, preset=args.preset, model_overrides=tuple(overrides),
+        steps=args.steps, max_minutes=args.max_minutes, batch_size=args.batch_size,
+        crop=(args.crop[0], args.crop[-1]), lr=args.lr, hr_supervision=args.hr_supervision,
+        checkpoint_every=args.checkpoint_every, log_every=args.log_every, seed=args.seed,
+        device=args.device, threads=args.threads, progress=not args.no_progress,
+    )
+    command = args.command_text or 'deblursr ' + ' '.join(shlex.quote(a) for a in args.argv)
+    summary = train(cfg, resume=args.resume, command=command, stop_after=args.stop_after)
+    if summary.get('steps') is not None:
+        print(json.dumps({k: v for k, v in summary.items() if k != 'losses'}))
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from deblursr_core.evaluate import run_evaluation
+
+    run_evaluation(args)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='deblursr', description=__doc__)
+    sub = parser.add_subparsers(dest='cmd', required=True)
+
+    p = sub.add_parser('simulate', help='events from sharp frames (an .npz with frames (T,H,W) and t_ns (T,))')
+    p.add_argument('--frames', required=True)
+    p.add_argument('--out', required=True)
+    p.add_argument('--seed', type=int, default=0)
+    _sim_args(p)
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser('dataset', help='generate the synthetic train/test splits as shards')
+    p.add_argument('--out', required=True, help='directory; train/ and test/ are written inside')
+    p.add_argument('--train', type=int, default=640, help='training samples')
+    p.add_argument('--test', type=int, default=48, help='test samples')
+    p.add_argument('--height', type=int, default=96)
+    p.add_argument('--width', type=int, default=128)
+    p.add_argument('--frames', type=int, default=14, help='ground-truth frames per exposure')
+    p.add_argument('--internal-rate', type=int, default=9, help='rendered frames per ground-truth interval')
+    p.add_argument('--hr-scale', type=int, default=1, help='also write high-resolution ground truth (x s)')
+    p.add_argument('--read-noise', type=float, default=0.01)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--shard-size', type=int, default=64)
+    _sim_args(p)
+    p.set_defaults(func=_cmd_dataset, threshold_sigma=None)
+
+    p = sub.add_parser('train', help='train a model (DDP under torchrun)')
+    p.add_argument('--data', required=True, help='training split directory')
+    p.add_argument('--out', required=True, help='run directory (log.csv, state.pt, model.pt)')
+    p.add_argument('--preset', default='fast', help="ModelConfig preset: 'paper', 'base', 'fast'")
+    p.add_argument('--representation', choices=('spike', 'poly'), default=None)
+    p.add_argument('--no-ak', action='store_true', help='ablation: heuristic keypoints from event times')
+    p.add_argument('--no-in', action='store_true', help='ablation: no integral normalization')
+    p.add_argument('--no-ks', action='store_true', help='ablation: kernel size 1')
+    p.add_argument('--set', type=_parse_override, action='append', metavar='KEY=VALUE',
+                   help='any other ModelConfig field, e.g. --set feature_dim=64')
+    p.add_argument('--steps', type=int, default=1000)
+    p.add_argument('--max-minutes', type=float, default=None)
+    p.add_argument('--batch-size', type=int, default=4)
+    p.add_argument('--crop', type=int, nargs='+', default=[64, 64], help='H [W]')
+    p.add_argument('--lr', type=float, default=1e-4)
+    p.add_argument('--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth')
+    p.add_argument('--checkpoint-every', type=int, default=200)
+    p.add_argument('--log-every', type=int, default=10)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--device', default='auto')
+    p.add_argument('--threads', type=int, default=None)
+    p.add_argument('--resume', action='store_true', help='continue exactly from OUT/state.pt')
+    p.add_argument('--stop-after', type=int, default=None, help='stop (with a checkpoint) at this step')
+    p.add_argument('--no-progress', action='store_true')
+    p.add_argument('--command-text', default=None, help=argparse.SUPPRESS)
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser('evaluate', help="the paper's tables on a test split")
+    from deblursr_core.evaluate import add_arguments
+
+    add_arguments(p)
+    p.set_defaults(func=_cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    args.argv = argv
+    return int(args.func(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

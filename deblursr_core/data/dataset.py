@@ -1,0 +1,140 @@
+"""The torch Dataset over generated (or converted) shards: random crops and flips for training, the
+event tensor of the exposure, ground truth at normalized times tau in [-1, 1]."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch.utils.data import Dataset
+
+from deblursr_core.data.shards import list_shards, read_shard
+from deblursr_core.errors import InputError
+from deblursr_core.voxel import voxelize_events
+
+__all__ = ['DeblurDataset', 'crop_events', 'flip_events']
+
+
+def crop_events(events: NDArray, y0: int, x0: int, height: int, width: int) -> NDArray:
+    """Events inside the window [y0, y0+h) x [x0, x0+w), shifted to its origin (a copy)."""
+    keep = (
+        (events['x'] >= x0) & (events['x'] < x0 + width) & (events['y'] >= y0) & (events['y'] < y0 + height)
+    )
+    out = events[keep].copy()
+    out['x'] -= x0
+    out['y'] -= y0
+    return out
+
+
+def flip_events(events: NDArray, height: int, width: int, horizontal: bool, vertical: bool) -> NDArray:
+    out = events.copy()
+    if horizontal:
+        out['x'] = width - 1 - out['x']
+    if vertical:
+        out['y'] = height - 1 - out['y']
+    return out
+
+
+class DeblurDataset(Dataset):
+    """All samples of a split directory, held in memory.
+
+    Each item: ``blurry`` (1, h, w), ``voxel`` (2m, h, w) raw counts, ``sharp`` (N, h, w), ``tau`` (N,),
+    all float32, plus ``sharp_hr`` (N, h*s, w*s) with ``hr=True`` and ``keypoints`` (n+1, h, w) with
+    ``heuristic_segments=n``. With ``crop=(h, w)`` and ``augment`` a random crop and random flips are
+    drawn from ``rng`` (training); without, the full frame (evaluation).
+    """
+
+    def __init__(
+        self,
+        split_dir: str | Path,
+        bins: int = 13,
+        voxel_mode: str = 'count',
+        crop: tuple[int, int] | None = None,
+        augment: bool = False,
+        hr: bool = False,
+        heuristic_segments: int | None = None,
+        limit: int | None = None,
+    ) -> None:
+        self.samples: list[dict[str, Any]] = []
+        for shard in list_shards(split_dir):
+            self.samples.extend(read_shard(shard))
+            if limit is not None and len(self.samples) >= limit:
+                break
+        if limit is not None:
+            self.samples = self.samples[:limit]
+        height, width = self.samples[0]['blurry'].shape
+        if crop is not None and (crop[0] > height or crop[1] > width):
+            raise InputError(f'crop {crop} is larger than the samples ({height}, {width}): pass a smaller --crop')
+        if hr and 'sharp_hr' not in self.samples[0]:
+            raise InputError(
+                f'{split_dir} has no high-resolution ground truth: generate it with `deblursr dataset --hr-scale 4`'
+            )
+        self.bins, self.voxel_mode, self.crop, self.augment = bins, voxel_mode, crop, augment
+        self.hr, self.heuristic_segments = hr, heuristic_segments
+        self.rng = np.random.default_rng(0)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    @property
+    def hr_scale(self) -> int:
+        s = self.samples[0]
+        return s['sharp_hr'].shape[-1] // s['sharp'].shape[-1] if 'sharp_hr' in s else 1
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return self.item(index, self.rng)
+
+    def item(self, index: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """Sample ``index`` with its crop and flips drawn from ``rng`` (the trainer passes a per-step RNG)."""
+        s = self.samples[index]
+        blurry = s['blurry'].astype(np.float32) / 255.0
+        sharp = s['sharp'].astype(np.float32) / 255.0
+        events = s['events']
+        height, width = blurry.shape
+        y0 = x0 = 0
+        if self.crop is not None:
+            ch, cw = self.crop
+            y0 = int(rng.integers(0, height - ch + 1))
+            x0 = int(rng.integers(0, width - cw + 1))
+            blurry, sharp = blurry[y0:y0 + ch, x0:x0 + cw], sharp[:, y0:y0 + ch, x0:x0 + cw]
+            events = crop_events(events, y0, x0, ch, cw)
+            height, width = ch, cw
+        flip_h = flip_v = False
+        if self.augment:
+            flip_h, flip_v = bool(rng.random() < 0.5), bool(rng.random() < 0.5)
+            events = flip_events(events, height, width, flip_h, flip_v)
+        t0, t1 = (int(v) for v in s['exposure_ns'])
+        tau = 2.0 * (s['gt_t_ns'].astype(np.float64) - t0) / (t1 - t0) - 1.0
+        item = {
+            'blurry': _flip(blurry[None], flip_h, flip_v),
+            'sharp': _flip(sharp, flip_h, flip_v),
+            'voxel': torch.from_numpy(voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)),
+            'tau': torch.from_numpy(tau.astype(np.float32)),
+        }
+        if self.hr:
+            scale = self.hr_scale
+            hr = s['sharp_hr'].astype(np.float32) / 255.0
+            hr = hr[:, y0 * scale:(y0 + height) * scale, x0 * scale:(x0 + width) * scale]
+            item['sharp_hr'] = _flip(hr, flip_h, flip_v)
+        if self.heuristic_segments is not None:
+            from deblursr_core.spiking import heuristic_keypoints
+
+            item['keypoints'] = torch.from_numpy(
+                heuristic_keypoints(events, t0, t1, height, width, self.heuristic_segments)
+            )
+        return item
+
+    def raw(self, index: int) -> dict[str, Any]:
+        """The stored sample (uint8 frames, events, times), for baselines that take events directly."""
+        return self.samples[index]
+
+
+def _flip(array: NDArray[np.float32], horizontal: bool, vertical: bool) -> torch.Tensor:
+    if horizontal:
+        array = array[..., ::-1]
+    if vertical:
+        array = array[..., ::-1, :]
+    return torch.from_numpy(np.ascontiguousarray(array))

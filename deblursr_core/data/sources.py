@@ -1,0 +1,67 @@
+"""The photographs the synthetic data set is made from: images that scikit-image ships in its wheel
+(no download), each with its origin and licence, split into train and test BY SOURCE IMAGE."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from deblursr_core.errors import InputError
+
+__all__ = ['SOURCES', 'SPLITS', 'SourceImage', 'load_source', 'sources_for_split']
+
+
+@dataclass(frozen=True)
+class SourceImage:
+    name: str  # file name inside skimage/data
+    split: str  # 'train' or 'test'
+    origin: str  # who made it / where skimage took it from
+    licence: str
+
+
+SOURCES: tuple[SourceImage, ...] = (
+    SourceImage('astronaut.png', 'train', 'NASA photograph of Eileen Collins', 'public domain (NASA)'),
+    SourceImage('camera.png', 'train', 'photograph by Lav Varshney', 'CC0'),
+    SourceImage('chelsea.png', 'train', 'photograph by Stefan van der Walt', 'CC0'),
+    SourceImage('grass.png', 'train', 'DeviantArt linolafett "Grass 01", cropped to grey', 'CC0'),
+    SourceImage('gravel.png', 'train', 'CC0Textures Gravel04, rescaled and cropped', 'CC0'),
+    SourceImage('coins.png', 'train', 'Brooklyn Museum collection', 'no known copyright restrictions'),
+    SourceImage('hubble_deep_field.jpg', 'train', 'NASA / HubbleSite release 2012-37', 'public domain (NASA)'),
+    SourceImage('retina.jpg', 'train', 'Wikimedia Commons fundus photograph', 'CC0 1.0'),
+    SourceImage('text.png', 'train', 'Wikipedia File:Corner.png', 'public domain'),
+    SourceImage('coffee.png', 'test', 'photograph by Rachel Michetti', 'CC0'),
+    SourceImage('rocket.jpg', 'test', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'),
+    SourceImage('brick.png', 'test', 'CC0Textures Bricks25, perspective-corrected', 'CC0'),
+)
+SPLITS = ('train', 'test')
+
+
+def sources_for_split(split: str) -> tuple[SourceImage, ...]:
+    if split not in SPLITS:
+        raise InputError(f'split must be one of {SPLITS}, got {split!r}')
+    return tuple(s for s in SOURCES if s.split == split)
+
+
+def _skimage_data_dir() -> Path:
+    import skimage.data
+
+    return Path(skimage.data.__file__).parent
+
+
+@lru_cache(maxsize=None)
+def load_source(name: str) -> NDArray[np.float32]:
+    """The image as grey (H, W) float32 in [0, 1] (Rec. 601 luma of RGB; alpha dropped)."""
+    import skimage.io
+
+    path = _skimage_data_dir() / name
+    if not path.exists():
+        raise InputError(f'source image {name!r} not found at {path}: is scikit-image installed?')
+    image = np.asarray(skimage.io.imread(path)).astype(np.float32) / 255.0
+    if image.ndim == 3:
+        image = image[..., :3] @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    image.setflags(write=False)
+    return image

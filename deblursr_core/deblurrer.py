@@ -1,0 +1,203 @@
+"""Deblurrer: the public API. A trained network (or, behind the same signature, EDI) turns one
+blurry frame + its events into sharp frames at any timestamps of the closed exposure.
+
+    d = Deblurrer.load()                     # the shipped default model, on the CPU
+    d = Deblurrer.load('fast')               # the shipped real-time model
+    d = Deblurrer.load('model.pt', device='cuda')
+    frames = d.deblur(blurry, events, exposure=(t0_ns, t1_ns), timestamps=ts_ns, scale=1)
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from deblursr_core.checkpoint import load_checkpoint
+from deblursr_core.errors import InputError, ModelNotAvailableError
+from deblursr_core.events import normalized_time, slice_window, validate_events
+from deblursr_core.network.config import ModelConfig
+from deblursr_core.network.model import DeblurSRNet
+from deblursr_core.spiking import heuristic_keypoints
+from deblursr_core.voxel import voxelize_events
+
+__all__ = [
+    'MODELS_DIR',
+    'SHIPPED_MODELS',
+    'Deblurrer',
+    'check_exposure',
+    'check_timestamps',
+    'normalize_frame',
+    'resolve_device',
+]
+
+MODELS_DIR = Path(__file__).resolve().parent / 'models'
+SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt'}
+_RENDER_CHUNK_PIXELS = 1 << 24  # frames x pixels rendered at once (bounds memory for long N)
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    dev = torch.device(device)
+    if dev.type == 'cuda' and not torch.cuda.is_available():
+        raise InputError(
+            f'device {str(device)!r} was asked for but CUDA is not available: use "cpu"'
+        )
+    return dev
+
+
+def normalize_frame(blurry: ArrayLike) -> NDArray[np.float32]:
+    """A blurry frame as (H, W) float32 in [0, 1]: uint8 / 255, uint16 / 65535, floats checked."""
+    if not isinstance(blurry, np.ndarray):
+        raise InputError(f'blurry must be a numpy array (H, W), got {type(blurry).__name__}')
+    if blurry.ndim != 2 or min(blurry.shape) < 1:
+        raise InputError(
+            f'blurry must be a 2-D (H, W) grayscale frame, got shape {blurry.shape}: '
+            'convert colour frames to luminance first'
+        )
+    if blurry.dtype == np.uint8:
+        return blurry.astype(np.float32) / 255.0
+    if blurry.dtype == np.uint16:
+        return blurry.astype(np.float32) / 65535.0
+    if blurry.dtype not in (np.float32, np.float64, np.float16):
+        raise InputError(
+            f'blurry must be float32 in [0, 1], uint8 or uint16, got dtype {blurry.dtype}'
+        )
+    frame = blurry.astype(np.float32)
+    if not np.all(np.isfinite(frame)):
+        raise InputError(f'blurry holds {int(np.sum(~np.isfinite(frame)))} NaN/inf values')
+    low, high = float(frame.min()), float(frame.max())
+    if low < -1e-3 or high > 1.0 + 1e-3:
+        raise InputError(
+            f'a float blurry frame must be in [0, 1], found [{low:.4g}, {high:.4g}]: '
+            'divide by the sensor maximum first'
+        )
+    return np.clip(frame, 0.0, 1.0)
+
+
+def check_exposure(exposure: Any) -> tuple[int, int]:
+    try:
+        t0, t1 = exposure
+    except (TypeError, ValueError) as error:
+        raise InputError(f'exposure must be (t0_ns, t1_ns), got {exposure!r}') from error
+    for name, value in (('t0', t0), ('t1', t1)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise InputError(f'exposure {name} must be an integer in ns, got {value!r}')
+    t0, t1 = int(t0), int(t1)
+    if t1 <= t0:
+        raise InputError(f'exposure end t1={t1} ns must be after its start t0={t0} ns')
+    return t0, t1
+
+
+def check_timestamps(timestamps: ArrayLike, t0: int, t1: int) -> NDArray[np.int64]:
+    ts = np.asarray(timestamps)
+    if ts.ndim != 1:
+        raise InputError(f'timestamps must be 1-D int64 ns, got shape {ts.shape}')
+    if ts.dtype.kind not in 'iu':
+        raise InputError(
+            f'timestamps must be integer ns (int64), got dtype {ts.dtype}: '
+            'convert with np.asarray(ts).astype(np.int64)'
+        )
+    ts = ts.astype(np.int64)
+    outside = (ts < t0) | (ts > t1)
+    if outside.any():
+        bad = int(ts[outside][0])
+        raise InputError(
+            f'timestamp {bad} ns is outside the exposure [{t0}, {t1}] ns '
+            f'({int(outside.sum())} of {ts.size}): render only inside the exposure'
+        )
+    return ts
+
+
+class Deblurrer:
+    """A trained DeblurSR network behind the public ``deblur`` call."""
+
+    def __init__(
+        self,
+        model: DeblurSRNet,
+        cfg: ModelConfig,
+        device: str | torch.device = 'cpu',
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.device = resolve_device(device)
+        self.cfg = cfg
+        self.meta = dict(meta or {})
+        self.model = model.to(self.device).eval()
+        if self.device.type == 'cpu':
+            self.model = self.model.to(memory_format=torch.channels_last)
+
+    @classmethod
+    def load(
+        cls, model: str | os.PathLike[str] = 'default', device: str | torch.device = 'cpu'
+    ) -> Deblurrer:
+        """'default' | 'fast' (the shipped models) or the path of any checkpoint."""
+        name = str(model)
+        if name in SHIPPED_MODELS:
+            path = MODELS_DIR / SHIPPED_MODELS[name]
+            if not path.is_file():
+                raise ModelNotAvailableError(
+                    f'no trained {name!r} model ships yet ({path} is missing): train one with '
+                    '`deblursr train`, or pass the path of a checkpoint to Deblurrer.load; '
+                    'EDI() needs no training'
+                )
+        else:
+            path = Path(name)
+        net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
+        return cls(net, cfg, device=device, meta=meta)
+
+    @classmethod
+    def from_model(
+        cls, model: DeblurSRNet, cfg: ModelConfig, device: str | torch.device = 'cpu'
+    ) -> Deblurrer:
+        return cls(model, cfg, device=device)
+
+    def prepare(
+        self, blurry: ArrayLike, events: NDArray, exposure: Any
+    ) -> tuple[NDArray[np.float32], NDArray, tuple[int, int]]:
+        """Validate and normalize the inputs; returns (frame, events in the exposure, (t0, t1))."""
+        frame = normalize_frame(blurry)
+        t0, t1 = check_exposure(exposure)
+        validate_events(events)
+        window = slice_window(events, t0, t1)
+        validate_events(window, *frame.shape)
+        return frame, window, (t0, t1)
+
+    @torch.inference_mode()
+    def deblur(
+        self,
+        blurry: ArrayLike,
+        events: NDArray,
+        exposure: tuple[int, int],
+        timestamps: ArrayLike,
+        scale: int = 1,
+    ) -> NDArray[np.float32]:
+        """Sharp frames (N, H*scale, W*scale) float32 in [0, 1] at ``timestamps`` (int64 ns in the
+        closed exposure); events outside the exposure are ignored."""
+        frame, window, (t0, t1) = self.prepare(blurry, events, exposure)
+        ts = check_timestamps(timestamps, t0, t1)
+        if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
+            raise InputError(f'scale must be a positive integer (1, 2, 4), got {scale!r}')
+        scale = int(scale)
+        h, w = frame.shape
+        if ts.size == 0:
+            return np.empty((0, h * scale, w * scale), dtype=np.float32)
+        cfg = self.cfg
+        voxel = voxelize_events(window, t0, t1, h, w, cfg.bins, cfg.voxel_mode)
+        memory = torch.channels_last if self.device.type == 'cpu' else torch.contiguous_format
+        blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
+        voxel_t = torch.from_numpy(voxel)[None].to(self.device).contiguous(memory_format=memory)
+        keypoints = None
+        if cfg.representation == 'spike' and cfg.keypoints == 'heuristic':
+            kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
+            keypoints = torch.from_numpy(kp)[None].to(self.device)
+        rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
+        tau = torch.from_numpy(normalized_time(ts, t0, t1)).to(self.device, torch.float32)
+        chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
+        out = np.empty((ts.size, h * scale, w * scale), dtype=np.float32)
+        for start in range(0, ts.size, chunk):  # chunks bound memory; usually a single pass
+            frames = self.model.render(rep, tau[start : start + chunk])[0]
+            out[start : start + chunk] = frames.clamp_(0.0, 1.0).cpu().numpy()
+        return out

@@ -1,0 +1,238 @@
+"""EDI: the event-based double integral (Pan et al., CVPR 2019), behind the Deblurrer signature.
+
+With one contrast threshold c, each event changes the log intensity by c * p, so per pixel
+
+    L(t) = L(s) * exp(-c * S(s, t))  and  B = (1/T) * integral L(s) ds
+    =>  L(t) = B * exp(c * S(t)) / ((1/T) * integral exp(c * S(s)) ds)
+
+where S(t) is the signed event count from t0 to t. S is piece-wise constant between events, so
+the integral is computed exactly (a sum over inter-event pieces), with no time discretization.
+c is either fixed or chosen by minimizing an energy over a range (Pan et al. Sec. 4: the latent
+image should be sharp where events fire and smooth elsewhere); see ``edi_energy``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import maximum_filter
+
+from deblursr_core.deblurrer import check_exposure, check_timestamps, normalize_frame
+from deblursr_core.errors import InputError
+from deblursr_core.events import slice_window, validate_events
+
+__all__ = ['EDI', 'EventIntegrals', 'edi_energy']
+
+LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity
+
+
+@dataclass
+class EventIntegrals:
+    """The per-pixel pieces of S(t) over one exposure, precomputed once for many c."""
+
+    height: int
+    width: int
+    t0: int
+    t1: int
+    events: NDArray  # the exposure's events, time-sorted
+    first_piece: NDArray[np.float64]  # (H*W,) time from t0 to the first event (S = 0), in [0, 1]
+    piece_pixel: NDArray[np.int64]  # (K,) pixel of the piece starting at event k
+    piece_length: NDArray[np.float64]  # (K,) its length / T
+    piece_count: NDArray[np.float64]  # (K,) S on the piece
+
+    @classmethod
+    def from_events(cls, window: NDArray, t0: int, t1: int, height: int, width: int):
+        pixel = window['y'].astype(np.int64) * width + window['x'].astype(np.int64)
+        order = np.lexsort((window['t'], pixel))  # by pixel, then time (stable)
+        pixel_s = pixel[order]
+        t_s = window['t'][order]
+        p_s = window['p'][order].astype(np.int64)
+        start = np.ones(pixel_s.size, dtype=bool)
+        start[1:] = pixel_s[1:] != pixel_s[:-1]
+        cumulative = np.cumsum(p_s)
+        run_start = np.maximum.accumulate(np.where(start, np.arange(pixel_s.size), 0))
+        base = (cumulative - p_s)[run_start]  # the cumulative sum before each pixel's run
+        count = cumulative - base
+        end = np.empty_like(t_s)
+        end[:-1] = np.where(start[1:], t1, t_s[1:])
+        if end.size:
+            end[-1] = t1
+        duration = float(t1 - t0)
+        first_piece = np.ones(height * width)
+        first_piece[pixel_s[start]] = (t_s[start] - t0) / duration
+        return cls(
+            height,
+            width,
+            t0,
+            t1,
+            window,
+            first_piece,
+            pixel_s,
+            (end - t_s) / duration,
+            count.astype(np.float64),
+        )
+
+    def mean_exp(self, c: float) -> NDArray[np.float64]:
+        """(1/T) * integral exp(c S(s)) ds per pixel, (H*W,), exact."""
+        weights = self.piece_length * np.exp(c * self.piece_count)
+        size = self.height * self.width
+        return self.first_piece + np.bincount(self.piece_pixel, weights=weights, minlength=size)
+
+    def counts_at(self, timestamps: NDArray[np.int64]) -> NDArray[np.float64]:
+        """S(t) per pixel at each timestamp (events at t count), (N, H*W)."""
+        size = self.height * self.width
+        pixel = self.events['y'].astype(np.int64) * self.width + self.events['x']
+        order = np.argsort(timestamps, kind='stable')
+        ends = np.searchsorted(self.events['t'], timestamps[order], side='right')
+        out = np.empty((timestamps.size, size))
+        running = np.zeros(size)
+        done = 0
+        for j, end in zip(order, ends):  # one bincount per timestamp over the new events only
+            if end > done:
+                running = running + np.bincount(
+                    pixel[done:end], weights=self.events['p'][done:end], minlength=size
+                )
+                done = end
+            out[j] = running
+        return out
+
+
+def _gradient_magnitude(image: NDArray[np.float64]) -> NDArray[np.float64]:
+    gy, gx = np.gradient(image)
+    return np.hypot(gx, gy)
+
+
+def edi_energy(latents: NDArray[np.float64], active: NDArray[np.bool_]) -> float:
+    """Energy of latent frames (R, H, W) given where events fire around each frame's time
+    (R, H, W) bool: the fraction of the gradient magnitude that lies on pixels with no event near
+    that time, averaged over the R frames. Lower is better.
+
+    Pan et al. (CVPR 2019, Sec. 4.2) choose c so that the latent image's edges agree with the
+    events; this is that idea as one scale-free number: at the true c an edge of L(t) sits where
+    the edge is crossing pixels at t (so events fire there), while a wrong c leaves ghost edges
+    along the rest of the motion path (c too small: the blur remains; too large: overshoot).
+    """
+    total = 0.0
+    for latent, mask in zip(latents, active):
+        # Edges in log intensity (what events measure): a huge c cannot hide its ghosts by
+        # darkening everything, as it can in linear intensity.
+        edges = _gradient_magnitude(np.log(np.maximum(latent, 0.0) + LOG_EPS))
+        total += float(edges[~mask].sum()) / max(float(edges.sum()), 1e-12)
+    return total / max(len(latents), 1)
+
+
+class EDI:
+    """EDI baseline: ``EDI().deblur(blurry, events, exposure, timestamps, scale)``.
+
+    ``c``: a fixed contrast threshold, or None to choose it per frame by minimizing
+    ``edi_energy`` over ``c_range``: ``candidates`` log-spaced values, then ``refinements``
+    golden-section steps, on ``references`` latent frames spread over the exposure.
+    """
+
+    def __init__(
+        self,
+        c: float | None = None,
+        c_range: tuple[float, float] = (0.05, 1.0),
+        candidates: int = 16,
+        references: int = 8,
+        refinements: int = 10,
+    ) -> None:
+        if c is not None and not (np.isfinite(c) and c > 0):
+            raise InputError(f'EDI threshold c must be a positive number or None, got {c!r}')
+        low, high = c_range
+        if not 0 < low < high:
+            raise InputError(f'c_range must be (low, high) with 0 < low < high, got {c_range!r}')
+        self.c = c
+        self.c_range = (float(low), float(high))
+        self.candidates = int(candidates)
+        self.references = int(references)
+        self.refinements = int(refinements)
+        self.last_c: float | None = None
+
+    def _prepare(self, blurry: ArrayLike, events: NDArray, exposure: Any):
+        frame = normalize_frame(blurry)
+        t0, t1 = check_exposure(exposure)
+        validate_events(events)
+        window = slice_window(events, t0, t1)
+        validate_events(window, *frame.shape)
+        integrals = EventIntegrals.from_events(window, t0, t1, *frame.shape)
+        return frame.astype(np.float64), integrals
+
+    @staticmethod
+    def _latent(frame: NDArray, integrals: EventIntegrals, counts: NDArray, c: float) -> NDArray:
+        """L at the timestamps whose counts S(t) are ``counts`` (N, H*W) -> (N, H*W)."""
+        ratio = np.exp(c * counts) / integrals.mean_exp(c)[None]
+        return frame.reshape(1, -1) * ratio.reshape(counts.shape[0], -1)
+
+    def _choose_c(self, frame: NDArray, integrals: EventIntegrals) -> float:
+        h, w = frame.shape
+        t0, t1 = integrals.t0, integrals.t1
+        span = t1 - t0
+        references = t0 + (np.arange(self.references) + 0.5) * span / self.references
+        references = references.astype(np.int64)
+        half = span // (2 * self.references)
+        active = np.zeros((self.references, h, w), dtype=bool)
+        for j, t in enumerate(references):
+            near = slice_window(integrals.events, int(t) - half, int(t) + half)
+            active[j, near['y'], near['x']] = True
+        active = maximum_filter(active, size=(1, 3, 3))  # the gradient spreads one pixel
+        counts = integrals.counts_at(references)
+
+        def energy(log_c: float) -> float:
+            latents = self._latent(frame, integrals, counts, float(np.exp(log_c)))
+            return edi_energy(latents.reshape(-1, h, w), active)
+
+        grid = np.linspace(*np.log(self.c_range), self.candidates)
+        best = int(np.argmin([energy(v) for v in grid]))
+        lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+        golden = (np.sqrt(5.0) - 1.0) / 2.0
+        a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
+        energy_a, energy_b = energy(a), energy(b)
+        for _ in range(self.refinements):  # golden-section search in log c
+            if energy_a < energy_b:
+                hi, b, energy_b = b, a, energy_a
+                a = hi - golden * (hi - lo)
+                energy_a = energy(a)
+            else:
+                lo, a, energy_a = a, b, energy_b
+                b = lo + golden * (hi - lo)
+                energy_b = energy(b)
+        return float(np.exp((lo + hi) / 2.0))
+
+    def estimate_c(self, blurry: ArrayLike, events: NDArray, exposure: Any) -> float:
+        """The threshold the automatic mode would use for this frame."""
+        frame, integrals = self._prepare(blurry, events, exposure)
+        return self._choose_c(frame, integrals)
+
+    def deblur(
+        self,
+        blurry: ArrayLike,
+        events: NDArray,
+        exposure: tuple[int, int],
+        timestamps: ArrayLike,
+        scale: int = 1,
+    ) -> NDArray[np.float32]:
+        """Sharp frames (N, H*scale, W*scale) float32 in [0, 1]; super-resolution is bicubic."""
+        frame, integrals = self._prepare(blurry, events, exposure)
+        ts = check_timestamps(timestamps, integrals.t0, integrals.t1)
+        if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
+            raise InputError(f'scale must be a positive integer (1, 2, 4), got {scale!r}')
+        h, w = frame.shape
+        c = self.c if self.c is not None else self._choose_c(frame, integrals)
+        self.last_c = c
+        latent = self._latent(frame, integrals, integrals.counts_at(ts), c).reshape(-1, h, w)
+        latent = np.clip(latent, 0.0, 1.0).astype(np.float32)
+        if scale > 1 and latent.shape[0]:
+            up = F.interpolate(
+                torch.from_numpy(latent)[:, None],
+                scale_factor=int(scale),
+                mode='bicubic',
+                align_corners=False,
+            )
+            latent = up[:, 0].clamp_(0.0, 1.0).numpy()
+        return latent.reshape(-1, h * scale, w * scale)

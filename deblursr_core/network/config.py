@@ -1,0 +1,149 @@
+"""ModelConfig: every size and switch of the DeblurSR network, with presets.
+
+The same dictionary feeds the checkpoint (``to_dict``/``from_dict``), the training CLI and the ROS
+parameters; unknown keys are an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from deblursr_core.errors import ConfigError
+
+__all__ = ['PRESETS', 'ModelConfig']
+
+_CHOICES = {
+    'representation': ('spike', 'poly'),
+    'voxel_mode': ('count', 'bilinear'),
+    'event_transform': ('log1p', 'none'),
+    'unet_norm': ('batch', 'none'),
+    'unet_up': ('transpose', 'resize'),
+    'keypoints': ('auto', 'heuristic'),
+    'normalization': ('exact', 'discrete', 'none'),
+    'head_grid': ('output', 'backbone'),
+    'coords': ('local', 'global'),
+}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and switches of DeblurSRNet; defaults are the paper's model (with our corrections)."""
+
+    representation: str = 'spike'  # 'spike' (DeblurSR) or 'poly' (E-CIR-style polynomial head)
+    n_segments: int = 10  # n: linear segments per pixel (spike)
+    kernel_size: int = 3  # k: k x k spatial kernel per pixel and time (KS); 1 = the ablation
+    poly_degree: int = 10  # degree of the polynomial head (poly)
+    bins: int = 13  # m: event time bins; the network sees 2m event channels
+    voxel_mode: str = 'count'  # 'count' (the paper's) or 'bilinear' in time
+    event_transform: str = 'log1p'  # counts -> log(1 + counts): tames hot pixels; 'none' = raw
+    feature_dim: int = 256  # d: per-pixel embedding size
+    unet_widths: tuple[int, ...] = (64, 128, 256, 512)  # encoder widths, one stride-2 level each
+    unet_kernel: int = 5  # encoder/decoder convolution size (the authors' 5x5)
+    unet_res_blocks: int = 2  # residual blocks in the bottleneck
+    unet_norm: str = 'batch'  # BatchNorm in the bottleneck blocks, or none
+    unet_up: str = 'transpose'  # decoder upsampling: transposed conv or resize + conv
+    decoder_out: int = 32  # channels of the last decoder level, before the 1x1 to d
+    head_depth: int = 5  # residual blocks of the per-pixel MLP
+    keypoints: str = 'auto'  # 'auto' (AK, predicted widths) or 'heuristic' (from event times)
+    normalization: str = 'exact'  # IN: 'exact' analytic integral, 'discrete' (authors'), 'none'
+    backbone_scale: int = 1  # the backbone runs on a grid this many times coarser than the input
+    head_grid: str = 'output'  # 'output': features upsampled, head per output pixel (the paper's
+    #                            super-resolution); 'backbone': head on the backbone grid, its
+    #                            parameters upsampled (cheap; for real time)
+    coords: str = 'local'  # coordinate embedding input: 'local' sub-pixel offset from the nearest
+    #                        backbone pixel (size-agnostic) or 'global' [-1, 1] image position
+
+    def __post_init__(self) -> None:
+        for name, choices in _CHOICES.items():
+            value = getattr(self, name)
+            if value not in choices:
+                raise ConfigError(f'{name} must be one of {choices}, got {value!r}')
+        positive = ('n_segments', 'poly_degree', 'bins', 'feature_dim', 'decoder_out')
+        for name in positive + ('backbone_scale', 'unet_kernel', 'kernel_size'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f'{name} must be a positive integer, got {value!r}')
+        for name in ('kernel_size', 'unet_kernel'):
+            if getattr(self, name) % 2 != 1:
+                raise ConfigError(f'{name} must be odd, got {getattr(self, name)}')
+        for name in ('unet_res_blocks', 'head_depth'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ConfigError(f'{name} must be a non-negative integer, got {value!r}')
+        widths = tuple(self.unet_widths)
+        if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
+            raise ConfigError(f'unet_widths must be positive integers, got {self.unet_widths!r}')
+        object.__setattr__(self, 'unet_widths', widths)
+        if self.representation == 'poly' and self.keypoints != 'auto':
+            raise ConfigError("keypoints='heuristic' only applies to representation='spike'")
+
+    @property
+    def event_channels(self) -> int:
+        """2m: positive and negative counts per time bin."""
+        return 2 * self.bins
+
+    @property
+    def unet_levels(self) -> int:
+        return len(self.unet_widths)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types only (tuples become lists): safe for torch.load(weights_only=True)."""
+        out = dataclasses.asdict(self)
+        out['unet_widths'] = list(self.unet_widths)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(
+                f'unknown ModelConfig keys {unknown}: the checkpoint or file was written by '
+                f'another version; known keys are {sorted(known)}'
+            )
+        values = dict(data)
+        if 'unet_widths' in values:
+            values['unet_widths'] = tuple(values['unet_widths'])
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def preset(cls, name: str, **changes: Any) -> ModelConfig:
+        """'paper' (the paper's sizes, ~20 M parameters), 'base' (the default shipped model: the
+        paper's representation on a smaller backbone), 'fast' (real time on a CPU)."""
+        if name not in PRESETS:
+            raise ConfigError(f'unknown preset {name!r}: choose one of {sorted(PRESETS)}')
+        return cls(**{**PRESETS[name], **changes})
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # Section 4 of the paper / the authors' code: d = 256, n = 10, k = 3, m = 13.
+    'paper': {},
+    # The default model: the full representation (n = 10, k = 3) on a 4x narrower backbone.
+    'base': {
+        'feature_dim': 64,
+        'unet_widths': (32, 64, 128, 256),
+        'unet_kernel': 3,
+        'decoder_out': 32,
+        'head_depth': 3,
+    },
+    # Real time on a CPU: backbone and head on a 2x coarser grid, parameters upsampled to the
+    # output and applied to the full-resolution blurry frame.
+    'fast': {
+        'n_segments': 6,
+        'kernel_size': 1,  # a 3x3 kernel costs 9x the full-resolution parameter traffic
+        'feature_dim': 32,
+        'unet_widths': (16, 32, 64),
+        'unet_kernel': 3,
+        'unet_res_blocks': 1,
+        'unet_up': 'resize',
+        'decoder_out': 16,
+        'head_depth': 1,
+        'backbone_scale': 2,
+        'head_grid': 'backbone',
+    },
+}

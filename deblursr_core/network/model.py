@@ -1,0 +1,199 @@
+"""DeblurSRNet: UNet backbone + coordinate embedding + per-pixel head + the representation.
+
+``forward`` = ``predict`` (network -> per-pixel parameters on the output grid) then ``render``
+(parameters -> frames at any timestamps); the two halves are public so that a caller can predict
+once and render many timestamps in chunks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from deblursr_core.errors import InputError
+from deblursr_core.network.config import ModelConfig
+from deblursr_core.network.head import PixelHead
+from deblursr_core.network.unet import UNet
+from deblursr_core.polynomial import render_polynomial
+from deblursr_core.spiking import keypoints_from_logits, render_spikes
+
+__all__ = ['DeblurSRNet', 'Representation', 'coordinate_grid']
+
+
+@dataclass
+class Representation:
+    """Per-pixel parameters on the output grid (B, ., Ho, Wo), ready to render."""
+
+    blurry: torch.Tensor  # (B, 1, Ho, Wo): the blurry frame on the output grid
+    keypoints: torch.Tensor | None = None  # (B, n+1, Ho, Wo)   spike
+    slopes: torch.Tensor | None = None  # (B, n, k*k, Ho, Wo)  spike
+    intercepts: torch.Tensor | None = None  # (B, n, k*k, Ho, Wo)  spike
+    coefficients: torch.Tensor | None = None  # (B, D, Ho, Wo)   poly
+
+
+def coordinate_grid(
+    out_hw: tuple[int, int], grid_hw: tuple[int, int], mode: str, like: torch.Tensor
+) -> torch.Tensor:
+    """(1, 2, Ho, Wo) coordinates (y, x) of the output pixel centres.
+
+    'global': position in the image on [-1, 1] (the authors'). 'local': offset from the nearest
+    pixel centre of the ``grid_hw`` feature grid, in units of half a feature pixel ([-1, 1]); it
+    is zero when the grids coincide and tells the head where between features a super-resolved
+    pixel lies, whatever the image size.
+    """
+    axes = []
+    for size_out, size_grid in zip(out_hw, grid_hw):
+        index = torch.arange(size_out, device=like.device, dtype=torch.int64)
+        if mode == 'global':
+            axes.append((2 * index + 1).double() / size_out - 1.0)
+            continue
+        # Feature-grid position of the output centre, times 2*size_out to stay in integers:
+        # (i + 1/2) * size_grid / size_out - 1/2. Exact zeros when the grids coincide.
+        twice = 2 * size_out
+        numerator = (2 * index + 1) * size_grid - size_out
+        nearest = torch.div(numerator + size_out, twice, rounding_mode='floor')
+        axes.append((numerator - nearest * twice).double() / size_out)
+    yy, xx = torch.meshgrid(axes[0], axes[1], indexing='ij')
+    return torch.stack([yy, xx], 0).unsqueeze(0).to(like.dtype)
+
+
+class DeblurSRNet(nn.Module):
+    """The DeblurSR network (or the polynomial baseline) for any input size."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.taps = cfg.kernel_size * cfg.kernel_size
+        if cfg.representation == 'poly':
+            self.n_params = cfg.poly_degree
+        else:
+            widths = cfg.n_segments if cfg.keypoints == 'auto' else 0
+            self.n_params = widths + 2 * cfg.n_segments * self.taps
+        self.backbone = UNet(
+            1 + cfg.event_channels,
+            cfg.feature_dim,
+            widths=cfg.unet_widths,
+            kernel=cfg.unet_kernel,
+            res_blocks=cfg.unet_res_blocks,
+            norm=cfg.unet_norm,
+            up=cfg.unet_up,
+            decoder_out=cfg.decoder_out,
+        )
+        self.head = PixelHead(cfg.feature_dim, self.n_params, cfg.head_depth)
+
+    @property
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def _check_inputs(self, blurry: torch.Tensor, voxel: torch.Tensor, scale: int) -> None:
+        if blurry.dim() != 4 or blurry.shape[1] != 1:
+            raise InputError(f'blurry must be (B, 1, H, W), got shape {tuple(blurry.shape)}')
+        expected = (blurry.shape[0], self.cfg.event_channels, *blurry.shape[2:])
+        if tuple(voxel.shape) != expected:
+            raise InputError(
+                f'voxel must be {expected} (2 x bins={self.cfg.bins} channels), '
+                f'got shape {tuple(voxel.shape)}'
+            )
+        if not isinstance(scale, int) or scale < 1:
+            raise InputError(f'scale must be a positive integer, got {scale!r}')
+
+    def predict(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor,
+        scale: int = 1,
+        keypoints: torch.Tensor | None = None,
+    ) -> Representation:
+        """Run backbone and head; returns the parameters on the (H*scale, W*scale) grid."""
+        cfg = self.cfg
+        self._check_inputs(blurry, voxel, scale)
+        h, w = blurry.shape[-2:]
+        out_hw = (h * scale, w * scale)
+        small_blurry, events = blurry, voxel
+        if cfg.backbone_scale > 1:  # pool first: the concatenation and transform see fewer pixels
+            small_blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
+            events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
+        if cfg.event_transform == 'log1p':
+            events = torch.log1p(events.clamp_min(0))
+        x = torch.cat([small_blurry, events], 1)
+        features = self.backbone(x)  # (B, d, Hb, Wb)
+        grid_hw = tuple(features.shape[-2:])
+        if cfg.head_grid == 'output':
+            if grid_hw != out_hw:
+                features = F.interpolate(features, out_hw, mode='bilinear', align_corners=False)
+            coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
+            raw = self.head(features, coords)
+        else:
+            coords = coordinate_grid(grid_hw, grid_hw, cfg.coords, features)
+            raw = self.head(features, coords)
+            if grid_hw != out_hw:
+                raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
+        if scale > 1:
+            blurry = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False)
+            blurry = blurry.clamp(0.0, 1.0)
+        if cfg.representation == 'poly':
+            return Representation(blurry=blurry, coefficients=raw)
+        return self._spike_parameters(raw, blurry, out_hw, keypoints)
+
+    def _spike_parameters(
+        self,
+        raw: torch.Tensor,
+        blurry: torch.Tensor,
+        out_hw: tuple[int, int],
+        keypoints: torch.Tensor | None,
+    ) -> Representation:
+        cfg = self.cfg
+        b, n, taps = raw.shape[0], cfg.n_segments, self.taps
+        if cfg.keypoints == 'auto':
+            if keypoints is not None:
+                raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
+            keypoints = keypoints_from_logits(raw[:, :n])
+            raw = raw[:, n:]
+        else:
+            if keypoints is None:
+                raise InputError(
+                    "keypoints='heuristic' needs keypoints (B, n+1, H, W) from "
+                    'heuristic_keypoints(events, ...)'
+                )
+            expected = (b, n + 1)
+            if tuple(keypoints.shape[:2]) != expected or keypoints.dim() != 4:
+                raise InputError(
+                    f'keypoints must be (B={b}, n+1={n + 1}, H, W), got {tuple(keypoints.shape)}'
+                )
+            if tuple(keypoints.shape[-2:]) != out_hw:
+                keypoints = F.interpolate(keypoints, out_hw, mode='nearest')
+            keypoints = keypoints.to(raw.dtype)
+        slopes = raw[:, : n * taps].reshape(b, n, taps, *out_hw)
+        # Residual intercepts: the raw value is the offset from the identity kernel (centre tap 1).
+        intercepts = raw[:, n * taps :].reshape(b, n, taps, *out_hw)
+        identity = torch.zeros(taps, dtype=raw.dtype, device=raw.device)
+        identity[taps // 2] = 1.0
+        intercepts = intercepts + identity.view(1, 1, taps, 1, 1)
+        return Representation(
+            blurry=blurry, keypoints=keypoints, slopes=slopes, intercepts=intercepts
+        )
+
+    def render(self, rep: Representation, tau: torch.Tensor) -> torch.Tensor:
+        """Frames (B, N, Ho, Wo) at normalized times tau (B, N) or (N,) in [-1, 1]; unclipped."""
+        if self.cfg.representation == 'poly':
+            return render_polynomial(rep.coefficients, rep.blurry, tau)
+        return render_spikes(
+            rep.keypoints, rep.slopes, rep.intercepts, rep.blurry, tau, self.cfg.normalization
+        )
+
+    def forward(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor,
+        tau: torch.Tensor,
+        scale: int = 1,
+        keypoints: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """blurry (B, 1, H, W) in [0, 1]; voxel (B, 2m, H, W) raw counts; tau (B, N) or (N,) in
+        [-1, 1]; keypoints (B, n+1, H, W) only for keypoints='heuristic'.
+        Returns (B, N, H*scale, W*scale), NOT clipped (training needs the unclipped values)."""
+        return self.render(self.predict(blurry, voxel, scale, keypoints), tau)

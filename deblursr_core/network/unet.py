@@ -1,0 +1,102 @@
+"""The UNet backbone (after the authors' code), for any H x W: the input is padded to a multiple
+of 2^levels inside and the output cropped back.
+
+Encoder: stride-2 k x k convs + ReLU; bottleneck: residual blocks (3x3 conv, norm, ReLU, 3x3 conv,
+norm, skip); decoder: stride-2 upsampling + ReLU with skip concatenation; a final 1x1 conv over
+[decoder output, raw input] gives the d-dimensional per-pixel embedding.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ['ResidualBlock', 'UNet']
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, channels: int, norm: str = 'batch') -> None:
+        super().__init__()
+        use_norm = norm == 'batch'
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=not use_norm)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=not use_norm)
+        self.norm1 = nn.BatchNorm2d(channels) if use_norm else nn.Identity()
+        self.norm2 = nn.BatchNorm2d(channels) if use_norm else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.norm1(self.conv1(x)))
+        return x + self.norm2(self.conv2(y))
+
+
+class _Up(nn.Module):
+    """x2 upsampling: a transposed conv (the authors') or nearest resize + conv (no checkerboard,
+    cheaper on a CPU)."""
+
+    def __init__(self, cin: int, cout: int, kernel: int, mode: str) -> None:
+        super().__init__()
+        self.mode = mode
+        if mode == 'transpose':
+            self.conv = nn.ConvTranspose2d(
+                cin, cout, kernel, stride=2, padding=kernel // 2, output_padding=1
+            )
+        else:
+            self.conv = nn.Conv2d(cin, cout, kernel, padding=kernel // 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.mode != 'transpose':
+            x = F.interpolate(x, scale_factor=2.0, mode='nearest')
+        return torch.relu(self.conv(x))
+
+
+class UNet(nn.Module):
+    """(B, C_in, H, W) -> (B, out_dim, H, W) for any H, W."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_dim: int,
+        widths: tuple[int, ...] = (64, 128, 256, 512),
+        kernel: int = 5,
+        res_blocks: int = 2,
+        norm: str = 'batch',
+        up: str = 'transpose',
+        decoder_out: int = 32,
+    ) -> None:
+        super().__init__()
+        self.levels = len(widths)
+        self.encoder = nn.ModuleList()
+        previous = in_channels
+        for width in widths:
+            self.encoder.append(nn.Conv2d(previous, width, kernel, stride=2, padding=kernel // 2))
+            previous = width
+        self.bottleneck = nn.Sequential(
+            *[ResidualBlock(previous, norm) for _ in range(res_blocks)]
+        )
+        self.decoder = nn.ModuleList()
+        skips = list(widths[:-1])[::-1]  # skip widths, deepest first
+        outs = skips + [decoder_out]
+        cin = previous
+        for j, cout in enumerate(outs):
+            self.decoder.append(_Up(cin, cout, kernel, up))
+            cin = cout + (skips[j] if j < len(skips) else 0)
+        self.project = nn.Conv2d(cin + in_channels, out_dim, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        multiple = 2**self.levels
+        pad_h, pad_w = (-h) % multiple, (-w) % multiple
+        padded = F.pad(x, (0, pad_w, 0, pad_h), mode='replicate') if pad_h or pad_w else x
+        y = padded
+        skips = []
+        for conv in self.encoder:
+            y = torch.relu(conv(y))
+            skips.append(y)
+        y = self.bottleneck(y)
+        skips = skips[:-1][::-1]
+        for j, up in enumerate(self.decoder):
+            y = up(y)
+            if j < len(skips):
+                y = torch.cat([y, skips[j]], 1)
+        y = self.project(torch.cat([y, padded], 1))
+        return y[..., :h, :w]

@@ -1,0 +1,255 @@
+"""The spiking representation (Section 3.3 of the paper): per-pixel piece-wise linear intensity.
+
+For every pixel the network predicts n segment-width logits, n x k^2 slopes and n x k^2
+intercepts. Time is normalized to tau in [-1, 1] (T = 2). With keypoints
+-1 = t_0 <= ... <= t_n = +1,
+the intensity at tau in segment i (t_i <= tau < t_{i+1}; the last segment is closed, so tau = +1
+belongs to it) is
+
+    L(tau) = c + sum_taps (m_i,tap * tau + b_i,tap) * N_tap(B)          (Eq. 4 + kernel, Eq. 6)
+
+where N(B) is the k x k neighbourhood of the blurry frame (replicate padding) and c the integral
+normalization constant (Eq. 5, with the paper's sign slip corrected):
+
+    c = B - (1/T) sum_i sum_taps [m_i,tap (t_{i+1}^2 - t_i^2) / 2 + b_i,tap (t_{i+1} - t_i)] N_tap
+
+so that (1/T) * integral of L over the exposure equals B at every pixel, whatever is rendered.
+
+Shapes: width logits (B, n, H, W); slopes and intercepts (B, n, K, H, W) with K = k*k;
+keypoints (B, n+1, H, W); blurry (B, 1, H, W); tau (B, N) or (N,); output (B, N, H, W).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+
+from deblursr_core.errors import InputError
+from deblursr_core.events import normalized_time, slice_window, validate_events
+
+__all__ = [
+    'NORMALIZATIONS',
+    'blurry_neighbourhood',
+    'heuristic_keypoints',
+    'integral_constant',
+    'keypoints_from_logits',
+    'render_spikes',
+    'render_spikes_reference',
+    'segment_coefficients',
+    'segment_index',
+]
+
+NORMALIZATIONS = ('exact', 'discrete', 'none')
+EXPOSURE_LENGTH = 2.0  # T: the exposure is [-1, 1] in normalized time
+
+
+def keypoints_from_logits(width_logits: torch.Tensor) -> torch.Tensor:
+    """Keypoints (B, n+1, H, W) from width logits (B, n, H, W) (Eq. 3).
+
+    The widths are a softmax over the segments scaled to T = 2, so they are positive and sum to
+    the exposure; the cumulative sum is pinned to exactly -1 at the start and +1 at the end, and is
+    monotone by construction. Equal logits give n equal segments.
+    """
+    widths = torch.softmax(width_logits, dim=1) * EXPOSURE_LENGTH
+    inner = -1.0 + torch.cumsum(widths[:, :-1], dim=1)
+    start = torch.full_like(width_logits[:, :1], -1.0)
+    end = torch.full_like(width_logits[:, :1], 1.0)
+    # Float cumsum can drift by an ulp past +1; clamping keeps the sequence monotone and spanning.
+    return torch.cat([start, inner.clamp(-1.0, 1.0), end], dim=1)
+
+
+def blurry_neighbourhood(blurry: torch.Tensor, kernel_size: int) -> torch.Tensor:
+    """The k x k neighbourhood of every pixel, (B, 1, H, W) -> (B, k*k, H, W), replicate padding.
+
+    Tap order is row-major; the centre tap is index k*k // 2.
+    """
+    if kernel_size % 2 != 1:
+        raise InputError(f'kernel_size must be odd, got {kernel_size}')
+    if kernel_size == 1:
+        return blurry
+    b, _, h, w = blurry.shape
+    r = kernel_size // 2
+    padded = F.pad(blurry, (r, r, r, r), mode='replicate')
+    return F.unfold(padded, kernel_size).view(b, kernel_size * kernel_size, h, w)
+
+
+def segment_coefficients(
+    slopes: torch.Tensor, intercepts: torch.Tensor, neighbourhood: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Contract the kernel taps with the neighbourhood once per segment: (B, n, H, W) each.
+
+    L(tau) in segment i is then slope_i * tau + intercept_i + c, so rendering N timestamps costs
+    O(N) per pixel instead of O(N k^2).
+    """
+    slope = slopes[:, :, 0] * neighbourhood[:, 0:1]
+    intercept = intercepts[:, :, 0] * neighbourhood[:, 0:1]
+    for tap in range(1, slopes.shape[2]):  # accumulate tap by tap: no (B, n, K, H, W) temporary
+        slope = slope.addcmul(slopes[:, :, tap], neighbourhood[:, tap : tap + 1])
+        intercept = intercept.addcmul(intercepts[:, :, tap], neighbourhood[:, tap : tap + 1])
+    return slope, intercept
+
+
+def integral_constant(
+    keypoints: torch.Tensor,
+    slope: torch.Tensor,
+    intercept: torch.Tensor,
+    blurry: torch.Tensor,
+) -> torch.Tensor:
+    """The exact normalization constant c (B, 1, H, W) from contracted coefficients (Eq. 5).
+
+    ``slope``/``intercept`` are the (B, n, H, W) outputs of ``segment_coefficients``.
+    """
+    start, end = keypoints[:, :-1], keypoints[:, 1:]
+    integral = slope * (end * end - start * start) * 0.5 + intercept * (end - start)
+    return blurry - integral.sum(1, keepdim=True) / EXPOSURE_LENGTH
+
+
+def _tau_batch(tau: torch.Tensor, batch: int) -> torch.Tensor:
+    if tau.dim() == 1:
+        tau = tau.unsqueeze(0).expand(batch, -1)
+    if tau.dim() != 2 or tau.shape[0] != batch:
+        raise InputError(f'tau must be (N,) or (B={batch}, N), got shape {tuple(tau.shape)}')
+    return tau
+
+
+def _segment_index_last(keypoints_last: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """Segment index (B, H, W, N) from keypoints (B, H, W, n+1) and tau (B, N)."""
+    tau = tau[:, None, None, :]  # (B, 1, 1, N)
+    n_interior = keypoints_last.shape[-1] - 2
+    # Count in uint8 (n <= 255 segments), widen once: a fraction of int64 counting's traffic.
+    dtype = torch.uint8 if n_interior < 255 else torch.long
+    index = torch.zeros(
+        (*keypoints_last.shape[:3], tau.shape[-1]), dtype=dtype, device=keypoints_last.device
+    )
+    for i in range(1, n_interior + 1):  # a loop over the n-1 interior keypoints, never over tau
+        index += tau >= keypoints_last[..., i : i + 1]
+    return index.long()
+
+
+def segment_index(keypoints: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """Index (B, N, H, W) of the segment holding each timestamp: the number of interior keypoints
+    <= tau. Segments are half-open [t_i, t_{i+1}) except the last, which is closed: tau = +1 falls
+    in segment n-1 (the authors' t < end test left it in none)."""
+    tau = _tau_batch(tau, keypoints.shape[0])
+    return _segment_index_last(keypoints.permute(0, 2, 3, 1), tau).permute(0, 3, 1, 2)
+
+
+def render_spikes(
+    keypoints: torch.Tensor,
+    slopes: torch.Tensor,
+    intercepts: torch.Tensor,
+    blurry: torch.Tensor,
+    tau: torch.Tensor,
+    normalization: str = 'exact',
+) -> torch.Tensor:
+    """Render L(tau) (B, N, H, W) for any batch of timestamps in the closed interval [-1, 1].
+
+    One batched, differentiable pass: the kernel taps are contracted once per segment, then each
+    (timestamp, pixel) gathers only its active segment. ``normalization``: 'exact' (the analytic
+    integral, independent of the rendered timestamps), 'discrete' (the authors' variant: c makes
+    the mean over the N rendered timestamps equal B) or 'none' (c = 0, the ablation).
+
+    Internally pixels come first and segments / timestamps last ((B, H, W, n), (B, H, W, N)): a
+    gather along the last axis is an order of magnitude faster than along the channel axis. The
+    result is a (B, N, H, W) view of (B, H, W, N) memory; parameters in channels-last memory (as
+    a channels_last model produces them) need no copy at all.
+    """
+    if normalization not in NORMALIZATIONS:
+        raise InputError(f'normalization must be one of {NORMALIZATIONS}, got {normalization!r}')
+    kernel_size = int(round(slopes.shape[2] ** 0.5))
+    neighbourhood = blurry_neighbourhood(blurry, kernel_size)
+    slope, intercept = segment_coefficients(slopes, intercepts, neighbourhood)
+    if normalization == 'exact':  # c is per pixel: fold it into every segment's intercept
+        intercept = intercept + integral_constant(keypoints, slope, intercept, blurry)
+    tau = _tau_batch(tau.to(blurry.dtype), blurry.shape[0])
+    index = _segment_index_last(keypoints.permute(0, 2, 3, 1), tau)  # (B, H, W, N)
+    slope_last = slope.permute(0, 2, 3, 1).contiguous()  # no copy when channels-last already
+    intercept_last = intercept.permute(0, 2, 3, 1).contiguous()
+    video = torch.addcmul(
+        torch.gather(intercept_last, 3, index),
+        torch.gather(slope_last, 3, index),
+        tau[:, None, None, :],
+    ).permute(0, 3, 1, 2)
+    if normalization == 'discrete':
+        video = video + (blurry - video.mean(1, keepdim=True))
+    return video
+
+
+def render_spikes_reference(
+    keypoints: torch.Tensor,
+    slopes: torch.Tensor,
+    intercepts: torch.Tensor,
+    blurry: torch.Tensor,
+    tau: torch.Tensor,
+    normalization: str = 'exact',
+) -> torch.Tensor:
+    """Plain reference renderer: a loop over timestamps, segments and taps, written straight from
+    the equations. Slow; the tests check ``render_spikes`` against it."""
+    kernel_size = int(round(slopes.shape[2] ** 0.5))
+    neighbourhood = blurry_neighbourhood(blurry, kernel_size)  # (B, K, H, W)
+    tau = _tau_batch(tau.to(blurry.dtype), blurry.shape[0])
+    n = slopes.shape[1]
+    constant = torch.zeros_like(blurry[:, 0])
+    if normalization == 'exact':
+        integral = torch.zeros_like(constant)
+        for i in range(n):
+            t_i, t_next = keypoints[:, i], keypoints[:, i + 1]
+            for tap in range(slopes.shape[2]):
+                m, b = slopes[:, i, tap], intercepts[:, i, tap]
+                area = m * (t_next**2 - t_i**2) / 2 + b * (t_next - t_i)
+                integral = integral + area * neighbourhood[:, tap]
+        constant = blurry[:, 0] - integral / EXPOSURE_LENGTH
+    frames = []
+    for j in range(tau.shape[1]):
+        t = tau[:, j, None, None]
+        frame = torch.zeros_like(constant)
+        for i in range(n):
+            inside = (keypoints[:, i] <= t) & (
+                (t <= keypoints[:, i + 1]) if i == n - 1 else (t < keypoints[:, i + 1])
+            )
+            for tap in range(slopes.shape[2]):
+                value = (slopes[:, i, tap] * t + intercepts[:, i, tap]) * neighbourhood[:, tap]
+                frame = frame + torch.where(inside, value, torch.zeros_like(value))
+        frames.append(frame + constant)
+    video = torch.stack(frames, 1)
+    if normalization == 'discrete':
+        video = video + (blurry - video.mean(1, keepdim=True))
+    return video
+
+
+def heuristic_keypoints(
+    events: NDArray, t0_ns: int, t1_ns: int, height: int, width: int, n_segments: int
+) -> NDArray[np.float32]:
+    """E-CIR-style keypoints from event times (the ablation without automatic keypoints).
+
+    n+1 uniform pivots over [-1, 1]; each interior pivot moves, per pixel, to the event time
+    nearest to it within its window (half-way to the neighbouring pivots), or stays where the
+    window holds no event. The end pivots stay at exactly -1 and +1 so that the keypoints span the
+    exposure. Windows are disjoint and ordered, so the keypoints are monotone. Returns
+    (n+1, H, W) float32.
+    """
+    if t1_ns <= t0_ns:
+        raise InputError(f'exposure end t1={t1_ns} ns must be after its start t0={t0_ns} ns')
+    if n_segments < 1:
+        raise InputError(f'n_segments must be >= 1, got {n_segments}')
+    pivots = np.linspace(-1.0, 1.0, n_segments + 1)
+    keypoints = np.broadcast_to(pivots[:, None, None], (n_segments + 1, height, width)).copy()
+    window = slice_window(events, t0_ns, t1_ns)
+    validate_events(window, height, width)
+    if window.size == 0 or n_segments == 1:
+        return keypoints.astype(np.float32)
+    tau = normalized_time(window['t'], t0_ns, t1_ns)
+    nearest = np.rint((tau + 1.0) * n_segments / 2.0).astype(np.int64)
+    interior = (nearest > 0) & (nearest < n_segments)
+    tau, nearest = tau[interior], nearest[interior]
+    pixel = window['y'][interior].astype(np.int64) * width + window['x'][interior]
+    distance = np.abs(tau - pivots[nearest])
+    key = nearest * (height * width) + pixel
+    order = np.lexsort((distance, key))  # by key, then by distance
+    key_sorted = key[order]
+    first = np.ones(key_sorted.size, dtype=bool)
+    first[1:] = key_sorted[1:] != key_sorted[:-1]
+    keypoints.reshape(-1)[key_sorted[first]] = tau[order][first]
+    return keypoints.astype(np.float32)

@@ -1,0 +1,249 @@
+"""Training: L1 over all ground-truth frames, Adam with the paper's step schedule scaled to the budget,
+random crops and flips, CSV/JSON logs, checkpoints every K steps with exact resume, and data-parallel
+training on PyTorch's own engine (DDP under ``torchrun``; gloo on CPUs, NCCL on GPUs).
+
+Exact resume needs no saved RNG streams: the batch of step s on rank r is drawn from
+``default_rng([seed, r, s])``, so a resumed run draws the same crops as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from deblursr_core.checkpoint import save_checkpoint
+from deblursr_core.data.dataset import DeblurDataset
+from deblursr_core.errors import ConfigError
+from deblursr_core.network.config import ModelConfig
+from deblursr_core.network.model import DeblurSRNet
+
+__all__ = ['TrainConfig', 'lr_at', 'model_config_for', 'train']
+
+STATE_NAME = 'state.pt'  # optimizer + model + step: what --resume reads
+MODEL_NAME = 'model.pt'  # the inference checkpoint (save_checkpoint), loadable by Deblurrer
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str  # split directory (shards)
+    out: str  # run directory
+    preset: str = 'fast'
+    model_overrides: tuple[tuple[str, Any], ...] = ()  # ablation switches: (field, value) pairs
+    steps: int = 1000  # the budget in optimizer steps
+    max_minutes: float | None = None  # hard stop on wall time (the schedule still follows steps)
+    batch_size: int = 4  # per process
+    crop: tuple[int, int] = (64, 64)
+    lr: float = 1e-4  # the paper's Adam learning rate
+    milestones: tuple[float, ...] = (0.4, 0.8)  # lr halved here: the paper's epochs 20 and 40 of 50
+    hr_supervision: bool = False  # super-resolution: add the L1 on high-resolution ground truth
+    lr_supervision: bool = True  # the L1 on low-resolution ground truth
+    checkpoint_every: int = 200
+    log_every: int = 10
+    seed: int = 0
+    device: str = 'auto'  # 'auto': CUDA when present (the local rank's GPU under torchrun)
+    threads: int | None = None  # torch CPU threads per process
+    progress: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d['model_overrides'] = [list(kv) for kv in self.model_overrides]
+        d['crop'] = list(self.crop)
+        d['milestones'] = list(self.milestones)
+        return d
+
+
+def model_config_for(cfg: TrainConfig) -> ModelConfig:
+    return ModelConfig.preset(cfg.preset, **dict(cfg.model_overrides))
+
+
+def lr_at(cfg: TrainConfig, step: int) -> float:
+    """The paper's schedule on a budget of ``cfg.steps``: halved at each milestone fraction."""
+    passed = sum(step >= round(m * cfg.steps) for m in cfg.milestones)
+    return cfg.lr * 0.5**passed
+
+
+def _setup_distributed(cfg: TrainConfig) -> tuple[int, int, torch.device]:
+    world = int(os.environ.get('WORLD_SIZE', '1'))
+    rank = int(os.environ.get('RANK', '0'))
+    local_rank = int(os.environ.get('LOCAL_RANK', '0'))
+    want_cuda = cfg.device == 'cuda' or (cfg.device == 'auto' and torch.cuda.is_available())
+    if want_cuda:
+        device = torch.device('cuda', local_rank)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device('cpu' if cfg.device == 'auto' else cfg.device)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend='nccl' if device.type == 'cuda' else 'gloo')
+    return rank, world, device
+
+
+def _batch(ds: DeblurDataset, cfg: TrainConfig, rank: int, step: int) -> dict[str, torch.Tensor]:
+    rng = np.random.default_rng([cfg.seed, rank, step])
+    indices = rng.integers(0, len(ds), size=cfg.batch_size)
+    items = [ds.item(int(i), rng) for i in indices]
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def _loss(model: torch.nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, scale: int) -> torch.Tensor:
+    keypoints = batch.get('keypoints')
+    terms = []
+    if cfg.lr_supervision:
+        pred = model(batch['blurry'], batch['voxel'], batch['tau'], 1, keypoints)
+        terms.append(F.l1_loss(pred, batch['sharp']))
+    if cfg.hr_supervision:
+        pred_hr = model(batch['blurry'], batch['voxel'], batch['tau'], scale, keypoints)
+        terms.append(F.l1_loss(pred_hr, batch['sharp_hr']))
+    return sum(terms)
+
+
+def _load_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict[str, Any]:
+    state = torch.load(path, map_location='cpu', weights_only=True)
+    model.load_state_dict(state['model'])
+    opt.load_state_dict(state['optimizer'])
+    return state
+
+
+def train(
+    cfg: TrainConfig, resume: bool = False, command: str | None = None, stop_after: int | None = None
+) -> dict[str, Any]:
+    """Run (or resume) training; returns the summary also written to ``out/summary.json``.
+
+    ``stop_after`` ends the run (with a checkpoint) at that step of the ``cfg.steps`` schedule, to split
+    a budget over several sessions; ``resume`` continues from ``out/state.pt`` exactly.
+    """
+    if cfg.steps < 1 or cfg.batch_size < 1:
+        raise ConfigError(f'steps and batch_size must be >= 1, got {cfg.steps} and {cfg.batch_size}')
+    if not (cfg.lr_supervision or cfg.hr_supervision):
+        raise ConfigError('nothing to learn from: enable lr_supervision and/or hr_supervision')
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    rank, world, device = _setup_distributed(cfg)
+    model_cfg = model_config_for(cfg)
+    heuristic = model_cfg.n_segments if model_cfg.keypoints == 'heuristic' else None
+    ds = DeblurDataset(
+        cfg.data, bins=model_cfg.bins, voxel_mode=model_cfg.voxel_mode, crop=cfg.crop, augment=True,
+        hr=cfg.hr_supervision, heuristic_segments=heuristic,
+    )
+    torch.manual_seed(cfg.seed)
+    model = DeblurSRNet(model_cfg).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    out = Path(cfg.out)
+    start_step, elapsed_before = 0, 0.0
+    if resume and (out / STATE_NAME).exists():
+        state = _load_state(out / STATE_NAME, model, opt)
+        start_step, elapsed_before = int(state['step']), float(state['elapsed_s'])
+    net: torch.nn.Module = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == 'cuda' else None
+        )
+    is_main = rank == 0
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'train_config.json').write_text(json.dumps(cfg.to_dict(), indent=2) + '\n')
+    log_path = out / 'log.csv'
+    log_file = None
+    if is_main:
+        new = not (resume and log_path.exists())
+        if not new:
+            _truncate_log(log_path, start_step)
+        log_file = open(log_path, 'w' if new else 'a', newline='')
+        writer = csv.writer(log_file)
+        if new:
+            writer.writerow(['step', 'loss', 'lr', 'elapsed_s', 'samples_per_s'])
+    scale = ds.hr_scale
+    t_start = time.monotonic()
+    bar = tqdm(total=cfg.steps, initial=start_step, disable=not (cfg.progress and is_main), desc='train')
+    losses: list[float] = []
+    step = start_step
+    net.train()
+    last = cfg.steps if stop_after is None else min(stop_after, cfg.steps)
+    while step < last:
+        elapsed = elapsed_before + time.monotonic() - t_start
+        if cfg.max_minutes is not None and elapsed > 60.0 * cfg.max_minutes:
+            break
+        for group in opt.param_groups:
+            group['lr'] = lr_at(cfg, step)
+        batch = {k: v.to(device) for k, v in _batch(ds, cfg, rank, step).items()}
+        loss = _loss(net, batch, cfg, scale)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        value = float(loss.detach())
+        if world > 1:
+            reduced = torch.tensor([value], device=device)
+            dist.all_reduce(reduced)
+            value = float(reduced) / world
+        losses.append(value)
+        bar.update(1)
+        bar.set_postfix(loss=f'{value:.4f}')
+        if is_main and (step % cfg.log_every == 0 or step == cfg.steps):
+            elapsed = elapsed_before + time.monotonic() - t_start
+            rate = (step - start_step) * cfg.batch_size * world / max(time.monotonic() - t_start, 1e-9)
+            writer.writerow([step, f'{value:.6f}', f'{lr_at(cfg, step - 1):.3g}', f'{elapsed:.1f}', f'{rate:.2f}'])
+            log_file.flush()
+        if is_main and step % cfg.checkpoint_every == 0:
+            _save(out, model, opt, model_cfg, cfg, step, elapsed_before + time.monotonic() - t_start, command)
+    bar.close()
+    elapsed = elapsed_before + time.monotonic() - t_start
+    # Every rank reports a checksum of its weights: under DDP they must agree.
+    checksum = float(sum(p.detach().double().sum() for p in model.parameters()))
+    summary: dict[str, Any] = {'rank': rank, 'weights_checksum': checksum}
+    if is_main:
+        _save(out, model, opt, model_cfg, cfg, step, elapsed, command)
+        log_file.close()
+        summary.update({
+            'steps': step,
+            'elapsed_s': round(elapsed, 1),
+            'parameters': model.parameter_count,
+            'final_loss': losses[-1] if losses else None,
+            'losses': losses,
+            'machine': _machine(device),
+            'world_size': world,
+        })
+        (out / 'summary.json').write_text(json.dumps({**summary, 'losses': None}, indent=2) + '\n')
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return summary
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log rows after ``step`` (written after the last checkpoint, before an interruption)."""
+    rows = list(csv.reader(path.open()))
+    kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= step]
+    with path.open('w', newline='') as f:
+        csv.writer(f).writerows(kept)
+
+
+def _machine(device: torch.device) -> str:
+    if device.type == 'cuda':
+        return torch.cuda.get_device_name(device)
+    return f'{platform.processor() or platform.machine()} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
+
+
+def _save(out, model, opt, model_cfg, cfg, step, elapsed, command) -> None:
+    state = {'model': model.state_dict(), 'optimizer': opt.state_dict(), 'step': step, 'elapsed_s': elapsed}
+    tmp = out / (STATE_NAME + '.tmp')
+    torch.save(state, tmp)
+    os.replace(tmp, out / STATE_NAME)
+    save_checkpoint(
+        out / MODEL_NAME, model, model_cfg, steps=step, wall_time_s=round(elapsed, 1),
+        train_config=cfg.to_dict(), command=command or ' '.join(sys.argv),
+        machine=_machine(next(model.parameters()).device),
+    )

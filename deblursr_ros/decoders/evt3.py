@@ -1,0 +1,194 @@
+"""Prophesee EVT 3.0, vectorized: 16-bit words, type in bits 12-15 (see the EVT 3.0 format spec
+and ../shared/notes/EVENT_FORMATS.md).
+
+The stream is stateful across packets (metavision_driver leaves time_base = 0): the current y,
+the vector base x and polarity, and the 24-bit microsecond clock with its wrap count all carry
+over. Words before the stream's first TIME_HIGH then TIME_LOW carry no valid time: only their
+time words are used. Time = (wraps << 24 | TIME_HIGH << 12 | TIME_LOW) us, in ns. A wrap is
+counted when a TIME_HIGH is below the one before by more than ``EVT3_WRAP_JITTER``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from deblursr_ros.decoders.errors import MalformedPacketError
+from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, pack_events
+from deblursr_ros.decoders.registers import (
+    CHUNK_WORDS,
+    count_field,
+    increment_table,
+    register_table,
+)
+from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
+
+__all__ = ['EVT3_WRAP_JITTER', 'Evt3State', 'Evt3Stream']
+
+ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12, VECT_8, TIME_LOW = 0x0, 0x2, 0x3, 0x4, 0x5, 0x6
+TIME_HIGH, EXT_TRIGGER = 0x8, 0xA
+# 0x7 / 0xF (CONTINUED_4 / _12), 0xE (OTHERS) and 0x9 (padding, Lucid cameras) carry no events
+_KNOWN = np.zeros(16, dtype=bool)
+_KNOWN[[0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x7, 0x8, 0x9, 0xA, 0xE, 0xF]] = True
+# packed register fields: 0 y, 1 time low, 2 time high, 3 vector base
+_INCREMENT = increment_table({ADDR_Y: 0, TIME_LOW: 1, TIME_HIGH: 2, VECT_BASE_X: 3}, _KNOWN)
+# event word kinds: 1 single event, 2 VECT_12, 3 VECT_8, 4 trigger
+_KIND = np.zeros(16, dtype=np.uint8)
+_KIND[[ADDR_X, VECT_12, VECT_8, EXT_TRIGGER]] = [1, 2, 3, 4]
+EVT3_WRAP_JITTER = 10
+_IS_EVENT = _KIND > 0
+_US_TO_NS = 1000
+
+
+@dataclass
+class Evt3State:
+    """The decoder registers that carry over from one packet to the next."""
+
+    has_valid_time: bool = False
+    has_time_high: bool = False  # a TIME_HIGH was seen (kept when its TIME_LOW is in a later packet)
+    time_high_us: int = 0  # wraps << 24 | TIME_HIGH << 12
+    time_low_us: int = 0
+    y: int = 0
+    base_x: int = 0
+    vector_on: int = 0
+
+
+class Evt3Stream:
+    """Decodes the evt3 packets of one stream, in order."""
+
+    def __init__(self) -> None:
+        self.state = Evt3State()
+
+    def reset(self) -> None:
+        self.state = Evt3State()
+
+    def decode(self, words: NDArray[np.uint16], width: int, height: int) -> DecodedPacket:
+        """Decode one packet's words; raises ``MalformedPacketError`` on a word of unknown type,
+        and then the stream state is as before the packet."""
+        st = replace(self.state)  # work on a copy: commit only when the whole packet decoded
+        code = (words >> 12).astype(np.uint8)
+        columns, triggers = [], []
+        for a in range(0, max(words.size, 1), CHUNK_WORDS):
+            cols, trig = _decode_chunk(words[a : a + CHUNK_WORDS], code[a : a + CHUNK_WORDS], a, words.size, st)
+            columns.append(cols)
+            if trig is not None:
+                triggers.append(trig)
+        self.state = st
+        t, x, y, on = (np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns))
+        events, n_dropped = pack_events(t, x, y, on, width, height)
+        trig = np.concatenate(triggers) if triggers else np.empty(0, dtype=TRIGGER_DTYPE)
+        return DecodedPacket(events, trig, n_dropped)
+
+
+def _decode_chunk(
+    words: NDArray[np.uint16], code: NDArray[np.uint8], offset: int, total: int, st: Evt3State
+) -> tuple[tuple[NDArray, ...], NDArray | None]:
+    """Decode up to CHUNK_WORDS words, updating ``st``: ((t, x, y, on) columns, triggers)."""
+    inc = np.take(_INCREMENT, code)
+    if inc.size and inc.min() < 0:
+        i = int(np.argmax(inc < 0))
+        raise MalformedPacketError(
+            f'evt3 word {offset + i} of {total} (0x{int(words[i]):04x}) has unknown type '
+            f'0x{int(code[i]):x}: the packet is not evt3 or is corrupt; drop it and decode the '
+            'next one'
+        )
+    packed = np.cumsum(inc)
+
+    # -- the clock: every time word counts, also those before the first valid time
+    high_pos = np.flatnonzero(code == TIME_HIGH)
+    high12 = (words[high_pos] & 0xFFF).astype(np.int64)
+    prev = np.empty_like(high12)
+    if high12.size:
+        prev[0] = (st.time_high_us >> 12) & 0xFFF
+        prev[1:] = high12[:-1]
+    wrapped = (high12 < prev) & (prev - high12 > EVT3_WRAP_JITTER)
+    high_us = ((st.time_high_us >> 24) + np.cumsum(wrapped)) << 24 | high12 << 12
+    high_table = register_table(st.time_high_us, high_us)
+    low_table = register_table(st.time_low_us, np.compress(code == TIME_LOW, words) & 0xFFF)
+
+    st.time_high_us = int(high_table[-1])
+    st.time_low_us = int(low_table[-1])
+    start = 0 if st.has_valid_time else _first_valid_word(code, high_pos, st.has_time_high)
+    st.has_time_high = st.has_time_high or bool(high_pos.size)
+    if start > words.size:  # no valid time yet: nothing else counts
+        return _no_events(), None
+    st.has_valid_time = True
+
+    ev = np.flatnonzero(np.take(_IS_EVENT, code))
+    if start:
+        ev = ev[np.searchsorted(ev, start) :]
+    skipped = packed[start - 1] if start else 0  # setters before the valid time do not count
+    k = np.take(_KIND, code[ev])
+    w = words[ev]
+    c = packed[ev]
+    y_table = register_table(st.y, np.compress(code == ADDR_Y, words) & 0x7FF)
+    y_table[1 : 1 + int(count_field(np.int64(skipped), 0))] = st.y
+    t = (high_table[count_field(c, 2)] | low_table[count_field(c, 1)]) * _US_TO_NS
+    y = y_table[count_field(c, 0)]
+    st.y = int(y_table[-1])
+
+    trig = None
+    if k.size and k.max() == 4:
+        is_trig = k == 4
+        trig = np.empty(int(np.count_nonzero(is_trig)), dtype=TRIGGER_DTYPE)
+        trig['t'] = t[is_trig]
+        trig['edge'] = w[is_trig] & 1
+        trig['id'] = (w[is_trig] >> 8) & 0xF
+        keep = ~is_trig
+        ev, k, w, c, t, y = ev[keep], k[keep], w[keep], c[keep], t[keep], y[keep]
+
+    x = (w & 0x7FF).astype(np.int64)
+    on = (w >> 11) & 1
+    is_vector = k > 1
+    if is_vector.any():
+        base_pos = np.flatnonzero(code == VECT_BASE_X)
+        base_words = words[base_pos].astype(np.int64)
+        n_skip = int(count_field(np.int64(skipped), 3))
+        base_values = base_words & 0x7FF
+        base_on = (base_words >> 11) & 1
+        base_values[:n_skip] = st.base_x
+        base_on[:n_skip] = st.vector_on
+        base_count = count_field(c, 3)
+        advance = np.where(k == 2, 12, np.where(k == 3, 8, 0))
+        bases, st.base_x = vector_bases(ev, advance, base_pos, base_values, base_count, st.base_x)
+        on_table = register_table(st.vector_on, base_on)
+        on = np.where(is_vector, on_table[base_count], on)
+        st.vector_on = int(on_table[-1])
+        masks = np.where(k == 2, w & 0xFFF, w & 0xFF)
+        owner, x = expand_event_words(is_vector, masks, np.where(is_vector, bases, x))
+        if owner is not None:
+            t, y, on = t[owner], y[owner], on[owner]
+        x &= 0xFFFF
+    else:
+        # no vector words: only VECT_BASE words can change the vector registers
+        base_words = words[code == VECT_BASE_X][int(count_field(np.int64(skipped), 3)) :]
+        if base_words.size:
+            st.base_x = int(base_words[-1] & 0x7FF)
+            st.vector_on = int(base_words[-1] >> 11) & 1
+    return (t, x, y, on), trig
+
+
+def _first_valid_word(code: NDArray[np.uint8], high_pos: NDArray, had_high: bool) -> int:
+    """Index of the first word after the first TIME_LOW that follows a TIME_HIGH (the word
+    count + 1 when there is none). ``had_high``: an earlier packet ended with a TIME_HIGH but no
+    TIME_LOW (upstream forgets that high and waits for the next one; we keep it, so a packet
+    boundary loses no events)."""
+    n = code.size
+    if had_high:
+        first_high = 0
+    elif high_pos.size:
+        first_high = int(high_pos[0])
+    else:
+        return n + 1
+    lows = np.flatnonzero(code[first_high:] == TIME_LOW)
+    return first_high + int(lows[0]) + 1 if lows.size else n + 1
+
+
+def _no_events() -> tuple[NDArray, ...]:
+    return (
+        np.empty(0, np.int64),
+        np.empty(0, np.int64),
+        np.empty(0, np.int64),
+        np.empty(0, np.int64),
+    )

@@ -1,0 +1,41 @@
+"""The registers of a sequential word decoder (current y, time high, ...) evaluated at every
+event word at once, without a loop.
+
+The value of a register at word i is that of its last setter word at or before i. With ``k``
+= the number of setters up to i, it is ``table[k]`` where ``table = [initial, setter values...]``.
+The counts of up to four registers come from ONE cumulative sum: each setter word adds 1 to its
+own 16-bit field of an int64 (``SETTER_INCREMENT``), so chunks hold at most 2^16 - 1 words.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['CHUNK_WORDS', 'count_field', 'increment_table', 'register_table']
+
+FIELD_BITS = 16
+CHUNK_WORDS = 16384  # at most (1 << FIELD_BITS) - 1; small enough for the arrays to stay in cache
+_FIELD_MASK = (1 << FIELD_BITS) - 1
+
+
+def increment_table(registers: dict[int, int], valid: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """16-entry lookup: word type -> packed increment. ``registers`` maps a word type to its
+    field (0-3); word types that are not ``valid`` get -1 (found with one ``min()``)."""
+    table = np.zeros(16, dtype=np.int64)
+    for word_type, index in registers.items():
+        table[word_type] = 1 << (FIELD_BITS * index)
+    table[~valid] = -1
+    return table
+
+
+def count_field(packed: NDArray[np.int64], index: int) -> NDArray[np.int64]:
+    """The count of register ``index`` from packed cumulative sums."""
+    return (packed >> (FIELD_BITS * index)) & _FIELD_MASK
+
+
+def register_table(initial: int, values: NDArray) -> NDArray[np.int64]:
+    """``[initial, values...]`` as int64: index it with a setter count."""
+    table = np.empty(values.size + 1, dtype=np.int64)
+    table[0] = initial
+    table[1:] = values
+    return table

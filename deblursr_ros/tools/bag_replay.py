@@ -1,0 +1,386 @@
+"""bag_replay: plays a recorded bag (rosbag2 sqlite3 or MCAP, or ROS 1) into a live ROS graph.
+
+The recorded serialized bytes are published as they are (`Publisher.publish(bytes)`), so nothing is decoded on the
+way. Timing: the original (`--rate 1`), faster or slower (`--rate 4`), as fast as possible (`--rate 0`), or
+`--step`, which waits for the node's answers to every frame: deterministic replays for offline tests. `--clock`
+publishes /clock (the bag's record time) for nodes with `use_sim_time`.
+
+Step mode is pipelined by one frame: after frame k is published, the events recorded after it still flow (the node
+needs the events of the whole exposure, which a driver records after the frame's mid-exposure stamp), and frame
+k + 1 is held until the node has published `--step-count` answers for every earlier frame, or `--step-timeout`
+has passed. At the end of the bag, the replay waits for the last frame's answers the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+
+__all__ = [
+    'BagMessage',
+    'Pacer',
+    'ReplayOptions',
+    'ReplayStats',
+    'main',
+    'parse_remap',
+    'read_bag',
+    'replay',
+]
+
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+CLOCK_TOPIC = '/clock'
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    msgtype: str
+    t_ns: int  # record time
+    raw: bytes  # CDR
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    rate: float = 1.0  # 1 = recorded timing, 0 = as fast as possible
+    loop: bool = False
+    clock: bool = False  # publish /clock (rosgraph_msgs/Clock) with the record time of each message
+    topics: frozenset[str] | None = None  # None = every topic in the bag
+    remap: dict[str, str] = field(default_factory=dict)  # bag topic -> published topic
+    step: bool = False
+    step_frame_topic: str | None = None  # bag topic of the frames; None = the bag's only raw Image topic
+    step_answer_topic: str = '/deblur_node/sharp/image_raw'
+    step_count: int = 1  # answers per frame (the node's frames_per_exposure)
+    step_timeout_s: float = 10.0
+    wait_for_subscribers_s: float = 5.0  # before the first message: wait until the frames are subscribed
+    qos_depth: int = 1000
+
+
+@dataclass
+class ReplayStats:
+    published: int = 0
+    frames: int = 0
+    answers: int = 0
+    step_timeouts: int = 0
+    stopped: bool = False
+
+
+def parse_remap(spec: str) -> tuple[str, str]:
+    """'/from:=/to' -> ('/from', '/to')."""
+    source, sep, target = spec.partition(':=')
+    if not sep or not source or not target:
+        raise ValueError(f'a remap is written FROM:=TO, got {spec!r}: e.g. /dvs/events:=/deblur_node/events')
+    return source, target
+
+
+class Pacer:
+    """Maps record times to wall-clock deadlines at `rate` times the recorded speed (rate 0: no waiting)."""
+
+    def __init__(self, rate: float, now: Callable[[], float] = time.monotonic) -> None:
+        if rate < 0:
+            raise ValueError(f'rate must be >= 0 (0 = as fast as possible), got {rate}')
+        self.rate = rate
+        self._now = now
+        self._origin: tuple[int, float] | None = None
+
+    def delay_s(self, t_ns: int) -> float:
+        """Seconds to wait before publishing a message recorded at `t_ns` (<= 0: publish now)."""
+        if self.rate == 0:
+            return 0.0
+        if self._origin is None:
+            self._origin = (t_ns, self._now())
+        t0_ns, wall0 = self._origin
+        return (t_ns - t0_ns) * 1e-9 / self.rate - (self._now() - wall0)
+
+    def restart(self) -> None:
+        self._origin = None
+
+
+def read_bag(path: str) -> tuple[dict[str, str], Iterator[BagMessage]]:
+    """(topic -> msgtype, messages in record order) through deblursr_ros.bagio (sqlite3, MCAP, ROS 1 as CDR,
+    and bags like test_events_2 with an empty storage id and an unparsable embedded schema)."""
+    from deblursr_ros.bagio import open_bag
+
+    bag = open_bag(path)
+    topics = bag.topics()
+
+    def messages() -> Iterator[BagMessage]:
+        try:
+            for topic, msgtype, t_ns, raw in bag.messages():
+                yield BagMessage(topic, msgtype, int(t_ns), bytes(raw))
+        finally:
+            bag.close()
+
+    return topics, messages()
+
+
+def pick_frame_topic(topics: dict[str, str], requested: str | None) -> str:
+    """The bag topic whose Images step mode waits on: `requested`, or the only Image topic that is not
+    ground truth."""
+    if requested is not None:
+        if requested not in topics:
+            raise ValueError(
+                f'--step-frame-topic {requested} is not in the bag; its topics are {sorted(topics)}'
+            )
+        return requested
+    images = [t for t, m in topics.items() if m == IMAGE_TYPE and 'ground_truth' not in t]
+    if len(images) != 1:
+        raise ValueError(
+            f'step mode needs one frame topic, the bag has Image topics {sorted(images)}: '
+            'name it with --step-frame-topic'
+        )
+    return images[0]
+
+
+def message_class(msgtype: str) -> type:
+    """'sensor_msgs/msg/Image' -> the rclpy message class."""
+    package, _, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{package}.msg'), name)
+    except (ImportError, AttributeError) as error:
+        raise ValueError(
+            f'the bag has messages of type {msgtype}, which this ROS environment lacks ({error}): '
+            'install or build the message package (tools/setup_env.sh builds event_camera_msgs and '
+            'dvs_msgs), or leave the topic out with --topics'
+        ) from None
+
+
+def replay(
+    messages: Callable[[], Iterable[BagMessage]],
+    publish: Callable[[BagMessage], None],
+    options: ReplayOptions,
+    stop: threading.Event,
+    wait: Callable[[float], None],
+    answers: Callable[[], int],
+    frame_topic: str | None,
+    log: Callable[[str], None] = lambda _text: None,
+) -> ReplayStats:
+    """The replay loop without ROS: publish in record order at the options' pace; in step mode hold each frame
+    until `answers()` reaches step_count per earlier frame. `wait(s)` sleeps up to s seconds while the
+    middleware runs (it returns early when `stop` is set); returns when the bag ends or `stop` is set."""
+    stats = ReplayStats()
+    pacer = Pacer(0.0 if options.step else options.rate)
+
+    def wait_for_answers(frames: int) -> None:
+        deadline = time.monotonic() + options.step_timeout_s
+        while not stop.is_set() and answers() < frames * options.step_count:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                stats.step_timeouts += 1
+                log(f'step: {answers()} answers after {frames} frames, expected '
+                    f'{frames * options.step_count}; going on after {options.step_timeout_s} s')
+                return
+            wait(min(remaining, 0.05))
+
+    while not stop.is_set():
+        for message in messages():
+            if stop.is_set():
+                break
+            if options.step and message.topic == frame_topic:
+                wait_for_answers(stats.frames)
+            delay = pacer.delay_s(message.t_ns)
+            while delay > 0 and not stop.is_set():
+                wait(min(delay, 0.05))
+                delay = pacer.delay_s(message.t_ns)
+            if stop.is_set():
+                break
+            publish(message)
+            stats.published += 1
+            if message.topic == frame_topic:
+                stats.frames += 1
+        if options.step and not stop.is_set():
+            wait_for_answers(stats.frames)
+        if not options.loop:
+            break
+        pacer.restart()
+    stats.answers = answers()
+    stats.stopped = stop.is_set()
+    return stats
+
+
+def _split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Our arguments, and everything from `--ros-args` on (for rclpy: remaps, parameters, log levels)."""
+    argv = list(argv)
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        return argv[:i], argv[i:]
+    return argv, []
+
+
+def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    ours, ros_args = _split_ros_args(argv)
+    parser = argparse.ArgumentParser(prog='bag_replay', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', help='rosbag2 folder, .mcap, .db3 or ROS 1 .bag')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='speed factor of the recorded timing; 0 = as fast as possible (default 1)')
+    parser.add_argument('--loop', action='store_true', help='start again at the end of the bag')
+    parser.add_argument('--clock', action='store_true', help='publish /clock for use_sim_time')
+    parser.add_argument('--topics', nargs='+', metavar='TOPIC', help='replay only these bag topics')
+    parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
+                        help='publish bag topic FROM on TO (repeatable)')
+    parser.add_argument('--step', action='store_true',
+                        help='hold each frame until the node has answered the previous ones')
+    parser.add_argument('--step-frame-topic', help='bag topic of the frames (default: the only Image topic)')
+    parser.add_argument('--step-answer-topic', default='/deblur_node/sharp/image_raw',
+                        help="topic of the node's answers (default /deblur_node/sharp/image_raw)")
+    parser.add_argument('--step-count', type=int, default=1,
+                        help="answers per frame: the node's frames_per_exposure (default 1)")
+    parser.add_argument('--step-timeout', type=float, default=10.0,
+                        help='seconds to wait for the answers to a frame (default 10)')
+    parser.add_argument('--wait-for-subscribers', type=float, default=5.0,
+                        help='seconds to wait until the replayed topics are subscribed (default 5)')
+    parser.add_argument('--qos-depth', type=int, default=1000, help='publisher queue depth (default 1000)')
+    args = parser.parse_args(ours)
+    args.ros_args = ros_args
+    return args
+
+
+def _options(args: argparse.Namespace) -> ReplayOptions:
+    if args.step_count < 1:
+        raise ValueError(f'--step-count must be >= 1, got {args.step_count}')
+    return ReplayOptions(
+        rate=args.rate, loop=args.loop, clock=args.clock,
+        topics=frozenset(args.topics) if args.topics else None,
+        remap=dict(parse_remap(spec) for spec in args.remap),
+        step=args.step, step_frame_topic=args.step_frame_topic,
+        step_answer_topic=args.step_answer_topic, step_count=args.step_count,
+        step_timeout_s=args.step_timeout, wait_for_subscribers_s=args.wait_for_subscribers,
+        qos_depth=args.qos_depth,
+    )
+
+
+def _fail(text: str) -> int:
+    print(f'bag_replay: error: {text}', file=sys.stderr, flush=True)
+    return 2
+
+
+def describe_error(error: BaseException) -> str:
+    """Our own errors (ValueError and its subclasses, OSError) say what to do; anything else came out of a
+    storage library reading bytes it did not expect."""
+    if isinstance(error, (ValueError, OSError)):
+        return str(error)
+    return (f'the bag looks truncated or corrupt ({type(error).__name__}: {error}); '
+            're-record or re-index it (mcap recover / ros2 bag reindex)')
+
+
+def _run_ros(
+    args: argparse.Namespace,
+    options: ReplayOptions,
+    topics: dict[str, str],
+    classes: dict[str, type],
+    first_pass: Iterator[BagMessage],
+    frame_topic: str | None,
+    stop: threading.Event,
+) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    # Reliable matches both reliable and best-effort subscribers (metavision-style event QoS).
+    qos = QoSProfile(depth=options.qos_depth, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    context = rclpy.context.Context()
+    rclpy.init(args=['bag_replay', *args.ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node = executor = None
+    try:
+        node = rclpy.create_node('bag_replay', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        publishers = {t: node.create_publisher(classes[t], options.remap.get(t, t), qos) for t in topics}
+        clock_publisher = None
+        if options.clock:
+            from rosgraph_msgs.msg import Clock
+
+            clock_publisher = node.create_publisher(Clock, CLOCK_TOPIC, 10)
+        answered = [0]
+        answer_subscription = None
+        if options.step:
+            from sensor_msgs.msg import Image
+
+            def on_answer(_raw: bytes) -> None:
+                answered[0] += 1
+
+            answer_subscription = node.create_subscription(
+                Image, options.step_answer_topic, on_answer, QoSProfile(depth=1000), raw=True)
+
+        def wait(seconds: float) -> None:
+            executor.spin_once(timeout_sec=max(seconds, 0.0))
+
+        # Volatile topics drop what is published before a subscriber matched: wait for the graph first.
+        awaited = [p for t, p in publishers.items() if 'ground_truth' not in t]
+        deadline = time.monotonic() + options.wait_for_subscribers_s
+        while not stop.is_set() and time.monotonic() < deadline and not (
+            all(p.get_subscription_count() > 0 for p in awaited)
+            and (answer_subscription is None or answer_subscription.get_publisher_count() > 0)
+        ):
+            wait(0.05)
+        lonely = [p.topic_name for p in awaited if p.get_subscription_count() == 0]
+        if lonely and options.wait_for_subscribers_s > 0:
+            node.get_logger().warning(f'no subscriber on {lonely}; replaying anyway')
+
+        def publish(message: BagMessage) -> None:
+            if clock_publisher is not None:
+                clock = Clock()
+                clock.clock.sec, clock.clock.nanosec = divmod(message.t_ns, 1_000_000_000)
+                clock_publisher.publish(clock)
+            publishers[message.topic].publish(message.raw)
+
+        passes = [first_pass]
+
+        def messages() -> Iterable[BagMessage]:
+            selected = passes.pop() if passes else read_bag(args.bag)[1]
+            return (m for m in selected if m.topic in publishers)
+
+        stats = replay(messages, publish, options, stop, wait, lambda: answered[0], frame_topic,
+                       node.get_logger().warning)
+        if not stop.is_set():
+            for publisher in publishers.values():  # let reliable readers take the tail of the bag
+                publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
+        node.get_logger().info(
+            f'published {stats.published} messages ({stats.frames} frames, {stats.answers} answers, '
+            f'{stats.step_timeouts} step timeouts){" - stopped" if stats.stopped else ""}')
+        return 0
+    except Exception as error:  # noqa: BLE001 - a bag that breaks half-way ends here, with its reason
+        return _fail(f'replay of {args.bag} failed: {describe_error(error)}')
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=0.5)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parse_args(sys.argv[1:] if argv is None else argv)
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        options = _options(args)
+        topics, first_pass = read_bag(args.bag)
+        if options.topics is not None:
+            missing = sorted(options.topics - set(topics))
+            if missing:
+                raise ValueError(f'--topics {missing} not in the bag; its topics are {sorted(topics)}')
+            topics = {t: m for t, m in topics.items() if t in options.topics}
+        frame_topic = pick_frame_topic(topics, options.step_frame_topic) if options.step else None
+        classes = {t: message_class(m) for t, m in topics.items()}
+    except Exception as error:  # noqa: BLE001 - every failure to open the bag ends here, with its reason
+        return _fail(f'cannot replay {args.bag}: {describe_error(error)}')
+    return _run_ros(args, options, topics, classes, first_pass, frame_topic, stop)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,406 @@
+"""deblur_bag: processes a recording offline, without a running ROS graph.
+
+It reads a bag with frames and events, feeds them through the node's own window logic (deblursr_ros.window) and
+model (deblursr_core), and writes a rosbag2 (MCAP) with the sharp image topic, an MP4 video and a PNG contact sheet
+(input frame, event image, sharp frames, and ground truth where the bag has it).
+
+This module also holds the bag writer the converters use (aedat_to_bag, synth_to_bag): one typestore with the
+event message types registered, message builders, and lazily added connections.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    'BagTopics',
+    'BagWriter',
+    'OfflineResult',
+    'choose_topics',
+    'load_model',
+    'main',
+    'make_typestore',
+    'psnr',
+    'run_offline',
+    'window_config',
+]
+
+IMAGE = 'sensor_msgs/msg/Image'
+EVENT_TYPES = ('event_camera_msgs/msg/EventPacket', 'dvs_msgs/msg/EventArray')
+EXPOSURE_TYPE = 'std_msgs/msg/Int32'
+SHARP_TOPIC = '/deblur_node/sharp/image_raw'
+
+
+def make_typestore() -> Any:
+    """A rosbags typestore for ROS 2 Jazzy with the event message types (EventPacket, dvs_msgs) registered."""
+    from deblursr_ros.msgdefs import typestore
+
+    return typestore()
+
+
+class BagWriter:
+    """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per topic on
+    first use. Messages are rosbags message objects or already serialized CDR bytes."""
+
+    def __init__(self, path: str | Path, storage: str = 'mcap', typestore: Any = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise ValueError(f'bag storage must be one of {sorted(plugins)}, got {storage!r}')
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(
+                f'{self.path} exists: rosbag2 writes a new folder; remove it or choose another output path'
+            )
+        self.typestore = typestore if typestore is not None else make_typestore()
+        self.counts: dict[str, int] = {}
+        self._connections: dict[str, Any] = {}
+        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        self._writer.open()
+
+    def write(self, topic: str, msgtype: str, t_ns: int, message: Any) -> None:
+        """Write `message` (a message object or CDR bytes) on `topic` with record time `t_ns`."""
+        connection = self._connections.get(topic)
+        if connection is None:
+            connection = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self._connections[topic] = connection
+            self.counts[topic] = 0
+        elif connection.msgtype != msgtype:
+            raise ValueError(
+                f'topic {topic} carries {connection.msgtype}, not {msgtype}: write each type to its own topic'
+            )
+        if isinstance(message, (bytes, bytearray, memoryview)):
+            data = bytes(message)
+        else:
+            data = self.typestore.serialize_cdr(message, msgtype)
+        self._writer.write(connection, int(t_ns), data)
+        self.counts[topic] += 1
+
+    # Message builders (rosbags message classes of this typestore).
+    def header(self, stamp_ns: int, frame_id: str) -> Any:
+        types = self.typestore.types
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        return types['std_msgs/msg/Header'](
+            stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+    def image(self, stamp_ns: int, frame_id: str, fields: Any) -> Any:
+        """sensor_msgs/Image from deblursr_ros.images.ImageFields (or anything with its attributes)."""
+        return self.typestore.types['sensor_msgs/msg/Image'](
+            header=self.header(stamp_ns, frame_id), height=int(fields.height), width=int(fields.width),
+            encoding=str(fields.encoding), is_bigendian=int(fields.is_bigendian), step=int(fields.step),
+            data=np.frombuffer(bytes(fields.data), np.uint8))
+
+    def int32(self, value: int) -> Any:
+        return self.typestore.types['std_msgs/msg/Int32'](data=int(value))
+
+    def event_packet(
+        self, stamp_ns: int, frame_id: str, height: int, width: int, seq: int, time_base: int,
+        encoding: str, payload: NDArray[np.uint8] | bytes,
+    ) -> Any:
+        return self.typestore.types['event_camera_msgs/msg/EventPacket'](
+            header=self.header(stamp_ns, frame_id), height=int(height), width=int(width), seq=int(seq),
+            time_base=int(time_base), encoding=encoding, is_bigendian=False,
+            events=np.frombuffer(bytes(payload), np.uint8))
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class BagTopics:
+    """Which topic of a bag carries what."""
+
+    events: str
+    frames: str
+    exposure: str | None = None  # std_msgs/Int32, exposure in us
+    ground_truth: str | None = None  # sharp reference frames stamped at their instants
+
+
+def choose_topics(
+    topics: dict[str, str], events: str | None = None, frames: str | None = None,
+    exposure: str | None = None, ground_truth: str | None = None,
+) -> BagTopics:
+    """The bag's topics by type: the one event topic, the one Image topic that is not ground truth, an Int32
+    topic named *exposure*, and an Image topic named *ground_truth*; a named topic must exist."""
+    for name in (events, frames, exposure, ground_truth):
+        if name is not None and name not in topics:
+            raise ValueError(f'topic {name} is not in the bag; its topics are {sorted(topics)}')
+
+    def only(kind: str, candidates: list[str], option: str) -> str:
+        if len(candidates) != 1:
+            raise ValueError(
+                f'the bag has {len(candidates)} {kind} topics {sorted(candidates)}, expected one: '
+                f'name it with {option} (topics: {sorted(topics)})'
+            )
+        return candidates[0]
+
+    truth = ground_truth or next((t for t, m in topics.items() if m == IMAGE and 'ground_truth' in t), None)
+    events = events or only('event', [t for t, m in topics.items() if m in EVENT_TYPES], '--events-topic')
+    frames = frames or only('frame', [t for t, m in topics.items() if m == IMAGE and t != truth
+                                      and 'ground_truth' not in t], '--frames-topic')
+    exposure = exposure or next(
+        (t for t, m in topics.items() if m == EXPOSURE_TYPE and 'exposure' in t), None)
+    return BagTopics(events, frames, exposure, truth)
+
+
+def window_config(params: Any) -> Any:
+    """deblursr_ros.window.WindowConfig from NodeParams, as the node builds it."""
+    from deblursr_ros.window import WindowConfig
+
+    return WindowConfig(
+        frames_per_exposure=params.frames_per_exposure, output_rate_hz=params.output_rate_hz,
+        max_events=params.max_buffer_events,
+        max_duration_ns=round(params.max_buffer_duration_s * 1e9), max_pending=params.max_pending_frames,
+        timeout_s=params.window_timeout_s, time_jump_ns=round(params.time_jump_s * 1e9))
+
+
+def load_model(name: str, device: str = 'cpu') -> Any:
+    """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a path."""
+    from deblursr_ros.node import load_model as node_load_model
+
+    return node_load_model(name, device)
+
+
+def psnr(estimate: NDArray[np.floating], truth: NDArray[np.floating]) -> float:
+    """Peak signal-to-noise ratio in dB of images in [0, 1]."""
+    mse = float(np.mean((np.asarray(estimate, np.float64) - np.asarray(truth, np.float64)) ** 2))
+    return float('inf') if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+@dataclass
+class OfflineResult:
+    frames_in: int = 0
+    windows: int = 0
+    sharp_frames: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    model_seconds: float = 0.0
+    psnr_sharp_db: float | None = None  # mean over sharp frames with a ground-truth frame at their stamp
+    psnr_blurry_db: float | None = None  # the blurry input against the same ground truth
+    outputs: dict[str, str] = field(default_factory=dict)
+
+
+def _stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def run_offline(
+    bag_path: str | Path, out_dir: str | Path, params: Any = None, topics: BagTopics | None = None,
+    fps: float = 30.0, sheet_rows: int = 4, progress: bool = True, log: Callable[[str], None] = print,
+) -> OfflineResult:
+    """Deblurs every frame of a bag as deblur_node would (same Windower, same model choice) and writes
+    out_dir/{sharp.mcap, sharp.mp4, contact_sheet.png, metrics.json}."""
+    from tqdm import tqdm
+
+    from deblursr_ros.bagio import open_bag
+    from deblursr_ros.decoders import EventDecoder
+    from deblursr_ros.images import image_to_luminance, luminance_to_fields
+    from deblursr_ros.params import NodeParams
+    from deblursr_ros.tools.contact_sheet import (
+        SheetRow,
+        pick_evenly,
+        render_events,
+        write_contact_sheet,
+    )
+    from deblursr_ros.tools.video import VideoWriter
+    from deblursr_ros.window import PendingFrame, Windower, exposure_window
+
+    params = params if params is not None else NodeParams()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    result = OfflineResult()
+    model = load_model(params.model, params.device)
+    with open_bag(bag_path) as bag:
+        topics = topics or choose_topics(bag.topics())
+        infos = bag.topic_infos()
+        total = sum(infos[t].count for t in (topics.events, topics.frames, topics.exposure,
+                                             topics.ground_truth) if t is not None)
+        frame_count = infos[topics.frames].count
+        rows_wanted = set(pick_evenly(frame_count, sheet_rows))
+        windower = Windower(window_config(params))
+        decoder = EventDecoder()
+        exposure_ns = params.exposure_us * 1000
+        sensor_size: tuple[int, int] | None = None
+        truth: dict[int, NDArray[np.float32]] = {}
+        kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
+        scores_sharp: list[float] = []
+        scores_blurry: list[float] = []
+        unscored: list[tuple[Any, NDArray[np.float32]]] = []  # windows waiting for their ground truth
+
+        def score(final: bool) -> None:
+            """PSNR of each sharp frame and of its blurry input against the truth at the same stamp, once
+            the bag has given the truth of every stamp of the window (or at the end, what it has)."""
+            waiting = []
+            for window, sharp in unscored:
+                stamps = [int(t) for t in window.timestamps_ns]
+                if not final and not all(t in truth for t in stamps):
+                    waiting.append((window, sharp))
+                    continue
+                for image, t in zip(sharp, stamps):
+                    reference = truth.get(t)
+                    if reference is not None and reference.shape == image.shape:
+                        scores_sharp.append(psnr(image, reference))
+                        scores_blurry.append(psnr(window.frame.image, reference))
+            unscored[:] = waiting
+        wanted = [t for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth) if t]
+        mcap = out / 'sharp.mcap'
+        if mcap.exists():
+            import shutil
+
+            shutil.rmtree(mcap)
+        with BagWriter(mcap) as writer, VideoWriter(out / 'sharp.mp4', fps) as video, tqdm(
+            total=total, unit='msg', disable=not progress, desc='deblur_bag'
+        ) as bar:
+
+            def serve(now_s: float) -> None:
+                windows, reports = windower.pop_ready(now_s)
+                for report in reports:
+                    bar.write(f'deblur_bag: {report.kind}: {report.message}')
+                for window in windows:
+                    frame = window.frame
+                    if sensor_size is not None and frame.image.shape != sensor_size:
+                        result.dropped['frame_size_mismatch'] = result.dropped.get('frame_size_mismatch', 0) + 1
+                        bar.write(f'deblur_bag: skipped a frame of {frame.image.shape[::-1]} pixels: the events '
+                                  f'come from a {sensor_size[::-1]} sensor')
+                        continue
+                    t_model = time.monotonic()
+                    sharp = model.deblur(frame.image, window.events, (frame.t0_ns, frame.t1_ns),
+                                         window.timestamps_ns, scale=params.scale)
+                    result.model_seconds += time.monotonic() - t_model
+                    for image, t_ns in zip(sharp, window.timestamps_ns):
+                        fields = luminance_to_fields(image, params.output_encoding)
+                        writer.write(SHARP_TOPIC, IMAGE, int(t_ns), writer.image(int(t_ns), frame.frame_id,
+                                                                                fields))
+                        video.write(image)
+                    index = result.windows
+                    result.windows += 1
+                    result.sharp_frames += len(sharp)
+                    if index in rows_wanted:
+                        kept.append((index, window, sharp))
+                    if topics.ground_truth is not None:
+                        unscored.append((window, sharp))
+                score(final=False)
+
+            for topic, msgtype, _t_ns, raw in bag.messages(wanted):
+                bar.update(1)
+                msg = bag.deserialize(raw, msgtype)
+                if topic == topics.events:
+                    if int(msg.width) > 0 and int(msg.height) > 0:
+                        sensor_size = (int(msg.height), int(msg.width))
+                    for report in windower.add_events(decoder.decode(msg), 0.0):
+                        bar.write(f'deblur_bag: {report.kind}: {report.message}')
+                elif topic == topics.exposure:
+                    # As the node: the latest positive ~/exposure value, unless exposure_source is 'param'.
+                    if int(msg.data) > 0 and params.exposure_source != 'param':
+                        exposure_ns = int(msg.data) * 1000
+                elif topic == topics.ground_truth:
+                    truth[_stamp_ns(msg)] = image_to_luminance(msg)
+                elif topic == topics.frames:
+                    result.frames_in += 1
+                    stamp = _stamp_ns(msg)
+                    t0, t1 = exposure_window(stamp, exposure_ns, params.stamp_position)
+                    pending = PendingFrame(image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id))
+                    for report in windower.add_frame(pending, 0.0):
+                        bar.write(f'deblur_bag: {report.kind}: {report.message}')
+                serve(0.0)
+            # The bag has ended: nothing more can arrive, so every waiting frame times out now.
+            serve(float('inf'))
+    result.dropped = {**dict(windower.dropped), **result.dropped}
+    score(final=True)
+    result.psnr_sharp_db = float(np.mean(scores_sharp)) if scores_sharp else None
+    result.psnr_blurry_db = float(np.mean(scores_blurry)) if scores_blurry else None
+    result.outputs = {'bag': str(mcap), 'video': str(out / 'sharp.mp4')}
+    rows = []
+    for index, window, sharp in kept:
+        frame = window.frame
+        references = [truth.get(int(t)) for t in window.timestamps_ns]
+        gt = np.stack(references) if references and all(r is not None for r in references) else None
+        h, w = frame.image.shape
+        rows.append(SheetRow(f'#{index}', frame.image, render_events(window.events, h, w), sharp, gt))
+    if rows:
+        write_contact_sheet(out / 'contact_sheet.png', rows)
+        result.outputs['contact_sheet'] = str(out / 'contact_sheet.png')
+    result.seconds = time.monotonic() - started
+    (out / 'metrics.json').write_text(json.dumps(result.__dict__, indent=2) + '\n')
+    return result
+
+
+def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='deblur_bag', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', help='rosbag2 folder, .mcap, .db3 or ROS 1 .bag with frames and events')
+    parser.add_argument('--out', default='out', help='output folder (default out/)')
+    parser.add_argument('--model', default=None, help="fast | default | edi | checkpoint path (node default)")
+    parser.add_argument('--device', default=None, help='torch device: cpu, cuda, cuda:N (node default)')
+    parser.add_argument('--frames-per-exposure', type=int, default=None)
+    parser.add_argument('--exposure-us', type=int, default=None,
+                        help='exposure when the bag has no exposure topic (node default)')
+    parser.add_argument('--stamp-position', default=None, choices=('mid', 'start', 'end'))
+    parser.add_argument('--output-encoding', default=None, choices=('mono8', 'mono16', '32FC1'))
+    parser.add_argument('--scale', type=int, default=None)
+    parser.add_argument('--events-topic')
+    parser.add_argument('--frames-topic')
+    parser.add_argument('--exposure-topic')
+    parser.add_argument('--ground-truth-topic')
+    parser.add_argument('--fps', type=float, default=30.0, help='frame rate of sharp.mp4 (default 30)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        from deblursr_ros.bagio import open_bag
+        from deblursr_ros.params import NodeParams
+
+        overrides = {name: getattr(args, name) for name in (
+            'model', 'device', 'frames_per_exposure', 'exposure_us', 'stamp_position', 'output_encoding',
+            'scale') if getattr(args, name) is not None}
+        params = NodeParams.from_mapping(overrides)
+        with open_bag(args.bag) as bag:
+            topics = choose_topics(bag.topics(), args.events_topic, args.frames_topic, args.exposure_topic,
+                                   args.ground_truth_topic)
+        result = run_offline(args.bag, args.out, params, topics, fps=args.fps,
+                             progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print('deblur_bag: interrupted', file=sys.stderr)
+        return 130
+    except Exception as error:  # noqa: BLE001 - a bad bag, model or option ends here, with its reason
+        from deblursr_ros.tools.bag_replay import describe_error
+
+        print(f'deblur_bag: error: {args.bag}: {describe_error(error)}', file=sys.stderr)
+        return 2
+    print(f'deblur_bag: {result.frames_in} frames -> {result.windows} windows, {result.sharp_frames} sharp '
+          f'frames in {result.seconds:.1f} s (model {result.model_seconds:.1f} s); dropped {result.dropped}')
+    if result.psnr_sharp_db is not None:
+        print(f'deblur_bag: PSNR against the ground truth: sharp {result.psnr_sharp_db:.2f} dB, '
+              f'blurry input {result.psnr_blurry_db:.2f} dB')
+    for kind, path in result.outputs.items():
+        print(f'deblur_bag: {kind}: {path}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

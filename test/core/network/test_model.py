@@ -1,0 +1,141 @@
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from deblursr_core.errors import InputError
+from deblursr_core.network import DeblurSRNet, ModelConfig, coordinate_grid
+from deblursr_core.voxel import voxelize_events
+
+TINY = dict(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1, unet_res_blocks=1)
+
+
+def _inputs(h: int, w: int, bins: int = 13, batch: int = 1):
+    blurry = torch.rand(batch, 1, h, w)
+    voxel = torch.poisson(torch.full((batch, 2 * bins, h, w), 0.4))
+    return blurry, voxel
+
+
+def _perturb_output_layer(net: DeblurSRNet, std: float = 0.05) -> None:
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, std)
+        net.head.out.bias.normal_(0.0, std)
+
+
+@pytest.mark.parametrize('preset', ['base', 'fast'])
+@pytest.mark.parametrize('size', [(181, 239), (260, 346)])
+def test_any_size_runs_and_at_init_renders_the_blurry_frame_at_every_time(preset, size) -> None:
+    net = DeblurSRNet(ModelConfig.preset(preset)).eval()
+    blurry, voxel = _inputs(*size)
+    with torch.no_grad():
+        video = net(blurry, voxel, torch.tensor([-1.0, -0.3, 0.5, 1.0]))
+    assert video.shape == (1, 4, *size)
+    torch.testing.assert_close(video, blurry.expand(-1, 4, -1, -1), atol=1e-6, rtol=0)
+
+
+def test_paper_preset_runs_on_an_odd_size() -> None:
+    net = DeblurSRNet(ModelConfig.preset('paper')).eval()
+    blurry, voxel = _inputs(45, 61)
+    with torch.no_grad():
+        assert net(blurry, voxel, torch.zeros(2)).shape == (1, 2, 45, 61)
+
+
+@pytest.mark.parametrize(
+    'changes',
+    [
+        {},
+        {'kernel_size': 1},
+        {'normalization': 'none'},
+        {'backbone_scale': 2, 'head_grid': 'backbone'},
+        {'backbone_scale': 2, 'head_grid': 'output', 'coords': 'global'},
+        {'representation': 'poly', 'poly_degree': 6},
+    ],
+)
+def test_gradients_reach_every_network_parameter(changes) -> None:
+    net = DeblurSRNet(ModelConfig(**TINY, n_segments=4, **changes)).train()
+    _perturb_output_layer(net)
+    blurry, voxel = _inputs(19, 23, batch=2)
+    tau = torch.rand(2, 5) * 2 - 1
+    loss = (net(blurry, voxel, tau) - torch.rand(2, 5, 19, 23)).abs().mean()
+    loss.backward()
+    cfg = net.cfg
+    # 'local' offsets are all zero when the head runs on its feature grid: no coordinate signal.
+    coords_vanish = cfg.coords == 'local' and (
+        cfg.head_grid == 'backbone' or cfg.backbone_scale == 1
+    )
+    for name, parameter in net.named_parameters():
+        assert parameter.grad is not None, name
+        if name == 'head.coords.weight' and coords_vanish:
+            assert parameter.grad.abs().sum() == 0
+        else:
+            assert parameter.grad.abs().sum() > 0, name
+
+
+@pytest.mark.parametrize('representation', ['spike', 'poly'])
+@pytest.mark.parametrize('scale', [1, 2, 4])
+def test_the_exposure_mean_of_the_output_is_the_blurry_frame_on_the_output_grid(
+    representation, scale
+) -> None:
+    cfg = ModelConfig(**TINY, representation=representation, backbone_scale=2 if scale == 1 else 1)
+    net = DeblurSRNet(cfg).eval()
+    _perturb_output_layer(net, 0.3)
+    blurry, voxel = _inputs(11, 13)
+    samples = 4000
+    tau = -1.0 + (torch.arange(samples, dtype=torch.float32) + 0.5) * (2.0 / samples)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, scale=scale)
+        video = net.render(rep, tau)
+    assert video.shape == (1, samples, 11 * scale, 13 * scale)
+    expected = (
+        blurry
+        if scale == 1
+        else F.interpolate(blurry, scale_factor=scale, mode='bicubic', align_corners=False).clamp(
+            0, 1
+        )
+    )
+    torch.testing.assert_close(rep.blurry, expected)
+    torch.testing.assert_close(video.mean(1, keepdim=True), expected, atol=2e-3, rtol=0)
+
+
+def test_super_resolution_predicts_distinct_parameters_between_pixels() -> None:
+    net = DeblurSRNet(ModelConfig(**TINY)).eval()
+    _perturb_output_layer(net, 0.3)
+    with torch.no_grad():
+        torch.nn.init.normal_(net.head.coords.weight, std=1.0)
+        rep = net.predict(*_inputs(8, 8), scale=2)
+    slopes = rep.slopes[0, 0, 4]
+    assert not torch.allclose(slopes[0::2, 0::2], slopes[1::2, 1::2])
+
+
+def test_local_coordinates_are_sub_pixel_offsets_and_vanish_on_the_feature_grid() -> None:
+    like = torch.zeros(1)
+    assert coordinate_grid((5, 7), (5, 7), 'local', like).abs().max() == 0
+    fine = coordinate_grid((4, 4), (2, 2), 'local', like)
+    torch.testing.assert_close(fine[0, 1, 0], torch.tensor([-0.5, 0.5, -0.5, 0.5]))
+    torch.testing.assert_close(
+        coordinate_grid((1, 4), (1, 4), 'global', like)[0, 1, 0],
+        torch.tensor([-0.75, -0.25, 0.25, 0.75]),
+    )
+
+
+def test_heuristic_keypoints_are_required_and_used(scene) -> None:
+    cfg = ModelConfig(**TINY, keypoints='heuristic', n_segments=4)
+    net = DeblurSRNet(cfg).eval()
+    blurry = torch.from_numpy(scene.blurry)[None, None]
+    voxel = torch.from_numpy(voxelize_events(scene.events, *scene.exposure, 40, 48))[None]
+    with pytest.raises(InputError, match="keypoints='heuristic' needs keypoints"):
+        net(blurry, voxel, torch.zeros(1))
+    keypoints = torch.linspace(-1, 1, 5).view(1, 5, 1, 1).expand(1, 5, 40, 48)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, scale=2, keypoints=keypoints)
+    assert rep.keypoints.shape == (1, 5, 80, 96)
+
+
+def test_bad_input_shapes_are_named() -> None:
+    net = DeblurSRNet(ModelConfig(**TINY))
+    blurry, voxel = _inputs(8, 8)
+    with pytest.raises(InputError, match=r'voxel must be \(1, 26, 8, 8\)'):
+        net(blurry, voxel[:, :10], torch.zeros(1))
+    with pytest.raises(InputError, match=r'blurry must be \(B, 1, H, W\)'):
+        net(blurry[0], voxel, torch.zeros(1))

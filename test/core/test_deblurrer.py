@@ -1,0 +1,118 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import deblursr_core.deblurrer as deblurrer_module
+from deblursr_core import EDI, EVENT_DTYPE, Deblurrer
+from deblursr_core.checkpoint import save_checkpoint
+from deblursr_core.errors import EventError, InputError, ModelNotAvailableError
+from deblursr_core.events import make_events
+from deblursr_core.network import DeblurSRNet, ModelConfig
+
+TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+
+
+@pytest.fixture
+def deblurrer() -> Deblurrer:
+    net = DeblurSRNet(TINY)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0, 0.05)
+    return Deblurrer.from_model(net, TINY)
+
+
+def test_no_shipped_model_is_a_clear_error_not_random_weights(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(deblurrer_module, 'MODELS_DIR', tmp_path)
+    for name in ('default', 'fast'):
+        with pytest.raises(ModelNotAvailableError, match=f"no trained '{name}' model ships yet"):
+            Deblurrer.load(name)
+
+
+def test_a_shipped_or_any_checkpoint_loads(tmp_path, monkeypatch, scene) -> None:
+    save_checkpoint(tmp_path / 'fast.pt', DeblurSRNet(TINY), TINY, note='test')
+    monkeypatch.setattr(deblurrer_module, 'MODELS_DIR', tmp_path)
+    assert Deblurrer.load('fast').meta == {'note': 'test'}
+    d = Deblurrer.load(tmp_path / 'fast.pt', device='cpu')
+    ts = np.array(scene.exposure, dtype=np.int64)
+    frames = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    np.testing.assert_allclose(frames, np.stack([scene.blurry] * 2), atol=1e-6)  # untrained = B
+    if not torch.cuda.is_available():
+        with pytest.raises(
+            InputError, match="device 'cuda' was asked for but CUDA is not available"
+        ):
+            Deblurrer.load(tmp_path / 'fast.pt', device='cuda')
+
+
+@pytest.mark.parametrize('engine', ['net', 'edi'])
+@pytest.mark.parametrize('scale', [1, 2])
+def test_deblur_returns_frames_in_unit_range_at_both_ends_of_the_exposure(
+    deblurrer, scene, engine, scale
+) -> None:
+    method = deblurrer if engine == 'net' else EDI()
+    t0, t1 = scene.exposure
+    ts = np.array([t0, (t0 + t1) // 2, t1], dtype=np.int64)
+    frames = method.deblur(scene.blurry, scene.events, scene.exposure, ts, scale=scale)
+    assert frames.shape == (3, 40 * scale, 48 * scale) and frames.dtype == np.float32
+    assert frames.min() >= 0.0 and frames.max() <= 1.0
+
+
+@pytest.mark.parametrize('engine', ['net', 'edi'])
+def test_integer_frames_are_normalized_and_outside_events_ignored(
+    deblurrer, scene, engine
+) -> None:
+    method = deblurrer if engine == 'net' else EDI(c=0.3)
+    t0, t1 = scene.exposure
+    ts = np.linspace(t0, t1, 5).astype(np.int64)
+    reference = method.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    as_uint16 = np.round(scene.blurry * 65535).astype(np.uint16)
+    np.testing.assert_allclose(
+        method.deblur(as_uint16, scene.events, scene.exposure, ts), reference, atol=1e-4
+    )
+    as_uint8 = np.round(scene.blurry * 255).astype(np.uint8)
+    assert method.deblur(as_uint8, scene.events, scene.exposure, ts).shape == reference.shape
+    extra = make_events([t0 - 5, t1 + 5], [3, 4], [3, 4], [1, -1])
+    more = np.sort(np.concatenate([scene.events, extra]), order='t', kind='stable')
+    np.testing.assert_array_equal(method.deblur(scene.blurry, more, scene.exposure, ts), reference)
+
+
+@pytest.mark.parametrize('engine', ['net', 'edi'])
+def test_bad_input_raises_value_errors_naming_the_problem(deblurrer, scene, engine) -> None:
+    method = deblurrer if engine == 'net' else EDI()
+    b, ev, ex = scene.blurry, scene.events, scene.exposure
+    ts = np.array([ex[0]], dtype=np.int64)
+    nan = b.copy()
+    nan[3, 4] = np.nan
+    bad = [
+        (
+            (b[None], ev, ex, ts),
+            InputError,
+            r'2-D \(H, W\) grayscale frame, got shape \(1, 40, 48\)',
+        ),
+        ((b.astype(np.int32), ev, ex, ts), InputError, 'got dtype int32'),
+        ((b + 1.5, ev, ex, ts), InputError, r'must be in \[0, 1\], found'),
+        ((nan, ev, ex, ts), InputError, '1 NaN/inf values'),
+        ((b[:20], ev, ex, ts), EventError, r'event y=39 is outside the image \(height 20\)'),
+        ((b, ev['t'], ex, ts), EventError, 'must have dtype EVENT_DTYPE'),
+        ((b, ev, (ex[1], ex[0]), ts), InputError, 'must be after its start'),
+        ((b, ev, (ex[0], ex[0]), ts), InputError, 'must be after its start'),
+        ((b, ev, ex, ts - 1), InputError, r'outside the exposure \[1000000, 41000000\]'),
+        ((b, ev, ex, ts.astype(np.float64)), InputError, 'timestamps must be integer ns'),
+        (
+            (b, ev, ex, ts[None]),
+            InputError,
+            r'timestamps must be 1-D int64 ns, got shape \(1, 1\)',
+        ),
+    ]
+    for args, error, message in bad:
+        with pytest.raises(error, match=message):
+            method.deblur(*args)
+        assert issubclass(error, ValueError)
+
+
+def test_empty_timestamps_and_empty_events_are_fine(deblurrer, scene) -> None:
+    out = deblurrer.deblur(scene.blurry, scene.events, scene.exposure, np.array([], np.int64))
+    assert out.shape == (0, 40, 48)
+    none = np.empty(0, dtype=EVENT_DTYPE)
+    frames = deblurrer.deblur(scene.blurry, none, scene.exposure, np.array([scene.exposure[0]]))
+    assert frames.shape == (1, 40, 48)

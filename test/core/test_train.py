@@ -1,0 +1,132 @@
+"""Training: a few CPU steps lower the loss, the schedule is the paper's scaled to the budget, resume
+continues bit for bit, the CLI writes logs and a loadable checkpoint, and DDP (gloo, 2 processes) takes
+the same steps as one process averaging the two ranks' batches."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from deblursr_core.checkpoint import load_checkpoint
+from deblursr_core.cli import main as cli_main
+from deblursr_core.data import SampleConfig, generate_split
+from deblursr_core.data.dataset import DeblurDataset
+from deblursr_core.errors import ConfigError
+from deblursr_core.network.model import DeblurSRNet
+from deblursr_core.train import TrainConfig, _batch, _loss, lr_at, model_config_for, train
+
+TINY_DATA = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_objects=1)
+TINY_MODEL = (
+    ('unet_widths', (8, 16)), ('feature_dim', 16), ('decoder_out', 8), ('n_segments', 3),
+    ('unet_norm', 'none'),
+)
+
+
+@pytest.fixture(scope='module')
+def split(tmp_path_factory) -> Path:
+    return generate_split(tmp_path_factory.mktemp('data') / 'train', 'train', 4, TINY_DATA, progress=False)
+
+
+def _cfg(split: Path, out: Path, **changes) -> TrainConfig:
+    base = dict(
+        data=str(split), out=str(out), preset='fast', model_overrides=TINY_MODEL, steps=8,
+        batch_size=2, crop=(16, 16), lr=3e-3, checkpoint_every=4, log_every=1, threads=1, progress=False,
+    )
+    return TrainConfig(**{**base, **changes})
+
+
+def test_schedule_halves_the_rate_at_two_fifths_and_four_fifths_of_the_budget():
+    cfg = TrainConfig(data='-', out='-', steps=50, lr=1e-4)
+    assert [lr_at(cfg, s) for s in (0, 19, 20, 39, 40, 49)] == [1e-4, 1e-4, 5e-5, 5e-5, 2.5e-5, 2.5e-5]
+
+
+def test_a_few_steps_on_the_cpu_lower_the_loss(split, tmp_path):
+    cfg = _cfg(split, tmp_path / 'run', steps=40, batch_size=4, crop=(24, 32), checkpoint_every=100)
+    assert len(train(cfg)['losses']) == 40
+    # The L1 on all full frames (no crop, no flip), before and after training.
+    items = [DeblurDataset(split)[i] for i in range(4)]
+    batch = {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    torch.manual_seed(cfg.seed)
+    before = DeblurSRNet(model_config_for(cfg)).eval()
+    after, _, _ = load_checkpoint(tmp_path / 'run' / 'model.pt')
+    with torch.no_grad():
+        loss_before = float(_loss(before, batch, cfg, 1))
+        loss_after = float(_loss(after, batch, cfg, 1))
+    assert loss_after < 0.85 * loss_before
+
+
+def test_resume_continues_exactly_where_it_stopped(split, tmp_path):
+    straight = train(_cfg(split, tmp_path / 'a'))
+    first = train(_cfg(split, tmp_path / 'b'), stop_after=4)
+    rest = train(_cfg(split, tmp_path / 'b'), resume=True)
+    assert first['steps'] == 4 and rest['steps'] == 8
+    assert rest['losses'] == straight['losses'][4:]  # bitwise: same batches, same arithmetic
+    a, _, meta = load_checkpoint(tmp_path / 'a' / 'model.pt')
+    b, _, _ = load_checkpoint(tmp_path / 'b' / 'model.pt')
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+    assert meta['steps'] == 8
+    steps = [int(r['step']) for r in csv.DictReader((tmp_path / 'b' / 'log.csv').open())]
+    assert steps == list(range(1, 9))
+
+
+def test_cli_trains_an_ablation_and_writes_log_and_a_loadable_checkpoint(split, tmp_path):
+    from deblursr_core.deblurrer import Deblurrer
+
+    out = tmp_path / 'cli'
+    args = ['train', '--data', str(split), '--out', str(out), '--preset', 'fast', '--no-ak', '--no-in',
+            '--set', 'unet_widths=(8, 16)', '--set', 'feature_dim=16', '--set', 'n_segments=3',
+            '--steps', '3', '--batch-size', '2', '--crop', '16', '--log-every', '1', '--no-progress',
+            '--threads', '1']
+    assert cli_main(args) == 0
+    deblurrer = Deblurrer.load(out / 'model.pt')
+    assert deblurrer.cfg.keypoints == 'heuristic' and deblurrer.cfg.normalization == 'none'
+    assert deblurrer.meta['steps'] == 3 and 'deblursr train' in deblurrer.meta['command']
+    rows = list(csv.DictReader((out / 'log.csv').open()))
+    assert [r['step'] for r in rows] == ['1', '2', '3']
+    assert json.loads((out / 'summary.json').read_text())['steps'] == 3
+
+
+def test_training_refuses_a_budget_of_nothing(split, tmp_path):
+    with pytest.raises(ConfigError, match=r'steps and batch_size must be >= 1, got 0 and 2'):
+        train(_cfg(split, tmp_path / 'x', steps=0))
+
+
+def test_ddp_with_gloo_and_two_processes_equals_one_process_averaging_both_ranks(split, tmp_path):
+    steps = 3
+    out = tmp_path / 'ddp'
+    overrides = ['--set', 'unet_widths=(8, 16)', '--set', 'feature_dim=16', '--set', 'decoder_out=8',
+                 '--set', 'n_segments=3', '--set', "unet_norm='none'"]
+    cmd = [sys.executable, '-m', 'torch.distributed.run', '--standalone', '--nproc_per_node', '2',
+           '-m', 'deblursr_core.cli', 'train', '--data', str(split), '--out', str(out), '--preset', 'fast',
+           *overrides, '--steps', str(steps), '--batch-size', '2', '--crop', '16', '--lr', '3e-3',
+           '--no-progress', '--threads', '1', '--device', 'cpu']
+    env = {**os.environ, 'OMP_NUM_THREADS': '1'}
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['world_size'] == 2 and summary['steps'] == steps
+
+    # The reference: one process, same initialization, the mean of both ranks' losses per step.
+    cfg = _cfg(split, tmp_path / 'ref', steps=steps, lr=3e-3, model_overrides=TINY_MODEL)
+    ds = DeblurDataset(split, crop=cfg.crop, augment=True)
+    torch.manual_seed(cfg.seed)
+    model = DeblurSRNet(model_config_for(cfg))
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    for step in range(steps):
+        for group in opt.param_groups:
+            group['lr'] = lr_at(cfg, step)
+        loss = sum(_loss(model, _batch(ds, cfg, rank, step), cfg, 1) for rank in (0, 1)) / 2
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    ddp_model, _, _ = load_checkpoint(out / 'model.pt')
+    for (name, p), q in zip(model.state_dict().items(), ddp_model.state_dict().values()):
+        assert torch.allclose(p, q, atol=1e-5), name

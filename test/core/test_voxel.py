@@ -1,0 +1,75 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deblursr_core.errors import EventError, InputError
+from deblursr_core.events import make_events
+from deblursr_core.voxel import voxelize_events, voxelize_events_torch
+
+
+def _random_events(n: int, t0: int, t1: int, h: int, w: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return make_events(
+        rng.integers(t0 - 50, t1 + 50, n),
+        rng.integers(0, w, n),
+        rng.integers(0, h, n),
+        rng.choice([-1, 1], n),
+    )
+
+
+def _reference_counts(events, t0, t1, h, w, bins):
+    grid = np.zeros((2 * bins, h, w), np.float32)
+    for e in events:
+        if t0 <= e['t'] <= t1:
+            b = min(int((e['t'] - t0) * bins // (t1 - t0)), bins - 1)
+            grid[2 * b + (0 if e['p'] > 0 else 1), e['y'], e['x']] += 1
+    return grid
+
+
+def test_count_voxel_matches_a_per_event_loop() -> None:
+    t0, t1, h, w = 1000, 2300, 7, 9
+    events = _random_events(500, t0, t1, h, w)
+    grid = voxelize_events(events, t0, t1, h, w, bins=13)
+    assert grid.shape == (26, 7, 9) and grid.dtype == np.float32
+    np.testing.assert_array_equal(grid, _reference_counts(events, t0, t1, h, w, 13))
+
+
+def test_exposure_ends_fall_in_the_first_and_last_bins_and_outside_events_are_ignored() -> None:
+    events = make_events([99, 100, 150, 200, 201], [0, 1, 2, 3, 0], [0] * 5, [1, -1, 1, -1, 1])
+    grid = voxelize_events(events, 100, 200, 1, 4, bins=2)
+    assert grid.sum() == 3
+    assert grid[1, 0, 1] == 1  # t0, negative: bin 0, channel 1
+    assert grid[2, 0, 2] == 1  # the bin edge goes to the later bin
+    assert grid[3, 0, 3] == 1  # t1, negative: the last bin
+
+
+def test_bilinear_voxel_keeps_the_count_and_splits_between_neighbouring_bins() -> None:
+    t0, t1 = 0, 400  # 4 bins of 100 ns: centres 50, 150, 250, 350
+    events = make_events([100, 10, 390], [0, 0, 0], [0, 0, 0], [1, 1, -1])
+    grid = voxelize_events(events, t0, t1, 1, 1, bins=4, mode='bilinear')
+    positive, negative = grid[0::2, 0, 0], grid[1::2, 0, 0]
+    np.testing.assert_allclose(positive, [1.5, 0.5, 0, 0])  # t=100 halves; t=10 all in bin 0
+    np.testing.assert_allclose(negative, [0, 0, 0, 1])
+    many = _random_events(300, t0, t1, 3, 3)
+    inside = ((many['t'] >= t0) & (many['t'] <= t1)).sum()
+    assert voxelize_events(many, t0, t1, 3, 3, 4, 'bilinear').sum() == pytest.approx(inside)
+
+
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+def test_torch_voxel_equals_numpy_voxel(mode: str) -> None:
+    events = _random_events(400, 0, 1000, 5, 6, seed=3)
+    expected = voxelize_events(events, 0, 1000, 5, 6, 5, mode)
+    got = voxelize_events_torch(events, 0, 1000, 5, 6, 5, mode, device='cpu')
+    torch.testing.assert_close(got, torch.from_numpy(expected), atol=1e-5, rtol=0)
+
+
+def test_voxel_rejects_bad_exposure_mode_and_events_outside_the_image() -> None:
+    events = make_events([5], [10], [0], [1])
+    with pytest.raises(InputError, match='must be after its start'):
+        voxelize_events(events, 10, 10, 4, 4)
+    with pytest.raises(InputError, match="voxel mode must be one of .* got 'linear'"):
+        voxelize_events(events, 0, 10, 4, 20, mode='linear')
+    with pytest.raises(EventError, match='x=10 is outside the image'):
+        voxelize_events(events, 0, 10, 4, 4)

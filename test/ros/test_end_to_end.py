@@ -1,0 +1,67 @@
+"""The whole live path, as a user runs it: bag_replay (step mode) and deblur_node in their own processes, and a
+recorder subscribed to the node. Every frame of the synthetic bag must come back as its N sharp frames with
+the right stamps, closer to the bag's ground truth than the blurry input is."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+pytest.importorskip('event_camera_msgs.msg')
+
+from deblursr_ros.bagio import open_bag  # noqa: E402
+from deblursr_ros.images import image_to_luminance  # noqa: E402
+from deblursr_ros.tools.demo import run_pipeline, write_outputs  # noqa: E402
+from deblursr_ros.tools.offline import psnr  # noqa: E402
+from deblursr_ros.window import exposure_window, render_timestamps  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+REPO = Path(__file__).resolve().parents[2]
+BAG = REPO / 'bags' / 'synthetic'
+N = 14  # the bag's ground-truth frames per exposure, so every sharp frame has its reference
+
+
+def _model() -> str:
+    """The shipped fast model; EDI (no weights) until it ships."""
+    return 'fast' if (REPO / 'deblursr_core' / 'models' / 'fast.pt').is_file() else 'edi'
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_replayed_bag_comes_back_sharp_with_every_frame_and_stamp(ros_env, tmp_path: Path) -> None:
+    recorded = run_pipeline(BAG, tmp_path, model=_model(), frames_per_exposure=N, step_timeout_s=60.0)
+
+    with open_bag(BAG) as reader:
+        store = reader.typestore
+        source = [(topic, reader.deserialize(raw, m)) for topic, m, _t, raw in reader.messages()]
+    exposure_ns = next(m.data for t, m in source if t == '/event_camera/exposure') * 1000
+    frames = [m for t, m in source if t == '/event_camera/image_raw']
+    truth = {_stamp(m): image_to_luminance(m) for t, m in source
+             if t == '/event_camera/ground_truth/image_raw'}
+    sharp = [store.deserialize_cdr(raw, 'sensor_msgs/msg/Image') for raw in recorded]
+
+    expected = []
+    for frame in frames:
+        t0, t1 = exposure_window(_stamp(frame), exposure_ns, 'mid')
+        expected += render_timestamps(t0, t1, N).tolist()
+    assert sorted(_stamp(m) for m in sharp) == expected  # every frame, N each, no extra, no repeat
+
+    blurry = {}
+    for frame in frames:
+        t0, t1 = exposure_window(_stamp(frame), exposure_ns, 'mid')
+        blurry.update({int(t): image_to_luminance(frame) for t in render_timestamps(t0, t1, N)})
+    sharp_db = np.mean([psnr(image_to_luminance(m), truth[_stamp(m)]) for m in sharp])
+    blurry_db = np.mean([psnr(blurry[_stamp(m)], truth[_stamp(m)]) for m in sharp])
+    assert sharp_db > blurry_db, f'sharp {sharp_db:.2f} dB vs blurry {blurry_db:.2f} dB ({_model()})'
+
+    summary = write_outputs(BAG, tmp_path, recorded)
+    assert summary['frames_answered'] == len(frames)
+    assert summary['psnr_sharp_db'] == pytest.approx(sharp_db, abs=1e-6)
+    for name in ('sharp.mp4', 'contact_sheet.png', 'sharp.mcap'):
+        assert (tmp_path / name).exists()

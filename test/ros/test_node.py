@@ -1,0 +1,226 @@
+"""deblur_node in this process, with real rclpy: the published frames are the model's answer on the frame's
+window, stamped at their render times; the node survives bad input and overload and reports them."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from deblursr_core import EDI
+from deblursr_core.events import EVENT_DTYPE
+from deblursr_ros.images import image_to_luminance
+from deblursr_ros.window import exposure_window, render_timestamps
+
+pytestmark = pytest.mark.ros
+
+W, H = 40, 32
+MS = 1_000_000
+T_BASE = 5_000 * MS  # sensor time of the first frame's stamp: 5 s
+
+
+def scene(stamp_ns: int, seed: int = 0, n: int = 3000, span_ns: int = 8 * MS):
+    """A blurry mono8 frame and events covering stamp -/+ span/2 (sorted)."""
+    rng = np.random.default_rng(seed)
+    pixels = rng.integers(30, 220, (H, W), dtype=np.uint8)
+    events = np.empty(n, EVENT_DTYPE)
+    events['t'] = np.sort(rng.integers(stamp_ns - span_ns // 2, stamp_ns + span_ns // 2, n))
+    events['x'], events['y'] = rng.integers(0, W, n), rng.integers(0, H, n)
+    events['p'] = rng.choice(np.array([-1, 1], np.int8), n)
+    return pixels, events
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def expected_frames(pixels, events, stamp, exposure_us, count, scale=1, position='mid'):
+    t0, t1 = exposure_window(stamp, exposure_us * 1000, position)
+    stamps = render_timestamps(t0, t1, count)
+    lum = image_to_luminance(_Img(pixels))
+    return stamps, EDI().deblur(lum, events, exposure=(t0, t1), timestamps=stamps, scale=scale)
+
+
+class _Img:
+    def __init__(self, pixels: np.ndarray) -> None:
+        self.height, self.width = pixels.shape
+        self.encoding, self.is_bigendian, self.step, self.data = 'mono8', 0, pixels.shape[1], pixels.tobytes()
+
+
+def feed(harness, pixels, events, stamp, packets: int = 3) -> None:
+    """The frame first, then its events in packets (the last ones past the exposure end)."""
+    harness.publish_frame(pixels, stamp)
+    for chunk in np.array_split(events, packets):
+        harness.publish_events(chunk, width=W, height=H)
+
+
+def as_float(msg) -> np.ndarray:
+    assert msg.encoding == '32FC1'
+    return np.frombuffer(bytes(msg.data), '<f4').reshape(msg.height, msg.width)
+
+
+def diag_values(harness) -> dict[str, str]:
+    """The latest /diagnostics key/values of every status, merged."""
+    with harness.lock:
+        last = harness.diagnostics[-1]
+    return {kv.key: kv.value for status in last.status for kv in status.values}
+
+
+def test_published_frames_equal_edi_on_the_same_window_with_exact_stamps(node_harness) -> None:
+    harness = node_harness({'model': 'edi', 'frames_per_exposure': 5, 'output_encoding': '32FC1',
+                            'exposure_us': 4000, 'window_timeout_s': 10.0}, model=EDI())
+    pixels, events = scene(T_BASE)
+    feed(harness, pixels, events, T_BASE)
+    harness.wait_for(lambda: len(harness.received()) == 5, 20, 'five sharp frames')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 4000, 5)
+    got = harness.received()
+    assert [stamp_ns(m) for m in got] == stamps.tolist()
+    assert {m.header.frame_id for m in got} == {'davis'}
+    for msg, frame in zip(got, frames):
+        np.testing.assert_array_equal(as_float(msg), frame)
+    assert harness.node.windows_processed == 1
+
+
+def test_super_resolution_scales_the_frames_and_the_camera_info(node_harness) -> None:
+    from sensor_msgs.msg import CameraInfo
+
+    harness = node_harness({'model': 'edi', 'frames_per_exposure': 3, 'output_encoding': 'mono16',
+                            'scale': 2, 'window_timeout_s': 10.0}, model=EDI())
+    info = CameraInfo(width=W, height=H, distortion_model='plumb_bob')
+    info.k = [50.0, 0.0, 19.5, 0.0, 50.0, 15.5, 0.0, 0.0, 1.0]
+    info.p = [50.0, 0.0, 19.5, 0.0, 0.0, 50.0, 15.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+    harness.info_pub.publish(info)
+    harness.wait_for(lambda: harness.node.camera_info is not None, 5, 'camera info')
+    pixels, events = scene(T_BASE, seed=1)
+    feed(harness, pixels, events, T_BASE)
+    harness.wait_for(lambda: len(harness.received()) == 3 and len(harness.infos) == 3, 20, 'frames')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 3, scale=2)
+    for msg, frame in zip(harness.received(), frames):
+        assert (msg.width, msg.height, msg.encoding) == (2 * W, 2 * H, 'mono16')
+        got = np.frombuffer(bytes(msg.data), '<u2').reshape(2 * H, 2 * W)
+        np.testing.assert_array_equal(got, np.rint(frame * 65535).astype(np.uint16))
+    scaled = harness.infos[0]
+    assert (scaled.width, scaled.height) == (2 * W, 2 * H)
+    assert list(scaled.k) == [100.0, 0.0, 39.5, 0.0, 100.0, 31.5, 0.0, 0.0, 1.0]
+    assert [stamp_ns(m) for m in harness.infos] == stamps.tolist()
+
+
+def test_fixed_output_rate_stamps_frames_on_a_grid_across_frames(node_harness) -> None:
+    harness = node_harness({'model': 'edi', 'output_rate_hz': 1000.0, 'exposure_us': 4000,
+                            'window_timeout_s': 10.0}, model=EDI())
+    for k in range(2):
+        stamp = T_BASE + k * 10 * MS
+        pixels, events = scene(stamp, seed=k, span_ns=12 * MS)
+        feed(harness, pixels, events, stamp)
+    # Each 4 ms exposure holds 5 instants of the 1 ms grid; the last packets close both windows.
+    harness.wait_for(lambda: len(harness.received()) == 10, 20, 'ten grid frames')
+    got = sorted(stamp_ns(m) for m in harness.received())
+    assert got == [T_BASE + d for d in range(-2 * MS, 3 * MS, MS)] + \
+        [T_BASE + 10 * MS + d for d in range(-2 * MS, 3 * MS, MS)]
+
+
+def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right(node_harness) -> None:
+    harness = node_harness({'model': 'edi', 'frames_per_exposure': 4, 'output_encoding': '32FC1',
+                            'window_timeout_s': 0.3, 'diagnostics_period_s': 0.2,
+                            'log_throttle_s': 0.0}, model=EDI())
+    bad = T_BASE - 100 * MS
+    pixels, events = scene(bad)
+    harness.publish_events(events[:10], width=W, height=H, encoding='h264', data=b'\x00' * 16)
+    harness.publish_events(events[:10], width=W, height=H, data=b'\x01\x02\x03')  # truncated mono word
+    harness.publish_frame(pixels, bad, encoding='yuv422')
+    harness.publish_frame(pixels[:, :10].copy(), bad, data=pixels[:, :10].tobytes()[:-7])  # short data
+    harness.publish_frame(np.full((H, W), np.nan, np.float32), bad, encoding='32FC1')
+    harness.publish_frame(np.zeros((H + 2, W), np.uint8), bad)  # not the events' sensor size
+    harness.publish_frame(pixels, bad - 50 * MS)  # a frame whose exposure holds no events
+    harness.publish_events(events, width=W, height=H)
+    harness.wait_for(lambda: harness.node.counts()[1].get('frame_size_mismatch'), 10, 'the size check')
+    good_pixels, good_events = scene(T_BASE, seed=7)
+    feed(harness, good_pixels, good_events, T_BASE)
+    harness.wait_for(lambda: any(stamp_ns(m) >= T_BASE - 3 * MS for m in harness.received()), 20, 'good')
+    time.sleep(0.5)
+    stamps, frames = expected_frames(good_pixels, good_events, T_BASE, 5000, 4)
+    good = [m for m in harness.received() if stamp_ns(m) >= T_BASE - 3 * MS]
+    assert [stamp_ns(m) for m in good] == stamps.tolist()
+    for msg, frame in zip(good, frames):
+        np.testing.assert_array_equal(as_float(msg), frame)
+    faults, dropped = harness.node.counts()
+    assert faults['unknown_encoding'] == 1 and faults['bad_event_packet'] == 1
+    assert dropped['bad_image'] == 3 and dropped['frame_size_mismatch'] == 1
+    assert dropped['no_events'] == 1
+    harness.wait_for(lambda: 'dropped_no_events' in diag_values(harness), 5, 'diagnostics')
+    values = diag_values(harness)
+    for key in ('fault_unknown_encoding', 'fault_bad_event_packet', 'dropped_bad_image',
+                'dropped_frame_size_mismatch', 'dropped_no_events'):
+        assert int(values[key]) >= 1, key
+
+
+def test_a_looped_bag_resets_the_stream_and_serves_the_next_window(node_harness) -> None:
+    harness = node_harness({'model': 'edi', 'frames_per_exposure': 2, 'output_encoding': '32FC1',
+                            'window_timeout_s': 10.0}, model=EDI())
+    pixels, events = scene(T_BASE + 3_000 * MS)  # late in the bag
+    feed(harness, pixels, events, T_BASE + 3_000 * MS)
+    harness.wait_for(lambda: len(harness.received()) == 2, 20, 'the first window')
+    pixels, events = scene(T_BASE, seed=3)  # the bag starts again, 3 s earlier
+    feed(harness, pixels, events, T_BASE)
+    harness.wait_for(lambda: len(harness.received()) == 4, 20, 'the window after the loop')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 2)
+    assert [stamp_ns(m) for m in harness.received()[2:]] == stamps.tolist()
+    for msg, frame in zip(harness.received()[2:], frames):
+        np.testing.assert_array_equal(as_float(msg), frame)
+    assert harness.node.counts()[0]['time_jump_backward'] >= 1
+
+
+class SlowEDI(EDI):
+    """EDI that takes ``delay_s`` longer: a model slower than the frame rate."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+
+    def deblur(self, *args, **kwargs):
+        time.sleep(self.delay_s)
+        return super().deblur(*args, **kwargs)
+
+
+def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_latency_bounded(
+    node_harness,
+) -> None:
+    delay = 0.25
+    harness = node_harness({'model': 'edi', 'frames_per_exposure': 1, 'max_queued_windows': 1,
+                            'window_timeout_s': 10.0, 'output_encoding': '32FC1'}, model=SlowEDI(delay))
+    frames = 12
+    for k in range(frames):  # 100 frames/s for a model that does 4
+        stamp = T_BASE + k * 10 * MS
+        pixels, events = scene(stamp, seed=k, n=400, span_ns=10 * MS)
+        feed(harness, pixels, events, stamp, packets=1)
+        time.sleep(0.01)
+    pixels, events = scene(T_BASE + frames * 10 * MS, n=100)
+    harness.publish_events(events, width=W, height=H)  # closes the last window
+    harness.wait_for(lambda: harness.node.windows_processed + harness.node.counts()[1].get('overload', 0)
+                     == frames, 20, 'every window processed or dropped')
+    dropped = harness.node.counts()[1]['overload']
+    assert dropped >= frames // 2
+    assert harness.node.windows_processed >= 2
+    # With one window queued and one in the model, no frame waits much longer than two inferences.
+    p50, p99 = harness.node.latency_s.percentiles([50, 99])
+    assert p99 < 3 * delay + 0.5
+    # What came out is the newest windows', and right.
+    last = harness.received()[-1]
+    assert stamp_ns(last) == T_BASE + (frames - 1) * 10 * MS
+
+
+def test_an_event_flood_keeps_the_buffer_bounded(node_harness) -> None:
+    harness = node_harness({'model': 'edi', 'max_buffer_events': 20_000, 'window_timeout_s': 10.0},
+                           model=EDI())
+    rng = np.random.default_rng(5)
+    t = T_BASE
+    for _ in range(40):  # 40 packets of 5,000 events over 0.4 ms each: 12.5 M events/s of sensor time
+        events = np.empty(5000, EVENT_DTYPE)
+        events['t'] = np.sort(rng.integers(t, t + 400_000, 5000))
+        events['x'], events['y'] = rng.integers(0, W, 5000), rng.integers(0, H, 5000)
+        events['p'] = 1
+        harness.publish_events(events, width=W, height=H)
+        t += 400_000
+    harness.wait_for(lambda: harness.node.windower.events_in >= 150_000, 20, 'the flood')
+    assert len(harness.node.windower.buffer) <= 20_000 + 5000
