@@ -1,12 +1,14 @@
 """deblur_node under overload (issue #7 point 3): an event flood plus frames faster than the model.
 
-Starts the installed deblur_node as a child process and feeds it, paced in wall time, ``--rate-mev`` M events/s
-(mono packets of ``--packet-ms`` each) and ``--frame-hz`` 346x260 frames for ``--seconds``. Samples the child's
-memory (RSS) and reads its /diagnostics; prints a table and writes bench/results/node_overload.json.
-What must hold: RSS stays bounded (no growth with time), latency p99 stays bounded, drops are counted.
+Starts the installed deblur_node as a child process and feeds it, paced in wall time,
+``--rate-mev`` M events/s (mono packets of ``--packet-ms`` each) and ``--frame-hz`` 346x260 frames
+for ``--seconds``. Samples the child's memory (RSS) and reads its /diagnostics; prints a table and
+writes bench/results/node_overload.json. What must hold: RSS stays bounded (no growth with time),
+latency p99 stays bounded, drops are counted.
 
-    tools/run.sh .venv/bin/python bench/bench_node_overload.py                 # the full flood: 20 M/s, 10 s
-    tools/run.sh .venv/bin/python bench/bench_node_overload.py --rate-mev 2 --seconds 4   # a quick look
+tools/run.sh .venv/bin/python bench/bench_node_overload.py                 # the full flood: 20
+M/s, 10 s tools/run.sh .venv/bin/python bench/bench_node_overload.py --rate-mev 2 --seconds 4   # a
+quick look
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ W, H = 346, 260
 
 
 def packet_template(n: int, span_ns: int, seed: int = 0) -> bytes:
-    """mono bytes of n random events over [0, span): reused with a new time_base for every packet."""
+    """mono bytes of n random events over [0, span), reused with a new time_base per packet."""
     from deblursr_core.events import EVENT_DTYPE
     from deblursr_ros.decoders.encode import encode_mono
 
@@ -44,14 +46,22 @@ def packet_template(n: int, span_ns: int, seed: int = 0) -> bytes:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--rate-mev', type=float, default=20.0, help='event rate, M events/s (default 20)')
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        '--rate-mev', type=float, default=20.0, help='event rate, M events/s (default 20)'
+    )
     parser.add_argument('--seconds', type=float, default=10.0, help='flood duration (default 10)')
     parser.add_argument('--frame-hz', type=float, default=50.0, help='frame rate (default 50)')
-    parser.add_argument('--packet-ms', type=float, default=5.0, help='sensor time per packet (default 5)')
+    parser.add_argument(
+        '--packet-ms', type=float, default=5.0, help='sensor time per packet (default 5)'
+    )
     parser.add_argument('--model', default='edi', help="the node's model parameter (default edi)")
     parser.add_argument('--frames-per-exposure', type=int, default=4)
-    parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'node_overload.json')
+    parser.add_argument(
+        '--out', type=Path, default=ROOT / 'bench' / 'results' / 'node_overload.json'
+    )
     args = parser.parse_args()
 
     import rclpy
@@ -66,9 +76,23 @@ def main() -> int:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.pop('ROS_LOCALHOST_ONLY', None)
     child = subprocess.Popen(
-        [str(NODE_EXE), '--ros-args', '-p', f'model:={args.model}', '-p', 'event_qos:=best_effort',
-         '-p', f'frames_per_exposure:={args.frames_per_exposure}', '-p', 'log_throttle_s:=2.0'],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            str(NODE_EXE),
+            '--ros-args',
+            '-p',
+            f'model:={args.model}',
+            '-p',
+            'event_qos:=best_effort',
+            '-p',
+            f'frames_per_exposure:={args.frames_per_exposure}',
+            '-p',
+            'log_throttle_s:=2.0',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     log_lines: list[str] = []
     threading.Thread(target=lambda: log_lines.extend(child.stdout), daemon=True).start()
     context = rclpy.context.Context()
@@ -79,17 +103,26 @@ def main() -> int:
     image_pub = node.create_publisher(Image, '/deblur_node/image_raw', qos)
     diagnostics: list[dict[str, str]] = []
     images = [0]
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diagnostics.append(
-        {kv.key: kv.value for s in m.status for kv in s.values}), 10)
-    node.create_subscription(Image, '/deblur_node/sharp/image_raw',
-                             lambda m: images.__setitem__(0, images[0] + 1), qos)
+    node.create_subscription(
+        DiagnosticArray,
+        '/diagnostics',
+        lambda m: diagnostics.append({kv.key: kv.value for s in m.status for kv in s.values}),
+        10,
+    )
+    node.create_subscription(
+        Image, '/deblur_node/sharp/image_raw', lambda m: images.__setitem__(0, images[0] + 1), qos
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     threading.Thread(target=executor.spin, daemon=True).start()
     proc = psutil.Process(child.pid)
     try:
         deadline = time.monotonic() + 60
-        while not (diagnostics and events_pub.get_subscription_count() and image_pub.get_subscription_count()):
+        while not (
+            diagnostics
+            and events_pub.get_subscription_count()
+            and image_pub.get_subscription_count()
+        ):
             if time.monotonic() > deadline or child.poll() is not None:
                 raise SystemExit(f'the node did not come up: {"".join(log_lines)}')
             time.sleep(0.05)
@@ -109,17 +142,23 @@ def main() -> int:
         while (elapsed := time.monotonic() - start) < args.seconds:
             now_ns = int(elapsed * 1e9)
             while seq * span_ns <= now_ns:  # the packets whose sensor time has passed
-                packet = EventPacket(width=W, height=H, encoding='mono', seq=seq,
-                                     time_base=sensor0 + seq * span_ns)
+                packet = EventPacket(
+                    width=W, height=H, encoding='mono', seq=seq, time_base=sensor0 + seq * span_ns
+                )
                 packet.header.stamp = ns_to_time(packet.time_base)
                 packet.events = template
                 events_pub.publish(packet)
                 seq += 1
                 sent_events += per_packet
                 sent_packets += 1
-            while next_frame_ns + 3_000_000 <= now_ns:  # mid-exposure stamp; its window is complete
+            while (
+                next_frame_ns + 3_000_000 <= now_ns
+            ):  # mid-exposure stamp; its window is complete
                 image = Image(height=H, width=W, encoding='mono8', step=W)
-                image.header.stamp, image.header.frame_id = ns_to_time(sensor0 + next_frame_ns), 'davis'
+                image.header.stamp, image.header.frame_id = (
+                    ns_to_time(sensor0 + next_frame_ns),
+                    'davis',
+                )
                 image.data = pixels
                 image_pub.publish(image)
                 next_frame_ns += frame_period_ns
@@ -146,25 +185,39 @@ def main() -> int:
     result = {
         'rate_mev_s_offered': args.rate_mev,
         'rate_mev_s_sent': sent_events / args.seconds / 1e6,
-        'seconds': args.seconds, 'frame_hz': args.frame_hz, 'model': args.model,
-        'events_sent': sent_events, 'packets_sent': sent_packets, 'frames_sent': sent_frames,
+        'seconds': args.seconds,
+        'frame_hz': args.frame_hz,
+        'model': args.model,
+        'events_sent': sent_events,
+        'packets_sent': sent_packets,
+        'frames_sent': sent_frames,
         'events_decoded': int(final.get('events_total', 0)),
         'lost_packets': int(final.get('fault_lost_packets', 0)),
         'windows_processed': int(final.get('windows_processed', 0)),
         'windows_dropped': int(final.get('windows_dropped', 0)),
-        'dropped': {k[len('dropped_'):]: int(v) for k, v in final.items() if k.startswith('dropped_')},
+        'dropped': {
+            k[len('dropped_') :]: int(v) for k, v in final.items() if k.startswith('dropped_')
+        },
         'latency_p50_ms': float(final.get('latency_p50_ms', 'nan')),
         'latency_p99_ms': float(final.get('latency_p99_ms', 'nan')),
         'inference_p50_ms': float(final.get('inference_p50_ms', 'nan')),
         'sharp_frames_received': images[0],
-        'rss_idle_mb': rss_idle / 2**20, 'rss_max_mb': max(rss_mb),
-        'rss_first_half_max_mb': max(rss_mb[:half] or rss_mb), 'rss_second_half_max_mb': max(rss_mb[half:]),
-        'feeder_max_lag_s': late_s, 'sigterm_exit_s': stop_s, 'exit_code': child.returncode,
+        'rss_idle_mb': rss_idle / 2**20,
+        'rss_max_mb': max(rss_mb),
+        'rss_first_half_max_mb': max(rss_mb[:half] or rss_mb),
+        'rss_second_half_max_mb': max(rss_mb[half:]),
+        'feeder_max_lag_s': late_s,
+        'sigterm_exit_s': stop_s,
+        'exit_code': child.returncode,
         'machine': f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores',
     }
     width = max(len(k) for k in result)
     for key, value in result.items():
-        print(f'{key:<{width}}  {value:.3f}' if isinstance(value, float) else f'{key:<{width}}  {value}')
+        print(
+            f'{key:<{width}}  {value:.3f}'
+            if isinstance(value, float)
+            else f'{key:<{width}}  {value}'
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + '\n')
     print(f'wrote {args.out}')

@@ -20,18 +20,35 @@ def _sim_args(p: argparse.ArgumentParser) -> None:
 
     d = SimConfig()
     g = p.add_argument_group('sensor (event simulator)')
-    g.add_argument('--contrast', type=float, default=d.contrast_pos, help='mean contrast threshold (log units)')
-    g.add_argument('--threshold-sigma', type=float, default=None, help='per-pixel threshold mismatch std')
-    g.add_argument('--noise-rate', type=float, default=None, help='background events per pixel per second')
-    g.add_argument('--refractory-us', type=float, default=None, help='refractory period in microseconds')
+    g.add_argument(
+        '--contrast',
+        type=float,
+        default=d.contrast_pos,
+        help='mean contrast threshold (log units)',
+    )
+    g.add_argument(
+        '--threshold-sigma', type=float, default=None, help='per-pixel threshold mismatch std'
+    )
+    g.add_argument(
+        '--noise-rate', type=float, default=None, help='background events per pixel per second'
+    )
+    g.add_argument(
+        '--refractory-us', type=float, default=None, help='refractory period in microseconds'
+    )
     g.add_argument('--hot-pixel-fraction', type=float, default=None)
-    g.add_argument('--hot-pixel-rate', type=float, default=None, help='events per second of a hot pixel')
+    g.add_argument(
+        '--hot-pixel-rate', type=float, default=None, help='events per second of a hot pixel'
+    )
 
 
 def _sim_config(args: argparse.Namespace, base: Any) -> Any:
     changes: dict[str, Any] = {'contrast_pos': args.contrast, 'contrast_neg': args.contrast}
-    for arg, field in (('threshold_sigma', 'threshold_sigma'), ('noise_rate', 'noise_rate_hz'),
-                       ('hot_pixel_fraction', 'hot_pixel_fraction'), ('hot_pixel_rate', 'hot_pixel_rate_hz')):
+    for arg, field in (
+        ('threshold_sigma', 'threshold_sigma'),
+        ('noise_rate', 'noise_rate_hz'),
+        ('hot_pixel_fraction', 'hot_pixel_fraction'),
+        ('hot_pixel_rate', 'hot_pixel_rate_hz'),
+    ):
         if getattr(args, arg) is not None:
             changes[field] = getattr(args, arg)
     if args.refractory_us is not None:
@@ -57,13 +74,32 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_dataset(args: argparse.Namespace) -> int:
     from deblursr_core.data import REALISTIC_SENSOR, SampleConfig, generate_split
 
+    if args.from_hqf or args.from_bag:
+        from deblursr_core.data.bags import convert_bag
+        from deblursr_core.data.hqf import convert_hqf
+
+        out = (
+            convert_hqf(args.from_hqf, args.out, n_frames=args.frames)
+            if args.from_hqf
+            else convert_bag(args.from_bag, args.out, n_frames=args.frames)
+        )
+        print(f'real data -> {out}')
+        return 0
+
     cfg = SampleConfig(
-        height=args.height, width=args.width, n_frames=args.frames, internal_rate=args.internal_rate,
-        hr_scale=args.hr_scale, read_noise=args.read_noise, sensor=_sim_config(args, REALISTIC_SENSOR),
+        height=args.height,
+        width=args.width,
+        n_frames=args.frames,
+        internal_rate=args.internal_rate,
+        hr_scale=args.hr_scale,
+        read_noise=args.read_noise,
+        sensor=_sim_config(args, REALISTIC_SENSOR),
     )
     for split, n in (('train', args.train), ('test', args.test)):
         if n > 0:
-            path = generate_split(Path(args.out) / split, split, n, cfg, seed=args.seed, shard_size=args.shard_size)
+            path = generate_split(
+                Path(args.out) / split, split, n, cfg, seed=args.seed, shard_size=args.shard_size
+            )
             print(f'{split}: {n} samples -> {path}')
     return 0
 
@@ -83,18 +119,33 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from deblursr_core.train import TrainConfig, train
 
     overrides = list(args.set or [])
-    for flag, key, value in (('no_ak', 'keypoints', 'heuristic'), ('no_in', 'normalization', 'none'),
-                             ('no_ks', 'kernel_size', 1)):
+    for flag, key, value in (
+        ('no_ak', 'keypoints', 'heuristic'),
+        ('no_in', 'normalization', 'none'),
+        ('no_ks', 'kernel_size', 1),
+    ):
         if getattr(args, flag):
             overrides.append((key, value))
     if args.representation:
         overrides.append(('representation', args.representation))
     cfg = TrainConfig(
-        data=args.data, out=args.out, preset=args.preset, model_overrides=tuple(overrides),
-        steps=args.steps, max_minutes=args.max_minutes, batch_size=args.batch_size,
-        crop=(args.crop[0], args.crop[-1]), lr=args.lr, hr_supervision=args.hr_supervision,
-        checkpoint_every=args.checkpoint_every, log_every=args.log_every, seed=args.seed,
-        device=args.device, threads=args.threads, progress=not args.no_progress,
+        data=args.data,
+        out=args.out,
+        preset=args.preset,
+        model_overrides=tuple(overrides),
+        steps=args.steps,
+        max_minutes=args.max_minutes,
+        batch_size=args.batch_size,
+        crop=(args.crop[0], args.crop[-1]),
+        lr=args.lr,
+        hr_supervision=args.hr_supervision,
+        checkpoint_every=args.checkpoint_every,
+        keep_checkpoints=args.keep_checkpoints,
+        log_every=args.log_every,
+        seed=args.seed,
+        device=args.device,
+        threads=args.threads,
+        progress=not args.no_progress,
     )
     command = args.command_text or 'deblursr ' + ' '.join(shlex.quote(a) for a in args.argv)
     summary = train(cfg, resume=args.resume, command=command, stop_after=args.stop_after)
@@ -114,7 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='deblursr', description=__doc__)
     sub = parser.add_subparsers(dest='cmd', required=True)
 
-    p = sub.add_parser('simulate', help='events from sharp frames (an .npz with frames (T,H,W) and t_ns (T,))')
+    p = sub.add_parser(
+        'simulate', help='events from sharp frames (an .npz with frames (T,H,W) and t_ns (T,))'
+    )
     p.add_argument('--frames', required=True)
     p.add_argument('--out', required=True)
     p.add_argument('--seed', type=int, default=0)
@@ -128,11 +181,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--height', type=int, default=96)
     p.add_argument('--width', type=int, default=128)
     p.add_argument('--frames', type=int, default=14, help='ground-truth frames per exposure')
-    p.add_argument('--internal-rate', type=int, default=9, help='rendered frames per ground-truth interval')
-    p.add_argument('--hr-scale', type=int, default=1, help='also write high-resolution ground truth (x s)')
+    p.add_argument(
+        '--internal-rate', type=int, default=9, help='rendered frames per ground-truth interval'
+    )
+    p.add_argument(
+        '--hr-scale', type=int, default=1, help='also write high-resolution ground truth (x s)'
+    )
     p.add_argument('--read-noise', type=float, default=0.01)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--shard-size', type=int, default=64)
+    p.add_argument(
+        '--from-hqf',
+        nargs='+',
+        default=None,
+        metavar='H5',
+        help='convert HQF-style HDF5 recordings instead (blocks of --frames frames)',
+    )
+    p.add_argument(
+        '--from-bag',
+        default=None,
+        metavar='BAG',
+        help='convert a bag with frames and events instead (blocks of --frames frames)',
+    )
     _sim_args(p)
     p.set_defaults(func=_cmd_dataset, threshold_sigma=None)
 
@@ -141,24 +211,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', required=True, help='run directory (log.csv, state.pt, model.pt)')
     p.add_argument('--preset', default='fast', help="ModelConfig preset: 'paper', 'base', 'fast'")
     p.add_argument('--representation', choices=('spike', 'poly'), default=None)
-    p.add_argument('--no-ak', action='store_true', help='ablation: heuristic keypoints from event times')
+    p.add_argument(
+        '--no-ak', action='store_true', help='ablation: heuristic keypoints from event times'
+    )
     p.add_argument('--no-in', action='store_true', help='ablation: no integral normalization')
     p.add_argument('--no-ks', action='store_true', help='ablation: kernel size 1')
-    p.add_argument('--set', type=_parse_override, action='append', metavar='KEY=VALUE',
-                   help='any other ModelConfig field, e.g. --set feature_dim=64')
+    p.add_argument(
+        '--set',
+        type=_parse_override,
+        action='append',
+        metavar='KEY=VALUE',
+        help='any other ModelConfig field, e.g. --set feature_dim=64',
+    )
     p.add_argument('--steps', type=int, default=1000)
     p.add_argument('--max-minutes', type=float, default=None)
     p.add_argument('--batch-size', type=int, default=4)
     p.add_argument('--crop', type=int, nargs='+', default=[64, 64], help='H [W]')
     p.add_argument('--lr', type=float, default=1e-4)
-    p.add_argument('--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth')
+    p.add_argument(
+        '--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth'
+    )
     p.add_argument('--checkpoint-every', type=int, default=200)
+    p.add_argument(
+        '--keep-checkpoints', action='store_true', help='keep model_step<N>.pt at each checkpoint'
+    )
     p.add_argument('--log-every', type=int, default=10)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--device', default='auto')
     p.add_argument('--threads', type=int, default=None)
     p.add_argument('--resume', action='store_true', help='continue exactly from OUT/state.pt')
-    p.add_argument('--stop-after', type=int, default=None, help='stop (with a checkpoint) at this step')
+    p.add_argument(
+        '--stop-after', type=int, default=None, help='stop (with a checkpoint) at this step'
+    )
     p.add_argument('--no-progress', action='store_true')
     p.add_argument('--command-text', default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_train)

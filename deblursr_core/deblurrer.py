@@ -23,7 +23,7 @@ from deblursr_core.events import normalized_time, slice_window, validate_events
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import DeblurSRNet
 from deblursr_core.spiking import heuristic_keypoints
-from deblursr_core.voxel import voxelize_events
+from deblursr_core.voxel import voxelize_events_torch
 
 __all__ = [
     'MODELS_DIR',
@@ -185,10 +185,15 @@ class Deblurrer:
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
         cfg = self.cfg
-        voxel = voxelize_events(window, t0, t1, h, w, cfg.bins, cfg.voxel_mode)
-        memory = torch.channels_last if self.device.type == 'cpu' else torch.contiguous_format
+        on_cpu = self.device.type == 'cpu'
+        voxel = voxelize_events_torch(
+            window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, self.device, 'hwc' if on_cpu else 'chw'
+        )
+        # On the CPU: (1, H, W, 2m) memory seen as (1, 2m, H, W), channels_last without a copy.
+        # unsqueeze before permute gives the batch stride H*W*2m: with any other batch stride
+        # some CPU kernels (avg_pool2d) fall back to a 15x slower path.
+        voxel_t = voxel.unsqueeze(0).permute(0, 3, 1, 2) if on_cpu else voxel.unsqueeze(0)
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
-        voxel_t = torch.from_numpy(voxel)[None].to(self.device).contiguous(memory_format=memory)
         keypoints = None
         if cfg.representation == 'spike' and cfg.keypoints == 'heuristic':
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)

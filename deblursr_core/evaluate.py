@@ -1,8 +1,11 @@
-"""Evaluation: the paper's Table 1 (EDI, polynomial, DeblurSR), Table 2 (the AK/IN/KS ablation) and the
+"""Evaluation: the paper's Table 1 (EDI, polynomial, DeblurSR), Table 2 (the AK/IN/KS ablation)
+and the
 x4 super-resolution table on the project's held-out test split, as markdown, JSON and a PNG figure.
 
-Metrics follow the paper's protocol (``deblursr_core.metrics``): per frame on uint8 frames, averaged over
-all ground-truth timestamps of every test sample. Every learned row states its training budget (steps,
+Metrics follow the paper's protocol (``deblursr_core.metrics``): per frame on uint8 frames,
+averaged over
+all ground-truth timestamps of every test sample. Every learned row states its training budget
+(steps,
 wall time, machine) as read from its checkpoint.
 """
 
@@ -54,15 +57,37 @@ def _labelled(text: str) -> tuple[str, str]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--data', required=True, help='test split directory')
-    p.add_argument('--model', type=_labelled, action='append', default=[], metavar='LABEL=CKPT',
-                   help='Table 1 rows (DeblurSR and the polynomial head), same budget')
-    p.add_argument('--ablation', type=_labelled, action='append', default=[], metavar='LABEL=CKPT',
-                   help='Table 2 rows (AK/IN/KS variants), same budget')
+    p.add_argument(
+        '--model',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help='Table 1 rows (DeblurSR and the polynomial head), same budget',
+    )
+    p.add_argument(
+        '--ablation',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help='Table 2 rows (AK/IN/KS variants), same budget',
+    )
     p.add_argument('--sr-data', default=None, help='test split with high-resolution ground truth')
-    p.add_argument('--sr', type=_labelled, action='append', default=[], metavar='LABEL=CKPT',
-                   help='super-resolution rows; a polynomial checkpoint is upsampled bicubically')
-    p.add_argument('--figure-model', default=None, help='LABEL of the Table 1 model shown in the figure')
-    p.add_argument('--true-c', type=float, default=None, help='also report EDI given this (true) threshold')
+    p.add_argument(
+        '--sr',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help='super-resolution rows; a polynomial checkpoint is upsampled bicubically',
+    )
+    p.add_argument(
+        '--figure-model', default=None, help='LABEL of the Table 1 model shown in the figure'
+    )
+    p.add_argument(
+        '--true-c', type=float, default=None, help='also report EDI given this (true) threshold'
+    )
     p.add_argument('--limit', type=int, default=None, help='evaluate only the first N samples')
     p.add_argument('--device', default='auto')
     p.add_argument('--out', default='docs/RESULTS.md', help='markdown tables')
@@ -81,7 +106,9 @@ def load_samples(split_dir: str | Path, limit: int | None = None) -> list[dict[s
     return samples
 
 
-def _inputs(sample: dict[str, Any]) -> tuple[NDArray[np.float32], NDArray, tuple[int, int], NDArray[np.int64]]:
+def _inputs(
+    sample: dict[str, Any],
+) -> tuple[NDArray[np.float32], NDArray, tuple[int, int], NDArray[np.int64]]:
     blurry = sample['blurry'].astype(np.float32) / 255.0
     t0, t1 = (int(v) for v in sample['exposure_ns'])
     return blurry, sample['events'], (t0, t1), sample['gt_t_ns'].astype(np.int64)
@@ -90,7 +117,9 @@ def _inputs(sample: dict[str, Any]) -> tuple[NDArray[np.float32], NDArray, tuple
 def _bicubic(frames: NDArray[np.float32], scale: int) -> NDArray[np.float32]:
     if scale == 1:
         return frames
-    up = F.interpolate(torch.from_numpy(frames)[:, None], scale_factor=scale, mode='bicubic', align_corners=False)
+    up = F.interpolate(
+        torch.from_numpy(frames)[:, None], scale_factor=scale, mode='bicubic', align_corners=False
+    )
     return up[:, 0].clamp(0.0, 1.0).numpy()
 
 
@@ -105,7 +134,8 @@ def edi_predictor(c: float | None) -> Predictor:
 
 
 def model_predictor(deblurrer: Deblurrer) -> Predictor:
-    """DeblurSR renders at the output resolution itself; the polynomial head has no super-resolution
+    """DeblurSR renders at the output resolution itself; the polynomial head has no
+    super-resolution
     of its own (as E-CIR), so its frames are upsampled bicubically."""
     native_sr = deblurrer.cfg.representation == 'spike'
 
@@ -119,7 +149,11 @@ def model_predictor(deblurrer: Deblurrer) -> Predictor:
 
 
 def evaluate_method(
-    label: str, predict: Predictor, samples: list[dict[str, Any]], scale: int = 1, progress: bool = True
+    label: str,
+    predict: Predictor,
+    samples: list[dict[str, Any]],
+    scale: int = 1,
+    progress: bool = True,
 ) -> tuple[MethodResult, list[NDArray[np.float32]]]:
     """Mean per-frame metrics over all samples and timestamps; returns the predictions too."""
     scores: dict[str, list[NDArray[np.float64]]] = {'psnr': [], 'ssim': [], 'mse': []}
@@ -157,22 +191,34 @@ def _device(name: str) -> str:
 
 
 def _table(title: str, rows: list[MethodResult], learned: bool = True) -> list[str]:
-    lines = [f'### {title}', '',
-             '| method | MSE (NRMSE) | PSNR (dB) | SSIM | s / sample | params | steps | wall (min) |',
-             '|---|---|---|---|---|---|---|---|']
+    lines = [
+        f'### {title}',
+        '',
+        '| method | MSE (NRMSE) | PSNR (dB) | SSIM | s / sample | params | steps | wall (min) |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
     for r in rows:
         b = r.budget
-        params = f"{b['parameters'] / 1e6:.3f} M" if b.get('parameters') else '-'
+        params = f'{b["parameters"] / 1e6:.3f} M' if b.get('parameters') else '-'
         lines.append(
-            f'| {r.label} | {r.mse:.3f} | {r.psnr:.2f} | {r.ssim:.3f} | {r.seconds_per_sample:.3f} | '
-            f"{params} | {b.get('steps', '-') or '-'} | {b.get('wall_time_min', '-') if b else '-'} |"
+            f'| {r.label} | {r.mse:.3f} | {r.psnr:.2f} | {r.ssim:.3f} | '
+            f'{r.seconds_per_sample:.3f} | '
+            f'{params} | {b.get("steps", "-") or "-"} | '
+            f'{b.get("wall_time_min", "-") if b else "-"} |'
         )
-    budgets = {(r.budget.get('steps'), r.budget.get('batch_size'), str(r.budget.get('crop'))) for r in rows if r.budget}
+    budgets = {
+        (r.budget.get('steps'), r.budget.get('batch_size'), str(r.budget.get('crop')))
+        for r in rows
+        if r.budget
+    }
     if learned and budgets:
         machines = sorted({str(r.budget.get('machine')) for r in rows if r.budget})
-        lines += ['', 'Budget of the learned rows (steps, batch, crop): '
-                  + '; '.join(f'{s} x {b} x {c}' for s, b, c in sorted(budgets, key=str))
-                  + f". Trained on: {', '.join(machines)}."]
+        lines += [
+            '',
+            'Budget of the learned rows (steps, batch, crop): '
+            + '; '.join(f'{s} x {b} x {c}' for s, b, c in sorted(budgets, key=str))
+            + f'. Trained on: {", ".join(machines)}.',
+        ]
     return lines + ['']
 
 
@@ -187,7 +233,9 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
     figure_preds: dict[str, list[NDArray[np.float32]]] = {}
 
     table1 = []
-    for label, c in [('EDI (automatic c)', None)] + ([(f'EDI (true c = {args.true_c})', args.true_c)] if args.true_c else []):
+    for label, c in [('EDI (automatic c)', None)] + (
+        [(f'EDI (true c = {args.true_c})', args.true_c)] if args.true_c else []
+    ):
         res, preds = evaluate_method(label, edi_predictor(c), samples)
         table1.append(res)
         if c is None:
@@ -214,7 +262,9 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         sr_samples = load_samples(args.sr_data, args.limit)
         sr_meta = read_meta(args.sr_data)
         scale = sr_samples[0]['sharp_hr'].shape[-1] // sr_samples[0]['sharp'].shape[-1]
-        res, _ = evaluate_method('EDI (automatic c) + bicubic', edi_predictor(None), sr_samples, scale)
+        res, _ = evaluate_method(
+            'EDI (automatic c) + bicubic', edi_predictor(None), sr_samples, scale
+        )
         sr_rows.append(res)
         for label, path in args.sr:
             deblurrer = Deblurrer.load(path, device=device)
@@ -233,7 +283,16 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
     results['machine'] = f'{platform.machine()} {platform.processor()}'.strip()
     out_json.parent.mkdir(parents=True, exist_ok=True)
     out_json.write_text(json.dumps(results, indent=2) + '\n')
-    md = _markdown(args, meta, sr_meta, len(samples), table1, ablation, sr_rows, out_png if fig_label else None)
+    md = _markdown(
+        args,
+        meta,
+        sr_meta,
+        len(samples),
+        table1,
+        ablation,
+        sr_rows,
+        out_png if fig_label else None,
+    )
     out_md.write_text(md)
     print(md)
     return results
@@ -244,22 +303,34 @@ def _markdown(args, meta, sr_meta, n, table1, ablation, sr_rows, png) -> str:
     lines = [f'# {args.title}', '']
     lines += list(args.note) + ([''] if args.note else [])
     lines += [
-        f"Held-out test split `{args.data}`: {n} samples of {cfg.get('height')}x{cfg.get('width')}, "
-        f"{cfg.get('n_frames')} ground-truth frames per exposure, source images "
-        f"{', '.join(s['name'] for s in meta.get('sources', []))} (none of them used in training). "
-        'Metrics per frame on uint8 frames, averaged over all timestamps (the paper\'s protocol); '
-        'MSE is the paper\'s normalized RMSE.', '',
+        f'Held-out test split `{args.data}`: {n} samples of '
+        f'{cfg.get("height")}x{cfg.get("width")}, '
+        f'{cfg.get("n_frames")} ground-truth frames per exposure, source images '
+        f'{", ".join(s["name"] for s in meta.get("sources", []))} '
+        '(none of them used in training). '
+        "Metrics per frame on uint8 frames, averaged over all timestamps (the paper's protocol); "
+        "MSE is the paper's normalized RMSE.",
+        '',
     ]
     lines += _table('Table 1: motion deblurring', table1)
     if ablation:
-        lines += _table('Table 2: ablation (AK automatic keypoints, IN integral normalization, KS kernel)', ablation)
+        lines += _table(
+            'Table 2: ablation (AK automatic keypoints, IN integral normalization, KS kernel)',
+            ablation,
+        )
     if sr_rows:
         c = sr_meta.get('sample_config', {})
-        lines += [f"Super-resolution split `{args.sr_data}`: {c.get('height')}x{c.get('width')} input, "
-                  f"x{c.get('hr_scale')} ground truth.", '']
+        lines += [
+            f'Super-resolution split `{args.sr_data}`: {c.get("height")}x{c.get("width")} input, '
+            f'x{c.get("hr_scale")} ground truth.',
+            '',
+        ]
         lines += _table('Table 3: super-resolution (x4)', sr_rows)
     if png is not None:
-        lines += [f'![input, ground truth, EDI, polynomial, ours at three times]({Path(png).name})', '']
+        lines += [
+            f'![input, ground truth, EDI, polynomial, ours at three times]({Path(png).name})',
+            '',
+        ]
     return '\n'.join(lines) + '\n'
 
 
@@ -269,8 +340,11 @@ def _figure(path: Path, samples, preds: dict[str, list[NDArray[np.float32]]], ou
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    # The sample where ours gains most over the blurry input is the most telling; pick deterministically.
-    gains = [float(np.mean(np.abs(s['sharp'] / 255.0 - s['blurry'][None] / 255.0))) for s in samples]
+    # The sample where ours gains most over the blurry input is the most telling; pick
+    # deterministically.
+    gains = [
+        float(np.mean(np.abs(s['sharp'] / 255.0 - s['blurry'][None] / 255.0))) for s in samples
+    ]
     i = int(np.argmax(gains))
     s = samples[i]
     n = s['sharp'].shape[0]
@@ -280,7 +354,9 @@ def _figure(path: Path, samples, preds: dict[str, list[NDArray[np.float32]]], ou
     if poly:
         columns.append((poly, poly))
     columns.append((ours, ours))
-    fig, axes = plt.subplots(len(times), len(columns), figsize=(2.6 * len(columns), 2.1 * len(times)))
+    fig, axes = plt.subplots(
+        len(times), len(columns), figsize=(2.6 * len(columns), 2.1 * len(times))
+    )
     for r, k in enumerate(times):
         for c, (title, key) in enumerate(columns):
             ax = axes[r, c]

@@ -1,5 +1,7 @@
-"""Training: L1 over all ground-truth frames, Adam with the paper's step schedule scaled to the budget,
-random crops and flips, CSV/JSON logs, checkpoints every K steps with exact resume, and data-parallel
+"""Training: L1 over all ground-truth frames, Adam with the paper's step schedule scaled to the
+budget,
+random crops and flips, CSV/JSON logs, checkpoints every K steps with exact resume, and
+data-parallel
 training on PyTorch's own engine (DDP under ``torchrun``; gloo on CPUs, NCCL on GPUs).
 
 Exact resume needs no saved RNG streams: the batch of step s on rank r is drawn from
@@ -13,6 +15,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -48,10 +51,16 @@ class TrainConfig:
     batch_size: int = 4  # per process
     crop: tuple[int, int] = (64, 64)
     lr: float = 1e-4  # the paper's Adam learning rate
-    milestones: tuple[float, ...] = (0.4, 0.8)  # lr halved here: the paper's epochs 20 and 40 of 50
+    milestones: tuple[float, ...] = (
+        0.4,
+        0.8,
+    )  # lr halved here: the paper's epochs 20 and 40 of 50
     hr_supervision: bool = False  # super-resolution: add the L1 on high-resolution ground truth
     lr_supervision: bool = True  # the L1 on low-resolution ground truth
     checkpoint_every: int = 200
+    keep_checkpoints: bool = (
+        False  # also keep model_step<N>.pt at every checkpoint (budget comparisons)
+    )
     log_every: int = 10
     seed: int = 0
     device: str = 'auto'  # 'auto': CUDA when present (the local rank's GPU under torchrun)
@@ -98,7 +107,9 @@ def _batch(ds: DeblurDataset, cfg: TrainConfig, rank: int, step: int) -> dict[st
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-def _loss(model: torch.nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, scale: int) -> torch.Tensor:
+def _loss(
+    model: torch.nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, scale: int
+) -> torch.Tensor:
     keypoints = batch.get('keypoints')
     terms = []
     if cfg.lr_supervision:
@@ -118,15 +129,21 @@ def _load_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) 
 
 
 def train(
-    cfg: TrainConfig, resume: bool = False, command: str | None = None, stop_after: int | None = None
+    cfg: TrainConfig,
+    resume: bool = False,
+    command: str | None = None,
+    stop_after: int | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) training; returns the summary also written to ``out/summary.json``.
 
-    ``stop_after`` ends the run (with a checkpoint) at that step of the ``cfg.steps`` schedule, to split
+    ``stop_after`` ends the run (with a checkpoint) at that step of the ``cfg.steps`` schedule, to
+    split
     a budget over several sessions; ``resume`` continues from ``out/state.pt`` exactly.
     """
     if cfg.steps < 1 or cfg.batch_size < 1:
-        raise ConfigError(f'steps and batch_size must be >= 1, got {cfg.steps} and {cfg.batch_size}')
+        raise ConfigError(
+            f'steps and batch_size must be >= 1, got {cfg.steps} and {cfg.batch_size}'
+        )
     if not (cfg.lr_supervision or cfg.hr_supervision):
         raise ConfigError('nothing to learn from: enable lr_supervision and/or hr_supervision')
     if cfg.threads:
@@ -135,8 +152,13 @@ def train(
     model_cfg = model_config_for(cfg)
     heuristic = model_cfg.n_segments if model_cfg.keypoints == 'heuristic' else None
     ds = DeblurDataset(
-        cfg.data, bins=model_cfg.bins, voxel_mode=model_cfg.voxel_mode, crop=cfg.crop, augment=True,
-        hr=cfg.hr_supervision, heuristic_segments=heuristic,
+        cfg.data,
+        bins=model_cfg.bins,
+        voxel_mode=model_cfg.voxel_mode,
+        crop=cfg.crop,
+        augment=True,
+        hr=cfg.hr_supervision,
+        heuristic_segments=heuristic,
     )
     torch.manual_seed(cfg.seed)
     model = DeblurSRNet(model_cfg).to(device)
@@ -167,7 +189,9 @@ def train(
             writer.writerow(['step', 'loss', 'lr', 'elapsed_s', 'samples_per_s'])
     scale = ds.hr_scale
     t_start = time.monotonic()
-    bar = tqdm(total=cfg.steps, initial=start_step, disable=not (cfg.progress and is_main), desc='train')
+    bar = tqdm(
+        total=cfg.steps, initial=start_step, disable=not (cfg.progress and is_main), desc='train'
+    )
     losses: list[float] = []
     step = start_step
     net.train()
@@ -194,11 +218,33 @@ def train(
         bar.set_postfix(loss=f'{value:.4f}')
         if is_main and (step % cfg.log_every == 0 or step == cfg.steps):
             elapsed = elapsed_before + time.monotonic() - t_start
-            rate = (step - start_step) * cfg.batch_size * world / max(time.monotonic() - t_start, 1e-9)
-            writer.writerow([step, f'{value:.6f}', f'{lr_at(cfg, step - 1):.3g}', f'{elapsed:.1f}', f'{rate:.2f}'])
+            rate = (
+                (step - start_step)
+                * cfg.batch_size
+                * world
+                / max(time.monotonic() - t_start, 1e-9)
+            )
+            writer.writerow(
+                [
+                    step,
+                    f'{value:.6f}',
+                    f'{lr_at(cfg, step - 1):.3g}',
+                    f'{elapsed:.1f}',
+                    f'{rate:.2f}',
+                ]
+            )
             log_file.flush()
         if is_main and step % cfg.checkpoint_every == 0:
-            _save(out, model, opt, model_cfg, cfg, step, elapsed_before + time.monotonic() - t_start, command)
+            _save(
+                out,
+                model,
+                opt,
+                model_cfg,
+                cfg,
+                step,
+                elapsed_before + time.monotonic() - t_start,
+                command,
+            )
     bar.close()
     elapsed = elapsed_before + time.monotonic() - t_start
     # Every rank reports a checksum of its weights: under DDP they must agree.
@@ -207,15 +253,17 @@ def train(
     if is_main:
         _save(out, model, opt, model_cfg, cfg, step, elapsed, command)
         log_file.close()
-        summary.update({
-            'steps': step,
-            'elapsed_s': round(elapsed, 1),
-            'parameters': model.parameter_count,
-            'final_loss': losses[-1] if losses else None,
-            'losses': losses,
-            'machine': _machine(device),
-            'world_size': world,
-        })
+        summary.update(
+            {
+                'steps': step,
+                'elapsed_s': round(elapsed, 1),
+                'parameters': model.parameter_count,
+                'final_loss': losses[-1] if losses else None,
+                'losses': losses,
+                'machine': _machine(device),
+                'world_size': world,
+            }
+        )
         (out / 'summary.json').write_text(json.dumps({**summary, 'losses': None}, indent=2) + '\n')
     if world > 1:
         dist.barrier()
@@ -234,16 +282,29 @@ def _truncate_log(path: Path, step: int) -> None:
 def _machine(device: torch.device) -> str:
     if device.type == 'cuda':
         return torch.cuda.get_device_name(device)
-    return f'{platform.processor() or platform.machine()} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
+    cpu = platform.processor() or platform.machine()
+    return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
 def _save(out, model, opt, model_cfg, cfg, step, elapsed, command) -> None:
-    state = {'model': model.state_dict(), 'optimizer': opt.state_dict(), 'step': step, 'elapsed_s': elapsed}
+    state = {
+        'model': model.state_dict(),
+        'optimizer': opt.state_dict(),
+        'step': step,
+        'elapsed_s': elapsed,
+    }
     tmp = out / (STATE_NAME + '.tmp')
     torch.save(state, tmp)
     os.replace(tmp, out / STATE_NAME)
     save_checkpoint(
-        out / MODEL_NAME, model, model_cfg, steps=step, wall_time_s=round(elapsed, 1),
-        train_config=cfg.to_dict(), command=command or ' '.join(sys.argv),
+        out / MODEL_NAME,
+        model,
+        model_cfg,
+        steps=step,
+        wall_time_s=round(elapsed, 1),
+        train_config=cfg.to_dict(),
+        command=command or ' '.join(sys.argv),
         machine=_machine(next(model.parameters()).device),
     )
+    if cfg.keep_checkpoints:
+        shutil.copyfile(out / MODEL_NAME, out / f'model_step{step}.pt')

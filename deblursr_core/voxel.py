@@ -40,10 +40,13 @@ def voxelize_events(
     width: int,
     bins: int = 13,
     mode: str = 'count',
+    channels_last: bool = False,
 ) -> NDArray[np.float32]:
     """Voxelize the events of the closed exposure [t0, t1] into a (2*bins, H, W) float32 tensor.
 
-    Events outside the exposure are ignored; the rest must lie inside the image.
+    Events outside the exposure are ignored; the rest must lie inside the image. With
+    ``channels_last`` the (2*bins, H, W) result is a transposed view of (H, W, 2*bins) memory,
+    which ``torch.from_numpy`` turns into a channels_last tensor without a copy.
     """
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
     window = slice_window(events, t0_ns, t1_ns)
@@ -52,24 +55,30 @@ def voxelize_events(
     negative = (window['p'] < 0).astype(np.int64)
     offset = window['t'] - np.int64(t0_ns)
     duration = np.int64(t1_ns - t0_ns)
-    plane = height * width
-    size = 2 * bins * plane
+    plane, channels = height * width, 2 * bins
+
+    def flat(index: NDArray[np.int64]) -> NDArray[np.int64]:
+        channel = 2 * index + negative
+        return pixel * channels + channel if channels_last else channel * plane + pixel
+
+    def shaped(grid: NDArray) -> NDArray[np.float32]:
+        grid = grid.astype(np.float32)
+        if channels_last:
+            return grid.reshape(height, width, channels).transpose(2, 0, 1)
+        return grid.reshape(channels, height, width)
+
     if mode == 'count':
         # Integer arithmetic: an event exactly on a bin edge goes to the later bin, t1 to the last.
         index = np.minimum(offset * bins // duration, bins - 1)
-        flat = (2 * index + negative) * plane + pixel
-        counts = np.bincount(flat, minlength=size)
-        return counts.astype(np.float32).reshape(2 * bins, height, width)
+        return shaped(np.bincount(flat(index), minlength=channels * plane))
     position = offset.astype(np.float64) * (bins / float(duration)) - 0.5  # in bin-centre units
     position = np.clip(position, 0.0, bins - 1.0)
     lower = np.floor(position).astype(np.int64)
     upper = np.minimum(lower + 1, bins - 1)
     weight_upper = position - lower
-    flat_lower = (2 * lower + negative) * plane + pixel
-    flat_upper = (2 * upper + negative) * plane + pixel
-    grid = np.bincount(flat_lower, weights=1.0 - weight_upper, minlength=size)
-    grid += np.bincount(flat_upper, weights=weight_upper, minlength=size)
-    return grid.astype(np.float32).reshape(2 * bins, height, width)
+    grid = np.bincount(flat(lower), weights=1.0 - weight_upper, minlength=channels * plane)
+    grid += np.bincount(flat(upper), weights=weight_upper, minlength=channels * plane)
+    return shaped(grid)
 
 
 def voxelize_events_torch(
@@ -81,12 +90,17 @@ def voxelize_events_torch(
     bins: int = 13,
     mode: str = 'count',
     device: str | torch.device = 'cpu',
+    layout: str = 'chw',
 ) -> torch.Tensor:
-    """``voxelize_events`` computed on ``device`` (for a GPU); returns a (2*bins, H, W) tensor.
+    """``voxelize_events`` computed on ``device`` (scatter-add straight into float32).
 
-    Same bins and weights as the numpy version; the scatter runs on the device.
+    Same bins and weights as the numpy version. ``layout='chw'`` returns (2*bins, H, W);
+    ``'hwc'`` returns (H, W, 2*bins), whose ``.unsqueeze(0).permute(0, 3, 1, 2)`` is a
+    channels_last (1, 2*bins, H, W) tensor without a copy.
     """
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
+    if layout not in ('chw', 'hwc'):
+        raise InputError(f"layout must be 'chw' or 'hwc', got {layout!r}")
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
     dev = torch.device(device)
@@ -95,21 +109,24 @@ def voxelize_events_torch(
     negative = torch.from_numpy((window['p'] < 0).astype(np.int64)).to(dev)
     offset = torch.from_numpy(window['t'] - np.int64(t0_ns)).to(dev)
     duration = int(t1_ns - t0_ns)
-    plane = height * width
+    plane, channels = height * width, 2 * bins
     pixel = y * width + x
-    grid = torch.zeros(2 * bins * plane, dtype=torch.float32, device=dev)
+    grid = torch.zeros(channels * plane, dtype=torch.float32, device=dev)
+
+    def flat(index: torch.Tensor) -> torch.Tensor:
+        channel = 2 * index + negative
+        return pixel * channels + channel if layout == 'hwc' else channel * plane + pixel
+
     if mode == 'count':
-        index = torch.clamp(
-            torch.div(offset * bins, duration, rounding_mode='floor'), max=bins - 1
-        )
-        grid.index_add_(
-            0, (2 * index + negative) * plane + pixel, torch.ones_like(pixel, dtype=grid.dtype)
-        )
-        return grid.view(2 * bins, height, width)
-    position = (offset.double() * (bins / float(duration)) - 0.5).clamp(0.0, bins - 1.0)
-    lower = position.floor().long()
-    upper = torch.clamp(lower + 1, max=bins - 1)
-    weight_upper = (position - lower).float()
-    grid.index_add_(0, (2 * lower + negative) * plane + pixel, 1.0 - weight_upper)
-    grid.index_add_(0, (2 * upper + negative) * plane + pixel, weight_upper)
-    return grid.view(2 * bins, height, width)
+        index = torch.div(offset * bins, duration, rounding_mode='floor').clamp(max=bins - 1)
+        grid.index_add_(0, flat(index), torch.ones_like(pixel, dtype=grid.dtype))
+    else:
+        position = (offset.double() * (bins / float(duration)) - 0.5).clamp(0.0, bins - 1.0)
+        lower = position.floor().long()
+        upper = torch.clamp(lower + 1, max=bins - 1)
+        weight_upper = (position - lower).float()
+        grid.index_add_(0, flat(lower), 1.0 - weight_upper)
+        grid.index_add_(0, flat(upper), weight_upper)
+    if layout == 'hwc':
+        return grid.view(height, width, channels)
+    return grid.view(channels, height, width)

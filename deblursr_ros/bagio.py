@@ -8,10 +8,11 @@ event types are registered from ``deblursr_ros.msgdefs`` and MCAP records are re
 the ``mcap`` package, sqlite3 ones with the standard library.
 
     with open_bag(path) as bag:
-        bag.topics()                          # {'/event_camera/events': 'event_camera_msgs/msg/EventPacket'}
+        bag.topics()  # {'/event_camera/events': 'event_camera_msgs/msg/EventPacket'}
         for topic, msgtype, t_ns, raw in bag.messages():
             msg = bag.deserialize(raw, msgtype)
 """
+
 from __future__ import annotations
 
 import sqlite3

@@ -1,8 +1,9 @@
 """sensor_msgs/Image <-> numpy, without ROS: works on any object with Image's fields.
 
-Input frames become (H, W) float32 luminance in [0, 1], the library's image convention; sharp frames go back out
-as mono8, mono16 or 32FC1. Colour is reduced with the ITU-R BT.601 weights (0.299, 0.587, 0.114), the ones
-OpenCV's RGB2GRAY uses, so a frame converted here matches what a cv_bridge pipeline would feed a model.
+Input frames become (H, W) float32 luminance in [0, 1], the library's image convention; sharp
+frames go back out as mono8, mono16 or 32FC1. Colour is reduced with the ITU-R BT.601 weights
+(0.299, 0.587, 0.114), the ones OpenCV's RGB2GRAY uses, so a frame converted here matches what a
+cv_bridge pipeline would feed a model.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ __all__ = [
     'luminance_to_fields',
 ]
 
-# encoding -> (numpy dtype (little-endian), channels, full-scale value); 32FC1 is taken as already in [0, 1].
+# encoding -> (numpy dtype (little-endian), channels, full-scale value); 32FC1 is taken as already
+# in [0, 1].
 _INPUT: dict[str, tuple[str, int, float]] = {
     'mono8': ('u1', 1, 255.0),
     '8UC1': ('u1', 1, 255.0),
@@ -44,7 +46,9 @@ LUMA_WEIGHTS: tuple[float, float, float] = (0.299, 0.587, 0.114)  # R, G, B (BT.
 
 
 class ImageError(ValueError):
-    """An Image message that cannot be converted: the message says what was expected and what was found."""
+    """An Image message that cannot be converted: the message says what was expected and what was
+    found.
+    """
 
 
 @dataclass(frozen=True)
@@ -60,7 +64,7 @@ class ImageFields:
 
 
 def _buffer(data: Any) -> NDArray[np.uint8]:
-    """Zero-copy uint8 view of an Image's data (bytes, array.array, numpy array or a list of ints)."""
+    """Zero-copy uint8 view of an Image's data (bytes, array.array, ndarray or a list of ints)."""
     try:
         return np.frombuffer(memoryview(data).cast('B'), dtype=np.uint8)
     except TypeError:
@@ -70,13 +74,15 @@ def _buffer(data: Any) -> NDArray[np.uint8]:
 def image_to_luminance(msg: Any) -> NDArray[np.float32]:
     """Convert an Image-like message to (H, W) float32 luminance in [0, 1].
 
-    Honours ``step`` (padded rows) and ``is_bigendian`` (16-bit and float data). Raises ImageError for an
-    unknown encoding, a zero size, a step shorter than a row, truncated data, or non-finite float pixels.
+    Honours ``step`` (padded rows) and ``is_bigendian`` (16-bit and float data). Raises ImageError
+    for an unknown encoding, a zero size, a step shorter than a row, truncated data, or non-finite
+    float pixels.
     """
     encoding = str(msg.encoding)
     if encoding not in _INPUT:
         raise ImageError(
-            f'unsupported image encoding {encoding!r}: expected one of {", ".join(INPUT_ENCODINGS)}; '
+            f'unsupported image encoding {encoding!r}: expected one of '
+            f'{", ".join(INPUT_ENCODINGS)}; '
             'convert the camera output (e.g. with image_proc) or set the driver to a mono encoding'
         )
     dtype_str, channels, full_scale = _INPUT[encoding]
@@ -86,17 +92,21 @@ def image_to_luminance(msg: Any) -> NDArray[np.float32]:
         dtype = dtype.newbyteorder('>')
     row_bytes = width * channels * dtype.itemsize
     if height <= 0 or width <= 0:
-        raise ImageError(f'image of size {width}x{height} ({encoding}): expected a non-empty image')
+        raise ImageError(
+            f'image of size {width}x{height} ({encoding}): expected a non-empty image'
+        )
     if step < row_bytes:
         raise ImageError(
-            f'image step {step} is shorter than a row of {width} {encoding} pixels ({row_bytes} bytes): '
+            f'image step {step} is shorter than a row of {width} {encoding} pixels ({row_bytes} '
+            'bytes): '
             'the message is malformed'
         )
     raw = _buffer(msg.data)
     needed = step * (height - 1) + row_bytes
     if raw.size < needed:
         raise ImageError(
-            f'image data has {raw.size} bytes, expected at least {needed} for {width}x{height} {encoding} '
+            f'image data has {raw.size} bytes, expected at least {needed} for {width}x{height} '
+            f'{encoding} '
             f'with step {step}: the message is truncated'
         )
     rows = np.lib.stride_tricks.as_strided(raw, shape=(height, row_bytes), strides=(step, 1))
@@ -113,18 +123,22 @@ def image_to_luminance(msg: Any) -> NDArray[np.float32]:
         lum = pixels[..., 0].astype(np.float32)
     if encoding == '32FC1' and not np.isfinite(lum).all():
         bad = int((~np.isfinite(lum)).sum())
-        raise ImageError(f'32FC1 image has {bad} non-finite pixels (NaN or inf): expected finite values')
+        raise ImageError(
+            f'32FC1 image has {bad} non-finite pixels (NaN or inf): expected finite values'
+        )
     return np.clip(lum / np.float32(full_scale), 0.0, 1.0).astype(np.float32, copy=False)
 
 
 def luminance_to_fields(image: NDArray[np.floating], encoding: str) -> ImageFields:
-    """Convert (H, W) luminance in [0, 1] to Image fields in mono8, mono16 or 32FC1 (little-endian).
+    """Convert (H, W) luminance in [0, 1] to Image fields in mono8, mono16 or 32FC1
+    (little-endian).
 
     Values are clipped to [0, 1] and NaN becomes 0; integer encodings round to the nearest level.
     """
     if encoding not in _OUTPUT:
         raise ImageError(
-            f'unsupported output encoding {encoding!r}: expected one of {", ".join(OUTPUT_ENCODINGS)}'
+            f'unsupported output encoding {encoding!r}: expected one of '
+            f'{", ".join(OUTPUT_ENCODINGS)}'
         )
     arr = np.asarray(image)
     if arr.ndim != 2 or arr.size == 0:

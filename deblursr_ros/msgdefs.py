@@ -5,6 +5,7 @@ They are wire-compatible with upstream ROS 2 Jazzy: event_camera_msgs/msg/EventP
 their RIHS01 type hashes equal upstream's (pinned in test/ros/test_msgs.py). The same texts are in
 msgs/*/msg/*.msg, from which rosidl builds the rclpy packages where the system has none.
 """
+
 from __future__ import annotations
 
 from typing import Any

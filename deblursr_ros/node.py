@@ -1,16 +1,19 @@
-"""deblur_node: sharp, high-rate frames from a live event camera (``ros2 run deblursr_ros deblur_node``).
+"""deblur_node: sharp, high-rate frames from a live event camera (``ros2 run deblursr_ros
+deblur_node``).
 
-Thin rclpy shell over plain modules: ``EventDecoder`` (decoders), ``Windower`` (window.py), image conversions
-(images.py) and the model (deblursr_core). Callbacks only decode, buffer and hand ready windows to a bounded
-``DropOldestQueue``; one worker thread runs the model and publishes, so subscriptions never stall and a slow
-model drops the oldest windows (counted) instead of building latency. Bad input never raises out of a
-callback: it is logged (throttled per kind), counted on /diagnostics, and only the affected window is lost.
-See docs/NODE.md for topics, parameters, QoS, diagnostics and the failure table.
+Thin rclpy shell over plain modules: ``EventDecoder`` (decoders), ``Windower`` (window.py), image
+conversions (images.py) and the model (deblursr_core). Callbacks only decode, buffer and hand ready
+windows to a bounded ``DropOldestQueue``; one worker thread runs the model and publishes, so
+subscriptions never stall and a slow model drops the oldest windows (counted) instead of building
+latency. Bad input never raises out of a callback: it is logged (throttled per kind), counted on
+/diagnostics, and only the affected window is lost. See docs/NODE.md for topics, parameters, QoS,
+diagnostics and the failure table.
 """
 
 from __future__ import annotations
 
 import collections
+import os
 import sys
 import threading
 import time
@@ -57,8 +60,9 @@ _TICK_S = 0.05  # how often timeouts are checked
 
 
 class Model(Protocol):
-    def deblur(self, blurry: Any, events: Any, exposure: tuple[int, int], timestamps: Any,
-               scale: int = 1) -> Any: ...
+    def deblur(
+        self, blurry: Any, events: Any, exposure: tuple[int, int], timestamps: Any, scale: int = 1
+    ) -> Any: ...
 
 
 class ModelLoadError(RuntimeError):
@@ -93,21 +97,24 @@ class DeblurNode(Node):
 
             torch.set_num_threads(p.num_threads)
         self.model = model if model is not None else load_model(p.model, p.device)
-        self.windower = Windower(WindowConfig(
-            frames_per_exposure=p.frames_per_exposure,
-            output_rate_hz=p.output_rate_hz,
-            max_events=p.max_buffer_events,
-            max_duration_ns=round(p.max_buffer_duration_s * 1e9),
-            max_pending=p.max_pending_frames,
-            timeout_s=p.window_timeout_s,
-            time_jump_ns=round(p.time_jump_s * 1e9),
-        ))
+        self.windower = Windower(
+            WindowConfig(
+                frames_per_exposure=p.frames_per_exposure,
+                output_rate_hz=p.output_rate_hz,
+                max_events=p.max_buffer_events,
+                max_duration_ns=round(p.max_buffer_duration_s * 1e9),
+                max_pending=p.max_pending_frames,
+                timeout_s=p.window_timeout_s,
+                time_jump_ns=round(p.time_jump_s * 1e9),
+            )
+        )
         self.decoder = EventDecoder()
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
         self.sensor_size: tuple[int, int] | None = None  # (H, W) from the event packets
         self.camera_info: CameraInfo | None = None
         self.exposure_topic_us: int | None = None
-        # Counters shared with the worker thread (under _lock); the Windower has its own, touched only by
+        # Counters shared with the worker thread (under _lock); the Windower has its own, touched
+        # only by
         # the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
         self.faults: collections.Counter[str] = collections.Counter()
@@ -126,28 +133,52 @@ class DeblurNode(Node):
         self.inference_s = RollingStats()
 
         self._inputs = MutuallyExclusiveCallbackGroup()
-        reliability = ReliabilityPolicy.RELIABLE if p.event_qos == 'reliable' else ReliabilityPolicy.BEST_EFFORT
-        event_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.event_queue_depth,
-                               reliability=reliability, durability=DurabilityPolicy.VOLATILE)
-        frame_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                               reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliability = (
+            ReliabilityPolicy.RELIABLE
+            if p.event_qos == 'reliable'
+            else ReliabilityPolicy.BEST_EFFORT
+        )
+        event_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=p.event_queue_depth,
+            reliability=reliability,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+        frame_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT
+        )
         if p.event_msg_type == 'dvs':
             from dvs_msgs.msg import EventArray as EventMsg
         else:
             from event_camera_msgs.msg import EventPacket as EventMsg
-        self.create_subscription(EventMsg, '~/events', self._on_events, event_qos,
-                                 callback_group=self._inputs)
-        self.create_subscription(Image, '~/image_raw', self._on_image, frame_qos, callback_group=self._inputs)
-        self.create_subscription(CameraInfo, '~/camera_info', self._on_camera_info, frame_qos,
-                                 callback_group=self._inputs)
-        self.create_subscription(Int32, '~/exposure', self._on_exposure, 10, callback_group=self._inputs)
+        self.create_subscription(
+            EventMsg, '~/events', self._on_events, event_qos, callback_group=self._inputs
+        )
+        self.create_subscription(
+            Image, '~/image_raw', self._on_image, frame_qos, callback_group=self._inputs
+        )
+        self.create_subscription(
+            CameraInfo,
+            '~/camera_info',
+            self._on_camera_info,
+            frame_qos,
+            callback_group=self._inputs,
+        )
+        self.create_subscription(
+            Int32, '~/exposure', self._on_exposure, 10, callback_group=self._inputs
+        )
         self.image_pub = self.create_publisher(Image, '~/sharp/image_raw', 10)
         self.info_pub = self.create_publisher(CameraInfo, '~/sharp/camera_info', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(min(_TICK_S, p.window_timeout_s / 4), self._on_tick, callback_group=self._inputs)
-        self.create_timer(p.diagnostics_period_s, self._on_diagnostics, callback_group=self._inputs)
+        self.create_timer(
+            min(_TICK_S, p.window_timeout_s / 4), self._on_tick, callback_group=self._inputs
+        )
+        self.create_timer(
+            p.diagnostics_period_s, self._on_diagnostics, callback_group=self._inputs
+        )
 
         self._stop = threading.Event()
+        self._publish_lock = threading.Lock()
         self._worker = threading.Thread(target=self._work, name='deblur_worker', daemon=True)
         self._worker.start()
         self.get_logger().info(
@@ -157,7 +188,7 @@ class DeblurNode(Node):
             + f', scale {p.scale}, {p.output_encoding}'
         )
 
-    # -- parameters ---------------------------------------------------------------------------------------
+    # -- parameters -------------------------------------------------------------------------------
     def _declare_parameters(self) -> NodeParams:
         values = {}
         for spec in param_specs():
@@ -165,24 +196,34 @@ class DeblurNode(Node):
             values[spec.name] = param.value
         return NodeParams.from_mapping(values)
 
-    # -- callbacks (group _inputs: never concurrent with each other) --------------------------------------
+    # -- callbacks (group _inputs: never concurrent with each other) ------------------------------
     def _on_events(self, msg: Any) -> None:
         now = time.monotonic()
         self._rates['event_packets'].add()
         stamp_ns = time_to_ns(msg.header.stamp)
         last = self._last_packet_stamp_ns
         if last is not None and stamp_ns < last - self.windower.config.time_jump_ns:
-            # A looped bag: reset the decoder before it reads the packet with the old stream's state.
+            # A looped bag: reset the decoder before it reads the packet with the old stream's
+            # state.
             self.decoder.reset()
-            self._handle(self.windower.reset(
-                'time_jump_backward', f'event packet stamps jumped backwards by {(last - stamp_ns) / 1e9:.3f} '
-                's (a looped bag or a restarted driver): reset the decoder, the buffer and the waiting frames'))
+            self._handle(
+                self.windower.reset(
+                    'time_jump_backward',
+                    f'event packet stamps jumped backwards by {(last - stamp_ns) / 1e9:.3f} '
+                    's (a looped bag or a restarted driver): reset the decoder, the buffer and '
+                    'the waiting frames',
+                )
+            )
         self._last_packet_stamp_ns = stamp_ns
         self._check_sequence(getattr(msg, 'seq', None))
         try:
             events = self.decoder.decode(msg)
         except ValueError as error:
-            kind = 'unknown_encoding' if isinstance(error, UnknownEncodingError) else 'bad_event_packet'
+            kind = (
+                'unknown_encoding'
+                if isinstance(error, UnknownEncodingError)
+                else 'bad_event_packet'
+            )
             self._note(kind, f'dropped an event packet: {error}')
             return
         if int(msg.width) > 0 and int(msg.height) > 0:
@@ -194,13 +235,19 @@ class DeblurNode(Node):
         self._dispatch(now)
 
     def _check_sequence(self, seq: int | None) -> None:
-        """EventPacket.seq counts packets: a gap means the subscription queue or the network lost some."""
+        """EventPacket.seq counts packets: a gap means the subscription queue or the network lost
+        some.
+        """
         if seq is None:
             return
         last, self._last_seq = self._last_seq, int(seq)
         if last is not None and seq > last + 1:
-            self._note('lost_packets', f'{seq - last - 1} event packets lost before seq {seq} (queue too '
-                       'shallow or the node too slow: see event_queue_depth)', count=seq - last - 1)
+            self._note(
+                'lost_packets',
+                f'{seq - last - 1} event packets lost before seq {seq} (queue too '
+                'shallow or the node too slow: see event_queue_depth)',
+                count=seq - last - 1,
+            )
 
     def _on_image(self, msg: Image) -> None:
         now = time.monotonic()
@@ -222,7 +269,9 @@ class DeblurNode(Node):
 
     def _on_exposure(self, msg: Int32) -> None:
         if msg.data <= 0:
-            self._note('bad_exposure', f'ignored exposure {msg.data} us on ~/exposure: expected > 0')
+            self._note(
+                'bad_exposure', f'ignored exposure {msg.data} us on ~/exposure: expected > 0'
+            )
             return
         self.exposure_topic_us = int(msg.data)
 
@@ -232,14 +281,17 @@ class DeblurNode(Node):
         self._handle(reports)
         self._enqueue(ready)
 
-    # -- windows ------------------------------------------------------------------------------------------
+    # -- windows ----------------------------------------------------------------------------------
     def _exposure_ns(self) -> int:
         source = self.params.exposure_source
         if source != 'param' and self.exposure_topic_us is not None:
             return self.exposure_topic_us * 1000
         if source == 'topic':
-            self._note('exposure_missing', 'no message on ~/exposure yet: using exposure_us = '
-                       f'{self.params.exposure_us} us for this frame')
+            self._note(
+                'exposure_missing',
+                'no message on ~/exposure yet: using exposure_us = '
+                f'{self.params.exposure_us} us for this frame',
+            )
         return self.params.exposure_us * 1000
 
     def _dispatch(self, now: float) -> None:
@@ -251,15 +303,23 @@ class DeblurNode(Node):
         for window in windows:
             shape = window.frame.image.shape
             if self.sensor_size is not None and shape != self.sensor_size:
-                self._note('frame_size_mismatch', f'skipped a frame of {shape[1]}x{shape[0]} pixels: the events '
-                           f'come from a {self.sensor_size[1]}x{self.sensor_size[0]} sensor', dropped=True)
+                self._note(
+                    'frame_size_mismatch',
+                    f'skipped a frame of {shape[1]}x{shape[0]} pixels: the events '
+                    f'come from a {self.sensor_size[1]}x{self.sensor_size[0]} sensor',
+                    dropped=True,
+                )
                 continue
             old = self.queue.put(window)
             if old is not None:
-                self._note('overload', 'inference is slower than the frames: dropped the oldest waiting window '
-                           f'(stamp {old.frame.stamp_ns} ns)', dropped=True)
+                self._note(
+                    'overload',
+                    'inference is slower than the frames: dropped the oldest waiting window '
+                    f'(stamp {old.frame.stamp_ns} ns)',
+                    dropped=True,
+                )
 
-    # -- worker thread ------------------------------------------------------------------------------------
+    # -- worker thread ----------------------------------------------------------------------------
     def _work(self) -> None:
         while not self._stop.is_set():
             window = self.queue.get(timeout=0.1)
@@ -270,29 +330,40 @@ class DeblurNode(Node):
         p, frame = self.params, window.frame
         start = time.monotonic()
         try:
-            sharp = self.model.deblur(frame.image, window.events, exposure=(frame.t0_ns, frame.t1_ns),
-                                      timestamps=window.timestamps_ns, scale=p.scale)
+            sharp = self.model.deblur(
+                frame.image,
+                window.events,
+                exposure=(frame.t0_ns, frame.t1_ns),
+                timestamps=window.timestamps_ns,
+                scale=p.scale,
+            )
         except Exception as error:  # noqa: BLE001 - one bad window (or a model failure) must not stop us
-            self._note('inference_error', f'skipped the frame stamped {frame.stamp_ns} ns: '
-                       f'{type(error).__name__}: {error}', dropped=True)
+            self._note(
+                'inference_error',
+                f'skipped the frame stamped {frame.stamp_ns} ns: {type(error).__name__}: {error}',
+                dropped=True,
+            )
             return
         self.inference_s.add(time.monotonic() - start)
         info = self.camera_info
         scaled = scale_camera_info(info, p.scale, 0, frame.frame_id) if info is not None else None
-        for stamp_ns, image in zip(window.timestamps_ns.tolist(), sharp):
-            if self._stop.is_set():
-                return
-            self.image_pub.publish(make_image(luminance_to_fields(image, p.output_encoding), stamp_ns,
-                                              frame.frame_id))
-            if scaled is not None:
-                scaled.header.stamp = ns_to_time(stamp_ns)
-                self.info_pub.publish(scaled)
+        for stamp_ns, image in zip(window.timestamps_ns.tolist(), sharp, strict=True):
+            msg = make_image(
+                luminance_to_fields(image, p.output_encoding), stamp_ns, frame.frame_id
+            )
+            with self._publish_lock:  # never publish on a destroyed node
+                if self._stop.is_set():
+                    return
+                self.image_pub.publish(msg)
+                if scaled is not None:
+                    scaled.header.stamp = ns_to_time(stamp_ns)
+                    self.info_pub.publish(scaled)
         self.latency_s.add(time.monotonic() - frame.arrival_s)
         with self._lock:
             self.windows_processed += 1
             self.frames_published += len(window.timestamps_ns)
 
-    # -- faults, logs, diagnostics ------------------------------------------------------------------------
+    # -- faults, logs, diagnostics ----------------------------------------------------------------
     def _handle(self, reports: list[Report]) -> None:
         for report in reports:  # the Windower counted them already
             self._log(report.kind, report.message)
@@ -330,84 +401,142 @@ class DeblurNode(Node):
         frames_recent = now - self._last_input['frames'] < silence
         if events_recent and not frames_recent:
             quiet.append('events without frames')
-            self._note('events_without_frames', 'events arrive but no frame on ~/image_raw: no window can '
-                       'form (is the camera\'s frame output (aps_enabled) on, and ~/image_raw remapped?)')
+            self._note(
+                'events_without_frames',
+                'events arrive but no frame on ~/image_raw: no window can '
+                "form (is the camera's frame output (aps_enabled) on, and ~/image_raw remapped?)",
+            )
         if frames_recent and not events_recent:
             quiet.append('frames without events')
-            self._note('frames_without_events', 'frames arrive but no events on ~/events: check the remapping '
-                       'and event_qos')
-        new = sorted(k for k, n in {**{f'fault {k}': v for k, v in faults.items()},
-                                    **{f'dropped {k}': v for k, v in dropped.items()}}.items()
-                     if n > self._seen_at_last_diag.get(k, 0))
-        self._seen_at_last_diag = {**{f'fault {k}': v for k, v in faults.items()},
-                                   **{f'dropped {k}': v for k, v in dropped.items()}}
+            self._note(
+                'frames_without_events',
+                'frames arrive but no events on ~/events: check the remapping and event_qos',
+            )
+        new = sorted(
+            k
+            for k, n in {
+                **{f'fault {k}': v for k, v in faults.items()},
+                **{f'dropped {k}': v for k, v in dropped.items()},
+            }.items()
+            if n > self._seen_at_last_diag.get(k, 0)
+        )
+        self._seen_at_last_diag = {
+            **{f'fault {k}': v for k, v in faults.items()},
+            **{f'dropped {k}': v for k, v in dropped.items()},
+        }
         lat50, lat99 = self.latency_s.percentiles([50, 99])
         inf50, inf99 = self.inference_s.percentiles([50, 99])
         p = self.params
         input_values: dict[str, object] = {
-            'events_per_s': rates['events'], 'event_packets_per_s': rates['event_packets'],
+            'events_per_s': rates['events'],
+            'event_packets_per_s': rates['event_packets'],
             'frames_per_s': rates['frames'],
-            'events_total': self.windower.events_in, 'frames_accepted': self.windower.frames_in,
-            'sensor': f'{self.sensor_size[1]}x{self.sensor_size[0]}' if self.sensor_size else 'unknown',
-            'exposure_us': (self.exposure_topic_us if p.exposure_source != 'param' and self.exposure_topic_us
-                            else p.exposure_us),
+            'events_total': self.windower.events_in,
+            'frames_accepted': self.windower.frames_in,
+            'sensor': f'{self.sensor_size[1]}x{self.sensor_size[0]}'
+            if self.sensor_size
+            else 'unknown',
+            'exposure_us': (
+                self.exposure_topic_us
+                if p.exposure_source != 'param' and self.exposure_topic_us
+                else p.exposure_us
+            ),
             'events_out_of_sensor': self.decoder.counters.out_of_bounds,
             **{f'fault_{k}': v for k, v in sorted(faults.items())},
         }
         with self._lock:
             processed, published = self.windows_processed, self.frames_published
         window_values: dict[str, object] = {
-            'windows_processed': processed, 'frames_published': published,
+            'windows_processed': processed,
+            'frames_published': published,
             'windows_dropped': sum(dropped.values()),
             **{f'dropped_{k}': v for k, v in sorted(dropped.items())},
-            'pending_frames': len(self.windower.pending), 'buffered_events': len(self.windower.buffer),
+            'pending_frames': len(self.windower.pending),
+            'buffered_events': len(self.windower.buffer),
         }
         inference_values: dict[str, object] = {
-            'model': p.model, 'device': p.device,
-            'latency_p50_ms': lat50 * 1e3, 'latency_p99_ms': lat99 * 1e3,
-            'inference_p50_ms': inf50 * 1e3, 'inference_p99_ms': inf99 * 1e3,
-            'queue_depth': len(self.queue), 'queue_max': p.max_queued_windows,
+            'model': p.model,
+            'device': p.device,
+            'latency_p50_ms': lat50 * 1e3,
+            'latency_p99_ms': lat99 * 1e3,
+            'inference_p50_ms': inf50 * 1e3,
+            'inference_p99_ms': inf99 * 1e3,
+            'queue_depth': len(self.queue),
+            'queue_max': p.max_queued_windows,
         }
         input_problems = quiet + [k for k in new if k.startswith('fault')]
         window_problems = [k for k in new if k.startswith('dropped')]
         entries = [
-            StatusEntry('deblur_node: input', 'warn' if input_problems else 'ok',
-                        '; '.join(input_problems) or 'ok', input_values),
-            StatusEntry('deblur_node: windows', 'warn' if window_problems else 'ok',
-                        '; '.join(window_problems) or 'ok', window_values),
+            StatusEntry(
+                'deblur_node: input',
+                'warn' if input_problems else 'ok',
+                '; '.join(input_problems) or 'ok',
+                input_values,
+            ),
+            StatusEntry(
+                'deblur_node: windows',
+                'warn' if window_problems else 'ok',
+                '; '.join(window_problems) or 'ok',
+                window_values,
+            ),
             StatusEntry('deblur_node: inference', 'ok', 'ok', inference_values),
         ]
-        self.diag_pub.publish(make_diagnostics(entries, self.get_clock().now().to_msg(), 'deblur_node'))
+        self.diag_pub.publish(
+            make_diagnostics(entries, self.get_clock().now().to_msg(), 'deblur_node')
+        )
 
-    # -- lifecycle ----------------------------------------------------------------------------------------
-    def close(self, timeout_s: float = 1.0) -> None:
-        """Stop the worker (waiting at most ``timeout_s`` for a running inference) and destroy the node."""
+    # -- lifecycle --------------------------------------------------------------------------------
+    def close(self, timeout_s: float = 0.3) -> None:
+        """Stop the worker and destroy the node. A running inference is not waited for beyond
+        ``timeout_s`` (the worker is a daemon thread and publishes nothing once stopped), so
+        shutdown stays well within 2 s.
+        """
         self._stop.set()
         self.queue.close()
         self._worker.join(timeout_s)
-        self.destroy_node()
+        with self._publish_lock:
+            self.destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
+    """The console script. Exits the process itself once ROS is shut down (see ``_exit_now``)."""
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         try:
             node = DeblurNode()
         except (ModelLoadError, ParamError, ParameterException) as error:
-            # No fallback: serving another model than the one asked for would hide a misconfiguration.
+            # No fallback: serving another model than the one asked for would hide a
+            # misconfiguration.
             print(f'[deblur_node] fatal: {error}', file=sys.stderr, flush=True)
-            return 2
-        executor = MultiThreadedExecutor(num_threads=2, context=node.context)
-        executor.add_node(node)
-        executor.spin()
+            code = 2
+        else:
+            executor = MultiThreadedExecutor(num_threads=2, context=node.context)
+            executor.add_node(node)
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.close()
         rclpy.try_shutdown()
-    return 0
+    _exit_now(code)
+    return code
+
+
+def _exit_now(code: int) -> None:
+    """Destroy the DDS participant (Fast DDS removes its shared-memory segments), flush, and leave
+    without the interpreter's teardown: unloading torch and numpy takes about a second on a loaded
+    CPU, and SIGTERM must stop the node within 2 s. Nothing of ours runs at exit; a daemon
+    inference thread is simply dropped.
+    """
+    from rclpy.utilities import get_default_context
+
+    get_default_context().destroy()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == '__main__':

@@ -1,8 +1,9 @@
-"""deblur_node's parameters: one frozen dataclass, the single source of names, defaults, descriptions and ranges.
+"""deblur_node's parameters: one frozen dataclass, the single source of names, defaults,
+descriptions and ranges.
 
-The node declares each field as a ROS parameter (with a ParameterDescriptor carrying the description and range),
-docs/NODE.md shows ``render_markdown_table()``, and config/deblur_node.yaml lists the same defaults; tests keep
-the three in step. Plain Python: no rclpy import here.
+The node declares each field as a ROS parameter (with a ParameterDescriptor carrying the
+description and range), docs/NODE.md shows ``render_markdown_table()``, and config/deblur_node.yaml
+lists the same defaults; tests keep the three in step. Plain Python: no rclpy import here.
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ __all__ = ['NodeParams', 'ParamError', 'ParamSpec', 'param_specs', 'render_markd
 
 
 class ParamError(ValueError):
-    """A parameter value out of its range or choices: names the parameter, the value and what is allowed."""
+    """A parameter value out of its range or choices: names the parameter, the value and what is
+    allowed.
+    """
 
 
 @dataclass(frozen=True)
@@ -56,7 +59,8 @@ class ParamSpec:
             )
         if self.low is not None and not (self.low <= value <= self.high):
             raise ParamError(
-                f'parameter {self.name!r} must be in [{_num(self.low)}, {_num(self.high)}], got {value!r}'
+                f'parameter {self.name!r} must be in [{_num(self.low)}, {_num(self.high)}], got '
+                f'{value!r}'
             )
         return value
 
@@ -65,66 +69,129 @@ def _num(x: float | None) -> str:
     return f'{x:g}' if isinstance(x, float) else str(x)
 
 
-def _p(default: Any, description: str, *, low: float | None = None, high: float | None = None,
-       choices: tuple[str, ...] | None = None) -> Any:
-    return field(default=default, metadata={
-        'description': description, 'low': low, 'high': high, 'choices': choices})
+def _p(
+    default: Any,
+    description: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    return field(
+        default=default,
+        metadata={'description': description, 'low': low, 'high': high, 'choices': choices},
+    )
 
 
 @dataclass(frozen=True)
 class NodeParams:
     # Inputs
     event_msg_type: str = _p(
-        'event_packet', 'type on ~/events: event_camera_msgs/EventPacket or dvs_msgs/EventArray',
-        choices=('event_packet', 'dvs'))
+        'event_packet',
+        'type on ~/events: event_camera_msgs/EventPacket or dvs_msgs/EventArray',
+        choices=('event_packet', 'dvs'),
+    )
     event_qos: str = _p(
-        'best_effort', 'reliability of the ~/events subscription: best_effort matches every driver '
-        '(metavision_driver publishes best-effort); reliable matches only reliable publishers (libcaer_driver)',
-        choices=('best_effort', 'reliable'))
-    event_queue_depth: int = _p(1000, 'history depth of the ~/events subscription (packets)', low=1, high=100000)
+        'best_effort',
+        'reliability of the ~/events subscription: best_effort matches every driver '
+        '(metavision_driver publishes best-effort); reliable matches only reliable publishers '
+        '(libcaer_driver)',
+        choices=('best_effort', 'reliable'),
+    )
+    event_queue_depth: int = _p(
+        1000, 'history depth of the ~/events subscription (packets)', low=1, high=100000
+    )
     stamp_position: str = _p(
-        'mid', 'what the frame stamp marks in the exposure (the DAVIS drivers stamp mid-exposure)',
-        choices=('mid', 'start', 'end'))
+        'mid',
+        'what the frame stamp marks in the exposure (the DAVIS drivers stamp mid-exposure)',
+        choices=('mid', 'start', 'end'),
+    )
     exposure_source: str = _p(
-        'auto', 'exposure length: auto = the latest ~/exposure value once one arrived, else exposure_us; '
-        'param = always exposure_us; topic = ~/exposure, warning (and using exposure_us) while none arrived',
-        choices=('auto', 'param', 'topic'))
+        'auto',
+        'exposure length: auto = the latest ~/exposure value once one arrived, else exposure_us; '
+        'param = always exposure_us; topic = ~/exposure, warning (and using exposure_us) while '
+        'none arrived',
+        choices=('auto', 'param', 'topic'),
+    )
     exposure_us: int = _p(
-        5000, 'fixed exposure length in microseconds (libcaer_driver aps_exposure default)', low=1,
-        high=10_000_000)
+        5000,
+        'fixed exposure length in microseconds (libcaer_driver aps_exposure default)',
+        low=1,
+        high=10_000_000,
+    )
     # Output
     frames_per_exposure: int = _p(
-        14, 'sharp frames rendered per input frame, uniform over the closed exposure', low=1, high=1000)
+        14,
+        'sharp frames rendered per input frame, uniform over the closed exposure',
+        low=1,
+        high=1000,
+    )
     output_rate_hz: float = _p(
-        0.0, 'if > 0: render on a fixed sensor-time grid at this rate across frames instead of '
-        'frames_per_exposure (0 = off)', low=0.0, high=100000.0)
-    output_encoding: str = _p('mono8', 'encoding of ~/sharp/image_raw', choices=('mono8', 'mono16', '32FC1'))
+        0.0,
+        'if > 0: render on a fixed sensor-time grid at this rate across frames instead of '
+        'frames_per_exposure (0 = off)',
+        low=0.0,
+        high=100000.0,
+    )
+    output_encoding: str = _p(
+        'mono8', 'encoding of ~/sharp/image_raw', choices=('mono8', 'mono16', '32FC1')
+    )
     scale: int = _p(1, 'super-resolution factor of the output (1 = sensor size)', low=1, high=8)
     # Model
     model: str = _p(
-        'fast', 'fast (keeps up on a CPU), default, edi (the EDI baseline, no weights) or a checkpoint path')
+        'fast',
+        'fast (keeps up on a CPU), default, edi (the EDI baseline, no weights) or a checkpoint '
+        'path',
+    )
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
-    num_threads: int = _p(0, 'torch intra-op threads for inference (0 = torch default)', low=0, high=256)
+    num_threads: int = _p(
+        0, 'torch intra-op threads for inference (0 = torch default)', low=0, high=256
+    )
     # Bounds and timing
     window_timeout_s: float = _p(
-        0.5, 'wall time a frame waits for an event past its exposure end before it is deblurred with the '
-        'events so far (with a warning)', low=0.001, high=60.0)
+        0.5,
+        'wall time a frame waits for an event past its exposure end before it is deblurred with '
+        'the '
+        'events so far (with a warning)',
+        low=0.001,
+        high=60.0,
+    )
     max_buffer_events: int = _p(
-        5_000_000, 'most events buffered (13 bytes each); beyond it the oldest are discarded',
-        low=1000, high=500_000_000)
+        5_000_000,
+        'most events buffered (13 bytes each); beyond it the oldest are discarded',
+        low=1000,
+        high=500_000_000,
+    )
     max_buffer_duration_s: float = _p(
-        2.0, 'most sensor time buffered; must exceed the exposure', low=0.001, high=600.0)
+        2.0, 'most sensor time buffered; must exceed the exposure', low=0.001, high=600.0
+    )
     max_pending_frames: int = _p(
-        8, 'most frames waiting for their events; beyond it the oldest is dropped', low=1, high=1000)
+        8,
+        'most frames waiting for their events; beyond it the oldest is dropped',
+        low=1,
+        high=1000,
+    )
     max_queued_windows: int = _p(
-        2, 'most ready windows waiting for inference; beyond it the oldest is dropped (bounds latency)',
-        low=1, high=100)
+        2,
+        'most ready windows waiting for inference; beyond it the oldest is dropped (bounds '
+        'latency)',
+        low=1,
+        high=100,
+    )
     time_jump_s: float = _p(
-        1.0, 'a step in sensor time larger than this is a time jump (backwards: reset, as for a looped bag)',
-        low=0.001, high=3600.0)
+        1.0,
+        'a step in sensor time larger than this is a time jump (backwards: reset, as for a looped '
+        'bag)',
+        low=0.001,
+        high=3600.0,
+    )
     diagnostics_period_s: float = _p(1.0, 'period of /diagnostics messages', low=0.05, high=60.0)
     log_throttle_s: float = _p(
-        5.0, 'each kind of fault is logged at most once per this many seconds', low=0.0, high=3600.0)
+        5.0,
+        'each kind of fault is logged at most once per this many seconds',
+        low=0.0,
+        high=3600.0,
+    )
 
     def __post_init__(self) -> None:
         for spec in param_specs():
@@ -132,12 +199,15 @@ class NodeParams:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> NodeParams:
-        """Build from {name: value}; an unknown name is an error (a typo must not be silently ignored)."""
+        """Build from {name: value}; an unknown name is an error (a typo must not be silently
+        ignored).
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
             raise ParamError(
-                f'unknown parameter(s) {", ".join(unknown)}: expected some of {", ".join(sorted(names))}'
+                f'unknown parameter(s) {", ".join(unknown)}: expected some of '
+                f'{", ".join(sorted(names))}'
             )
         return cls(**dict(values))
 
@@ -145,8 +215,14 @@ class NodeParams:
 def param_specs() -> tuple[ParamSpec, ...]:
     """Every parameter, in declaration order."""
     return tuple(
-        ParamSpec(f.name, f.default, f.metadata['description'], f.metadata['low'], f.metadata['high'],
-                  f.metadata['choices'])
+        ParamSpec(
+            f.name,
+            f.default,
+            f.metadata['description'],
+            f.metadata['low'],
+            f.metadata['high'],
+            f.metadata['choices'],
+        )
         for f in dataclasses.fields(NodeParams)
     )
 
@@ -155,8 +231,11 @@ def render_markdown_table() -> str:
     """The parameter table of docs/NODE.md (and the README)."""
     lines = ['| parameter | type | default | allowed | description |', '|---|---|---|---|---|']
     for spec in param_specs():
-        default = f'`{spec.default}`' if not isinstance(spec.default, str) else f"`'{spec.default}'`"
+        default = (
+            f'`{spec.default}`' if not isinstance(spec.default, str) else f"`'{spec.default}'`"
+        )
         lines.append(
-            f'| `{spec.name}` | {spec.type_name} | {default} | {spec.constraint} | {spec.description} |'
+            f'| `{spec.name}` | {spec.type_name} | {default} | {spec.constraint} | '
+            f'{spec.description} |'
         )
     return '\n'.join(lines) + '\n'

@@ -1,7 +1,8 @@
-"""Small builders of rclpy messages for deblur_node: Image, scaled CameraInfo, diagnostics, parameter descriptors.
+"""Small builders of rclpy messages for deblur_node: Image, scaled CameraInfo, diagnostics,
+parameter descriptors.
 
-Images are filled with ``msg.data = bytes``: assigning an ndarray to a uint8[] field copies element by element
-(about 1000x slower, see ../shared/notes/ROS2_ON_THIS_MACHINE.md).
+Images are filled with ``msg.data = bytes``: assigning an ndarray to a uint8[] field copies element
+by element (about 1000x slower, see ../shared/notes/ROS2_ON_THIS_MACHINE.md).
 """
 
 from __future__ import annotations
@@ -27,7 +28,11 @@ __all__ = [
     'time_to_ns',
 ]
 
-_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN, 'error': DiagnosticStatus.ERROR}
+_LEVELS = {
+    'ok': DiagnosticStatus.OK,
+    'warn': DiagnosticStatus.WARN,
+    'error': DiagnosticStatus.ERROR,
+}
 
 
 def ns_to_time(t_ns: int) -> Time:
@@ -42,8 +47,11 @@ def time_to_ns(stamp: Time) -> int:
 
 def make_image(fields: ImageFields, stamp_ns: int, frame_id: str) -> Image:
     msg = Image(
-        height=fields.height, width=fields.width, encoding=fields.encoding,
-        is_bigendian=fields.is_bigendian, step=fields.step,
+        height=fields.height,
+        width=fields.width,
+        encoding=fields.encoding,
+        is_bigendian=fields.is_bigendian,
+        step=fields.step,
     )
     msg.header.stamp = ns_to_time(stamp_ns)
     msg.header.frame_id = frame_id
@@ -52,11 +60,13 @@ def make_image(fields: ImageFields, stamp_ns: int, frame_id: str) -> Image:
 
 
 def scale_camera_info(info: CameraInfo, scale: int, stamp_ns: int, frame_id: str) -> CameraInfo:
-    """Camera info of the published image: the input's ROI and binning applied, then enlarged ``scale`` times.
+    """Camera info of the published image: the input's ROI and binning applied, then enlarged
+    ``scale`` times.
 
-    K and P of a CameraInfo describe the full, unbinned sensor (REP 104); the output is the ROI, binned, then
-    upsampled. With pixel centres at integer coordinates, a coordinate u maps to (u + 0.5) * f - 0.5 under
-    a resize by f. The result has binning 0 (= 1) and an empty ROI: it describes the output image itself.
+    K and P of a CameraInfo describe the full, unbinned sensor (REP 104); the output is the ROI,
+    binned, then upsampled. With pixel centres at integer coordinates, a coordinate u maps to (u +
+    0.5) * f - 0.5 under a resize by f. The result has binning 0 (= 1) and an empty ROI: it
+    describes the output image itself.
     """
     bin_x, bin_y = max(1, int(info.binning_x)), max(1, int(info.binning_y))
     off_x, off_y = int(info.roi.x_offset), int(info.roi.y_offset)
@@ -83,7 +93,12 @@ def scale_camera_info(info: CameraInfo, scale: int, stamp_ns: int, frame_id: str
     out.k = k
     p = [float(v) for v in info.p]
     if any(p):
-        p[0], p[1], p[2], p[3] = p[0] * fx_scale, p[1] * fx_scale, u(p[2], off_x, fx_scale), p[3] * fx_scale
+        p[0], p[1], p[2], p[3] = (
+            p[0] * fx_scale,
+            p[1] * fx_scale,
+            u(p[2], off_x, fx_scale),
+            p[3] * fx_scale,
+        )
         p[5], p[6], p[7] = p[5] * fy_scale, u(p[6], off_y, fy_scale), p[7] * fy_scale
     out.p = p
     return out
@@ -97,12 +112,17 @@ class StatusEntry:
     values: Mapping[str, object] = field(default_factory=dict)
 
 
-def make_diagnostics(entries: Iterable[StatusEntry], stamp: Time, hardware_id: str) -> DiagnosticArray:
+def make_diagnostics(
+    entries: Iterable[StatusEntry], stamp: Time, hardware_id: str
+) -> DiagnosticArray:
     msg = DiagnosticArray()
     msg.header.stamp = stamp
     for entry in entries:
         status = DiagnosticStatus(
-            level=_LEVELS[entry.level], name=entry.name, message=entry.message, hardware_id=hardware_id
+            level=_LEVELS[entry.level],
+            name=entry.name,
+            message=entry.message,
+            hardware_id=hardware_id,
         )
         status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in entry.values.items()]
         msg.status.append(status)
@@ -123,5 +143,7 @@ def parameter_descriptor(spec: ParamSpec) -> ParameterDescriptor:
             FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
         ]
     elif spec.low is not None:
-        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+        desc.integer_range = [
+            IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)
+        ]
     return desc

@@ -1,11 +1,13 @@
-"""Exposure windows over a live event stream: a bounded event buffer keyed by sensor time, the frames waiting for
-their events, and the drop policy. Plain Python and numpy (no rclpy), so it is tested without ROS.
+"""Exposure windows over a live event stream: a bounded event buffer keyed by sensor time, the
+frames waiting for their events, and the drop policy. Plain Python and numpy (no rclpy), so it is
+tested without ROS.
 
-A frame stamped ``stamp_ns`` with exposure ``exposure_ns`` covers the closed window ``[t0, t1]``. The window is
-ready once an event with ``t > t1`` has arrived (the event stream is time-ordered, so nothing more can fall in
-it), or, failing that, ``timeout_s`` of wall time after the frame arrived. Memory stays bounded: the buffer keeps
-at most ``max_events`` events and ``max_duration_ns`` of sensor time, at most ``max_pending`` frames wait, and
-ready windows go through a ``DropOldestQueue``. Everything dropped is counted by reason.
+A frame stamped ``stamp_ns`` with exposure ``exposure_ns`` covers the closed window ``[t0, t1]``.
+The window is ready once an event with ``t > t1`` has arrived (the event stream is time-ordered, so
+nothing more can fall in it), or, failing that, ``timeout_s`` of wall time after the frame arrived.
+Memory stays bounded: the buffer keeps at most ``max_events`` events and ``max_duration_ns`` of
+sensor time, at most ``max_pending`` frames wait, and ready windows go through a
+``DropOldestQueue``. Everything dropped is counted by reason.
 """
 
 from __future__ import annotations
@@ -45,9 +47,11 @@ T = TypeVar('T')
 
 
 def exposure_window(stamp_ns: int, exposure_ns: int, stamp_position: str) -> tuple[int, int]:
-    """The closed exposure ``(t0_ns, t1_ns)`` of a frame whose stamp is at ``stamp_position`` of it.
+    """The closed exposure ``(t0_ns, t1_ns)`` of a frame whose stamp is at ``stamp_position`` of
+    it.
 
-    DAVIS drivers (libcaer_driver, rpg_dvs_ros) stamp frames at mid-exposure: ``t0 = stamp - exposure / 2``.
+    DAVIS drivers (libcaer_driver, rpg_dvs_ros) stamp frames at mid-exposure: ``t0 = stamp -
+    exposure / 2``.
     """
     if exposure_ns <= 0:
         raise ValueError(f'exposure must be positive, got {exposure_ns} ns')
@@ -65,9 +69,11 @@ def exposure_window(stamp_ns: int, exposure_ns: int, stamp_position: str) -> tup
 
 
 def render_timestamps(t0_ns: int, t1_ns: int, count: int) -> NDArray[np.int64]:
-    """``count`` integer timestamps uniform over the closed interval ``[t0, t1]`` (both ends included).
+    """``count`` integer timestamps uniform over the closed interval ``[t0, t1]`` (both ends
+    included).
 
-    A single timestamp is the middle of the exposure. Exact integer arithmetic: the ends are hit exactly.
+    A single timestamp is the middle of the exposure. Exact integer arithmetic: the ends are hit
+    exactly.
     """
     if count < 1:
         raise ValueError(f'count must be at least 1, got {count}')
@@ -82,8 +88,8 @@ def render_timestamps(t0_ns: int, t1_ns: int, count: int) -> NDArray[np.int64]:
 class FixedRateClock:
     """Output timestamps on a fixed grid ``k * period`` across frames, each emitted once.
 
-    ``timestamps(t0, t1)`` gives the grid points in ``[t0, t1]`` later than any already given, so overlapping
-    windows never render the same instant twice.
+    ``timestamps(t0, t1)`` gives the grid points in ``[t0, t1]`` later than any already given, so
+    overlapping windows never render the same instant twice.
     """
 
     def __init__(self, rate_hz: float) -> None:
@@ -107,11 +113,12 @@ class FixedRateClock:
 
 
 class EventBuffer:
-    """Events kept in time-sorted chunks (one per packet), bounded in count and in sensor-time span.
+    """Events kept in time-sorted chunks (one per packet), bounded in count and in sensor-time
+    span.
 
-    Chunks may arrive out of order (a late or reordered packet); ``slice`` still returns sorted events.
-    ``complete_from_ns`` is the time from which every event that arrived is still held: a window starting
-    before it may have lost events to the bounds.
+    Chunks may arrive out of order (a late or reordered packet); ``slice`` still returns sorted
+    events. ``complete_from_ns`` is the time from which every event that arrived is still held: a
+    window starting before it may have lost events to the bounds.
     """
 
     def __init__(self, max_events: int, max_duration_ns: int) -> None:
@@ -140,7 +147,9 @@ class EventBuffer:
         return len(self._chunks)
 
     def add(self, events: np.ndarray) -> int:
-        """Append a chunk (sorted here if it is not); returns how many events the bounds then discarded."""
+        """Append a chunk (sorted here if it is not); returns how many events the bounds then
+        discarded.
+        """
         if len(events) == 0:
             return 0
         t = events['t']
@@ -164,7 +173,10 @@ class EventBuffer:
             t = chunk['t']
             if int(t[0]) > t1_ns or int(t[-1]) < t0_ns:
                 continue
-            lo, hi = int(np.searchsorted(t, t0_ns, 'left')), int(np.searchsorted(t, t1_ns, 'right'))
+            lo, hi = (
+                int(np.searchsorted(t, t0_ns, 'left')),
+                int(np.searchsorted(t, t1_ns, 'right')),
+            )
             if hi > lo:
                 pieces.append(chunk[lo:hi])
         if not pieces:
@@ -178,8 +190,8 @@ class EventBuffer:
     def trim_before(self, t_ns: int) -> int:
         """Discard the events with ``t < t_ns``; returns how many were discarded.
 
-        A partly discarded chunk is kept as a view: its memory is freed with the rest of it, so at most one
-        chunk's worth is held beyond the bounds.
+        A partly discarded chunk is kept as a view: its memory is freed with the rest of it, so at
+        most one chunk's worth is held beyond the bounds.
         """
         kept, dropped = [], 0
         for i, chunk in enumerate(self._chunks):
@@ -227,16 +239,21 @@ class EventBuffer:
         return dropped
 
     def _merge_tail(self, count: int) -> None:
-        """Merge the last ``count`` chunks into one sorted chunk (small packets, merged by doubling)."""
+        """Merge the last ``count`` chunks into one sorted chunk (small packets, merged by
+        doubling).
+        """
         tail = self._chunks[-count:]
         merged = np.concatenate(tail)
-        if any(int(b['t'][0]) < int(a['t'][-1]) for a, b in zip(tail, tail[1:])):
+        if any(int(b['t'][0]) < int(a['t'][-1]) for a, b in zip(tail, tail[1:], strict=False)):
             merged = merged[np.argsort(merged['t'], kind='stable')]
         self._chunks[-count:] = [merged]
         self._small_run = 1 if len(merged) < _SMALL_CHUNK else 0
         if len(self._chunks) > 1 and int(merged['t'][0]) < int(self._chunks[-2]['t'][-1]):
             self._ordered = False
-        elif all(int(b['t'][0]) >= int(a['t'][-1]) for a, b in zip(self._chunks, self._chunks[1:])):
+        elif all(
+            int(b['t'][0]) >= int(a['t'][-1])
+            for a, b in zip(self._chunks, self._chunks[1:], strict=False)
+        ):
             self._ordered = True
 
 
@@ -264,7 +281,9 @@ class Window:
 
 
 class Report(NamedTuple):
-    """Something worth a log line: ``kind`` names it (a diagnostics key), ``dropped`` says a window was lost."""
+    """Something worth a log line: ``kind`` names it (a diagnostics key), ``dropped`` says a window
+    was lost.
+    """
 
     kind: str
     message: str
@@ -293,7 +312,9 @@ class Windower:
         self.buffer = EventBuffer(cfg.max_events, cfg.max_duration_ns)
         self.clock = FixedRateClock(cfg.output_rate_hz) if cfg.output_rate_hz > 0 else None
         self.pending: list[PendingFrame] = []
-        self.faults: collections.Counter[str] = collections.Counter()  # anomalies, windows still served
+        self.faults: collections.Counter[str] = (
+            collections.Counter()
+        )  # anomalies, windows still served
         self.dropped: collections.Counter[str] = collections.Counter()  # windows lost, by reason
         self.events_in = 0
         self.frames_in = 0
@@ -302,7 +323,7 @@ class Windower:
         self._last_frame_t1: int | None = None
         self._last_taken_t1: int | None = None
 
-    # -- inputs -------------------------------------------------------------------------------------------
+    # -- inputs -----------------------------------------------------------------------------------
     def add_events(self, events: np.ndarray, now_s: float) -> list[Report]:
         """Buffer a decoded packet (any order); returns the faults it revealed."""
         reports: list[Report] = []
@@ -312,24 +333,38 @@ class Windower:
         t_min, t_max = int(t.min()), int(t.max())
         signature = (len(events), t_min, t_max, zlib.crc32(np.ascontiguousarray(events).data))
         if signature in self._signatures:
-            return [self._fault('duplicate_events', f'dropped a duplicate packet of {len(events)} events '
-                                f'at t={t_min} ns (the same packet was received twice)')]
+            return [
+                self._fault(
+                    'duplicate_events',
+                    f'dropped a duplicate packet of {len(events)} events '
+                    f'at t={t_min} ns (the same packet was received twice)',
+                )
+            ]
         self._remember(signature)
         newest = self.buffer.newest_ns
         jump = self.config.time_jump_ns
         if newest is not None and t_min < newest - jump:
             reports += self.reset(
                 'time_jump_backward',
-                f'event time jumped backwards by {(newest - t_min) / 1e9:.3f} s (a looped bag or a '
+                f'event time jumped backwards by {(newest - t_min) / 1e9:.3f} s (a looped bag or '
+                'a '
                 'restarted camera): cleared the buffer and the waiting frames',
             )
         elif newest is not None and t_min > newest + jump:
-            reports.append(self._fault(
-                'time_jump_forward', f'event time jumped forwards by {(t_min - newest) / 1e9:.3f} s'))
+            reports.append(
+                self._fault(
+                    'time_jump_forward',
+                    f'event time jumped forwards by {(t_min - newest) / 1e9:.3f} s',
+                )
+            )
         if self._last_taken_t1 is not None and t_min <= self._last_taken_t1:
-            reports.append(self._fault(
-                'late_events', f'{int((t <= self._last_taken_t1).sum())} events arrived after their window '
-                'was processed (packets out of order)'))
+            reports.append(
+                self._fault(
+                    'late_events',
+                    f'{int((t <= self._last_taken_t1).sum())} events arrived after their window '
+                    'was processed (packets out of order)',
+                )
+            )
         self.events_in += len(events)
         self.buffer.add(events)
         # Collect what is ready before the bounds can discard events of a ready window.
@@ -337,43 +372,57 @@ class Windower:
         return reports + self._check_complete()
 
     def add_frame(self, frame: PendingFrame, now_s: float) -> list[Report]:
-        """Queue a frame for its events; returns the faults (a refused frame is a dropped window)."""
+        """Queue a frame; returns the faults (a refused frame is a dropped window)."""
         self.frames_in += 1
         reports: list[Report] = []
         jump = self.config.time_jump_ns
         if self._last_frame_t1 is not None and frame.t1_ns < self._last_frame_t1 - jump:
             reports += self.reset(
                 'time_jump_backward',
-                f'frame time jumped backwards by {(self._last_frame_t1 - frame.t1_ns) / 1e9:.3f} s (a looped '
+                f'frame time jumped backwards by {(self._last_frame_t1 - frame.t1_ns) / 1e9:.3f} '
+                's (a looped '
                 'bag or a restarted camera): cleared the buffer and the waiting frames',
             )
         if any(p.t0_ns == frame.t0_ns and p.t1_ns == frame.t1_ns for p in self.pending) or (
             self._last_taken_t1 is not None and frame.t1_ns == self._last_taken_t1
         ):
-            return reports + [self._drop('duplicate_frame', f'dropped a duplicate frame stamped '
-                                         f'{frame.stamp_ns} ns')]
+            return reports + [
+                self._drop(
+                    'duplicate_frame', f'dropped a duplicate frame stamped {frame.stamp_ns} ns'
+                )
+            ]
         complete = self.buffer.complete_from_ns
         if complete is not None and frame.t0_ns < complete:
             newest = self.buffer.newest_ns or 0
-            return reports + [self._drop(
-                'frame_too_old',
-                f'frame exposure starts at {frame.t0_ns} ns, {(newest - frame.t0_ns) / 1e9:.3f} s before the '
-                'newest event and before the oldest buffered one: its events are gone (frames stamped in '
-                'another clock than the events? or raise max_buffer_duration_s)',
-            )]
+            return reports + [
+                self._drop(
+                    'frame_too_old',
+                    f'frame exposure starts at {frame.t0_ns} ns, '
+                    f'{(newest - frame.t0_ns) / 1e9:.3f} s before the '
+                    'newest event and before the oldest buffered one: its events are gone (frames '
+                    'stamped in '
+                    'another clock than the events? or raise max_buffer_duration_s)',
+                )
+            ]
         self._last_frame_t1 = frame.t1_ns
         self.pending.append(frame)
         self.pending.sort(key=lambda p: p.t1_ns)
         while len(self.pending) > self.config.max_pending:
             old = self.pending.pop(0)
-            reports.append(self._drop(
-                'pending_overflow', f'{self.config.max_pending} frames were already waiting for events: '
-                f'dropped the oldest (stamp {old.stamp_ns} ns)'))
+            reports.append(
+                self._drop(
+                    'pending_overflow',
+                    f'{self.config.max_pending} frames were already waiting for events: '
+                    f'dropped the oldest (stamp {old.stamp_ns} ns)',
+                )
+            )
         self._collect(now_s, reports)
         return reports
 
     def pop_ready(self, now_s: float) -> tuple[list[Window], list[Report]]:
-        """The windows ready now (events past their end, or timed out), oldest first, and any faults."""
+        """The windows ready now (events past their end, or timed out), oldest first, and any
+        faults.
+        """
         reports: list[Report] = []
         self._collect(now_s, reports)
         ready, self._ready = self._ready, []
@@ -392,7 +441,7 @@ class Windower:
             self.dropped['time_jump'] += lost
         return [self._fault(kind, message + (f' ({lost} windows dropped)' if lost else ''))]
 
-    # -- internals ----------------------------------------------------------------------------------------
+    # -- internals --------------------------------------------------------------------------------
     def _collect(self, now_s: float, reports: list[Report]) -> None:
         newest = self.buffer.newest_ns
         waiting = []
@@ -405,19 +454,31 @@ class Windower:
                 waiting.append(frame)
         self.pending = waiting
 
-    def _take(self, frame: PendingFrame, timed_out: bool, now_s: float, reports: list[Report]) -> None:
+    def _take(
+        self, frame: PendingFrame, timed_out: bool, now_s: float, reports: list[Report]
+    ) -> None:
         events = self.buffer.slice(frame.t0_ns, frame.t1_ns)
         if self._last_taken_t1 is None or frame.t1_ns > self._last_taken_t1:
             self._last_taken_t1 = frame.t1_ns
         if len(events) == 0:
-            why = 'no events arrived within window_timeout_s (is the event topic connected?)' if timed_out \
+            why = (
+                'no events arrived within window_timeout_s (is the event topic connected?)'
+                if timed_out
                 else 'the event stream has none in its exposure'
-            reports.append(self._drop('no_events', f'skipped the frame stamped {frame.stamp_ns} ns: {why}'))
+            )
+            reports.append(
+                self._drop('no_events', f'skipped the frame stamped {frame.stamp_ns} ns: {why}')
+            )
             return
         if timed_out:
-            reports.append(self._fault(
-                'window_timeout', f'no event past the end of the frame stamped {frame.stamp_ns} ns arrived '
-                f'within {self.config.timeout_s} s: deblurring it with the {len(events)} events so far'))
+            reports.append(
+                self._fault(
+                    'window_timeout',
+                    f'no event past the end of the frame stamped {frame.stamp_ns} ns arrived '
+                    f'within {self.config.timeout_s} s: deblurring it with the {len(events)} '
+                    'events so far',
+                )
+            )
         if self.clock is not None:
             stamps = self.clock.timestamps(frame.t0_ns, frame.t1_ns)
             if len(stamps) == 0:
@@ -433,11 +494,16 @@ class Windower:
         reports, kept = [], []
         for frame in self.pending:
             if frame.t0_ns < complete:
-                reports.append(self._drop(
-                    'buffer_overflow', f'the event buffer discarded events of the frame stamped '
-                    f'{frame.stamp_ns} ns (bound: {self.config.max_events} events, '
-                    f'{self.config.max_duration_ns / 1e9} s): raise max_buffer_events or the exposure is '
-                    'too long'))
+                reports.append(
+                    self._drop(
+                        'buffer_overflow',
+                        f'the event buffer discarded events of the frame stamped '
+                        f'{frame.stamp_ns} ns (bound: {self.config.max_events} events, '
+                        f'{self.config.max_duration_ns / 1e9} s): raise max_buffer_events or the '
+                        'exposure is '
+                        'too long',
+                    )
+                )
             else:
                 kept.append(frame)
         self.pending = kept
@@ -458,10 +524,11 @@ class Windower:
 
 
 class DropOldestQueue(Generic[T]):
-    """A thread-safe bounded queue: putting into a full queue discards (and returns) the oldest item.
+    """A thread-safe bounded queue: putting into a full queue discards (and returns) the oldest
+    item.
 
-    Between the executor's callbacks and the inference worker, so a slow model bounds latency instead of
-    letting work pile up.
+    Between the executor's callbacks and the inference worker, so a slow model bounds latency
+    instead of letting work pile up.
     """
 
     def __init__(self, maxlen: int) -> None:

@@ -1,8 +1,10 @@
-"""Launch deblur_node for a camera driver: `ros2 launch deblursr_ros deblur.launch.py camera:=/event_camera`.
+"""Launch deblur_node for a camera driver: `ros2 launch deblursr_ros deblur.launch.py
+camera:=/event_camera`.
 
 The node's private topics are remapped onto the driver's: `<camera>/events`, `<camera>/image_raw`,
-`<camera>/camera_info` and `<camera>/exposure` (libcaer_driver and rpg_dvs_ros names). Parameters come from
-config/deblur_node.yaml; `model`, `device`, `event_qos` and `event_msg_type` can be overridden here.
+`<camera>/camera_info` and `<camera>/exposure` (libcaer_driver and rpg_dvs_ros names). Parameters
+come from config/deblur_node.yaml; `model`, `device`, `event_qos` and `event_msg_type` can be
+overridden here.
 """
 
 from __future__ import annotations
@@ -10,27 +12,41 @@ from __future__ import annotations
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from launch import LaunchDescription
+
 
 def generate_launch_description() -> LaunchDescription:
-    params_file = os.path.join(get_package_share_directory('deblursr_ros'), 'config', 'deblur_node.yaml')
+    params_file = os.path.join(
+        get_package_share_directory('deblursr_ros'), 'config', 'deblur_node.yaml'
+    )
     camera = LaunchConfiguration('camera')
     arguments = [
-        DeclareLaunchArgument('camera', default_value='/event_camera',
-                              description='namespace of the camera driver topics'),
-        DeclareLaunchArgument('params_file', default_value=params_file,
-                              description='parameter file of deblur_node'),
-        DeclareLaunchArgument('model', default_value='fast',
-                              description="fast, default, edi or a checkpoint path"),
+        DeclareLaunchArgument(
+            'camera',
+            default_value='/event_camera',
+            description='namespace of the camera driver topics',
+        ),
+        DeclareLaunchArgument(
+            'params_file', default_value=params_file, description='parameter file of deblur_node'
+        ),
+        DeclareLaunchArgument(
+            'model', default_value='fast', description='fast, default, edi or a checkpoint path'
+        ),
         DeclareLaunchArgument('device', default_value='cpu', description='cpu, cuda or cuda:N'),
-        DeclareLaunchArgument('event_qos', default_value='best_effort',
-                              description='best_effort (metavision_driver) or reliable (libcaer_driver)'),
-        DeclareLaunchArgument('event_msg_type', default_value='event_packet',
-                              description='event_packet (event_camera_msgs) or dvs (dvs_msgs)'),
+        DeclareLaunchArgument(
+            'event_qos',
+            default_value='best_effort',
+            description='best_effort (metavision_driver) or reliable (libcaer_driver)',
+        ),
+        DeclareLaunchArgument(
+            'event_msg_type',
+            default_value='event_packet',
+            description='event_packet (event_camera_msgs) or dvs (dvs_msgs)',
+        ),
     ]
     node = Node(
         package='deblursr_ros',

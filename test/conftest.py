@@ -1,5 +1,7 @@
-"""Fixtures shared by the whole suite: DDS kept on this machine with a per-test domain, a private rclpy Context
-per test, child processes that are always stopped, and the paths of the real recordings."""
+"""Fixtures shared by the whole suite: DDS kept on this machine with a per-test domain, a private
+rclpy Context per test, child processes that are always stopped, and the paths of the real
+recordings.
+"""
 
 from __future__ import annotations
 
@@ -29,12 +31,16 @@ def real_data() -> pathlib.Path:
 
 @pytest.fixture
 def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
-    """Discovery on loopback and a fresh random ROS_DOMAIN_ID for this test; returns the environment to give
-    child processes. Nothing leaves the machine, and parallel runs do not cross-talk."""
+    """Discovery on loopback and a fresh random ROS_DOMAIN_ID for this test; returns the
+    environment to give child processes. Nothing leaves the machine, and parallel runs do not
+    cross-talk.
+    """
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
     monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(1, 100)))
-    monkeypatch.setenv('AMENT_PREFIX_PATH', str(VENV) + os.pathsep + os.environ.get('AMENT_PREFIX_PATH', ''))
+    monkeypatch.setenv(
+        'AMENT_PREFIX_PATH', str(VENV) + os.pathsep + os.environ.get('AMENT_PREFIX_PATH', '')
+    )
     monkeypatch.setenv('PYTHONUNBUFFERED', '1')
     return dict(os.environ)
 
@@ -54,8 +60,9 @@ def ros_context(ros_env: dict[str, str]) -> Iterator[Any]:
 
 
 class Processes:
-    """Starts child processes and guarantees they are gone at teardown: SIGTERM, wait, then SIGKILL (and
-    then Fast DDS's shared-memory segments that a killed process left are cleaned)."""
+    """Starts child processes and guarantees they are gone at teardown: SIGTERM, wait, then SIGKILL
+    (and then Fast DDS's shared-memory segments that a killed process left are cleaned).
+    """
 
     def __init__(self, env: dict[str, str]) -> None:
         self.env = env
@@ -81,8 +88,13 @@ class Processes:
                 child.wait()
                 killed = True
         if killed and (VENV / 'bin' / 'fastdds').exists():
-            subprocess.run([str(VENV / 'bin' / 'fastdds'), 'shm', 'clean'], env=self.env,
-                           capture_output=True, timeout=30, check=False)
+            subprocess.run(
+                [str(VENV / 'bin' / 'fastdds'), 'shm', 'clean'],
+                env=self.env,
+                capture_output=True,
+                timeout=30,
+                check=False,
+            )
 
 
 @pytest.fixture
@@ -95,8 +107,9 @@ def processes(ros_env: dict[str, str]) -> Iterator[Processes]:
 
 
 class NodeHarness:
-    """A deblur_node (in this process, in ``context``) plus a peer node that feeds it and records what it
-    publishes; both spun by a MultiThreadedExecutor in a daemon thread."""
+    """A deblur_node (in this process, in ``context``) plus a peer node that feeds it and records
+    what it publishes; both spun by a MultiThreadedExecutor in a daemon thread.
+    """
 
     def __init__(self, context: Any, params: dict[str, Any], model: Any = None) -> None:
         import threading
@@ -112,8 +125,11 @@ class NodeHarness:
 
         from deblursr_ros.node import DeblurNode
 
-        self.node = DeblurNode(model=model, context=context,
-                               parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.node = DeblurNode(
+            model=model,
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
+        )
         self.peer = rclpy.create_node('harness', context=context)
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         if params.get('event_msg_type') == 'dvs':
@@ -122,25 +138,39 @@ class NodeHarness:
             EventMsg = EventPacket
         self.events_pub = self.peer.create_publisher(EventMsg, '/deblur_node/events', reliable)
         self.image_pub = self.peer.create_publisher(Image, '/deblur_node/image_raw', reliable)
-        self.info_pub = self.peer.create_publisher(CameraInfo, '/deblur_node/camera_info', reliable)
+        self.info_pub = self.peer.create_publisher(
+            CameraInfo, '/deblur_node/camera_info', reliable
+        )
         self.exposure_pub = self.peer.create_publisher(Int32, '/deblur_node/exposure', 10)
         self.lock = threading.Lock()
         self.images: list[Any] = []
         self.infos: list[Any] = []
         self.diagnostics: list[Any] = []
-        self.peer.create_subscription(Image, '/deblur_node/sharp/image_raw',
-                                      lambda m: self._keep(self.images, m), reliable)
-        self.peer.create_subscription(CameraInfo, '/deblur_node/sharp/camera_info',
-                                      lambda m: self._keep(self.infos, m), reliable)
-        self.peer.create_subscription(DiagnosticArray, '/diagnostics',
-                                      lambda m: self._keep(self.diagnostics, m), 10)
+        self.peer.create_subscription(
+            Image, '/deblur_node/sharp/image_raw', lambda m: self._keep(self.images, m), reliable
+        )
+        self.peer.create_subscription(
+            CameraInfo,
+            '/deblur_node/sharp/camera_info',
+            lambda m: self._keep(self.infos, m),
+            reliable,
+        )
+        self.peer.create_subscription(
+            DiagnosticArray, '/diagnostics', lambda m: self._keep(self.diagnostics, m), 10
+        )
         self.executor = MultiThreadedExecutor(num_threads=3, context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.peer)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
-        self.wait_for(lambda: all(p.get_subscription_count() > 0 for p in (
-            self.events_pub, self.image_pub, self.info_pub, self.exposure_pub)), 10, 'discovery')
+        self.wait_for(
+            lambda: all(
+                p.get_subscription_count() > 0
+                for p in (self.events_pub, self.image_pub, self.info_pub, self.exposure_pub)
+            ),
+            10,
+            'discovery',
+        )
 
     def _keep(self, where: list[Any], msg: Any) -> None:
         with self.lock:
@@ -156,8 +186,16 @@ class NodeHarness:
                 raise AssertionError(f'timed out after {timeout_s} s waiting for {what}')
             time.sleep(0.01)
 
-    def publish_events(self, events: Any, *, width: int, height: int, encoding: str = 'mono',
-                       data: bytes | None = None, stamp_ns: int | None = None) -> None:
+    def publish_events(
+        self,
+        events: Any,
+        *,
+        width: int,
+        height: int,
+        encoding: str = 'mono',
+        data: bytes | None = None,
+        stamp_ns: int | None = None,
+    ) -> None:
         from event_camera_msgs.msg import EventPacket
 
         from deblursr_ros.decoders.encode import encode_mono
@@ -169,15 +207,27 @@ class NodeHarness:
         msg.events = encode_mono(events, time_base) if data is None else data
         self.events_pub.publish(msg)
 
-    def publish_frame(self, pixels: Any, stamp_ns: int, *, encoding: str = 'mono8',
-                      frame_id: str = 'davis', data: bytes | None = None) -> None:
+    def publish_frame(
+        self,
+        pixels: Any,
+        stamp_ns: int,
+        *,
+        encoding: str = 'mono8',
+        frame_id: str = 'davis',
+        data: bytes | None = None,
+    ) -> None:
         from sensor_msgs.msg import Image
 
         from deblursr_ros.ros_msgs import ns_to_time
 
         height, width = pixels.shape[:2]
-        msg = Image(height=height, width=width, encoding=encoding, is_bigendian=0,
-                    step=pixels.nbytes // height)
+        msg = Image(
+            height=height,
+            width=width,
+            encoding=encoding,
+            is_bigendian=0,
+            step=pixels.nbytes // height,
+        )
         msg.header.stamp = ns_to_time(stamp_ns)
         msg.header.frame_id = frame_id
         msg.data = pixels.tobytes() if data is None else data

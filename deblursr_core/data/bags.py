@@ -1,9 +1,12 @@
-"""Reader for bags a user brings with frames and events (rosbag2 sqlite3/MCAP or ROS 1): the frames'
-header stamps (mid-exposure, as libcaer_driver and rpg_dvs_ros stamp them) and the decoded events become
+"""Reader for bags a user brings with frames and events (rosbag2 sqlite3/MCAP or ROS 1): the
+frames'
+header stamps (mid-exposure, as libcaer_driver and rpg_dvs_ros stamp them) and the decoded events
+become
 a stream, then samples with the HQF protocol (``samples_from_stream``).
 
 Bag access and event decoding are the ROS package's (``deblursr_ros.bagio``, ``EventDecoder``,
-``image_to_luminance``: plain numpy and rosbags, no rclpy); they are imported when a bag is read, so the
+``image_to_luminance``: plain numpy and rosbags, no rclpy); they are imported when a bag is read,
+so the
 library itself keeps no dependency on the ROS side.
 """
 
@@ -22,18 +25,25 @@ from deblursr_core.events import EVENT_DTYPE
 __all__ = ['EVENT_TYPES', 'IMAGE_TYPE', 'convert_bag', 'read_bag_stream']
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
-EVENT_TYPES = ('event_camera_msgs/msg/EventPacket', 'dvs_msgs/msg/EventArray', 'event_array_msgs/msg/EventArray')
+EVENT_TYPES = (
+    'event_camera_msgs/msg/EventPacket',
+    'dvs_msgs/msg/EventArray',
+    'event_array_msgs/msg/EventArray',
+)
 
 
 def _pick(topics: dict[str, str], wanted: str | None, types: tuple[str, ...], what: str) -> str:
     if wanted is not None:
         if wanted not in topics:
-            raise InputError(f'{what} topic {wanted!r} not in the bag; its topics are {sorted(topics)}')
+            raise InputError(
+                f'{what} topic {wanted!r} not in the bag; its topics are {sorted(topics)}'
+            )
         return wanted
     found = sorted(t for t, ty in topics.items() if ty in types)
     if len(found) != 1:
         raise InputError(
-            f'expected exactly one {what} topic of type {types}, found {found or "none"}: pass it by name'
+            f'expected exactly one {what} topic of type {types}, found {found or "none"}: '
+            'pass it by name'
         )
     return found[0]
 
@@ -41,13 +51,16 @@ def _pick(topics: dict[str, str], wanted: str | None, types: tuple[str, ...], wh
 def read_bag_stream(
     path: str | Path, image_topic: str | None = None, event_topic: str | None = None
 ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray]:
-    """Frames (F, H, W) in [0, 1], their stamps (ns) and all events (EVENT_DTYPE, sorted) of a bag."""
+    """Frames (F, H, W) in [0, 1], their stamps (ns) and all events (EVENT_DTYPE, sorted) of a
+    bag."""
     try:
         from deblursr_ros.bagio import open_bag
         from deblursr_ros.decoders import EventDecoder
         from deblursr_ros.images import image_to_luminance
     except ImportError as error:
-        raise InputError(f'reading bags needs the deblursr_ros package ({error}): install the project') from error
+        raise InputError(
+            f'reading bags needs the deblursr_ros package ({error}): install the project'
+        ) from error
     frames, stamps, chunks = [], [], []
     decoder = EventDecoder()
     with open_bag(path) as bag:
@@ -58,7 +71,9 @@ def read_bag_stream(
             msg = bag.deserialize(raw, msgtype)
             if topic == image_topic:
                 frames.append(image_to_luminance(msg))
-                stamps.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+                stamps.append(
+                    int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+                )
             else:
                 chunks.append(decoder.decode(msg))
     if not frames:
@@ -82,9 +97,18 @@ def convert_bag(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_shard(out / 'shard_00000.npz', samples)
-    write_meta(out, {
-        'split': 'real', 'n_samples': len(samples), 'sources': [{'name': str(path)}],
-        'sample_config': {'height': int(frames.shape[1]), 'width': int(frames.shape[2]),
-                          'n_frames': n_frames, 'protocol': 'HQF blocks from a bag'},
-    })
+    write_meta(
+        out,
+        {
+            'split': 'real',
+            'n_samples': len(samples),
+            'sources': [{'name': str(path)}],
+            'sample_config': {
+                'height': int(frames.shape[1]),
+                'width': int(frames.shape[2]),
+                'n_frames': n_frames,
+                'protocol': 'HQF blocks from a bag',
+            },
+        },
+    )
     return out

@@ -21,7 +21,10 @@ __all__ = ['DeblurDataset', 'crop_events', 'flip_events']
 def crop_events(events: NDArray, y0: int, x0: int, height: int, width: int) -> NDArray:
     """Events inside the window [y0, y0+h) x [x0, x0+w), shifted to its origin (a copy)."""
     keep = (
-        (events['x'] >= x0) & (events['x'] < x0 + width) & (events['y'] >= y0) & (events['y'] < y0 + height)
+        (events['x'] >= x0)
+        & (events['x'] < x0 + width)
+        & (events['y'] >= y0)
+        & (events['y'] < y0 + height)
     )
     out = events[keep].copy()
     out['x'] -= x0
@@ -29,7 +32,9 @@ def crop_events(events: NDArray, y0: int, x0: int, height: int, width: int) -> N
     return out
 
 
-def flip_events(events: NDArray, height: int, width: int, horizontal: bool, vertical: bool) -> NDArray:
+def flip_events(
+    events: NDArray, height: int, width: int, horizontal: bool, vertical: bool
+) -> NDArray:
     out = events.copy()
     if horizontal:
         out['x'] = width - 1 - out['x']
@@ -41,9 +46,12 @@ def flip_events(events: NDArray, height: int, width: int, horizontal: bool, vert
 class DeblurDataset(Dataset):
     """All samples of a split directory, held in memory.
 
-    Each item: ``blurry`` (1, h, w), ``voxel`` (2m, h, w) raw counts, ``sharp`` (N, h, w), ``tau`` (N,),
-    all float32, plus ``sharp_hr`` (N, h*s, w*s) with ``hr=True`` and ``keypoints`` (n+1, h, w) with
-    ``heuristic_segments=n``. With ``crop=(h, w)`` and ``augment`` a random crop and random flips are
+    Each item: ``blurry`` (1, h, w), ``voxel`` (2m, h, w) raw counts, ``sharp`` (N, h, w), ``tau``
+    (N,),
+    all float32, plus ``sharp_hr`` (N, h*s, w*s) with ``hr=True`` and ``keypoints`` (n+1, h, w)
+    with
+    ``heuristic_segments=n``. With ``crop=(h, w)`` and ``augment`` a random crop and random flips
+    are
     drawn from ``rng`` (training); without, the full frame (evaluation).
     """
 
@@ -67,10 +75,14 @@ class DeblurDataset(Dataset):
             self.samples = self.samples[:limit]
         height, width = self.samples[0]['blurry'].shape
         if crop is not None and (crop[0] > height or crop[1] > width):
-            raise InputError(f'crop {crop} is larger than the samples ({height}, {width}): pass a smaller --crop')
+            raise InputError(
+                f'crop {crop} is larger than the samples ({height}, {width}): '
+                'pass a smaller --crop'
+            )
         if hr and 'sharp_hr' not in self.samples[0]:
             raise InputError(
-                f'{split_dir} has no high-resolution ground truth: generate it with `deblursr dataset --hr-scale 4`'
+                f'{split_dir} has no high-resolution ground truth: '
+                'generate it with `deblursr dataset --hr-scale 4`'
             )
         self.bins, self.voxel_mode, self.crop, self.augment = bins, voxel_mode, crop, augment
         self.hr, self.heuristic_segments = hr, heuristic_segments
@@ -88,7 +100,8 @@ class DeblurDataset(Dataset):
         return self.item(index, self.rng)
 
     def item(self, index: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        """Sample ``index`` with its crop and flips drawn from ``rng`` (the trainer passes a per-step RNG)."""
+        """Sample ``index`` with its crop and flips drawn from ``rng`` (the trainer passes a
+        per-step RNG)."""
         s = self.samples[index]
         blurry = s['blurry'].astype(np.float32) / 255.0
         sharp = s['sharp'].astype(np.float32) / 255.0
@@ -99,7 +112,10 @@ class DeblurDataset(Dataset):
             ch, cw = self.crop
             y0 = int(rng.integers(0, height - ch + 1))
             x0 = int(rng.integers(0, width - cw + 1))
-            blurry, sharp = blurry[y0:y0 + ch, x0:x0 + cw], sharp[:, y0:y0 + ch, x0:x0 + cw]
+            blurry, sharp = (
+                blurry[y0 : y0 + ch, x0 : x0 + cw],
+                sharp[:, y0 : y0 + ch, x0 : x0 + cw],
+            )
             events = crop_events(events, y0, x0, ch, cw)
             height, width = ch, cw
         flip_h = flip_v = False
@@ -111,13 +127,15 @@ class DeblurDataset(Dataset):
         item = {
             'blurry': _flip(blurry[None], flip_h, flip_v),
             'sharp': _flip(sharp, flip_h, flip_v),
-            'voxel': torch.from_numpy(voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)),
+            'voxel': torch.from_numpy(
+                voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)
+            ),
             'tau': torch.from_numpy(tau.astype(np.float32)),
         }
         if self.hr:
             scale = self.hr_scale
             hr = s['sharp_hr'].astype(np.float32) / 255.0
-            hr = hr[:, y0 * scale:(y0 + height) * scale, x0 * scale:(x0 + width) * scale]
+            hr = hr[:, y0 * scale : (y0 + height) * scale, x0 * scale : (x0 + width) * scale]
             item['sharp_hr'] = _flip(hr, flip_h, flip_v)
         if self.heuristic_segments is not None:
             from deblursr_core.spiking import heuristic_keypoints
@@ -128,7 +146,8 @@ class DeblurDataset(Dataset):
         return item
 
     def raw(self, index: int) -> dict[str, Any]:
-        """The stored sample (uint8 frames, events, times), for baselines that take events directly."""
+        """The stored sample (uint8 frames, events, times), for baselines that take events
+        directly."""
         return self.samples[index]
 
 

@@ -1,4 +1,5 @@
-"""Generate a synthetic split: seeded, deterministic (sample i depends only on the seed, the split and i),
+"""Generate a synthetic split: seeded, deterministic (sample i depends only on the seed, the split
+and i),
 train/test separated by source image, written as shards with a progress bar."""
 
 from __future__ import annotations
@@ -21,13 +22,21 @@ _SPLIT_SALT = {'train': 0, 'test': 1}
 
 
 def generate_sample(split: str, index: int, seed: int, cfg: SampleConfig) -> dict[str, Any]:
-    """Sample ``index`` of ``split``: its own RNG stream, so shards can be made in any order or in parallel."""
+    """Sample ``index`` of ``split``: its own RNG stream, so shards can be made in any order or in
+    parallel."""
     sources = sources_for_split(split)
     rng = np.random.default_rng([seed, _SPLIT_SALT[split], index])
     background = sources[index % len(sources)].name  # every source in turn
     names = tuple(s.name for s in sources)
     scene = random_scene(
-        rng, cfg.height, cfg.width, background, names, cfg.max_objects, cfg.camera_speed, cfg.object_speed
+        rng,
+        cfg.height,
+        cfg.width,
+        background,
+        names,
+        cfg.max_objects,
+        cfg.camera_speed,
+        cfg.object_speed,
     )
     sample = make_sample(scene, cfg, rng)
     sample['source'] = background
@@ -48,7 +57,9 @@ def generate_split(
     if split not in SPLITS:
         raise InputError(f'split must be one of {SPLITS}, got {split!r}')
     if n_samples < 1 or shard_size < 1:
-        raise InputError(f'need n_samples >= 1 and shard_size >= 1, got {n_samples} and {shard_size}')
+        raise InputError(
+            f'need n_samples >= 1 and shard_size >= 1, got {n_samples} and {shard_size}'
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob('shard_*.npz'):
@@ -64,16 +75,24 @@ def generate_split(
         write_shard(out / f'shard_{shard_index:05d}.npz', samples)
     bar.close()
     sources = sources_for_split(split)
-    write_meta(out, {
-        'split': split,
-        'n_samples': n_samples,
-        'seed': seed,
-        'shard_size': shard_size,
-        'n_events': int(n_events),
-        'sample_config': cfg.to_dict(),
-        'sources': [
-            {'name': s.name, 'origin': s.origin, 'licence': s.licence, 'provider': 'scikit-image data'}
-            for s in sources
-        ],
-    })
+    write_meta(
+        out,
+        {
+            'split': split,
+            'n_samples': n_samples,
+            'seed': seed,
+            'shard_size': shard_size,
+            'n_events': int(n_events),
+            'sample_config': cfg.to_dict(),
+            'sources': [
+                {
+                    'name': s.name,
+                    'origin': s.origin,
+                    'licence': s.licence,
+                    'provider': 'scikit-image data',
+                }
+                for s in sources
+            ],
+        },
+    )
     return out

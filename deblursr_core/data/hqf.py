@@ -1,4 +1,5 @@
-"""Reader for HQF-style HDF5 recordings (Stoffregen et al. 2020; the layout of their h5 conversions):
+"""Reader for HQF-style HDF5 recordings (Stoffregen et al. 2020; the layout of their h5
+conversions):
 
     events/ts (float seconds or int), events/xs, events/ys, events/ps (0/1 or -1/+1)
     images/<name> (H, W) uint8 frames, each with attribute 'timestamp' (same unit as events/ts)
@@ -33,8 +34,11 @@ def _to_ns(values: NDArray, unit: str) -> NDArray[np.int64]:
     return np.rint(np.asarray(values, dtype=np.float64) * factor).astype(np.int64)
 
 
-def read_hqf(path: str | Path, time_unit: str = 'auto') -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray]:
-    """Frames (F, H, W) in [0, 1], their times (ns) and the events (EVENT_DTYPE) of one HQF h5 file."""
+def read_hqf(
+    path: str | Path, time_unit: str = 'auto'
+) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray]:
+    """Frames (F, H, W) in [0, 1], their times (ns) and the events (EVENT_DTYPE) of one HQF h5
+    file."""
     import h5py
 
     path = Path(path)
@@ -43,12 +47,17 @@ def read_hqf(path: str | Path, time_unit: str = 'auto') -> tuple[NDArray[np.floa
     with h5py.File(path, 'r') as f:
         for key in ('events/ts', 'events/xs', 'events/ys', 'events/ps', 'images'):
             if key not in f:
-                raise InputError(f'{path} has no {key!r}: expected the HQF h5 layout (events/ts, xs, ys, ps; images/)')
+                raise InputError(
+                    f'{path} has no {key!r}: expected the HQF h5 layout '
+                    '(events/ts, xs, ys, ps; images/)'
+                )
         ts = f['events/ts'][()]
         unit = time_unit
         if unit == 'auto' and ts.dtype.kind != 'f':
             unit = 'us'
-        events = make_events(_to_ns(ts, unit), f['events/xs'][()], f['events/ys'][()], f['events/ps'][()])
+        events = make_events(
+            _to_ns(ts, unit), f['events/xs'][()], f['events/ys'][()], f['events/ps'][()]
+        )
         names = sorted(f['images'].keys())
         frames, times = [], []
         for name in names:
@@ -58,7 +67,9 @@ def read_hqf(path: str | Path, time_unit: str = 'auto') -> tuple[NDArray[np.floa
             image = np.asarray(ds[()], dtype=np.float32)
             if image.ndim == 3:
                 image = image[..., :3] @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-            frames.append(image / (255.0 if ds.dtype == np.uint8 else max(float(image.max()), 1.0)))
+            frames.append(
+                image / (255.0 if ds.dtype == np.uint8 else max(float(image.max()), 1.0))
+            )
             times.append(ds.attrs['timestamp'])
     frame_t = _to_ns(np.asarray(times), unit)
     order = np.argsort(frame_t, kind='stable')
@@ -74,7 +85,9 @@ def convert_hqf(
     samples, shard, total = [], 0, 0
     for path in paths:
         frames, frame_t, events = read_hqf(path)
-        for sample in samples_from_stream(frames, frame_t, events, n_frames, source=Path(path).stem):
+        for sample in samples_from_stream(
+            frames, frame_t, events, n_frames, source=Path(path).stem
+        ):
             samples.append(sample)
             if len(samples) == shard_size:
                 write_shard(out / f'shard_{shard:05d}.npz', samples)
@@ -85,8 +98,18 @@ def convert_hqf(
     if total == 0:
         raise InputError(f'no block of {n_frames} frames in {[str(p) for p in paths]}')
     h, w = frames.shape[1:]
-    write_meta(out, {
-        'split': 'real', 'n_samples': total, 'sources': [{'name': str(p)} for p in paths],
-        'sample_config': {'height': int(h), 'width': int(w), 'n_frames': n_frames, 'protocol': 'HQF blocks'},
-    })
+    write_meta(
+        out,
+        {
+            'split': 'real',
+            'n_samples': total,
+            'sources': [{'name': str(p)} for p in paths],
+            'sample_config': {
+                'height': int(h),
+                'width': int(w),
+                'n_frames': n_frames,
+                'protocol': 'HQF blocks',
+            },
+        },
+    )
     return out

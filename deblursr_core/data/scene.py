@@ -1,8 +1,11 @@
-"""Synthetic dynamic scenes: a photograph moved by a smooth camera homography, with independently moving
+"""Synthetic dynamic scenes: a photograph moved by a smooth camera homography, with independently
+moving
 foreground objects with hard edges (cut from other photographs) on top of it.
 
-Geometry lives in canonical pixel coordinates of an ``H x W`` view; ``render(u, factor)`` draws the scene
-at ``factor`` times that resolution at normalized time ``u`` (0 = exposure start, 1 = exposure end),
+Geometry lives in canonical pixel coordinates of an ``H x W`` view; ``render(u, factor)`` draws
+the scene
+at ``factor`` times that resolution at normalized time ``u`` (0 = exposure start, 1 = exposure
+end),
 supersampled and area-averaged, so any output size and any frame rate comes from one description.
 """
 
@@ -21,10 +24,13 @@ __all__ = ['Layer', 'Scene', 'random_scene']
 
 @dataclass(frozen=True)
 class Layer:
-    """One moving textured layer. Motion is quadratic in u: x(u) = x0 + v u + a u^2 / 2 (canonical px).
+    """One moving textured layer. Motion is quadratic in u: x(u) = x0 + v u + a u^2 / 2 (canonical
+    px).
 
-    ``zoom`` is source pixels per canonical pixel; ``tex_center`` the source point at the layer's centre.
-    ``polygon`` (K, 2) in canonical px about the centre gives the hard-edged mask (None: full frame).
+    ``zoom`` is source pixels per canonical pixel; ``tex_center`` the source point at the layer's
+    centre.
+    ``polygon`` (K, 2) in canonical px about the centre gives the hard-edged mask (None: full
+    frame).
     """
 
     source: str
@@ -56,7 +62,11 @@ class Layer:
         px, py = self.perspective
         projective = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [px * u, py * u, 1.0]])
         to_source = np.array(
-            [[self.zoom, 0.0, self.tex_center[0]], [0.0, self.zoom, self.tex_center[1]], [0.0, 0.0, 1.0]]
+            [
+                [self.zoom, 0.0, self.tex_center[0]],
+                [0.0, self.zoom, self.tex_center[1]],
+                [0.0, 0.0, 1.0],
+            ]
         )
         return to_source @ projective @ to_local @ view_to_canonical
 
@@ -73,14 +83,18 @@ class Scene:
         f = factor * supersample
         out_w, out_h = self.width * f, self.height * f
         # Output pixel centre (x + 0.5) / f - 0.5 in canonical pixels.
-        view = np.array([[1.0 / f, 0.0, 0.5 / f - 0.5], [0.0, 1.0 / f, 0.5 / f - 0.5], [0.0, 0.0, 1.0]])
+        view = np.array(
+            [[1.0 / f, 0.0, 0.5 / f - 0.5], [0.0, 1.0 / f, 0.5 / f - 0.5], [0.0, 0.0, 1.0]]
+        )
         frame = self._draw(self.background, u, view, out_w, out_h, f)
         for layer in self.objects:
             texture = self._draw(layer, u, view, out_w, out_h, f)
             mask = self._mask(layer, u, view, out_w, out_h, f)
             frame = mask * texture + (1.0 - mask) * frame
         if supersample > 1:
-            frame = cv2.resize(frame, (self.width * factor, self.height * factor), interpolation=cv2.INTER_AREA)
+            frame = cv2.resize(
+                frame, (self.width * factor, self.height * factor), interpolation=cv2.INTER_AREA
+            )
         return np.clip(frame, 0.0, 1.0).astype(np.float32)
 
     @staticmethod
@@ -88,7 +102,10 @@ class Scene:
         source = _prefiltered(layer.source, layer.zoom / f)
         m = layer.inverse_map(u, view)
         warped = cv2.warpPerspective(
-            source, m, (out_w, out_h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            source,
+            m,
+            (out_w, out_h),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_REFLECT_101,
         )
         return layer.gain * warped + layer.offset
@@ -97,7 +114,8 @@ class Scene:
     def _mask(layer: Layer, u: float, view, out_w: int, out_h: int, f: int) -> NDArray[np.float32]:
         assert layer.polygon is not None
         poly = np.asarray(layer.polygon, dtype=np.float64)
-        # Rasterize the polygon in a local frame (8 local px per canonical px), then warp it like the texture.
+        # Rasterize the polygon in a local frame (8 local px per canonical px), then warp it like
+        # the texture.
         res = 8.0
         half = float(np.abs(poly).max()) + 1.0
         size = int(np.ceil(2 * half * res))
@@ -108,8 +126,12 @@ class Scene:
         no_tex = Layer(**{**layer.__dict__, 'zoom': 1.0, 'tex_center': (0.0, 0.0)})
         m = to_mask @ no_tex.inverse_map(u, view)
         return cv2.warpPerspective(
-            local, m, (out_w, out_h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
+            local,
+            m,
+            (out_w, out_h),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
         )
 
 
@@ -117,7 +139,8 @@ _PREFILTER_CACHE: dict[tuple[str, float], NDArray[np.float32]] = {}
 
 
 def _prefiltered(name: str, src_per_out: float) -> NDArray[np.float32]:
-    """The source blurred against aliasing when one output pixel spans more than one source pixel."""
+    """The source blurred against aliasing when one output pixel spans more than one source
+    pixel."""
     key = (name, round(src_per_out, 1))
     if key not in _PREFILTER_CACHE:
         image = load_source(name)
@@ -131,7 +154,8 @@ def _prefiltered(name: str, src_per_out: float) -> NDArray[np.float32]:
 
 
 def _random_polygon(rng: np.random.Generator, radius: float) -> tuple[tuple[float, float], ...]:
-    """A star-shaped polygon (hard edges, some concave corners) or a rectangle, about the origin."""
+    """A star-shaped polygon (hard edges, some concave corners) or a rectangle, about the
+    origin."""
     if rng.random() < 0.3:
         w, h = radius * rng.uniform(0.6, 1.0), radius * rng.uniform(0.4, 1.0)
         return ((-w, -h), (w, -h), (w, h), (-w, h))
@@ -158,7 +182,10 @@ def random_scene(
         src_h, src_w = load_source(source).shape
         zoom = min(src_h, src_w) / (zoom_extent * size) * rng.uniform(0.7, 1.0)
         margin = 0.3 * min(src_h, src_w)
-        tex = (float(rng.uniform(margin, src_w - margin)), float(rng.uniform(margin, src_h - margin)))
+        tex = (
+            float(rng.uniform(margin, src_w - margin)),
+            float(rng.uniform(margin, src_h - margin)),
+        )
         direction = rng.uniform(0, 2 * np.pi)
         v = rng.uniform(*speed)
         velocity = (float(v * np.cos(direction)), float(v * np.sin(direction)))
@@ -171,16 +198,28 @@ def random_scene(
             scale_rate = float(rng.normal(0.0, 0.04))
             polygon = None
         else:
-            center = (float(rng.uniform(0.15, 0.85) * width), float(rng.uniform(0.15, 0.85) * height))
+            center = (
+                float(rng.uniform(0.15, 0.85) * width),
+                float(rng.uniform(0.15, 0.85) * height),
+            )
             spin = float(rng.normal(0.0, 0.3))
             persp = (0.0, 0.0)
             scale_rate = float(rng.normal(0.0, 0.05))
             polygon = _random_polygon(rng, rng.uniform(0.12, 0.3) * min(height, width))
         return Layer(
-            source=source, tex_center=tex, zoom=float(zoom), center=center, velocity=velocity,
-            accel=accel, angle=float(rng.uniform(-0.3, 0.3)) if is_bg else float(rng.uniform(0, 6.3)),
-            spin=spin, log_scale_rate=scale_rate, perspective=persp, gain=float(hi - lo),
-            offset=float(lo), polygon=polygon,
+            source=source,
+            tex_center=tex,
+            zoom=float(zoom),
+            center=center,
+            velocity=velocity,
+            accel=accel,
+            angle=float(rng.uniform(-0.3, 0.3)) if is_bg else float(rng.uniform(0, 6.3)),
+            spin=spin,
+            log_scale_rate=scale_rate,
+            perspective=persp,
+            gain=float(hi - lo),
+            offset=float(lo),
+            polygon=polygon,
         )
 
     bg = layer(background, 1.6, camera_speed, True)

@@ -1,5 +1,7 @@
-"""Sample shards on disk: one ``.npz`` per shard (uncompressed; events concatenated with offsets) and a
-``meta.json`` per split directory with the generating configuration, the sources and their licences."""
+"""Sample shards on disk: one ``.npz`` per shard (uncompressed; events concatenated with offsets)
+and a
+``meta.json`` per split directory with the generating configuration, the sources and their
+licences."""
 
 from __future__ import annotations
 
@@ -20,7 +22,8 @@ META_NAME = 'meta.json'
 
 
 def write_shard(path: str | Path, samples: list[dict[str, Any]]) -> None:
-    """Stack per-sample arrays; events of all samples in one array, sample i at offsets[i]:offsets[i+1]."""
+    """Stack per-sample arrays; events of all samples in one array, sample i at
+    offsets[i]:offsets[i+1]."""
     if not samples:
         raise InputError(f'no samples to write to {path}')
     arrays: dict[str, NDArray] = {}
@@ -45,7 +48,7 @@ def read_shard(path: str | Path) -> list[dict[str, Any]]:
     out = []
     for i in range(len(offsets) - 1):
         sample = {k: data[k][i] for k in _FRAME_KEYS if k in data}
-        sample['events'] = data['events'][offsets[i]:offsets[i + 1]]
+        sample['events'] = data['events'][offsets[i] : offsets[i + 1]]
         sample['source'] = str(data['source'][i])
         out.append(sample)
     return out

@@ -24,17 +24,28 @@ class SourceImage:
 
 
 SOURCES: tuple[SourceImage, ...] = (
-    SourceImage('astronaut.png', 'train', 'NASA photograph of Eileen Collins', 'public domain (NASA)'),
+    SourceImage(
+        'astronaut.png', 'train', 'NASA photograph of Eileen Collins', 'public domain (NASA)'
+    ),
     SourceImage('camera.png', 'train', 'photograph by Lav Varshney', 'CC0'),
     SourceImage('chelsea.png', 'train', 'photograph by Stefan van der Walt', 'CC0'),
     SourceImage('grass.png', 'train', 'DeviantArt linolafett "Grass 01", cropped to grey', 'CC0'),
     SourceImage('gravel.png', 'train', 'CC0Textures Gravel04, rescaled and cropped', 'CC0'),
-    SourceImage('coins.png', 'train', 'Brooklyn Museum collection', 'no known copyright restrictions'),
-    SourceImage('hubble_deep_field.jpg', 'train', 'NASA / HubbleSite release 2012-37', 'public domain (NASA)'),
+    SourceImage(
+        'coins.png', 'train', 'Brooklyn Museum collection', 'no known copyright restrictions'
+    ),
+    SourceImage(
+        'hubble_deep_field.jpg',
+        'train',
+        'NASA / HubbleSite release 2012-37',
+        'public domain (NASA)',
+    ),
     SourceImage('retina.jpg', 'train', 'Wikimedia Commons fundus photograph', 'CC0 1.0'),
     SourceImage('text.png', 'train', 'Wikipedia File:Corner.png', 'public domain'),
     SourceImage('coffee.png', 'test', 'photograph by Rachel Michetti', 'CC0'),
-    SourceImage('rocket.jpg', 'test', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'),
+    SourceImage(
+        'rocket.jpg', 'test', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'
+    ),
     SourceImage('brick.png', 'test', 'CC0Textures Bricks25, perspective-corrected', 'CC0'),
 )
 SPLITS = ('train', 'test')

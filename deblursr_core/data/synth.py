@@ -1,5 +1,7 @@
-"""One synthetic training/test sample: sharp frames, the blurry exposure mean, ground truth at the paper's
-14 timestamps, and the simulated events of the exposure (the paper's REDS protocol, Sec. 4 and notes)."""
+"""One synthetic training/test sample: sharp frames, the blurry exposure mean, ground truth at the
+paper's
+14 timestamps, and the simulated events of the exposure (the paper's REDS protocol, Sec. 4 and
+notes)."""
 
 from __future__ import annotations
 
@@ -17,11 +19,15 @@ from deblursr_core.sim import EventSimulator, SimConfig
 
 __all__ = ['REALISTIC_SENSOR', 'SampleConfig', 'gt_times_ns', 'make_sample']
 
-# A DAVIS-like sensor: the calibrated mean threshold, 0.03 mismatch (the paper's REDS protocol), background
+# A DAVIS-like sensor: the calibrated mean threshold, 0.03 mismatch (the paper's REDS protocol),
+# background
 # activity, a few hot pixels and a refractory period.
 REALISTIC_SENSOR = SimConfig(
-    threshold_sigma=0.03, refractory_ns=100_000, noise_rate_hz=1.0,
-    hot_pixel_fraction=0.001, hot_pixel_rate_hz=20.0,
+    threshold_sigma=0.03,
+    refractory_ns=100_000,
+    noise_rate_hz=1.0,
+    hot_pixel_fraction=0.001,
+    hot_pixel_rate_hz=20.0,
 )
 
 
@@ -31,9 +37,15 @@ class SampleConfig:
     width: int = 128
     n_frames: int = 14  # ground-truth frames per exposure (the paper's protocol)
     gt_fps: float = 120.0  # ground-truth frame rate: the exposure lasts n_frames / gt_fps
-    internal_rate: int = 9  # rendered frames per ground-truth interval (>= 8x, as the paper's 960 fps)
-    warmup: float = 0.15  # simulated time before the exposure (share of it) so references are settled
-    read_noise: float = 0.01  # std of Gaussian read noise on the blurry frame, before 8-bit quantization
+    internal_rate: int = (
+        9  # rendered frames per ground-truth interval (>= 8x, as the paper's 960 fps)
+    )
+    warmup: float = (
+        0.15  # simulated time before the exposure (share of it) so references are settled
+    )
+    read_noise: float = (
+        0.01  # std of Gaussian read noise on the blurry frame, before 8-bit quantization
+    )
     hr_scale: int = 1  # > 1 also renders high-resolution ground truth (super-resolution split)
     max_objects: int = 3
     camera_speed: tuple[float, float] = (4.0, 24.0)  # px per exposure
@@ -46,7 +58,8 @@ class SampleConfig:
             raise ConfigError(f'sample size must be at least 8x8, got {self.height}x{self.width}')
         if self.internal_rate < 1 or self.n_frames < 2 or self.hr_scale < 1:
             raise ConfigError(
-                f'need internal_rate >= 1, n_frames >= 2, hr_scale >= 1; got {self.internal_rate}, '
+                'need internal_rate >= 1, n_frames >= 2, hr_scale >= 1; '
+                f'got {self.internal_rate}, '
                 f'{self.n_frames}, {self.hr_scale}'
             )
 
@@ -65,7 +78,9 @@ class SampleConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ConfigError(f'unknown SampleConfig keys {unknown}: expected a subset of {sorted(known)}')
+            raise ConfigError(
+                f'unknown SampleConfig keys {unknown}: expected a subset of {sorted(known)}'
+            )
         if 'sensor' in values:
             values['sensor'] = SimConfig.from_dict(values['sensor'])
         for key in ('camera_speed', 'object_speed'):
@@ -75,7 +90,8 @@ class SampleConfig:
 
 
 def gt_times_ns(cfg: SampleConfig) -> NDArray[np.int64]:
-    """Ground-truth times: centres of n equal sub-intervals of the exposure (they do not reach its ends)."""
+    """Ground-truth times: centres of n equal sub-intervals of the exposure (they do not reach its
+    ends)."""
     k = np.arange(cfg.n_frames, dtype=np.float64)
     return cfg.t0_ns + np.rint((k + 0.5) / cfg.n_frames * cfg.exposure_ns).astype(np.int64)
 
@@ -97,7 +113,8 @@ def make_sample(scene: Scene, cfg: SampleConfig, rng: np.random.Generator) -> di
     t0, t1 = cfg.t0_ns, cfg.t0_ns + cfg.exposure_ns
     t_int = t0 + np.rint(u * cfg.exposure_ns).astype(np.int64)
     frames = np.stack([scene.render(float(x)) for x in u])  # (n_warm + n_int + 1, H, W)
-    # Blurry frame: the exposure mean (trapezoidal rule over the internal frames), read noise, 8 bits.
+    # Blurry frame: the exposure mean (trapezoidal rule over the internal frames), read noise, 8
+    # bits.
     inside = frames[n_warm:]
     mean = (inside[1:-1].sum(0) + 0.5 * (inside[0] + inside[-1])) / n_int
     blurry = _quantize(mean + rng.normal(0.0, cfg.read_noise, mean.shape))
@@ -115,5 +132,7 @@ def make_sample(scene: Scene, cfg: SampleConfig, rng: np.random.Generator) -> di
         'events': events,
     }
     if cfg.hr_scale > 1:
-        out['sharp_hr'] = _quantize(np.stack([scene.render(float(x), factor=cfg.hr_scale) for x in gt_u]))
+        out['sharp_hr'] = _quantize(
+            np.stack([scene.render(float(x), factor=cfg.hr_scale) for x in gt_u])
+        )
     return out

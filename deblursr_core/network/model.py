@@ -111,6 +111,8 @@ class DeblurSRNet(nn.Module):
         """Run backbone and head; returns the parameters on the (H*scale, W*scale) grid."""
         cfg = self.cfg
         self._check_inputs(blurry, voxel, scale)
+        if cfg.keypoints == 'auto' and keypoints is not None:
+            raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
         small_blurry, events = blurry, voxel
@@ -130,6 +132,15 @@ class DeblurSRNet(nn.Module):
         else:
             coords = coordinate_grid(grid_hw, grid_hw, cfg.coords, features)
             raw = self.head(features, coords)
+            if cfg.representation == 'spike' and cfg.keypoints == 'auto' and grid_hw != out_hw:
+                # Keypoints on the coarse grid, then interpolated: a convex combination of
+                # monotone sequences is monotone, and the ends are re-pinned to -1 and +1.
+                n = cfg.n_segments
+                inner = keypoints_from_logits(raw[:, :n])[:, 1:-1]
+                inner = F.interpolate(inner, out_hw, mode='bilinear', align_corners=False)
+                ones = torch.ones_like(inner[:, :1])
+                keypoints = torch.cat([-ones, inner, ones], 1)
+                raw = raw[:, n:]
             if grid_hw != out_hw:
                 raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
         if scale > 1:
@@ -149,10 +160,9 @@ class DeblurSRNet(nn.Module):
         cfg = self.cfg
         b, n, taps = raw.shape[0], cfg.n_segments, self.taps
         if cfg.keypoints == 'auto':
-            if keypoints is not None:
-                raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
-            keypoints = keypoints_from_logits(raw[:, :n])
-            raw = raw[:, n:]
+            if keypoints is None:  # else predict() already made them on the coarse grid
+                keypoints = keypoints_from_logits(raw[:, :n])
+                raw = raw[:, n:]
         else:
             if keypoints is None:
                 raise InputError(

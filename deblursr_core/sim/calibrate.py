@@ -1,10 +1,15 @@
 """Contrast-threshold calibration on a real recording with frames and events (DAVIS APS + DVS).
 
-Between two consecutive APS frames a pixel's log intensity changes by ``dL``; in the ideal sensor model
-its signed event count ``n`` in the same interval satisfies ``|n| C <= |dL| < (|n| + 1) C`` (the reference
-level sits anywhere below the next crossing). With the residual uniform in [0, C), ``|dL| ~ (|n| + 1/2) C``, so
-``C = median(|dL| / (|n| + 1/2))`` over the pixels that fired is a robust, unbiased estimate (the plain
-``|dL| / |n|`` overestimates C by up to 1/(2|n|)). The frames' exposure midpoints bound the interval.
+Between two consecutive APS frames a pixel's log intensity changes by ``dL``; in the ideal sensor
+model
+its signed event count ``n`` in the same interval satisfies ``|n| C <= |dL| < (|n| + 1) C`` (the
+reference
+level sits anywhere below the next crossing). With the residual uniform in [0, C), ``|dL| ~ (|n| +
+1/2) C``, so
+``C = median(|dL| / (|n| + 1/2))`` over the pixels that fired is a robust, unbiased estimate (the
+plain
+``|dL| / |n|`` overestimates C by up to 1/(2|n|)). The frames' exposure midpoints bound the
+interval.
 """
 
 from __future__ import annotations
@@ -35,15 +40,18 @@ def estimate_contrast_threshold(
     min_count: int = 2,
     min_log_change: float = 0.1,
 ) -> ThresholdEstimate:
-    """``frames`` (F, H, W) in [0, 1] at mid-exposure times ``frame_t_ns``; ``events`` EVENT-like (t, x, y, p).
+    """``frames`` (F, H, W) in [0, 1] at mid-exposure times ``frame_t_ns``; ``events`` EVENT-like
+    (t, x, y, p).
 
-    Pixels count when their signed event count has at least ``min_count`` events, its sign agrees with
+    Pixels count when their signed event count has at least ``min_count`` events, its sign agrees
+    with
     the sign of ``dL`` and ``|dL| >= min_log_change`` (below that the APS noise dominates).
     """
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 3 or len(frames) < 2 or len(frame_t_ns) != len(frames):
         raise InputError(
-            f'expected >= 2 frames (F, H, W) with F times, got {frames.shape} and {len(frame_t_ns)} times'
+            f'expected >= 2 frames (F, H, W) with F times, '
+            f'got {frames.shape} and {len(frame_t_ns)} times'
         )
     _, height, width = frames.shape
     log_frames = np.log(frames + eps)
@@ -63,7 +71,9 @@ def estimate_contrast_threshold(
         ratios.append(np.abs(d_log[use]) / (np.abs(count[use]) + 0.5))
     r = np.concatenate(ratios)
     if len(r) == 0:
-        raise InputError('no pixel fired enough events between frames: lower min_count or min_log_change')
+        raise InputError(
+            'no pixel fired enough events between frames: lower min_count or min_log_change'
+        )
     q25, q50, q75 = np.percentile(r, [25, 50, 75])
     return ThresholdEstimate(float(q50), int(len(r)), (float(q25), float(q75)))
 
@@ -71,7 +81,8 @@ def estimate_contrast_threshold(
 def read_aedat4_frames_events(
     path: str | Path,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.void]]:
-    """Frames (F, H, W) in [0, 1], their mid-exposure times (ns) and the events (t ns, x, y, p +-1)."""
+    """Frames (F, H, W) in [0, 1], their mid-exposure times (ns) and the events (t ns, x, y, p
+    +-1)."""
     import aedat
 
     from deblursr_core.events import EVENT_DTYPE
@@ -81,7 +92,9 @@ def read_aedat4_frames_events(
         if 'frame' in packet:
             f = packet['frame']
             frames.append(np.asarray(f['pixels'], dtype=np.float64) / 255.0)
-            frame_t.append((int(f['exposure_begin_t']) + int(f['exposure_end_t'])) * 500)  # us/2 -> ns
+            frame_t.append(
+                (int(f['exposure_begin_t']) + int(f['exposure_end_t'])) * 500
+            )  # us/2 -> ns
         elif 'events' in packet:
             raw = packet['events']
             ev = np.empty(len(raw), dtype=EVENT_DTYPE)

@@ -37,11 +37,15 @@ class SimConfig:
         for name in ('contrast_pos', 'contrast_neg', 'min_threshold', 'eps'):
             value = getattr(self, name)
             if not value > 0:
-                raise ConfigError(f'SimConfig.{name} must be > 0, got {value!r}: pass a positive float')
+                raise ConfigError(
+                    f'SimConfig.{name} must be > 0, got {value!r}: pass a positive float'
+                )
         for name in ('threshold_sigma', 'noise_rate_hz', 'hot_pixel_rate_hz', 'refractory_ns'):
             value = getattr(self, name)
             if value < 0:
-                raise ConfigError(f'SimConfig.{name} must be >= 0, got {value!r}: pass 0 to disable it')
+                raise ConfigError(
+                    f'SimConfig.{name} must be >= 0, got {value!r}: pass 0 to disable it'
+                )
         if not 0.0 <= self.hot_pixel_fraction <= 1.0:
             raise ConfigError(
                 f'SimConfig.hot_pixel_fraction must be in [0, 1], got {self.hot_pixel_fraction!r}'

@@ -1,8 +1,11 @@
 """ESIM-style event simulator (Rebecq et al., CoRL 2018), vectorized over pixels.
 
-Between two consecutive frames the log intensity ``log(I + eps)`` of each pixel is taken as linear in time;
-every crossing of the pixel's reference level +- its threshold emits one event at the interpolated crossing
-time and moves the reference by one threshold. Per-pixel threshold mismatch, background noise, hot pixels
+Between two consecutive frames the log intensity ``log(I + eps)`` of each pixel is taken as linear
+in time;
+every crossing of the pixel's reference level +- its threshold emits one event at the interpolated
+crossing
+time and moves the reference by one threshold. Per-pixel threshold mismatch, background noise, hot
+pixels
 and a refractory period are parameters (``SimConfig``).
 """
 
@@ -40,11 +43,14 @@ class EventSimulator:
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         n_pix = self.height * self.width
         cfg = self.config
-        # Per-pixel thresholds, drawn once per sensor: c ~ N(c_mean, sigma), clipped at min_threshold.
+        # Per-pixel thresholds, drawn once per sensor: c ~ N(c_mean, sigma), clipped at
+        # min_threshold.
         self.c_pos = self._draw_thresholds(cfg.contrast_pos, n_pix)
         self.c_neg = self._draw_thresholds(cfg.contrast_neg, n_pix)
         n_hot = int(round(cfg.hot_pixel_fraction * n_pix))
-        self.hot_pixels = np.sort(self.rng.choice(n_pix, size=n_hot, replace=False)).astype(np.int64)
+        self.hot_pixels = np.sort(self.rng.choice(n_pix, size=n_hot, replace=False)).astype(
+            np.int64
+        )
         self._ref: NDArray[np.float64] | None = None
         self._log: NDArray[np.float64] | None = None
         self._t_ns: int | None = None
@@ -74,7 +80,9 @@ class EventSimulator:
 
     def step(self, frame: NDArray[np.floating], t_ns: int) -> NDArray[np.void]:
         if self._ref is None or self._log is None or self._t_ns is None:
-            raise RuntimeError('EventSimulator.step() before reset(): call reset(first_frame, t_ns)')
+            raise RuntimeError(
+                'EventSimulator.step() before reset(): call reset(first_frame, t_ns)'
+            )
         t_ns = int(t_ns)
         if t_ns <= self._t_ns:
             raise InputError(
@@ -85,8 +93,13 @@ class EventSimulator:
         pix, t = self._crossings(self._log, new_log, self._t_ns, t_ns)
         pol = np.where(new_log[pix] > self._log[pix], 1, -1).astype(np.int8)
         noise_pix, noise_t, noise_p = sample_noise_events(
-            self.rng, self.height * self.width, self.hot_pixels, self._t_ns, t_ns,
-            self.config.noise_rate_hz, self.config.hot_pixel_rate_hz,
+            self.rng,
+            self.height * self.width,
+            self.hot_pixels,
+            self._t_ns,
+            t_ns,
+            self.config.noise_rate_hz,
+            self.config.hot_pixel_rate_hz,
         )
         pix = np.concatenate([pix, noise_pix])
         t = np.concatenate([t, noise_t])
@@ -107,7 +120,8 @@ class EventSimulator:
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Threshold crossings of the linear ramp a -> b; updates the reference levels in place.
 
-        Invariant kept per pixel: ref - c_neg < log I < ref + c_pos, so each crossing level lies in (a, b].
+        Invariant kept per pixel: ref - c_neg < log I < ref + c_pos, so each crossing level lies
+        in (a, b].
         """
         ref = self._ref
         assert ref is not None
@@ -154,7 +168,8 @@ def simulate_events(
     config: SimConfig | None = None,
     rng: np.random.Generator | int | None = None,
 ) -> NDArray[np.void]:
-    """Events from sharp frames ``(T, H, W)`` in [0, 1] at times ``t_ns`` (T,), strictly increasing.
+    """Events from sharp frames ``(T, H, W)`` in [0, 1] at times ``t_ns`` (T,), strictly
+    increasing.
 
     The reference levels start at the first frame; events fall in ``(t_ns[0], t_ns[-1]]``.
     """
@@ -162,7 +177,8 @@ def simulate_events(
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if frames.ndim != 3 or len(frames) != len(t_ns) or len(t_ns) < 2:
         raise InputError(
-            f'expected frames (T, H, W) and t_ns (T,) with T >= 2, got {frames.shape} and {t_ns.shape}'
+            'expected frames (T, H, W) and t_ns (T,) with T >= 2, '
+            f'got {frames.shape} and {t_ns.shape}'
         )
     sim = EventSimulator(frames.shape[1], frames.shape[2], config, rng)
     sim.reset(frames[0], int(t_ns[0]))

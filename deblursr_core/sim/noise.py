@@ -1,4 +1,5 @@
-"""Sensor non-idealities of the simulator: background/hot-pixel noise events and the refractory period."""
+"""Sensor non-idealities of the simulator: background/hot-pixel noise events and the refractory
+period."""
 
 from __future__ import annotations
 
@@ -19,17 +20,23 @@ def sample_noise_events(
     rate_hz: float,
     hot_rate_hz: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int8]]:
-    """Poisson noise in ``(t0, t1]``: ``rate_hz`` on every pixel plus ``hot_rate_hz`` on the hot ones.
+    """Poisson noise in ``(t0, t1]``: ``rate_hz`` on every pixel plus ``hot_rate_hz`` on the hot
+    ones.
 
-    Polarity is +1 or -1 with equal probability; times are uniform. Returns (pixel, t_ns, p), unsorted.
+    Polarity is +1 or -1 with equal probability; times are uniform. Returns (pixel, t_ns, p),
+    unsorted.
     """
     dt_s = (t1_ns - t0_ns) / _NS_PER_S
     n_bg = rng.poisson(rate_hz * dt_s * n_pix) if rate_hz > 0 else 0
     n_hot = rng.poisson(hot_rate_hz * dt_s * len(hot_pixels)) if len(hot_pixels) else 0
-    pix = np.concatenate([
-        rng.integers(0, n_pix, size=n_bg, dtype=np.int64),
-        hot_pixels[rng.integers(0, len(hot_pixels), size=n_hot)] if n_hot else np.zeros(0, np.int64),
-    ])
+    pix = np.concatenate(
+        [
+            rng.integers(0, n_pix, size=n_bg, dtype=np.int64),
+            hot_pixels[rng.integers(0, len(hot_pixels), size=n_hot)]
+            if n_hot
+            else np.zeros(0, np.int64),
+        ]
+    )
     n = len(pix)
     # Uniform in (t0, t1]: integer offsets 1..(t1 - t0).
     t = t0_ns + rng.integers(1, t1_ns - t0_ns + 1, size=n, dtype=np.int64)
@@ -43,10 +50,13 @@ def apply_refractory(
     last_event_ns: NDArray[np.int64],
     refractory_ns: int,
 ) -> NDArray[np.bool_]:
-    """Which events survive a refractory period: kept iff ``refractory_ns`` after the pixel's last KEPT event.
+    """Which events survive a refractory period: kept iff ``refractory_ns`` after the pixel's last
+    KEPT event.
 
-    ``pix, t_ns`` sorted by time; ``last_event_ns`` (n_pix,) is each pixel's last kept event before them.
-    The rule is sequential per pixel; it is solved by fixed-point iteration over the per-pixel chains (after
+    ``pix, t_ns`` sorted by time; ``last_event_ns`` (n_pix,) is each pixel's last kept event
+    before them.
+    The rule is sequential per pixel; it is solved by fixed-point iteration over the per-pixel
+    chains (after
     k rounds the first k events of every pixel are settled), each round vectorized.
     """
     n = len(pix)

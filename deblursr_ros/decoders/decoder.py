@@ -1,5 +1,6 @@
 """EventDecoder: one object per event stream (topic) that turns EventPacket or dvs EventArray
 messages into time-sorted ``EVENT_DTYPE`` arrays, keeping the stream's state across calls."""
+
 from __future__ import annotations
 
 import copy
@@ -84,7 +85,12 @@ class EventDecoder:
             not looks_like_dvs(m)
             and all(hasattr(m, name) for name in _PACKET_FIELDS)
             and (m.encoding, m.width, m.height, bool(getattr(m, 'is_bigendian', False)))
-            == (first.encoding, first.width, first.height, bool(getattr(first, 'is_bigendian', False)))
+            == (
+                first.encoding,
+                first.width,
+                first.height,
+                bool(getattr(first, 'is_bigendian', False)),
+            )
             for m in msgs
         )
         if not same or first.encoding not in ('evt3', 'libcaer_cmp'):
@@ -202,7 +208,7 @@ class EventDecoder:
             return decode_trigger(raw, time_base, is_bigendian=big)
         raise UnknownEncodingError(
             f'unknown event encoding {encoding!r}: expected one of {", ".join(ENCODINGS)}; '
-            'check the driver\'s encoding parameter'
+            "check the driver's encoding parameter"
         )
 
     def _counted(self, decode: Any) -> DecodedPacket:

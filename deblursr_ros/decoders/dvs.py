@@ -1,6 +1,7 @@
 """dvs_msgs/msg/EventArray (rpg_dvs_ros and its ROS 2 port; prophesee_event_msgs has the same
 fields): a list of Event objects ``x, y, ts (sec, nanosec), polarity``. One Python object per event
 is unavoidable here; the columns are gathered in one pass each."""
+
 from __future__ import annotations
 
 from typing import Any

@@ -4,6 +4,7 @@ Each one round-trips with its decoder (``EventDecoder().decode_bytes(encoding, d
 gives the events back) under the conditions in its docstring. Vectorized like the decoders.
 Events are ``EVENT_DTYPE`` arrays sorted by t.
 """
+
 from __future__ import annotations
 
 import numpy as np

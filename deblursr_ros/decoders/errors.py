@@ -1,5 +1,6 @@
 """The errors of the event decoders: every one is a ``ValueError`` (through ``DeblurSRError``)
 whose message names the bad value and says what to do."""
+
 from __future__ import annotations
 
 from deblursr_core.errors import DeblurSRError

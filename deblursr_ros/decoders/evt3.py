@@ -7,6 +7,7 @@ over. Words before the stream's first TIME_HIGH then TIME_LOW carry no valid tim
 time words are used. Time = (wraps << 24 | TIME_HIGH << 12 | TIME_LOW) us, in ns. A wrap is
 counted when a TIME_HIGH is below the one before by more than ``EVT3_WRAP_JITTER``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -46,7 +47,9 @@ class Evt3State:
     """The decoder registers that carry over from one packet to the next."""
 
     has_valid_time: bool = False
-    has_time_high: bool = False  # a TIME_HIGH was seen (kept when its TIME_LOW is in a later packet)
+    has_time_high: bool = (
+        False  # a TIME_HIGH was seen (kept when its TIME_LOW is in a later packet)
+    )
     time_high_us: int = 0  # wraps << 24 | TIME_HIGH << 12
     time_low_us: int = 0
     y: int = 0
@@ -70,12 +73,16 @@ class Evt3Stream:
         code = (words >> 12).astype(np.uint8)
         columns, triggers = [], []
         for a in range(0, max(words.size, 1), CHUNK_WORDS):
-            cols, trig = _decode_chunk(words[a : a + CHUNK_WORDS], code[a : a + CHUNK_WORDS], a, words.size, st)
+            cols, trig = _decode_chunk(
+                words[a : a + CHUNK_WORDS], code[a : a + CHUNK_WORDS], a, words.size, st
+            )
             columns.append(cols)
             if trig is not None:
                 triggers.append(trig)
         self.state = st
-        t, x, y, on = (np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns))
+        t, x, y, on = (
+            np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns, strict=True)
+        )
         events, n_dropped = pack_events(t, x, y, on, width, height)
         trig = np.concatenate(triggers) if triggers else np.empty(0, dtype=TRIGGER_DTYPE)
         return DecodedPacket(events, trig, n_dropped)
@@ -124,7 +131,8 @@ def _decode_chunk(
     c = packed[ev]
     y_table = register_table(st.y, np.compress(code == ADDR_Y, words) & 0x7FF)
     y_table[1 : 1 + int(count_field(np.int64(skipped), 0))] = st.y
-    t = (high_table[count_field(c, 2)] | low_table[count_field(c, 1)]) * _US_TO_NS
+    # TIME_LOW fills the 12 bits below TIME_HIGH, so | is +: scale the small tables, not t
+    t = (high_table * _US_TO_NS)[count_field(c, 2)] + (low_table * _US_TO_NS)[count_field(c, 1)]
     y = y_table[count_field(c, 0)]
     st.y = int(y_table[-1])
 

@@ -2,6 +2,7 @@
 libcaer's polarity events: x = data >> 17 & 0x7FFF, y = data >> 2 & 0x7FFF, polarity =
 data >> 1 & 1. ``t = time_base + ts_us * 1000``, plus 2^31 us for every rollover of ts inside the
 packet (a ts below the one before it). The valid bit (bit 0) is not checked, as upstream."""
+
 from __future__ import annotations
 
 import numpy as np

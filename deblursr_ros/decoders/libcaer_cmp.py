@@ -7,6 +7,7 @@ The time offset restarts at 0 in every message; x, base y and vector polarity ca
 Time unit (settled on the real DAVIS346 recording, see test_decoders_real.py): ``time_base`` is
 in ns and the offset in us, ``t_ns = time_base + (high << 12 | low) * 1000``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -88,12 +89,19 @@ class LibcaerCmpStream:
         code = (words >> 12).astype(np.uint8)
         columns = [
             _decode_chunk(
-                words[a : a + CHUNK_WORDS], code[a : a + CHUNK_WORDS], a, words.size, st,
-                starts, bases,
+                words[a : a + CHUNK_WORDS],
+                code[a : a + CHUNK_WORDS],
+                a,
+                words.size,
+                st,
+                starts,
+                bases,
             )
             for a in range(0, max(words.size, 1), CHUNK_WORDS)
         ]
-        t, x, y, on = (np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns))
+        t, x, y, on = (
+            np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns, strict=True)
+        )
         self.state = st
         events, n_dropped = pack_events(t, x, y, on, width, height)
         return DecodedPacket(events, n_out_of_bounds=n_dropped)
@@ -139,7 +147,7 @@ def _decode_chunk(
     k = np.take(_KIND, code[ev])
     w = words[ev]
     c = packed[ev]
-    t = high_table[count_field(c, 2)] + low_table[count_field(c, 1)] * _US_TO_NS
+    t = high_table[count_field(c, 2)] + (low_table * _US_TO_NS)[count_field(c, 1)]
     x = x_table[count_field(c, 0)]
     y = (w & 0x7FF).astype(np.int64)
     on = (w >> 11) & 1

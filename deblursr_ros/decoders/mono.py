@@ -2,6 +2,7 @@
 uint64 per event, bit 63 polarity (ON = 1), bits 48-62 y, bits 32-47 x, bits 0-31 dt in ns;
 ``t = time_base + dt``. Stateless. The deprecated 'trigger' encoding shares the layout (bit 63
 edge, bits 0-31 dt) and gives trigger edges, not events."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """What decoding one packet gives: events, trigger edges and how many events were dropped."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -49,12 +50,14 @@ def pack_events(
         inside = (x < width) & (y < height)
         n_dropped = int(t.size - np.count_nonzero(inside))
         t, x, y, on = t[inside], x[inside], y[inside], on[inside]
+    if t.size > 1 and np.any(t[1:] < t[:-1]):
+        # sort the plain columns (faster than moving 15-byte records); timsort: nearly sorted
+        order = np.argsort(t, kind='stable')
+        t, x, y, on = t[order], x[order], y[order], on[order]
     events = np.empty(t.size, dtype=EVENT_DTYPE)
     events['t'] = t
     events['x'] = x
     events['y'] = y
     # on in {0, 1} -> p in {-1, +1}
     events['p'] = on.astype(np.int8, copy=False) * np.int8(2) - np.int8(1)
-    if t.size > 1 and np.any(t[1:] < t[:-1]):
-        events = events[np.argsort(events['t'], kind='stable')]
     return events, n_dropped

@@ -6,6 +6,7 @@ The value of a register at word i is that of its last setter word at or before i
 The counts of up to four registers come from ONE cumulative sum: each setter word adds 1 to its
 own 16-bit field of an int64 (``SETTER_INCREMENT``), so chunks hold at most 2^16 - 1 words.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -4,6 +4,7 @@
 The base at a vector word is the last VECT_BASE value plus the advances of the vector words since:
 anchored = VECT_BASE value - (advances before it), base = anchored + (advances before the word).
 """
+
 from __future__ import annotations
 
 import numpy as np

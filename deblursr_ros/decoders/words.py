@@ -1,5 +1,5 @@
-"""Turning a message's ``events`` field into fixed-size words, and the carry-forward trick that
-replaces a per-word state machine loop with cumulative sums."""
+"""Turning a message's ``events`` field into fixed-size words in the message's byte order."""
+
 from __future__ import annotations
 
 import array
@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from deblursr_ros.decoders.errors import MalformedPacketError
 
-__all__ = ['as_byte_array', 'as_words', 'carry_forward']
+__all__ = ['as_byte_array', 'as_words']
 
 
 def as_byte_array(data: Any) -> NDArray[np.uint8]:
@@ -31,7 +31,7 @@ def as_byte_array(data: Any) -> NDArray[np.uint8]:
         return _checked_uint8(np.asarray(data))
     raise MalformedPacketError(
         f'events field must be bytes, array.array, a list of ints or a numpy array, got '
-        f'{type(data).__name__}: pass the message\'s uint8[] events field as it is'
+        f"{type(data).__name__}: pass the message's uint8[] events field as it is"
     )
 
 
@@ -41,13 +41,13 @@ def _checked_uint8(values: NDArray) -> NDArray[np.uint8]:
     if values.dtype.kind not in 'iu':
         raise MalformedPacketError(
             f'events field must hold integers 0-255, got dtype {values.dtype}: '
-            'pass the message\'s uint8[] events field as it is'
+            "pass the message's uint8[] events field as it is"
         )
     lo, hi = int(values.min()), int(values.max())
     if lo < 0 or hi > 255:
         raise MalformedPacketError(
             f'events field must hold bytes 0-255, found values in [{lo}, {hi}]: '
-            'pass the message\'s uint8[] events field as it is'
+            "pass the message's uint8[] events field as it is"
         )
     return values.astype(np.uint8).reshape(-1)
 
@@ -64,27 +64,9 @@ def as_words(
         dtype = dtype.newbyteorder('>')
     if data.size % dtype.itemsize:
         raise MalformedPacketError(
-            f'{encoding} packet has {data.size} bytes, not a multiple of its {dtype.itemsize}-byte '
-            f'word ({data.size % dtype.itemsize} trailing bytes): the packet is truncated; '
-            'drop it and decode the next one'
+            f'{encoding} packet has {data.size} bytes, not a multiple of its '
+            f'{dtype.itemsize}-byte word ({data.size % dtype.itemsize} trailing bytes): the '
+            'packet is truncated; drop it and decode the next one'
         )
     words = data.view(dtype)
     return words if dtype.isnative else words.astype(dtype.newbyteorder('='))
-
-
-def carry_forward(
-    is_set: NDArray[np.bool_], values: NDArray, initial: int, at: NDArray | None = None
-) -> NDArray[np.int64]:
-    """For every word i (or every i in ``at``), the value of the last word j <= i with
-    ``is_set[j]``, else ``initial``.
-
-    This is a register of a sequential decoder (current y, current time high, ...) evaluated at
-    all words at once: ``concat([initial], values[is_set])[cumsum(is_set)]``. ``values`` has one
-    entry per word, or one per set word when its length is ``count_nonzero(is_set)``.
-    """
-    chosen = values[is_set] if values.shape[0] == is_set.shape[0] else values
-    table = np.empty(chosen.shape[0] + 1, dtype=np.int64)
-    table[0] = initial
-    table[1:] = chosen
-    index = np.cumsum(is_set)
-    return table[index if at is None else index[at]]

@@ -5,10 +5,10 @@ way. Timing: the original (`--rate 1`), faster or slower (`--rate 4`), as fast a
 `--step`, which waits for the node's answers to every frame: deterministic replays for offline tests. `--clock`
 publishes /clock (the bag's record time) for nodes with `use_sim_time`.
 
-Step mode is pipelined by one frame: after frame k is published, the events recorded after it still flow (the node
-needs the events of the whole exposure, which a driver records after the frame's mid-exposure stamp), and frame
-k + 1 is held until the node has published `--step-count` answers for every earlier frame, or `--step-timeout`
-has passed. At the end of the bag, the replay waits for the last frame's answers the same way.
+Step mode is pipelined by one frame: after frame k is published, the messages recorded after it still flow (the
+node may need events recorded after the frame to know its exposure is complete), and frame k + 1 is held until
+the node has published `--step-count` answers since frame k went out, or `--step-timeout` has passed (a frame the
+node drops costs one timeout). At the end of the bag, the replay waits for the last frame's answers the same way.
 """
 
 from __future__ import annotations
@@ -167,14 +167,22 @@ def replay(
     stats = ReplayStats()
     pacer = Pacer(0.0 if options.step else options.rate)
 
-    def wait_for_answers(frames: int) -> None:
+    baseline = [0]  # answers counted when the last frame was published
+    waiting = [False]  # a published frame has not been answered (or timed out) yet
+
+    def wait_for_answers() -> None:
+        """Until the node has published step_count answers since the last frame went out. A frame the node
+        drops (no events in its exposure, say) costs one timeout, not one per later frame."""
+        if not waiting[0]:
+            return
+        waiting[0] = False
         deadline = time.monotonic() + options.step_timeout_s
-        while not stop.is_set() and answers() < frames * options.step_count:
+        while not stop.is_set() and answers() - baseline[0] < options.step_count:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 stats.step_timeouts += 1
-                log(f'step: {answers()} answers after {frames} frames, expected '
-                    f'{frames * options.step_count}; going on after {options.step_timeout_s} s')
+                log(f'step: {answers() - baseline[0]} answers to frame {stats.frames}, expected '
+                    f'{options.step_count}; going on after {options.step_timeout_s} s')
                 return
             wait(min(remaining, 0.05))
 
@@ -183,19 +191,22 @@ def replay(
             if stop.is_set():
                 break
             if options.step and message.topic == frame_topic:
-                wait_for_answers(stats.frames)
+                wait_for_answers()
             delay = pacer.delay_s(message.t_ns)
             while delay > 0 and not stop.is_set():
                 wait(min(delay, 0.05))
                 delay = pacer.delay_s(message.t_ns)
             if stop.is_set():
                 break
+            if message.topic == frame_topic:
+                baseline[0] = answers()
+                waiting[0] = options.step
             publish(message)
             stats.published += 1
             if message.topic == frame_topic:
                 stats.frames += 1
         if options.step and not stop.is_set():
-            wait_for_answers(stats.frames)
+            wait_for_answers()
         if not options.loop:
             break
         pacer.restart()

@@ -176,7 +176,7 @@ def node_command(model: str, frames_per_exposure: int, device: str = 'cpu',
 
 
 def replay_command(bag: Path, remap: dict[str, str], frames_per_exposure: int,
-                   step_timeout_s: float = 60.0, frame_topic: str | None = None) -> list[str]:
+                   step_timeout_s: float = 20.0, frame_topic: str | None = None) -> list[str]:
     command = [*executable('bag_replay', 'deblursr_ros.tools.bag_replay'), str(bag), '--step',
                '--step-count', str(frames_per_exposure), '--step-timeout', str(step_timeout_s),
                '--step-answer-topic', SHARP_TOPIC, '--wait-for-subscribers', '30']
@@ -195,9 +195,24 @@ def _bag_topics(bag: Path) -> Any:
         return choose_topics(reader.topics())
 
 
+def first_exposure_us(bag: Path, topic: str | None) -> int | None:
+    """The bag's first exposure value (us), for the node's exposure_us: the node takes the latest ~/exposure
+    value for each frame, and the first frame may be handled before the first exposure message."""
+    if topic is None:
+        return None
+    from deblursr_ros.bagio import open_bag
+
+    with open_bag(bag) as reader:
+        for _topic, msgtype, _t, raw in reader.messages([topic]):
+            value = int(reader.deserialize(raw, msgtype).data)
+            if value > 0:
+                return value
+    return None
+
+
 def run_pipeline(
     bag: Path, out: Path, model: str = 'fast', frames_per_exposure: int = 14, device: str = 'cpu',
-    node_parameters: Sequence[str] = (), step_timeout_s: float = 60.0, log: Any = print,
+    node_parameters: Sequence[str] = (), step_timeout_s: float = 20.0, log: Any = print,
 ) -> list[bytes]:
     """Replays `bag` (step mode) through a deblur_node process and records its sharp frames (CDR bytes, in
     arrival order). Children's logs go to out/logs/. Raises RuntimeError when a child fails."""
@@ -205,6 +220,9 @@ def run_pipeline(
     remap = {topics.events: f'/{NODE_NAME}/events', topics.frames: f'/{NODE_NAME}/image_raw'}
     if topics.exposure is not None:
         remap[topics.exposure] = f'/{NODE_NAME}/exposure'
+    exposure_us = first_exposure_us(bag, topics.exposure)
+    if exposure_us is not None:
+        node_parameters = [f'exposure_us:={exposure_us}', *node_parameters]
     logs = out / 'logs'
     with Recorder([SHARP_TOPIC]) as recorder:
         with ChildProcess(node_command(model, frames_per_exposure, device, node_parameters),
@@ -325,6 +343,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--device', default='cpu')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     out = Path(args.out)
+
+    def on_sigterm(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt  # unwinds through the context managers: the children are stopped too
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     try:
         summary = run_demo(Path(args.bag), out, args.model, args.frames_per_exposure, args.device)
     except KeyboardInterrupt:

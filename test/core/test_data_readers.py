@@ -46,9 +46,9 @@ def test_hqf_blocks_of_14_frames_average_to_the_blurry_frame(tmp_path):
     samples = read_shard(out / 'shard_00000.npz')
     assert len(samples) == 2  # 30 frames -> two disjoint blocks of 14
     for k, s in enumerate(samples):
-        block = images[14 * k:14 * k + 14].astype(np.float64)
+        block = images[14 * k : 14 * k + 14].astype(np.float64)
         assert np.abs(s['blurry'] - block.mean(0)).max() <= 0.5 + 1e-9
-        assert np.array_equal(s['sharp'], images[14 * k:14 * k + 14])
+        assert np.array_equal(s['sharp'], images[14 * k : 14 * k + 14])
         t0, t1 = s['exposure_ns']
         assert t0 < s['gt_t_ns'][0] and s['gt_t_ns'][-1] < t1
         assert s['events']['t'].min() >= t0 and s['events']['t'].max() <= t1
@@ -82,7 +82,9 @@ REAL_AEDAT = (
 )
 
 
-@pytest.mark.skipif(not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine')
+@pytest.mark.skipif(
+    not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine'
+)
 def test_bag_with_frames_and_events_becomes_blocks_with_its_events(tmp_path):
     aedat_to_bag = pytest.importorskip('deblursr_ros.tools.aedat_to_bag')
     from deblursr_core.data.bags import convert_bag
@@ -98,3 +100,12 @@ def test_bag_with_frames_and_events_becomes_blocks_with_its_events(tmp_path):
     t0, t1 = samples[0]['exposure_ns']
     expected = events[(events['t'] >= t0) & (events['t'] <= t1)]
     assert len(samples[0]['events']) == len(expected) > 0
+
+
+def test_dataset_cli_converts_hqf_files_into_shards(tmp_path):
+    from deblursr_core.cli import main as cli_main
+
+    _write_hqf(tmp_path / 'rec.h5', n_images=28)
+    argv = ['dataset', '--from-hqf', str(tmp_path / 'rec.h5'), '--out', str(tmp_path / 'o')]
+    assert cli_main(argv) == 0
+    assert len(DeblurDataset(tmp_path / 'o')) == 2

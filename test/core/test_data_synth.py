@@ -1,5 +1,6 @@
 """The synthetic data set: deterministic for a seed, split by source image, the paper's protocol
-(blurry = exposure mean, ground truth at sub-interval centres), and a Dataset whose crops and flips keep
+(blurry = exposure mean, ground truth at sub-interval centres), and a Dataset whose crops and
+flips keep
 frames and events aligned."""
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def test_a_sample_depends_only_on_seed_split_and_index():
 def test_blurry_frame_is_the_exposure_mean_of_the_sharp_video():
     # Without read noise the blurry frame equals the mean of the rendered video; the 4 ground-truth
     # frames are a coarse sample of it, so they agree only roughly, the dense rendering exactly.
-    cfg = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, read_noise=0.0, max_objects=1)
+    cfg = SampleConfig(
+        height=24, width=32, n_frames=4, internal_rate=3, read_noise=0.0, max_objects=1
+    )
     rng = np.random.default_rng(0)
     scene = random_scene(rng, 24, 32, 'camera.png', ('chelsea.png',), 1)
     sample = make_sample(scene, cfg, rng)
@@ -78,13 +81,25 @@ def test_events_lie_in_the_exposure_and_the_image():
 
 def test_noiseless_sensor_on_a_static_scene_gives_no_events():
     cfg = SampleConfig(
-        height=24, width=32, n_frames=4, internal_rate=3, max_objects=0, camera_speed=(0.0, 0.0),
+        height=24,
+        width=32,
+        n_frames=4,
+        internal_rate=3,
+        max_objects=0,
+        camera_speed=(0.0, 0.0),
         sensor=SimConfig(),
     )
     rng = np.random.default_rng(1)
     scene = random_scene(rng, 24, 32, 'camera.png', (), 0, camera_speed=(0.0, 0.0))
-    static = type(scene.background)(**{**scene.background.__dict__, 'accel': (0.0, 0.0), 'spin': 0.0,
-                                       'log_scale_rate': 0.0, 'perspective': (0.0, 0.0)})
+    static = type(scene.background)(
+        **{
+            **scene.background.__dict__,
+            'accel': (0.0, 0.0),
+            'spin': 0.0,
+            'log_scale_rate': 0.0,
+            'perspective': (0.0, 0.0),
+        }
+    )
     sample = make_sample(type(scene)(24, 32, static, ()), cfg, rng)
     assert len(sample['events']) == 0
 

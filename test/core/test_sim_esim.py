@@ -1,4 +1,5 @@
-"""The event simulator's invariants: silence on static scenes, counts that integrate the log change,
+"""The event simulator's invariants: silence on static scenes, counts that integrate the log
+change,
 noise at the rate set, the refractory rule, and agreement with a slow per-pixel reference."""
 
 from __future__ import annotations
@@ -12,10 +13,18 @@ from hypothesis import strategies as st
 
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.events import EVENT_DTYPE, validate_events
-from deblursr_core.sim import EventSimulator, SimConfig, estimate_contrast_threshold, simulate_events
+from deblursr_core.sim import (
+    EventSimulator,
+    SimConfig,
+    estimate_contrast_threshold,
+    simulate_events,
+)
 from deblursr_core.sim.noise import apply_refractory
 
-REAL_AEDAT = Path(__file__).resolve().parents[3] / 'shared/data/real/davis346_aedat4/davis346_cars_sample.aedat4'
+REAL_AEDAT = (
+    Path(__file__).resolve().parents[3]
+    / 'shared/data/real/davis346_aedat4/davis346_cars_sample.aedat4'
+)
 
 
 def _ramp_video(n_frames: int = 40, height: int = 12, width: int = 16, seed: int = 0):
@@ -38,7 +47,9 @@ def _signed_count(events, height, width, c_pos, c_neg):
 def test_static_scene_without_noise_makes_no_events():
     frame = np.random.default_rng(1).random((20, 30))
     frames = np.repeat(frame[None], 10, axis=0)
-    events = simulate_events(frames, np.arange(10) * 10_000_000, SimConfig(threshold_sigma=0.03), rng=0)
+    events = simulate_events(
+        frames, np.arange(10) * 10_000_000, SimConfig(threshold_sigma=0.03), rng=0
+    )
     assert events.dtype == EVENT_DTYPE
     assert len(events) == 0
 
@@ -65,14 +76,24 @@ def test_per_pixel_thresholds_keep_the_invariant_with_their_own_values():
     c_pos, c_neg = sim.c_pos.reshape(12, 16), sim.c_neg.reshape(12, 16)
     assert c_pos.std() > 0.02  # the mismatch is really there
     change = np.zeros((12, 16))
-    np.add.at(change, (events['y'], events['x']), np.where(events['p'] > 0, 1.0, 0.0) * c_pos[events['y'], events['x']])
-    np.add.at(change, (events['y'], events['x']), -np.where(events['p'] < 0, 1.0, 0.0) * c_neg[events['y'], events['x']])
+    np.add.at(
+        change,
+        (events['y'], events['x']),
+        np.where(events['p'] > 0, 1.0, 0.0) * c_pos[events['y'], events['x']],
+    )
+    np.add.at(
+        change,
+        (events['y'], events['x']),
+        -np.where(events['p'] < 0, 1.0, 0.0) * c_neg[events['y'], events['x']],
+    )
     log = np.log(frames + cfg.eps)
     residual = (log[-1] - log[0]) - change
     assert np.all(residual < c_pos + 1e-9) and np.all(residual > -c_neg - 1e-9)
 
 
-def _reference_pixel_events(log: np.ndarray, t_ns: np.ndarray, c: float) -> list[tuple[float, int]]:
+def _reference_pixel_events(
+    log: np.ndarray, t_ns: np.ndarray, c: float
+) -> list[tuple[float, int]]:
     """Slow ESIM for one pixel: walk each frame interval crossing by crossing."""
     ref, out = log[0], []
     for k in range(1, len(log)):
@@ -89,7 +110,8 @@ def _reference_pixel_events(log: np.ndarray, t_ns: np.ndarray, c: float) -> list
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.floats(0.0, 1.0), min_size=3, max_size=12), st.floats(0.05, 0.5))
 def test_vectorized_crossings_match_a_slow_per_pixel_reference(values, c):
-    # A small drift keeps a return to the very same level (a floating-point tie) out of the comparison.
+    # A small drift keeps a return to the very same level (a floating-point tie) out of the
+    # comparison.
     frames = (np.asarray(values, dtype=np.float64) + 1e-3 * np.arange(len(values)))[:, None, None]
     t_ns = np.arange(len(values), dtype=np.int64) * 1_000_000
     events = simulate_events(frames, t_ns, SimConfig(contrast_pos=c, contrast_neg=c), rng=0)
@@ -121,11 +143,12 @@ def test_hot_pixels_fire_at_their_rate_and_only_there():
 
 
 def test_refractory_period_drops_events_closer_than_it_to_the_last_kept_one():
-    # One pixel, events at 0, 40, 90, 130, 200 us with a 100 us refractory period: kept 0, 130 (90 is
+    # One pixel, events at 0, 40, 90, 130, 200 us with a 100 us refractory period: kept 0, 130 (90
+    # is
     # only 90 after 0; 130 is 130 after 0 and the dropped 90 does not count), 200 is 70 after 130.
     t = np.array([0, 40, 90, 130, 200, 240], dtype=np.int64) * 1000
     pix = np.zeros(6, dtype=np.int64)
-    keep = apply_refractory(pix, t, np.full(1, -10**12, dtype=np.int64), 100_000)
+    keep = apply_refractory(pix, t, np.full(1, -(10**12), dtype=np.int64), 100_000)
     assert keep.tolist() == [True, False, False, True, False, True]
 
 
@@ -161,7 +184,9 @@ def test_invalid_configuration_and_input_are_named():
         sim.reset(np.zeros((3, 4)), 0)
 
 
-@pytest.mark.skipif(not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine')
+@pytest.mark.skipif(
+    not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine'
+)
 def test_default_threshold_is_what_the_real_davis346_recording_gives():
     from deblursr_core.sim import DEFAULT_CONTRAST_THRESHOLD, read_aedat4_frames_events
 

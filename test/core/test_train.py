@@ -1,5 +1,7 @@
-"""Training: a few CPU steps lower the loss, the schedule is the paper's scaled to the budget, resume
-continues bit for bit, the CLI writes logs and a loadable checkpoint, and DDP (gloo, 2 processes) takes
+"""Training: a few CPU steps lower the loss, the schedule is the paper's scaled to the budget,
+resume
+continues bit for bit, the CLI writes logs and a loadable checkpoint, and DDP (gloo, 2 processes)
+takes
 the same steps as one process averaging the two ranks' batches."""
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -25,31 +26,55 @@ from deblursr_core.train import TrainConfig, _batch, _loss, lr_at, model_config_
 
 TINY_DATA = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_objects=1)
 TINY_MODEL = (
-    ('unet_widths', (8, 16)), ('feature_dim', 16), ('decoder_out', 8), ('n_segments', 3),
+    ('unet_widths', (8, 16)),
+    ('feature_dim', 16),
+    ('decoder_out', 8),
+    ('n_segments', 3),
     ('unet_norm', 'none'),
 )
 
 
 @pytest.fixture(scope='module')
 def split(tmp_path_factory) -> Path:
-    return generate_split(tmp_path_factory.mktemp('data') / 'train', 'train', 4, TINY_DATA, progress=False)
+    return generate_split(
+        tmp_path_factory.mktemp('data') / 'train', 'train', 4, TINY_DATA, progress=False
+    )
 
 
 def _cfg(split: Path, out: Path, **changes) -> TrainConfig:
     base = dict(
-        data=str(split), out=str(out), preset='fast', model_overrides=TINY_MODEL, steps=8,
-        batch_size=2, crop=(16, 16), lr=3e-3, checkpoint_every=4, log_every=1, threads=1, progress=False,
+        data=str(split),
+        out=str(out),
+        preset='fast',
+        model_overrides=TINY_MODEL,
+        steps=8,
+        batch_size=2,
+        crop=(16, 16),
+        lr=3e-3,
+        checkpoint_every=4,
+        log_every=1,
+        threads=1,
+        progress=False,
     )
     return TrainConfig(**{**base, **changes})
 
 
 def test_schedule_halves_the_rate_at_two_fifths_and_four_fifths_of_the_budget():
     cfg = TrainConfig(data='-', out='-', steps=50, lr=1e-4)
-    assert [lr_at(cfg, s) for s in (0, 19, 20, 39, 40, 49)] == [1e-4, 1e-4, 5e-5, 5e-5, 2.5e-5, 2.5e-5]
+    assert [lr_at(cfg, s) for s in (0, 19, 20, 39, 40, 49)] == [
+        1e-4,
+        1e-4,
+        5e-5,
+        5e-5,
+        2.5e-5,
+        2.5e-5,
+    ]
 
 
 def test_a_few_steps_on_the_cpu_lower_the_loss(split, tmp_path):
-    cfg = _cfg(split, tmp_path / 'run', steps=40, batch_size=4, crop=(24, 32), checkpoint_every=100)
+    cfg = _cfg(
+        split, tmp_path / 'run', steps=40, batch_size=4, crop=(24, 32), checkpoint_every=100
+    )
     assert len(train(cfg)['losses']) == 40
     # The L1 on all full frames (no crop, no flip), before and after training.
     items = [DeblurDataset(split)[i] for i in range(4)]
@@ -81,10 +106,34 @@ def test_cli_trains_an_ablation_and_writes_log_and_a_loadable_checkpoint(split, 
     from deblursr_core.deblurrer import Deblurrer
 
     out = tmp_path / 'cli'
-    args = ['train', '--data', str(split), '--out', str(out), '--preset', 'fast', '--no-ak', '--no-in',
-            '--set', 'unet_widths=(8, 16)', '--set', 'feature_dim=16', '--set', 'n_segments=3',
-            '--steps', '3', '--batch-size', '2', '--crop', '16', '--log-every', '1', '--no-progress',
-            '--threads', '1']
+    args = [
+        'train',
+        '--data',
+        str(split),
+        '--out',
+        str(out),
+        '--preset',
+        'fast',
+        '--no-ak',
+        '--no-in',
+        '--set',
+        'unet_widths=(8, 16)',
+        '--set',
+        'feature_dim=16',
+        '--set',
+        'n_segments=3',
+        '--steps',
+        '3',
+        '--batch-size',
+        '2',
+        '--crop',
+        '16',
+        '--log-every',
+        '1',
+        '--no-progress',
+        '--threads',
+        '1',
+    ]
     assert cli_main(args) == 0
     deblurrer = Deblurrer.load(out / 'model.pt')
     assert deblurrer.cfg.keypoints == 'heuristic' and deblurrer.cfg.normalization == 'none'
@@ -99,15 +148,53 @@ def test_training_refuses_a_budget_of_nothing(split, tmp_path):
         train(_cfg(split, tmp_path / 'x', steps=0))
 
 
+@pytest.mark.slow
 def test_ddp_with_gloo_and_two_processes_equals_one_process_averaging_both_ranks(split, tmp_path):
     steps = 3
     out = tmp_path / 'ddp'
-    overrides = ['--set', 'unet_widths=(8, 16)', '--set', 'feature_dim=16', '--set', 'decoder_out=8',
-                 '--set', 'n_segments=3', '--set', "unet_norm='none'"]
-    cmd = [sys.executable, '-m', 'torch.distributed.run', '--standalone', '--nproc_per_node', '2',
-           '-m', 'deblursr_core.cli', 'train', '--data', str(split), '--out', str(out), '--preset', 'fast',
-           *overrides, '--steps', str(steps), '--batch-size', '2', '--crop', '16', '--lr', '3e-3',
-           '--no-progress', '--threads', '1', '--device', 'cpu']
+    overrides = [
+        '--set',
+        'unet_widths=(8, 16)',
+        '--set',
+        'feature_dim=16',
+        '--set',
+        'decoder_out=8',
+        '--set',
+        'n_segments=3',
+        '--set',
+        "unet_norm='none'",
+    ]
+    cmd = [
+        sys.executable,
+        '-m',
+        'torch.distributed.run',
+        '--standalone',
+        '--nproc_per_node',
+        '2',
+        '-m',
+        'deblursr_core.cli',
+        'train',
+        '--data',
+        str(split),
+        '--out',
+        str(out),
+        '--preset',
+        'fast',
+        *overrides,
+        '--steps',
+        str(steps),
+        '--batch-size',
+        '2',
+        '--crop',
+        '16',
+        '--lr',
+        '3e-3',
+        '--no-progress',
+        '--threads',
+        '1',
+        '--device',
+        'cpu',
+    ]
     env = {**os.environ, 'OMP_NUM_THREADS': '1'}
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -63,6 +63,8 @@ def test_torch_voxel_equals_numpy_voxel(mode: str) -> None:
     expected = voxelize_events(events, 0, 1000, 5, 6, 5, mode)
     got = voxelize_events_torch(events, 0, 1000, 5, 6, 5, mode, device='cpu')
     torch.testing.assert_close(got, torch.from_numpy(expected), atol=1e-5, rtol=0)
+    hwc = voxelize_events_torch(events, 0, 1000, 5, 6, 5, mode, layout='hwc')
+    torch.testing.assert_close(hwc.permute(2, 0, 1), got)
 
 
 def test_voxel_rejects_bad_exposure_mode_and_events_outside_the_image() -> None:
@@ -73,3 +75,12 @@ def test_voxel_rejects_bad_exposure_mode_and_events_outside_the_image() -> None:
         voxelize_events(events, 0, 10, 4, 20, mode='linear')
     with pytest.raises(EventError, match='x=10 is outside the image'):
         voxelize_events(events, 0, 10, 4, 4)
+
+
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+def test_channels_last_voxel_is_the_same_tensor_in_hwc_memory(mode: str) -> None:
+    events = _random_events(300, 0, 1000, 5, 6, seed=4)
+    plain = voxelize_events(events, 0, 1000, 5, 6, 3, mode)
+    hwc = voxelize_events(events, 0, 1000, 5, 6, 3, mode, channels_last=True)
+    np.testing.assert_array_equal(hwc, plain)
+    assert torch.from_numpy(hwc)[None].is_contiguous(memory_format=torch.channels_last)

@@ -135,3 +135,20 @@ def test_a_stop_request_ends_the_replay_before_the_next_message() -> None:
                    lambda: 0, FRAMES)
     assert sent == [b'e0']
     assert stats.stopped
+
+
+def test_a_frame_the_node_drops_costs_one_step_timeout_only() -> None:
+    bag = [BagMessage(FRAMES if i % 2 else EVENTS, 'x', i * MS, b'f' if i % 2 else b'e') for i in range(8)]
+    answers = [0]
+    frames = [0]
+
+    def publish(message: BagMessage) -> None:
+        frames[0] += message.topic == FRAMES
+
+    def wait(_seconds: float) -> None:
+        # The node drops the first frame (no events in its exposure) and answers every later one twice.
+        answers[0] = 2 * max(frames[0] - 1, 0)
+
+    stats = replay(lambda: iter(bag), publish, ReplayOptions(step=True, step_count=2, step_timeout_s=0.2),
+                   threading.Event(), wait, lambda: answers[0], FRAMES)
+    assert (stats.frames, stats.answers, stats.step_timeouts) == (4, 6, 1)

@@ -25,6 +25,11 @@ from deblursr_ros.tools.demo import Recorder, executable  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
+
+@pytest.fixture(autouse=True)
+def _isolated_graph(ros_env: dict[str, str]) -> None:
+    """A fresh ROS_DOMAIN_ID on loopback for each test (test/conftest.py), inherited by the replay."""
+
 REPO = Path(__file__).resolve().parents[2]
 REAL = REPO.parent / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
 EVENTS_2 = REPO / 'bags' / 'test_events_2'  # MCAP, empty storage id, schema rosbags cannot parse
@@ -33,7 +38,7 @@ REPLAY = executable('bag_replay', 'deblursr_ros.tools.bag_replay')
 
 
 def _replay(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*REPLAY, *args], capture_output=True, text=True, timeout=timeout_s)
+    return subprocess.run([*REPLAY, *args], capture_output=True, text=True, timeout=timeout_s, check=False)
 
 
 def _recorded(bag: Path) -> list[tuple[str, int, bytes]]:

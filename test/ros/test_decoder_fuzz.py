@@ -6,8 +6,10 @@ Structured word streams (valid types, random payloads, random packet cuts): the 
 and libcaer_cmp decoders equal slow word-by-word reference decoders written from the format
 description. More cases: DEBLURSR_FUZZ_EXAMPLES=100000.
 """
+
 from __future__ import annotations
 
+import itertools
 import os
 from types import SimpleNamespace
 
@@ -21,16 +23,20 @@ from deblursr_ros import EventDecoder
 from deblursr_ros.decoders import ENCODINGS, DecodeError
 from deblursr_ros.decoders.encode import encode_evt3, encode_libcaer_cmp, encode_mono
 
-EXAMPLES = int(os.environ.get('DEBLURSR_FUZZ_EXAMPLES', '400'))
-FUZZ = settings(
-    max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow]
-)
+EXAMPLES = int(os.environ.get('DEBLURSR_FUZZ_EXAMPLES', '600'))
+FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 W, H = 346, 260
 
 
 def packet(encoding, data, time_base=0, width=W, height=H):
-    return SimpleNamespace(encoding=encoding, events=data, time_base=time_base, width=width,
-                           height=height, is_bigendian=False)
+    return SimpleNamespace(
+        encoding=encoding,
+        events=data,
+        time_base=time_base,
+        width=width,
+        height=height,
+        is_bigendian=False,
+    )
 
 
 def valid_events(seed: int) -> np.ndarray:
@@ -85,6 +91,7 @@ def test_truncated_valid_packets_raise_or_decode_a_prefix(data, cut) -> None:
 
 # --- slow references, one word at a time, written from the format description ---------------
 
+
 def reference_evt3(packets: list[list[int]], width: int, height: int) -> list[tuple]:
     s = dict(valid=False, had_high=False, high=0, low=0, y=0, bx=0, pol=0)
     out = []
@@ -126,7 +133,7 @@ def reference_evt3(packets: list[list[int]], width: int, height: int) -> list[tu
 def reference_libcaer_cmp(packets: list[list[int]], bases: list[int], width: int, height: int):
     s = dict(x=0, by=0, pol=0)
     out = []
-    for words, time_base in zip(packets, bases):
+    for words, time_base in zip(packets, bases, strict=True):
         high = low = 0
         for w in words:
             code, v = w >> 12, w & 0xFFF
@@ -162,12 +169,14 @@ def word(codes: list[int]):
 
 def cut_packets(words: list[int], cuts: list[int]) -> list[list[int]]:
     bounds = sorted({0, len(words), *[c % (len(words) + 1) for c in cuts]})
-    return [words[a:b] for a, b in zip(bounds, bounds[1:])] or [[]]
+    return [words[a:b] for a, b in itertools.pairwise(bounds)] or [[]]
 
 
 @FUZZ
 @given(
-    words=st.lists(word([0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x7, 0x8, 0x9, 0xA, 0xE, 0xF]), max_size=120),
+    words=st.lists(
+        word([0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x7, 0x8, 0x9, 0xA, 0xE, 0xF]), max_size=120
+    ),
     cuts=st.lists(st.integers(0, 200), max_size=4),
 )
 def test_evt3_equals_the_word_by_word_reference(words, cuts) -> None:
@@ -176,7 +185,9 @@ def test_evt3_equals_the_word_by_word_reference(words, cuts) -> None:
     got = []
     for p in packets:
         # sorting is per packet, so compare the multiset per packet in reference order
-        got.extend(as_tuples(dec.decode(packet('evt3', np.array(p, '<u2').tobytes(), 0, 640, 480))))
+        got.extend(
+            as_tuples(dec.decode(packet('evt3', np.array(p, '<u2').tobytes(), 0, 640, 480)))
+        )
     want = reference_evt3(packets, 640, 480)
     assert sorted(got) == sorted(want)
     assert len(got) == len(want)
@@ -197,7 +208,7 @@ def test_libcaer_cmp_equals_the_word_by_word_reference(words, cuts) -> None:
     bases = [10**9 + j * 10**8 for j in range(len(packets))]
     msgs = [
         packet('libcaer_cmp', np.array(p, '<u2').tobytes(), base, 640, 480)
-        for p, base in zip(packets, bases)
+        for p, base in zip(packets, bases, strict=True)
     ]
     dec = EventDecoder()
     got = [e for m in msgs for e in as_tuples(dec.decode(m))]

@@ -1,8 +1,10 @@
 """EventDecoder: round-trips with the encoders, the stream state across packets, the evt3 clock
 wrap rule, the bounds rule, triggers, and errors that leave the decoder usable."""
+
 from __future__ import annotations
 
 import array
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,8 +12,12 @@ import pytest
 
 from deblursr_core.events import EVENT_DTYPE, make_events
 from deblursr_ros import EventDecoder
-from deblursr_ros.decoders import TRIGGER_DTYPE, DecodeError, MalformedPacketError
-from deblursr_ros.decoders import UnknownEncodingError
+from deblursr_ros.decoders import (
+    TRIGGER_DTYPE,
+    DecodeError,
+    MalformedPacketError,
+    UnknownEncodingError,
+)
 from deblursr_ros.decoders.encode import (
     EVT3_MAX_STEP_US,
     encode_evt3,
@@ -26,7 +32,11 @@ W, H = 640, 480
 
 def packet(encoding: str, data: bytes, time_base: int = 0, width: int = W, height: int = H):
     return SimpleNamespace(
-        encoding=encoding, events=data, time_base=time_base, width=width, height=height,
+        encoding=encoding,
+        events=data,
+        time_base=time_base,
+        width=width,
+        height=height,
         is_bigendian=False,
     )
 
@@ -78,7 +88,7 @@ def test_evt3_state_carries_over_packets_split_anywhere() -> None:
     words = len(raw) // 2
     dec = EventDecoder()
     cuts = [0, 1, 2, 777, 778, words // 2, words - 1, words]
-    parts = [dec.decode(packet('evt3', raw[2 * a : 2 * b])) for a, b in zip(cuts, cuts[1:])]
+    parts = [dec.decode(packet('evt3', raw[2 * a : 2 * b])) for a, b in itertools.pairwise(cuts)]
     np.testing.assert_array_equal(np.concatenate(parts), events)
 
 
@@ -117,7 +127,9 @@ def test_evt3_keeps_a_stepped_back_time_sorted_within_a_packet() -> None:
 
 def test_evt3_vector_words_expand_to_events_at_successive_x() -> None:
     words = evt3_words(
-        0x8000, 0x6001, 0x0007,  # time 1 us, y = 7
+        0x8000,
+        0x6001,
+        0x0007,  # time 1 us, y = 7
         0x3000 | 1 << 11 | 100,  # VECT_BASE_X x=100, ON
         0x4000 | 0b1000_0000_0101,  # VECT_12: x = 100, 102, 111
         0x5000 | 0xF00 | 0b1000_0001,  # VECT_8 (bits 8-11 unused): x = 112, 119
@@ -149,14 +161,17 @@ def test_libcaer_cmp_time_restarts_each_packet_but_x_carries_over() -> None:
 
 
 def test_libcaer_cmp_vector_words_expand_to_events_at_successive_y() -> None:
-    words = np.array([0x2000 | 7, 0x4000 | 1 << 11 | 20, 0x5000 | 0b0001_0001, 0x5000 | 1],
-                     dtype='<u2').tobytes()
+    words = np.array(
+        [0x2000 | 7, 0x4000 | 1 << 11 | 20, 0x5000 | 0b0001_0001, 0x5000 | 1], dtype='<u2'
+    ).tobytes()
     got = EventDecoder().decode(packet('libcaer_cmp', words))
     assert got['y'].tolist() == [20, 24, 28] and set(got['x'].tolist()) == {7}
 
 
 def test_libcaer_counts_a_rollover_when_the_timestamp_falls() -> None:
-    raw = np.array([(1 << 17 | 1, 2**31 - 5), (2 << 17 | 1, 3)], dtype=[('d', '<u4'), ('t', '<i4')])
+    raw = np.array(
+        [(1 << 17 | 1, 2**31 - 5), (2 << 17 | 1, 3)], dtype=[('d', '<u4'), ('t', '<i4')]
+    )
     got = EventDecoder().decode(packet('libcaer', raw.tobytes(), time_base=100))
     assert got['t'].tolist() == [100 + (2**31 - 5) * 1000, 100 + (2**31 + 3) * 1000]
     assert got['x'].tolist() == [1, 2]
@@ -194,11 +209,16 @@ def test_a_zero_width_or_height_checks_no_bounds() -> None:
 
 def test_dvs_event_arrays_are_detected_by_their_fields() -> None:
     def ev(x, y, t_ns, on):
-        return SimpleNamespace(x=x, y=y, polarity=on,
-                               ts=SimpleNamespace(sec=t_ns // 10**9, nanosec=t_ns % 10**9))
+        return SimpleNamespace(
+            x=x, y=y, polarity=on, ts=SimpleNamespace(sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+        )
 
-    msg = SimpleNamespace(header=None, width=W, height=H,
-                          events=[ev(3, 4, 2 * 10**9 + 5, True), ev(1, 2, 10**9, False)])
+    msg = SimpleNamespace(
+        header=None,
+        width=W,
+        height=H,
+        events=[ev(3, 4, 2 * 10**9 + 5, True), ev(1, 2, 10**9, False)],
+    )
     dec = EventDecoder()
     got = dec.decode(msg)
     assert got.tolist() == [(10**9, 1, 2, -1), (2 * 10**9 + 5, 3, 4, 1)]
@@ -206,12 +226,18 @@ def test_dvs_event_arrays_are_detected_by_their_fields() -> None:
 
 
 def test_an_unknown_encoding_names_the_known_ones() -> None:
-    with pytest.raises(UnknownEncodingError, match=r"unknown event encoding 'evt2': expected one of evt3, libcaer_cmp"):
+    with pytest.raises(
+        UnknownEncodingError,
+        match=r"unknown event encoding 'evt2': expected one of evt3, libcaer_cmp",
+    ):
         EventDecoder().decode(packet('evt2', b''))
 
 
 def test_a_truncated_packet_raises_and_names_the_trailing_bytes() -> None:
-    with pytest.raises(MalformedPacketError, match=r'mono packet has 9 bytes, not a multiple of its 8-byte word \(1 trailing bytes\)'):
+    with pytest.raises(
+        MalformedPacketError,
+        match=r'mono packet has 9 bytes, not a multiple of its 8-byte word \(1 trailing bytes\)',
+    ):
         EventDecoder().decode(packet('mono', bytes(9)))
 
 
@@ -221,31 +247,42 @@ def test_an_unknown_evt3_word_raises_and_leaves_the_state_as_it_was() -> None:
     half = len(raw) // 4 * 2
     dec = EventDecoder()
     first = dec.decode(packet('evt3', raw[:half]))
-    with pytest.raises(MalformedPacketError, match=r'evt3 word 1 of 3 \(0xb123\) has unknown type 0xb'):
-        dec.decode(packet('evt3', evt3_words(0x8fff, 0xB123, 0x0009)))
+    with pytest.raises(
+        MalformedPacketError, match=r'evt3 word 1 of 3 \(0xb123\) has unknown type 0xb'
+    ):
+        dec.decode(packet('evt3', evt3_words(0x8FFF, 0xB123, 0x0009)))
     rest = dec.decode(packet('evt3', raw[half:]))
     np.testing.assert_array_equal(np.concatenate([first, rest]), events)
     assert dec.counters.bad_packets == 1 and dec.counters.packets == 2
 
 
 def test_a_libcaer_cmp_word_of_type_above_5_raises() -> None:
-    with pytest.raises(MalformedPacketError, match=r'libcaer_cmp word 0 of 1 \(0x6000\) has unknown type 6'):
+    with pytest.raises(
+        MalformedPacketError, match=r'libcaer_cmp word 0 of 1 \(0x6000\) has unknown type 6'
+    ):
         EventDecoder().decode(packet('libcaer_cmp', evt3_words(0x6000)))
 
 
 def test_a_negative_libcaer_timestamp_raises() -> None:
     raw = np.array([(1, -1)], dtype=[('d', '<u4'), ('t', '<i4')]).tobytes()
-    with pytest.raises(MalformedPacketError, match=r'libcaer event 0 has a negative timestamp -1 us'):
+    with pytest.raises(
+        MalformedPacketError, match=r'libcaer event 0 has a negative timestamp -1 us'
+    ):
         EventDecoder().decode(packet('libcaer', raw))
 
 
 def test_a_message_without_packet_fields_raises() -> None:
-    with pytest.raises(MalformedPacketError, match=r'SimpleNamespace has no field\(s\) encoding, time_base'):
+    with pytest.raises(
+        MalformedPacketError, match=r'SimpleNamespace has no field\(s\) encoding, time_base'
+    ):
         EventDecoder().decode(SimpleNamespace(events=b'', width=1, height=1))
 
 
 def test_byte_values_outside_0_255_raise() -> None:
-    with pytest.raises(MalformedPacketError, match=r'events field must hold bytes 0-255, found values in \[0, 256\]'):
+    with pytest.raises(
+        MalformedPacketError,
+        match=r'events field must hold bytes 0-255, found values in \[0, 256\]',
+    ):
         EventDecoder().decode(packet('mono', [0] * 7 + [256]))
 
 
@@ -255,7 +292,10 @@ def test_decode_errors_are_value_errors() -> None:
 
 def test_encoders_refuse_what_the_encoding_cannot_carry() -> None:
     off_grid = make_events([1500], [0], [0], [1])
-    with pytest.raises(EncodeError, match=r'evt3 carries whole microseconds, but event 0 has t - time_base = 1500 ns'):
+    with pytest.raises(
+        EncodeError,
+        match=r'evt3 carries whole microseconds, but event 0 has t - time_base = 1500 ns',
+    ):
         encode_evt3(off_grid)
     gap = make_events([0, EVT3_MAX_STEP_US * 1000], [0, 0], [0, 0], [1, 1])
     with pytest.raises(EncodeError, match=r'evt3 cannot carry a time step of'):
@@ -267,7 +307,7 @@ def test_encoders_refuse_what_the_encoding_cannot_carry() -> None:
 def split_packets(raw: bytes, word_bytes: int, cuts: list[int]) -> list[bytes]:
     n = len(raw) // word_bytes
     bounds = [0, *sorted(c % (n + 1) for c in cuts), n]
-    return [raw[a * word_bytes : b * word_bytes] for a, b in zip(bounds, bounds[1:])]
+    return [raw[a * word_bytes : b * word_bytes] for a, b in itertools.pairwise(bounds)]
 
 
 def test_decode_many_equals_decoding_evt3_packets_one_by_one() -> None:
@@ -295,7 +335,11 @@ def test_decode_many_equals_decoding_libcaer_cmp_packets_one_by_one() -> None:
 
 def test_decode_many_names_the_bad_message_and_keeps_the_state() -> None:
     raw = encode_evt3(random_events(300, seed=9))
-    msgs = [packet('evt3', raw[:200]), packet('evt3', evt3_words(0xC000)), packet('evt3', raw[200:])]
+    msgs = [
+        packet('evt3', raw[:200]),
+        packet('evt3', evt3_words(0xC000)),
+        packet('evt3', raw[200:]),
+    ]
     dec = EventDecoder()
     with pytest.raises(MalformedPacketError, match=r'message 1 of 3: evt3 word 0 of 1 \(0xc000\)'):
         dec.decode_many(msgs)
@@ -306,6 +350,28 @@ def test_decode_many_names_the_bad_message_and_keeps_the_state() -> None:
 
 def test_decode_many_decodes_mixed_or_stateless_messages_one_by_one() -> None:
     events = random_events(100, seed=10)
-    msgs = [packet('mono', encode_mono(events[:50], 0)), packet('mono', encode_mono(events[50:], 0))]
+    msgs = [
+        packet('mono', encode_mono(events[:50], 0)),
+        packet('mono', encode_mono(events[50:], 0)),
+    ]
     np.testing.assert_array_equal(EventDecoder().decode_many(msgs), events)
     assert EventDecoder().decode_many([]).size == 0
+
+
+def test_the_package_imports_without_rclpy() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        'import sys\n'
+        'class Block:\n'
+        '    def find_spec(self, name, path=None, target=None):\n'
+        "        if name.split('.')[0] in ('rclpy', 'event_camera_msgs', 'dvs_msgs'):\n"
+        "            raise ImportError('no ROS here: ' + name)\n"
+        'sys.meta_path.insert(0, Block())\n'
+        'import deblursr_ros.bagio, deblursr_ros.msgdefs, deblursr_ros.decoders.encode\n'
+        'from deblursr_ros import EventDecoder\n'
+        'EventDecoder()\n'
+    )
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

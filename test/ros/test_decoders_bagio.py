@@ -1,5 +1,6 @@
 """bagio: every bag kind opens through one API, including test_events_2 (empty storage id,
 an embedded schema rosbags cannot parse), and what it reads deserializes and decodes."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -49,7 +50,13 @@ def test_the_broken_mcap_bag_keeps_its_recorded_best_effort_qos() -> None:
 
 @needs_real
 def test_asking_for_an_unknown_topic_names_the_bag_topics() -> None:
-    with open_bag(PY / 'test_events_2') as bag, pytest.raises(BagError, match=r"topic\(s\) \['/nope'\] not in .*; its topics are \['/event_camera/events'\]"):
+    with (
+        open_bag(PY / 'test_events_2') as bag,
+        pytest.raises(
+            BagError,
+            match=r"topic\(s\) \['/nope'\] not in .*; its topics are \['/event_camera/events'\]",
+        ),
+    ):
         bag.messages(topics=['/nope'])
 
 
@@ -73,8 +80,9 @@ def test_a_bag_written_by_rosbags_reads_back(tmp_path, storage) -> None:
     Time = store.types['builtin_interfaces/msg/Time']
     import numpy as np
 
-    msg = Packet(Header(Time(1, 2), 'cam'), 260, 346, 7, 123, 'mono', False,
-                 np.arange(16, dtype=np.uint8))
+    msg = Packet(
+        Header(Time(1, 2), 'cam'), 260, 346, 7, 123, 'mono', False, np.arange(16, dtype=np.uint8)
+    )
     plugin = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}[storage]
     with Writer(tmp_path / 'bag', version=9, storage_plugin=plugin) as writer:
         conn = writer.add_connection('/ev', 'event_camera_msgs/msg/EventPacket', typestore=store)

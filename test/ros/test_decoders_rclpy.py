@@ -1,5 +1,6 @@
 """rclpy messages decode like rosbags ones: bag CDR bytes deserialized by rclpy (the wire format
 of our built event_camera_msgs / dvs_msgs) give the same events."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -44,7 +45,9 @@ def test_rclpy_dvs_event_arrays_decode_like_rosbags_ones() -> None:
     rng = np.random.default_rng(0)
     events = [
         Event(int(rng.integers(0, 346)), int(rng.integers(0, 260)), Time(5, int(ns)), bool(on))
-        for ns, on in zip(np.sort(rng.integers(0, 10**9, 300)), rng.integers(0, 2, 300))
+        for ns, on in zip(
+            np.sort(rng.integers(0, 10**9, 300)), rng.integers(0, 2, 300), strict=True
+        )
     ]
     msg = Array(Header(Time(5, 0), 'dvs'), 260, 346, events)
     raw = store.serialize_cdr(msg, 'dvs_msgs/msg/EventArray')

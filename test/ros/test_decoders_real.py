@@ -1,6 +1,7 @@
 """The decoders on real recordings (../shared/data/real): the upstream decoders' exact event
 counts, and the libcaer_cmp time unit settled on the DAVIS346 recording. Read through bagio, so
 these also check every bag kind: rosbag2 sqlite3, ROS 1 .bag, and the broken MCAP."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -66,7 +67,7 @@ def test_libcaer_cmp_time_base_is_ns_and_the_offsets_are_us() -> None:
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m, _ in packets])
     step = np.diff(bases)
     assert np.median(step) == pytest.approx(10e6, rel=0.01)
-    for (msg, ev), next_base in zip(packets, bases[1:]):
+    for (msg, ev), next_base in zip(packets[:-1], bases[1:], strict=True):
         assert msg.time_base <= ev['t'][0] and ev['t'][-1] < next_base
         assert ev['t'][-1] - msg.time_base > 0.9 * (next_base - msg.time_base)
     assert np.all(np.diff(events['t']) >= 0)
@@ -78,9 +79,11 @@ def test_libcaer_cmp_time_base_is_ns_and_the_offsets_are_us() -> None:
 def test_the_ros1_bag_converts_to_the_same_cdr_bytes_as_the_rosbag2_one() -> None:
     with open_bag(PY / 'test_events_1') as ros2, open_bag(PY / 'test_events_1.bag') as ros1:
         assert ros1.storage == 'ros1' and ros2.storage == 'sqlite3'
-        assert ros1.topics() == ros2.topics() == {
-            '/event_camera/events': 'event_camera_msgs/msg/EventPacket'
-        }
+        assert (
+            ros1.topics()
+            == ros2.topics()
+            == {'/event_camera/events': 'event_camera_msgs/msg/EventPacket'}
+        )
         a = [(t, bytes(raw)) for _, _, t, raw in ros2.messages()]
         b = [(t, bytes(raw)) for _, _, t, raw in ros1.messages()]
     assert len(a) == len(b) == 517

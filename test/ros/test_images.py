@@ -1,4 +1,6 @@
-"""Image conversions: every input encoding gives the same luminance, outputs round-trip, bad data is refused."""
+"""Image conversions: every input encoding gives the same luminance, outputs round-trip, bad data
+is refused.
+"""
 
 from __future__ import annotations
 
@@ -27,8 +29,12 @@ def make_msg(pixels: np.ndarray, encoding: str, *, pad: int = 0, bigendian: bool
     rows = pixels.reshape(height, -1).view(np.uint8).reshape(height, -1)
     padded = np.concatenate([rows, np.full((height, pad), 0xAB, np.uint8)], axis=1)
     return SimpleNamespace(
-        height=height, width=width, encoding=encoding, is_bigendian=int(bigendian),
-        step=padded.shape[1], data=padded.tobytes(),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=int(bigendian),
+        step=padded.shape[1],
+        data=padded.tobytes(),
     )
 
 
@@ -54,7 +60,8 @@ def test_mono16_is_read_in_either_byte_order() -> None:
 
 def test_row_padding_in_step_is_ignored(gray8: np.ndarray) -> None:
     np.testing.assert_array_equal(
-        image_to_luminance(make_msg(gray8, 'mono8', pad=5)), image_to_luminance(make_msg(gray8, 'mono8'))
+        image_to_luminance(make_msg(gray8, 'mono8', pad=5)),
+        image_to_luminance(make_msg(gray8, 'mono8')),
     )
 
 
@@ -64,7 +71,9 @@ def test_colour_is_reduced_like_opencv_rgb2gray() -> None:
     lum_bgr = image_to_luminance(make_msg(rgb[..., ::-1].copy(), 'bgr8'))
     np.testing.assert_allclose(lum_rgb, lum_bgr, atol=1e-6)
     # OpenCV rounds to uint8: agree to half a grey level.
-    np.testing.assert_allclose(lum_rgb, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) / 255.0, atol=0.5 / 255 + 1e-6)
+    np.testing.assert_allclose(
+        lum_rgb, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) / 255.0, atol=0.5 / 255 + 1e-6
+    )
 
 
 def test_a_grey_colour_pixel_keeps_its_value() -> None:
@@ -76,7 +85,11 @@ def test_a_grey_colour_pixel_keeps_its_value() -> None:
 @given(arrays(np.uint8, st.tuples(st.integers(1, 12), st.integers(1, 12))))
 def test_mono8_round_trips_exactly(pixels: np.ndarray) -> None:
     fields = luminance_to_fields(image_to_luminance(make_msg(pixels, 'mono8')), 'mono8')
-    assert (fields.height, fields.width, fields.step) == (pixels.shape[0], pixels.shape[1], pixels.shape[1])
+    assert (fields.height, fields.width, fields.step) == (
+        pixels.shape[0],
+        pixels.shape[1],
+        pixels.shape[1],
+    )
     assert fields.data == pixels.tobytes()
 
 
@@ -91,13 +104,17 @@ def test_mono16_round_trips_exactly(pixels: np.ndarray) -> None:
 def test_output_32fc1_keeps_floats_and_clips_out_of_range() -> None:
     image = np.array([[0.25, -0.5], [1.5, np.nan]], np.float32)
     fields = luminance_to_fields(image, '32FC1')
-    np.testing.assert_array_equal(np.frombuffer(fields.data, '<f4').reshape(2, 2), [[0.25, 0.0], [1.0, 0.0]])
+    np.testing.assert_array_equal(
+        np.frombuffer(fields.data, '<f4').reshape(2, 2), [[0.25, 0.0], [1.0, 0.0]]
+    )
     back = image_to_luminance(SimpleNamespace(**vars(fields)))
     np.testing.assert_array_equal(back, [[0.25, 0.0], [1.0, 0.0]])
 
 
 def test_output_mono8_rounds_to_the_nearest_level() -> None:
-    fields = luminance_to_fields(np.array([[0.0, 0.5 / 255 - 1e-4, 0.5 / 255 + 1e-4, 1.0]]), 'mono8')
+    fields = luminance_to_fields(
+        np.array([[0.0, 0.5 / 255 - 1e-4, 0.5 / 255 + 1e-4, 1.0]]), 'mono8'
+    )
     assert list(fields.data) == [0, 0, 1, 255]
 
 
@@ -106,27 +123,35 @@ def test_every_input_encoding_is_accepted() -> None:
 
 
 def test_unknown_encoding_is_refused_with_the_supported_list(gray8: np.ndarray) -> None:
-    with pytest.raises(ImageError, match=r"unsupported image encoding 'yuv422': expected one of mono8"):
+    with pytest.raises(
+        ImageError, match=r"unsupported image encoding 'yuv422': expected one of mono8"
+    ):
         image_to_luminance(make_msg(gray8, 'yuv422'))
 
 
 def test_truncated_data_is_refused(gray8: np.ndarray) -> None:
     msg = make_msg(gray8, 'mono8')
     msg.data = msg.data[:-1]
-    with pytest.raises(ImageError, match=r'image data has 76 bytes, expected at least 77 .* truncated'):
+    with pytest.raises(
+        ImageError, match=r'image data has 76 bytes, expected at least 77 .* truncated'
+    ):
         image_to_luminance(msg)
 
 
 def test_a_step_shorter_than_a_row_is_refused(gray8: np.ndarray) -> None:
     msg = make_msg(gray8, 'mono8')
     msg.step = 10
-    with pytest.raises(ImageError, match=r'image step 10 is shorter than a row of 11 mono8 pixels'):
+    with pytest.raises(
+        ImageError, match=r'image step 10 is shorter than a row of 11 mono8 pixels'
+    ):
         image_to_luminance(msg)
 
 
 def test_an_empty_image_is_refused() -> None:
     msg = SimpleNamespace(height=0, width=4, encoding='mono8', is_bigendian=0, step=4, data=b'')
-    with pytest.raises(ImageError, match=r'image of size 4x0 \(mono8\): expected a non-empty image'):
+    with pytest.raises(
+        ImageError, match=r'image of size 4x0 \(mono8\): expected a non-empty image'
+    ):
         image_to_luminance(msg)
 
 
@@ -137,7 +162,9 @@ def test_nan_pixels_in_a_float_image_are_refused() -> None:
 
 
 def test_unknown_output_encoding_is_refused() -> None:
-    with pytest.raises(ImageError, match=r"unsupported output encoding 'rgb8': expected one of mono8, mono16"):
+    with pytest.raises(
+        ImageError, match=r"unsupported output encoding 'rgb8': expected one of mono8, mono16"
+    ):
         luminance_to_fields(np.zeros((2, 2)), 'rgb8')
 
 

@@ -1,6 +1,8 @@
-"""The repository is an ament_python package: `ros2 run deblursr_ros deblur_node` and `ros2 launch deblursr_ros
-deblur.launch.py` work after colcon build (checked with ament_index_python, as the ros2 CLI is not installable
-here), and the launch file, the parameter YAML and the docs agree with the node's parameters."""
+"""The repository is an ament_python package: `ros2 run deblursr_ros deblur_node` and `ros2 launch
+deblursr_ros deblur.launch.py` work after colcon build (checked with ament_index_python, as the
+ros2 CLI is not installable here), and the launch file, the parameter YAML and the docs agree with
+the node's parameters.
+"""
 
 from __future__ import annotations
 
@@ -27,7 +29,9 @@ def test_the_ament_index_finds_the_package_and_its_deblur_node_executable() -> N
     assert exe.is_file() and os.access(exe, os.X_OK)
     share = pathlib.Path(packages.get_package_share_directory('deblursr_ros'))
     assert (share / 'package.xml').is_file()
-    assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'deblursr_ros').is_file()
+    assert (
+        prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'deblursr_ros'
+    ).is_file()
 
 
 def test_the_installed_launch_and_parameter_files_are_the_repository_ones() -> None:
@@ -36,7 +40,9 @@ def test_the_installed_launch_and_parameter_files_are_the_repository_ones() -> N
     for source in (LAUNCH, PARAMS_YAML):
         installed = share / source.parent.name / source.name
         assert installed.is_file(), f'{installed} missing: run tools/install_package.sh .venv'
-        assert installed.read_text() == source.read_text(), f'{installed} is stale: rerun tools/install_package.sh'
+        assert installed.read_text() == source.read_text(), (
+            f'{installed} is stale: rerun tools/install_package.sh'
+        )
 
 
 def test_package_xml_is_format_3_ament_python_with_the_runtime_dependencies() -> None:
@@ -44,8 +50,15 @@ def test_package_xml_is_format_3_ament_python_with_the_runtime_dependencies() ->
     assert root.get('format') == '3' and root.findtext('name') == 'deblursr_ros'
     assert root.find('export/build_type').text == 'ament_python'
     depends = {e.text for e in root.findall('exec_depend')}
-    assert {'rclpy', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'event_camera_msgs', 'dvs_msgs',
-            'launch_ros'} <= depends
+    assert {
+        'rclpy',
+        'std_msgs',
+        'sensor_msgs',
+        'diagnostic_msgs',
+        'event_camera_msgs',
+        'dvs_msgs',
+        'launch_ros',
+    } <= depends
     assert (REPO / 'resource' / 'deblursr_ros').is_file()
 
 
@@ -60,7 +73,11 @@ def test_the_launch_file_parses_and_starts_deblur_node_with_its_topics_remapped(
     tree = ast.parse(LAUNCH.read_text())
     functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in functions
-    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, 'id', '') == 'Node']
+    nodes = [
+        n
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Call) and getattr(n.func, 'id', '') == 'Node'
+    ]
     assert len(nodes) == 1
     kwargs = {k.arg: k.value for k in nodes[0].keywords}
     assert ast.literal_eval(kwargs['package']) == 'deblursr_ros'
@@ -73,7 +90,9 @@ def test_the_launch_file_parses_and_starts_deblur_node_with_its_topics_remapped(
 def test_the_parameter_yaml_lists_every_parameter_at_its_default() -> None:
     loaded = yaml.safe_load(PARAMS_YAML.read_text())['/**']['ros__parameters']
     assert loaded == {spec.name: spec.default for spec in param_specs()}
-    assert all(type(loaded[s.name]) is type(s.default) for s in param_specs())  # ROS types are strict
+    assert all(
+        type(loaded[s.name]) is type(s.default) for s in param_specs()
+    )  # ROS types are strict
 
 
 def test_docs_node_md_shows_the_current_parameter_table() -> None:

@@ -1,6 +1,7 @@
 """Our event message definitions are wire-compatible with upstream Jazzy: same RIHS01 type
 hashes, computed by rosbags from our .msg texts, by rosidl for the built rclpy packages, and
 the msgs/ package files say the same as deblursr_ros.msgdefs."""
+
 from __future__ import annotations
 
 import json
@@ -19,7 +20,9 @@ UPSTREAM_DVS = {
     'dvs_msgs/msg/EventArray': 'Header header\nuint32 height\nuint32 width\nEvent[] events\n',
 }
 UPSTREAM_DVS_HASHES = {
-    'dvs_msgs/msg/Event': 'RIHS01_51cfc8e311acf01bf39b01e0e8f2fee8f9fa97e7979cf505c0610c8a8bc3fc3a',
+    'dvs_msgs/msg/Event': (
+        'RIHS01_51cfc8e311acf01bf39b01e0e8f2fee8f9fa97e7979cf505c0610c8a8bc3fc3a'
+    ),
     'dvs_msgs/msg/EventArray': (
         'RIHS01_0ea4aa5f4670adab1336550158b2e3c9bf60fe515a284c4215ed605bd559c995'
     ),
@@ -65,7 +68,12 @@ def test_a_message_round_trips_through_cdr() -> None:
     msg = Packet(Header(Time(3, 4), 'f'), 2, 1, 5, 6, 'evt3', False, np.arange(4, dtype=np.uint8))
     raw = store.serialize_cdr(msg, 'event_camera_msgs/msg/EventPacket')
     back = store.deserialize_cdr(raw, 'event_camera_msgs/msg/EventPacket')
-    assert (back.seq, back.time_base, back.encoding, back.events.tolist()) == (5, 6, 'evt3', [0, 1, 2, 3])
+    assert (back.seq, back.time_base, back.encoding, back.events.tolist()) == (
+        5,
+        6,
+        'evt3',
+        [0, 1, 2, 3],
+    )
 
 
 @pytest.mark.parametrize('name', sorted(MSG_DEFINITIONS))
@@ -76,7 +84,9 @@ def test_msgs_package_files_define_the_same_types(name) -> None:
     store = get_typestore(Stores.ROS2_JAZZY)
     for other in MSG_DEFINITIONS:  # dependencies first (dvs EventArray needs Event)
         pkg, _, m = other.split('/')
-        store.register(get_types_from_msg((ROOT / 'msgs' / pkg / 'msg' / f'{m}.msg').read_text(), other))
+        store.register(
+            get_types_from_msg((ROOT / 'msgs' / pkg / 'msg' / f'{m}.msg').read_text(), other)
+        )
     assert store.hash_rihs01(name) == typestore().hash_rihs01(name)
 
 
@@ -84,7 +94,9 @@ def test_msgs_package_files_define_the_same_types(name) -> None:
 def test_the_built_rclpy_packages_have_the_same_hashes(name) -> None:
     # rosidl writes the type description (with its RIHS01 hash) next to the built interface
     package, _, msg = name.split('/')
-    pytest.importorskip(f'{package}.msg', reason=f'{package} is not built here (tools/build_msgs.sh)')
+    pytest.importorskip(
+        f'{package}.msg', reason=f'{package} is not built here (tools/build_msgs.sh)'
+    )
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
     try:
@@ -94,3 +106,25 @@ def test_the_built_rclpy_packages_have_the_same_hashes(name) -> None:
     description = json.loads((share / 'msg' / f'{msg}.json').read_text())
     hashes = {h['type_name']: h['hash_string'] for h in description['type_hashes']}
     assert hashes[name] == typestore().hash_rihs01(name)
+
+
+@pytest.mark.ros
+def test_rclpy_publishers_advertise_the_same_type_hashes() -> None:
+    rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed')
+    event_msgs = pytest.importorskip('event_camera_msgs.msg', reason='event_camera_msgs not built')
+    dvs = pytest.importorskip('dvs_msgs.msg', reason='dvs_msgs not built')
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node('deblursr_hash_probe', context=ctx)
+        types = {'/probe_events': event_msgs.EventPacket, '/probe_dvs': dvs.EventArray}
+        for topic, cls in types.items():
+            node.create_publisher(cls, topic, 1)
+        for topic in types:
+            [info] = node.get_publishers_info_by_topic(topic)
+            assert str(info.topic_type_hash) == typestore().hash_rihs01(info.topic_type)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -1,5 +1,7 @@
-"""deblur_node in this process, with real rclpy: the published frames are the model's answer on the frame's
-window, stamped at their render times; the node survives bad input and overload and reports them."""
+"""deblur_node in this process, with real rclpy: the published frames are the model's answer on the
+frame's window, stamped at their render times, for every input type and exposure source; the node
+survives bad input and overload and reports them.
+"""
 
 from __future__ import annotations
 
@@ -45,7 +47,12 @@ def expected_frames(pixels, events, stamp, exposure_us, count, scale=1, position
 class _Img:
     def __init__(self, pixels: np.ndarray) -> None:
         self.height, self.width = pixels.shape
-        self.encoding, self.is_bigendian, self.step, self.data = 'mono8', 0, pixels.shape[1], pixels.tobytes()
+        self.encoding, self.is_bigendian, self.step, self.data = (
+            'mono8',
+            0,
+            pixels.shape[1],
+            pixels.tobytes(),
+        )
 
 
 def feed(harness, pixels, events, stamp, packets: int = 3) -> None:
@@ -68,8 +75,16 @@ def diag_values(harness) -> dict[str, str]:
 
 
 def test_published_frames_equal_edi_on_the_same_window_with_exact_stamps(node_harness) -> None:
-    harness = node_harness({'model': 'edi', 'frames_per_exposure': 5, 'output_encoding': '32FC1',
-                            'exposure_us': 4000, 'window_timeout_s': 10.0}, model=EDI())
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 5,
+            'output_encoding': '32FC1',
+            'exposure_us': 4000,
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
     pixels, events = scene(T_BASE)
     feed(harness, pixels, events, T_BASE)
     harness.wait_for(lambda: len(harness.received()) == 5, 20, 'five sharp frames')
@@ -77,7 +92,7 @@ def test_published_frames_equal_edi_on_the_same_window_with_exact_stamps(node_ha
     got = harness.received()
     assert [stamp_ns(m) for m in got] == stamps.tolist()
     assert {m.header.frame_id for m in got} == {'davis'}
-    for msg, frame in zip(got, frames):
+    for msg, frame in zip(got, frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
     assert harness.node.windows_processed == 1
 
@@ -85,8 +100,16 @@ def test_published_frames_equal_edi_on_the_same_window_with_exact_stamps(node_ha
 def test_super_resolution_scales_the_frames_and_the_camera_info(node_harness) -> None:
     from sensor_msgs.msg import CameraInfo
 
-    harness = node_harness({'model': 'edi', 'frames_per_exposure': 3, 'output_encoding': 'mono16',
-                            'scale': 2, 'window_timeout_s': 10.0}, model=EDI())
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 3,
+            'output_encoding': 'mono16',
+            'scale': 2,
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
     info = CameraInfo(width=W, height=H, distortion_model='plumb_bob')
     info.k = [50.0, 0.0, 19.5, 0.0, 50.0, 15.5, 0.0, 0.0, 1.0]
     info.p = [50.0, 0.0, 19.5, 0.0, 0.0, 50.0, 15.5, 0.0, 0.0, 0.0, 1.0, 0.0]
@@ -94,9 +117,11 @@ def test_super_resolution_scales_the_frames_and_the_camera_info(node_harness) ->
     harness.wait_for(lambda: harness.node.camera_info is not None, 5, 'camera info')
     pixels, events = scene(T_BASE, seed=1)
     feed(harness, pixels, events, T_BASE)
-    harness.wait_for(lambda: len(harness.received()) == 3 and len(harness.infos) == 3, 20, 'frames')
+    harness.wait_for(
+        lambda: len(harness.received()) == 3 and len(harness.infos) == 3, 20, 'frames'
+    )
     stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 3, scale=2)
-    for msg, frame in zip(harness.received(), frames):
+    for msg, frame in zip(harness.received(), frames, strict=True):
         assert (msg.width, msg.height, msg.encoding) == (2 * W, 2 * H, 'mono16')
         got = np.frombuffer(bytes(msg.data), '<u2').reshape(2 * H, 2 * W)
         np.testing.assert_array_equal(got, np.rint(frame * 65535).astype(np.uint16))
@@ -107,8 +132,10 @@ def test_super_resolution_scales_the_frames_and_the_camera_info(node_harness) ->
 
 
 def test_fixed_output_rate_stamps_frames_on_a_grid_across_frames(node_harness) -> None:
-    harness = node_harness({'model': 'edi', 'output_rate_hz': 1000.0, 'exposure_us': 4000,
-                            'window_timeout_s': 10.0}, model=EDI())
+    harness = node_harness(
+        {'model': 'edi', 'output_rate_hz': 1000.0, 'exposure_us': 4000, 'window_timeout_s': 10.0},
+        model=EDI(),
+    )
     for k in range(2):
         stamp = T_BASE + k * 10 * MS
         pixels, events = scene(stamp, seed=k, span_ns=12 * MS)
@@ -116,33 +143,52 @@ def test_fixed_output_rate_stamps_frames_on_a_grid_across_frames(node_harness) -
     # Each 4 ms exposure holds 5 instants of the 1 ms grid; the last packets close both windows.
     harness.wait_for(lambda: len(harness.received()) == 10, 20, 'ten grid frames')
     got = sorted(stamp_ns(m) for m in harness.received())
-    assert got == [T_BASE + d for d in range(-2 * MS, 3 * MS, MS)] + \
-        [T_BASE + 10 * MS + d for d in range(-2 * MS, 3 * MS, MS)]
+    assert got == [T_BASE + d for d in range(-2 * MS, 3 * MS, MS)] + [
+        T_BASE + 10 * MS + d for d in range(-2 * MS, 3 * MS, MS)
+    ]
 
 
-def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right(node_harness) -> None:
-    harness = node_harness({'model': 'edi', 'frames_per_exposure': 4, 'output_encoding': '32FC1',
-                            'window_timeout_s': 0.3, 'diagnostics_period_s': 0.2,
-                            'log_throttle_s': 0.0}, model=EDI())
+def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right(
+    node_harness,
+) -> None:
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 4,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 0.3,
+            'diagnostics_period_s': 0.2,
+            'log_throttle_s': 0.0,
+        },
+        model=EDI(),
+    )
     bad = T_BASE - 100 * MS
     pixels, events = scene(bad)
     harness.publish_events(events[:10], width=W, height=H, encoding='h264', data=b'\x00' * 16)
-    harness.publish_events(events[:10], width=W, height=H, data=b'\x01\x02\x03')  # truncated mono word
+    harness.publish_events(
+        events[:10], width=W, height=H, data=b'\x01\x02\x03'
+    )  # truncated mono word
     harness.publish_frame(pixels, bad, encoding='yuv422')
-    harness.publish_frame(pixels[:, :10].copy(), bad, data=pixels[:, :10].tobytes()[:-7])  # short data
+    harness.publish_frame(
+        pixels[:, :10].copy(), bad, data=pixels[:, :10].tobytes()[:-7]
+    )  # short data
     harness.publish_frame(np.full((H, W), np.nan, np.float32), bad, encoding='32FC1')
     harness.publish_frame(np.zeros((H + 2, W), np.uint8), bad)  # not the events' sensor size
     harness.publish_frame(pixels, bad - 50 * MS)  # a frame whose exposure holds no events
     harness.publish_events(events, width=W, height=H)
-    harness.wait_for(lambda: harness.node.counts()[1].get('frame_size_mismatch'), 10, 'the size check')
+    harness.wait_for(
+        lambda: harness.node.counts()[1].get('frame_size_mismatch'), 10, 'the size check'
+    )
     good_pixels, good_events = scene(T_BASE, seed=7)
     feed(harness, good_pixels, good_events, T_BASE)
-    harness.wait_for(lambda: any(stamp_ns(m) >= T_BASE - 3 * MS for m in harness.received()), 20, 'good')
+    harness.wait_for(
+        lambda: any(stamp_ns(m) >= T_BASE - 3 * MS for m in harness.received()), 20, 'good'
+    )
     time.sleep(0.5)
     stamps, frames = expected_frames(good_pixels, good_events, T_BASE, 5000, 4)
     good = [m for m in harness.received() if stamp_ns(m) >= T_BASE - 3 * MS]
     assert [stamp_ns(m) for m in good] == stamps.tolist()
-    for msg, frame in zip(good, frames):
+    for msg, frame in zip(good, frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
     faults, dropped = harness.node.counts()
     assert faults['unknown_encoding'] == 1 and faults['bad_event_packet'] == 1
@@ -150,14 +196,26 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     assert dropped['no_events'] == 1
     harness.wait_for(lambda: 'dropped_no_events' in diag_values(harness), 5, 'diagnostics')
     values = diag_values(harness)
-    for key in ('fault_unknown_encoding', 'fault_bad_event_packet', 'dropped_bad_image',
-                'dropped_frame_size_mismatch', 'dropped_no_events'):
+    for key in (
+        'fault_unknown_encoding',
+        'fault_bad_event_packet',
+        'dropped_bad_image',
+        'dropped_frame_size_mismatch',
+        'dropped_no_events',
+    ):
         assert int(values[key]) >= 1, key
 
 
 def test_a_looped_bag_resets_the_stream_and_serves_the_next_window(node_harness) -> None:
-    harness = node_harness({'model': 'edi', 'frames_per_exposure': 2, 'output_encoding': '32FC1',
-                            'window_timeout_s': 10.0}, model=EDI())
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 2,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
     pixels, events = scene(T_BASE + 3_000 * MS)  # late in the bag
     feed(harness, pixels, events, T_BASE + 3_000 * MS)
     harness.wait_for(lambda: len(harness.received()) == 2, 20, 'the first window')
@@ -166,7 +224,7 @@ def test_a_looped_bag_resets_the_stream_and_serves_the_next_window(node_harness)
     harness.wait_for(lambda: len(harness.received()) == 4, 20, 'the window after the loop')
     stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 2)
     assert [stamp_ns(m) for m in harness.received()[2:]] == stamps.tolist()
-    for msg, frame in zip(harness.received()[2:], frames):
+    for msg, frame in zip(harness.received()[2:], frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
     assert harness.node.counts()[0]['time_jump_backward'] >= 1
 
@@ -187,35 +245,56 @@ def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_laten
     node_harness,
 ) -> None:
     delay = 0.25
-    harness = node_harness({'model': 'edi', 'frames_per_exposure': 1, 'max_queued_windows': 1,
-                            'window_timeout_s': 10.0, 'output_encoding': '32FC1'}, model=SlowEDI(delay))
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 1,
+            'max_queued_windows': 1,
+            'window_timeout_s': 10.0,
+            'output_encoding': '32FC1',
+        },
+        model=SlowEDI(delay),
+    )
     frames = 12
     for k in range(frames):  # 100 frames/s for a model that does 4
         stamp = T_BASE + k * 10 * MS
         pixels, events = scene(stamp, seed=k, n=400, span_ns=10 * MS)
         feed(harness, pixels, events, stamp, packets=1)
         time.sleep(0.01)
-    pixels, events = scene(T_BASE + frames * 10 * MS, n=100)
-    harness.publish_events(events, width=W, height=H)  # closes the last window
-    harness.wait_for(lambda: harness.node.windows_processed + harness.node.counts()[1].get('overload', 0)
-                     == frames, 20, 'every window processed or dropped')
+    closing = scene(T_BASE + frames * 10 * MS, n=100)[1]
+    harness.publish_events(closing, width=W, height=H)  # closes the last window
+    harness.wait_for(
+        lambda: (
+            harness.node.windows_processed + harness.node.counts()[1].get('overload', 0) == frames
+        ),
+        20,
+        'every window processed or dropped',
+    )
     dropped = harness.node.counts()[1]['overload']
     assert dropped >= frames // 2
     assert harness.node.windows_processed >= 2
     # With one window queued and one in the model, no frame waits much longer than two inferences.
     p50, p99 = harness.node.latency_s.percentiles([50, 99])
     assert p99 < 3 * delay + 0.5
-    # What came out is the newest windows', and right.
+    # What came out last is the newest window's, and right.
+    harness.wait_for(
+        lambda: len(harness.received()) == harness.node.frames_published, 10, 'the last frame'
+    )
     last = harness.received()[-1]
-    assert stamp_ns(last) == T_BASE + (frames - 1) * 10 * MS
+    (expected_stamp,), (expected,) = expected_frames(pixels, events, stamp, 5000, 1)
+    assert stamp_ns(last) == expected_stamp == T_BASE + (frames - 1) * 10 * MS
+    np.testing.assert_array_equal(as_float(last), expected)
 
 
 def test_an_event_flood_keeps_the_buffer_bounded(node_harness) -> None:
-    harness = node_harness({'model': 'edi', 'max_buffer_events': 20_000, 'window_timeout_s': 10.0},
-                           model=EDI())
+    harness = node_harness(
+        {'model': 'edi', 'max_buffer_events': 20_000, 'window_timeout_s': 10.0}, model=EDI()
+    )
     rng = np.random.default_rng(5)
     t = T_BASE
-    for _ in range(40):  # 40 packets of 5,000 events over 0.4 ms each: 12.5 M events/s of sensor time
+    for _ in range(
+        40
+    ):  # 40 packets of 5,000 events over 0.4 ms each: 12.5 M events/s of sensor time
         events = np.empty(5000, EVENT_DTYPE)
         events['t'] = np.sort(rng.integers(t, t + 400_000, 5000))
         events['x'], events['y'] = rng.integers(0, W, 5000), rng.integers(0, H, 5000)
@@ -224,3 +303,107 @@ def test_an_event_flood_keeps_the_buffer_bounded(node_harness) -> None:
         t += 400_000
     harness.wait_for(lambda: harness.node.windower.events_in >= 150_000, 20, 'the flood')
     assert len(harness.node.windower.buffer) <= 20_000 + 5000
+
+
+# -- other inputs: dvs EventArray, the exposure topic, the stamp position, frames without events --
+
+
+def publish_dvs(harness, events) -> None:
+    from dvs_msgs.msg import Event, EventArray
+
+    from deblursr_ros.ros_msgs import ns_to_time
+
+    msg = EventArray(width=W, height=H)
+    msg.header.stamp = ns_to_time(int(events['t'][0]))
+    msg.events = [
+        Event(x=int(e['x']), y=int(e['y']), ts=ns_to_time(int(e['t'])), polarity=bool(e['p'] > 0))
+        for e in events
+    ]
+    harness.events_pub.publish(msg)
+
+
+def test_dvs_event_arrays_give_the_same_answer_as_event_packets(node_harness) -> None:
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'event_msg_type': 'dvs',
+            'frames_per_exposure': 3,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
+    pixels, events = scene(T_BASE, seed=11, n=600)
+    harness.publish_frame(pixels, T_BASE)
+    for chunk in np.array_split(events, 3):
+        publish_dvs(harness, chunk)
+    harness.wait_for(lambda: len(harness.received()) == 3, 20, 'three sharp frames')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 3)
+    assert [stamp_ns(m) for m in harness.received()] == stamps.tolist()
+    for msg, frame in zip(harness.received(), frames, strict=True):
+        np.testing.assert_array_equal(as_float(msg), frame)
+
+
+def test_the_exposure_topic_sets_the_window_and_the_stamp_may_mark_its_start(node_harness) -> None:
+    from std_msgs.msg import Int32
+
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'stamp_position': 'start',
+            'frames_per_exposure': 2,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
+    harness.exposure_pub.publish(Int32(data=2000))  # us
+    harness.wait_for(lambda: harness.node.exposure_topic_us == 2000, 10, 'the exposure')
+    pixels, events = scene(T_BASE, seed=2)
+    harness.publish_frame(pixels, T_BASE)
+    for chunk in np.array_split(events, 3):
+        harness.publish_events(chunk, width=W, height=H)
+    harness.wait_for(lambda: len(harness.received()) == 2, 20, 'two sharp frames')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 2000, 2, position='start')
+    assert stamps.tolist() == [T_BASE, T_BASE + 2 * MS]
+    assert [stamp_ns(m) for m in harness.received()] == stamps.tolist()
+    for msg, frame in zip(harness.received(), frames, strict=True):
+        np.testing.assert_array_equal(as_float(msg), frame)
+
+
+def test_a_missing_exposure_topic_falls_back_to_exposure_us_with_a_warning(node_harness) -> None:
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'exposure_source': 'topic',
+            'exposure_us': 3000,
+            'frames_per_exposure': 2,
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
+    pixels, events = scene(T_BASE, seed=4)
+    harness.publish_frame(pixels, T_BASE)
+    harness.publish_events(events, width=W, height=H)
+    harness.wait_for(lambda: len(harness.received()) == 2, 20, 'two sharp frames')
+    assert [stamp_ns(m) for m in harness.received()] == [T_BASE - 1500_000, T_BASE + 1500_000]
+    assert harness.node.counts()[0]['exposure_missing'] == 1
+
+
+def test_frames_without_events_are_skipped_after_the_timeout_and_diagnosed(node_harness) -> None:
+    harness = node_harness(
+        {'model': 'edi', 'window_timeout_s': 0.1, 'diagnostics_period_s': 0.1}, model=EDI()
+    )
+    pixels, _ = scene(T_BASE)
+    for k in range(3):
+        harness.publish_frame(pixels, T_BASE + k * 40 * MS)
+    harness.wait_for(
+        lambda: harness.node.counts()[1].get('no_events') == 3, 10, 'three skipped frames'
+    )
+    harness.wait_for(
+        lambda: any(s.message == 'frames without events' for s in harness.diagnostics[-1].status),
+        10,
+        'the diagnosis',
+    )
+    assert harness.received() == []
+    assert diag_values(harness)['windows_processed'] == '0'

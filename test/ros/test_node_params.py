@@ -1,5 +1,6 @@
-"""The node's parameters: one dataclass with ranges and choices, refused values say what is allowed, and the
-ROS descriptors carry the same description and range."""
+"""The node's parameters: one dataclass with ranges and choices, refused values say what is
+allowed, and the ROS descriptors carry the same description and range.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +12,25 @@ from deblursr_ros.params import NodeParams, ParamError, param_specs, render_mark
 def test_the_issue_s_parameters_exist_with_their_defaults() -> None:
     p = NodeParams()
     assert (p.frames_per_exposure, p.output_rate_hz, p.stamp_position, p.model, p.device) == (
-        14, 0.0, 'mid', 'fast', 'cpu')
+        14,
+        0.0,
+        'mid',
+        'fast',
+        'cpu',
+    )
     names = {s.name for s in param_specs()}
-    assert {'frames_per_exposure', 'output_rate_hz', 'exposure_us', 'stamp_position', 'output_encoding',
-            'scale', 'model', 'device', 'event_qos', 'event_msg_type'} <= names
+    assert {
+        'frames_per_exposure',
+        'output_rate_hz',
+        'exposure_us',
+        'stamp_position',
+        'output_encoding',
+        'scale',
+        'model',
+        'device',
+        'event_qos',
+        'event_msg_type',
+    } <= names
 
 
 def test_every_parameter_has_a_description_and_numbers_have_a_range() -> None:
@@ -30,18 +46,25 @@ def test_a_value_out_of_range_is_refused_with_the_range() -> None:
 
 
 def test_a_value_outside_the_choices_is_refused_with_the_choices() -> None:
-    with pytest.raises(ParamError, match=r"parameter 'stamp_position' must be one of mid, start, end, got 'middle'"):
+    with pytest.raises(
+        ParamError,
+        match=r"parameter 'stamp_position' must be one of mid, start, end, got 'middle'",
+    ):
         NodeParams(stamp_position='middle')
 
 
 def test_a_value_of_the_wrong_type_is_refused_but_an_int_for_a_double_is_fine() -> None:
-    with pytest.raises(ParamError, match=r"parameter 'frames_per_exposure' must be a int, got '14' \(str\)"):
+    with pytest.raises(
+        ParamError, match=r"parameter 'frames_per_exposure' must be a int, got '14' \(str\)"
+    ):
         NodeParams(frames_per_exposure='14')
     assert NodeParams(output_rate_hz=200).output_rate_hz == 200.0
 
 
 def test_an_unknown_parameter_name_is_an_error() -> None:
-    with pytest.raises(ParamError, match=r'unknown parameter\(s\) frames_per_exposre: expected some of'):
+    with pytest.raises(
+        ParamError, match=r'unknown parameter\(s\) frames_per_exposre: expected some of'
+    ):
         NodeParams.from_mapping({'frames_per_exposre': 3})
 
 
@@ -60,4 +83,7 @@ def test_ros_descriptors_carry_the_description_and_the_range() -> None:
     assert (scale.integer_range[0].from_value, scale.integer_range[0].to_value) == (1, 8)
     rate = parameter_descriptor(specs['output_rate_hz'])
     assert rate.floating_point_range[0].to_value == 100000.0
-    assert parameter_descriptor(specs['event_qos']).additional_constraints == 'one of: best_effort, reliable'
+    assert (
+        parameter_descriptor(specs['event_qos']).additional_constraints
+        == 'one of: best_effort, reliable'
+    )

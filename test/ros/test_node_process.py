@@ -1,10 +1,11 @@
-"""deblur_node as its own process (the installed executable), fed by a publisher in this test: the known answer
-of a checkpoint, the real recording test_events_2 (events only), a clean stop on SIGTERM/SIGINT within 2 s
-with no stale shared memory, and a clear non-zero exit when the model cannot be loaded."""
+"""deblur_node as its own process (the installed executable), fed by a publisher in this test: the
+known answer of a checkpoint, the real recording test_events_2 (events only), a clean stop on
+SIGTERM/SIGINT within 2 s with no stale shared memory, and a clear non-zero exit when the model
+cannot be loaded.
+"""
 
 from __future__ import annotations
 
-import os
 import pathlib
 import signal
 import sys
@@ -36,7 +37,9 @@ def fastdds_segments() -> set[str]:
 
 
 def shm_segments_of(pid: int) -> set[str]:
-    """The Fast DDS shared-memory files a process has mapped (its own and those of the peers it writes to)."""
+    """The Fast DDS shared-memory files a process has mapped (its own and those of the peers it
+    writes to).
+    """
     try:
         maps = pathlib.Path(f'/proc/{pid}/maps').read_text()
     except OSError:
@@ -45,7 +48,9 @@ def shm_segments_of(pid: int) -> set[str]:
 
 
 class Peer:
-    """A node in this process that talks to the child: publishers to its inputs, recorders of its outputs."""
+    """A node in this process that talks to the child: publishers to its inputs, recorders of its
+    outputs.
+    """
 
     def __init__(self, context) -> None:
         import rclpy
@@ -62,8 +67,9 @@ class Peer:
         self.lock = threading.Lock()
         self.images: list = []
         self.diagnostics: list = []
-        self.image_sub = self.node.create_subscription(Image, '/deblur_node/sharp/image_raw', self._image,
-                                                       reliable)
+        self.image_sub = self.node.create_subscription(
+            Image, '/deblur_node/sharp/image_raw', self._image, reliable
+        )
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._diag, 10)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -82,8 +88,10 @@ class Peer:
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if child is not None and child.poll() is not None:
-                raise AssertionError(f'the node exited ({child.returncode}) while waiting for {what}: '
-                                     f'{child.stdout.read()}')
+                raise AssertionError(
+                    f'the node exited ({child.returncode}) while waiting for {what}: '
+                    f'{child.stdout.read()}'
+                )
             if time.monotonic() > deadline:
                 if child is not None:
                     child.send_signal(signal.SIGTERM)
@@ -94,12 +102,16 @@ class Peer:
 
     def matched(self) -> bool:
         """Both directions discovered: the node reads our topics, and its diagnostics reach us (a
-        best-effort reader drops samples of writers it has not matched yet, so matching on our side alone
-        is not enough)."""
+        best-effort reader drops samples of writers it has not matched yet, so matching on our side
+        alone is not enough).
+        """
         with self.lock:
             heard = bool(self.diagnostics)
-        return heard and self.image_sub.get_publisher_count() > 0 and all(
-            p.get_subscription_count() > 0 for p in (self.events_pub, self.image_pub))
+        return (
+            heard
+            and self.image_sub.get_publisher_count() > 0
+            and all(p.get_subscription_count() > 0 for p in (self.events_pub, self.image_pub))
+        )
 
     def diag_values(self) -> dict[str, str]:
         with self.lock:
@@ -123,7 +135,9 @@ def stop_and_time(child, sig: int) -> float:
 
 
 def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_on_sigterm(
-    tmp_path, ros_context, processes,
+    tmp_path,
+    ros_context,
+    processes,
 ) -> None:
     import torch
     from event_camera_msgs.msg import EventPacket
@@ -139,8 +153,15 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
     checkpoint = save_checkpoint(tmp_path / 'tiny.pt', DeblurSRNet(cfg), cfg)
     peer = Peer(ros_context)
     before = fastdds_segments()  # ours and anyone else's: not the child's
-    child = processes.start(node_argv(model=checkpoint, frames_per_exposure=3, output_encoding='32FC1',
-                                      num_threads=1, window_timeout_s=10.0))
+    child = processes.start(
+        node_argv(
+            model=checkpoint,
+            frames_per_exposure=3,
+            output_encoding='32FC1',
+            num_threads=1,
+            window_timeout_s=10.0,
+        )
+    )
     try:
         peer.wait_for(peer.matched, 30, 'the node to subscribe', child)
         time.sleep(0.3)
@@ -166,22 +187,28 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
         t0, t1 = exposure_window(stamp, 5_000_000, 'mid')
         stamps = render_timestamps(t0, t1, 3)
         torch.set_num_threads(1)
-        expected = Deblurrer.load(checkpoint).deblur(pixels / np.float32(255), events, exposure=(t0, t1),
-                                                     timestamps=stamps)
+        expected = Deblurrer.load(checkpoint).deblur(
+            pixels / np.float32(255), events, exposure=(t0, t1), timestamps=stamps
+        )
         with peer.lock:
             got = list(peer.images)
-        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got] == stamps.tolist()
-        for msg, frame in zip(got, expected):
-            np.testing.assert_allclose(np.frombuffer(bytes(msg.data), '<f4').reshape(H, W), frame,
-                                       atol=1e-6, rtol=0)
+        assert [
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got
+        ] == stamps.tolist()
+        for msg, frame in zip(got, expected, strict=True):
+            np.testing.assert_allclose(
+                np.frombuffer(bytes(msg.data), '<f4').reshape(H, W), frame, atol=1e-6, rtol=0
+            )
         assert child.poll() is None
         elapsed = stop_and_time(child, signal.SIGTERM)
     finally:
         peer.close()
     assert child.returncode == 0, child.stdout.read()
     assert elapsed < 2.0
-    # The node's own segments are gone, and so are the liveness locks (_el) of the ports it listened on.
-    # A port segment file itself stays while a sender (this test process) still holds it open; Fast DDS
+    # The node's own segments are gone, and so are the liveness locks (_el) of the ports it
+    # listened on.
+    # A port segment file itself stays while a sender (this test process) still holds it open; Fast
+    # DDS
     # treats a port without its _el lock as free, and the last sender removes it.
     own = segments - before
     data = {s for s in own if 'port' not in s}
@@ -192,29 +219,50 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
 
 
 def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_nothing_comes_out(
-    real_data, ros_context, processes,
+    real_data,
+    ros_context,
+    processes,
 ) -> None:
     from deblursr_ros.bagio import open_bag
 
-    child = processes.start(node_argv(model='edi', diagnostics_period_s=0.25, event_qos='reliable'))
+    params_file = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'deblur_node.yaml'
+    argv = node_argv(model='edi', diagnostics_period_s=0.25, event_qos='reliable')
+    child = processes.start(
+        argv[:2] + ['--params-file', str(params_file)] + argv[2:]
+    )  # -p wins over it
     peer = Peer(ros_context)
     try:
         from event_camera_msgs.msg import EventPacket
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
         raw_pub = peer.node.create_publisher(
-            EventPacket, '/deblur_node/events', QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        peer.wait_for(lambda: raw_pub.get_subscription_count() > 0 and peer.matched(), 30,
-                      'the node to subscribe', child)
+            EventPacket,
+            '/deblur_node/events',
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        peer.wait_for(
+            lambda: raw_pub.get_subscription_count() > 0 and peer.matched(),
+            30,
+            'the node to subscribe',
+            child,
+        )
         time.sleep(0.3)
         with open_bag(real_data.joinpath(*TEST_EVENTS_2)) as bag:
             for _, _, _, raw in bag.messages():
                 raw_pub.publish(bytes(raw))  # serialized CDR as recorded
                 time.sleep(0.002)
-        peer.wait_for(lambda: peer.diag_values().get('events_total') == '571266', 20,
-                      'all 571,266 events decoded', child)
-        peer.wait_for(lambda: 'events without frames' in peer.diag_values().get('messages', ''), 10,
-                      'the diagnosis', child)
+        peer.wait_for(
+            lambda: peer.diag_values().get('events_total') == '571266',
+            20,
+            'all 571,266 events decoded',
+            child,
+        )
+        peer.wait_for(
+            lambda: 'events without frames' in peer.diag_values().get('messages', ''),
+            10,
+            'the diagnosis',
+            child,
+        )
         values = peer.diag_values()
         assert values['windows_processed'] == '0' and values['sensor'] == '346x260'
         assert peer.images == [] and child.poll() is None
@@ -229,7 +277,9 @@ def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_n
 
 @pytest.mark.parametrize('problem', ['missing', 'corrupt'])
 def test_a_model_that_cannot_be_loaded_stops_the_node_with_a_clear_message(
-    problem, tmp_path, processes,
+    problem,
+    tmp_path,
+    processes,
 ) -> None:
     path = tmp_path / 'model.pt'
     if problem == 'corrupt':
@@ -239,7 +289,9 @@ def test_a_model_that_cannot_be_loaded_stops_the_node_with_a_clear_message(
     output = child.stdout.read()
     assert child.returncode == 2
     assert f"fatal: cannot load model '{path}' on device 'cpu'" in output
-    assert ('no checkpoint at' if problem == 'missing' else 'is not a loadable checkpoint') in output
+    assert (
+        'no checkpoint at' if problem == 'missing' else 'is not a loadable checkpoint'
+    ) in output
 
 
 def test_an_out_of_range_parameter_stops_the_node_with_a_clear_message(processes) -> None:
@@ -247,3 +299,48 @@ def test_an_out_of_range_parameter_stops_the_node_with_a_clear_message(processes
     child.wait(60)
     output = child.stdout.read()
     assert child.returncode == 2 and 'fatal' in output and 'scale' in output
+
+
+def test_sigterm_during_a_long_inference_still_stops_the_node_within_2_s(
+    ros_context, processes
+) -> None:
+    from event_camera_msgs.msg import EventPacket
+    from sensor_msgs.msg import Image
+
+    from deblursr_ros.decoders.encode import encode_mono
+    from deblursr_ros.ros_msgs import ns_to_time
+
+    width, height, n = 346, 260, 50_000
+    child = processes.start(
+        node_argv(model='edi', frames_per_exposure=200, diagnostics_period_s=0.1)
+    )
+    peer = Peer(ros_context)
+    try:
+        peer.wait_for(peer.matched, 30, 'the node to subscribe', child)
+        time.sleep(0.3)
+        rng = np.random.default_rng(0)
+        stamp = 9_000 * MS
+        events = np.empty(n, EVENT_DTYPE)
+        events['t'] = np.sort(rng.integers(stamp - 4 * MS, stamp + 4 * MS, n))
+        events['x'], events['y'] = rng.integers(0, width, n), rng.integers(0, height, n)
+        events['p'] = 1
+        image = Image(height=height, width=width, encoding='mono8', step=width)
+        image.header.stamp = ns_to_time(stamp)
+        image.data = rng.integers(0, 256, (height, width), dtype=np.uint8).tobytes()
+        peer.image_pub.publish(image)
+        packet = EventPacket(
+            width=width, height=height, encoding='mono', time_base=int(events['t'][0])
+        )
+        packet.events = encode_mono(events, int(events['t'][0]))
+        peer.events_pub.publish(packet)
+        # The window is complete and queued: EDI on 346x260 x 200 frames takes seconds.
+        peer.wait_for(
+            lambda: peer.diag_values().get('events_total') == str(n), 10, 'the events', child
+        )
+        time.sleep(0.2)
+        assert peer.images == [], 'the inference finished before the signal: nothing tested'
+        elapsed = stop_and_time(child, signal.SIGTERM)
+    finally:
+        peer.close()
+    assert child.returncode == 0, child.stdout.read()
+    assert elapsed < 2.0

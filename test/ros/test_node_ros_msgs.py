@@ -1,5 +1,7 @@
-"""Message builders: times are exact, images carry their bytes, and the scaled camera info projects a 3-D point
-onto the same place of the published image as the input camera info does on the input image."""
+"""Message builders: times are exact, images carry their bytes, and the scaled camera info projects
+a 3-D point onto the same place of the published image as the input camera info does on the input
+image.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ from deblursr_ros.ros_msgs import (  # noqa: E402
 )
 
 
-@pytest.mark.parametrize('t_ns', [0, 1, 999_999_999, 1_744_227_144_744_040_812, -1, -1_500_000_000])
+@pytest.mark.parametrize(
+    't_ns', [0, 1, 999_999_999, 1_744_227_144_744_040_812, -1, -1_500_000_000]
+)
 def test_time_conversion_is_exact_both_ways(t_ns: int) -> None:
     stamp = ns_to_time(t_ns)
     assert 0 <= stamp.nanosec < 1_000_000_000 and time_to_ns(stamp) == t_ns
@@ -32,8 +36,10 @@ def test_make_image_carries_fields_stamp_and_frame_id() -> None:
     msg = make_image(luminance_to_fields(frame, 'mono16'), 5_000_000_123, 'davis')
     assert (msg.height, msg.width, msg.step, msg.encoding) == (3, 4, 8, 'mono16')
     assert time_to_ns(msg.header.stamp) == 5_000_000_123 and msg.header.frame_id == 'davis'
-    np.testing.assert_array_equal(np.frombuffer(bytes(msg.data), '<u2').reshape(3, 4),
-                                  np.rint(frame * 65535).astype(np.uint16))
+    np.testing.assert_array_equal(
+        np.frombuffer(bytes(msg.data), '<u2').reshape(3, 4),
+        np.rint(frame * 65535).astype(np.uint16),
+    )
 
 
 def project(k, point) -> np.ndarray:
@@ -41,9 +47,15 @@ def project(k, point) -> np.ndarray:
     return uvw[:2] / uvw[2]
 
 
-@pytest.mark.parametrize('binning,roi,scale', [(0, None, 2), (2, None, 1), (2, (40, 20, 200, 120), 4)])
-def test_scaled_camera_info_projects_points_onto_the_same_output_pixel(binning, roi, scale) -> None:
-    info = CameraInfo(width=346, height=260, distortion_model='plumb_bob', binning_x=binning, binning_y=binning)
+@pytest.mark.parametrize(
+    'binning,roi,scale', [(0, None, 2), (2, None, 1), (2, (40, 20, 200, 120), 4)]
+)
+def test_scaled_camera_info_projects_points_onto_the_same_output_pixel(
+    binning, roi, scale
+) -> None:
+    info = CameraInfo(
+        width=346, height=260, distortion_model='plumb_bob', binning_x=binning, binning_y=binning
+    )
     info.k = [250.0, 0.0, 172.3, 0.0, 251.0, 129.7, 0.0, 0.0, 1.0]
     info.p = [250.0, 0.0, 172.3, -25.0, 0.0, 251.0, 129.7, 0.0, 0.0, 0.0, 1.0, 0.0]
     info.d = [0.1, -0.2, 0.0, 0.0, 0.0]
@@ -64,9 +76,17 @@ def test_scaled_camera_info_projects_points_onto_the_same_output_pixel(binning, 
 
 
 def test_diagnostics_carry_levels_names_and_formatted_values() -> None:
-    msg = make_diagnostics([StatusEntry('a', 'ok', 'fine', {'rate': 1.23456, 'n': 3}),
-                            StatusEntry('b', 'warn', 'events without frames')], ns_to_time(7), 'deblur_node')
+    msg = make_diagnostics(
+        [
+            StatusEntry('a', 'ok', 'fine', {'rate': 1.23456, 'n': 3}),
+            StatusEntry('b', 'warn', 'events without frames'),
+        ],
+        ns_to_time(7),
+        'deblur_node',
+    )
     assert [(s.name, s.level, s.message) for s in msg.status] == [
-        ('a', b'\x00', 'fine'), ('b', b'\x01', 'events without frames')]
+        ('a', b'\x00', 'fine'),
+        ('b', b'\x01', 'events without frames'),
+    ]
     assert [(kv.key, kv.value) for kv in msg.status[0].values] == [('rate', '1.235'), ('n', '3')]
     assert msg.status[0].hardware_id == 'deblur_node'

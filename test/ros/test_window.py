@@ -1,5 +1,6 @@
-"""Exposure windows: each frame gets exactly the events of its closed exposure, once they are all in, and every
-bound holds (buffer, waiting frames, queue) with what is lost counted by reason."""
+"""Exposure windows: each frame gets exactly the events of its closed exposure, once they are all
+in, and every bound holds (buffer, waiting frames, queue) with what is lost counted by reason.
+"""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def make_frame(t0: int, t1: int, arrival_s: float = 0.0) -> PendingFrame:
     return PendingFrame(np.zeros((6, 8), np.float32), t0, t1, (t0 + t1) // 2, 'cam', arrival_s)
 
 
-# -- exposure and render times -------------------------------------------------------------------------------
+# -- exposure and render times --------------------------------------------------------------------
 def test_mid_stamp_centres_the_exposure_like_the_davis_drivers() -> None:
     assert exposure_window(10_000, 4_000, 'mid') == (8_000, 12_000)
     assert exposure_window(10_000, 4_000, 'start') == (10_000, 14_000)
@@ -51,7 +52,9 @@ def test_mid_stamp_centres_the_exposure_like_the_davis_drivers() -> None:
 def test_exposure_window_refuses_bad_arguments() -> None:
     with pytest.raises(ValueError, match=r'exposure must be positive, got 0 ns'):
         exposure_window(0, 0, 'mid')
-    with pytest.raises(ValueError, match=r"stamp_position must be one of mid, start, end, got 'centre'"):
+    with pytest.raises(
+        ValueError, match=r"stamp_position must be one of mid, start, end, got 'centre'"
+    ):
         exposure_window(0, 10, 'centre')
 
 
@@ -80,14 +83,16 @@ def test_fixed_rate_clock_emits_each_grid_instant_once_across_overlapping_window
     assert clock.timestamps(0, MS).tolist() == [0, MS]
 
 
-# -- the buffer ----------------------------------------------------------------------------------------------
+# -- the buffer -----------------------------------------------------------------------------------
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(st.lists(st.integers(0, 1000), min_size=1, max_size=30), min_size=1, max_size=12),
     st.integers(0, 1000),
     st.integers(0, 400),
 )
-def test_slice_equals_a_brute_force_filter_even_for_reordered_packets(chunks, t0: int, width: int) -> None:
+def test_slice_equals_a_brute_force_filter_even_for_reordered_packets(
+    chunks, t0: int, width: int
+) -> None:
     buffer = EventBuffer(max_events=10_000, max_duration_ns=10_000)
     packets = [make_events(sorted(c), seed=i) for i, c in enumerate(chunks)]
     for packet in packets:
@@ -134,7 +139,7 @@ def test_many_small_packets_are_compacted_without_losing_events() -> None:
     assert buffer.slice(100, 200)['t'].tolist() == list(range(100, 201, 5))
 
 
-# -- windows -------------------------------------------------------------------------------------------------
+# -- windows --------------------------------------------------------------------------------------
 def test_a_window_is_ready_only_once_an_event_past_its_end_arrives() -> None:
     windower = Windower(WindowConfig(frames_per_exposure=3, timeout_s=60))
     windower.add_frame(make_frame(100, 200), now_s=0.0)
@@ -280,7 +285,7 @@ def test_fixed_output_rate_renders_the_grid_instants_inside_each_exposure() -> N
     assert sum(windower.dropped.values()) == 0
 
 
-# -- queue and statistics ------------------------------------------------------------------------------------
+# -- queue and statistics -------------------------------------------------------------------------
 def test_a_full_queue_drops_its_oldest_item() -> None:
     queue: DropOldestQueue[int] = DropOldestQueue(2)
     assert queue.put(1) is None and queue.put(2) is None

@@ -1,0 +1,120 @@
+"""The evaluation CLI on a tiny split: Table 1, the ablation and the super-resolution table as
+markdown
+and JSON, a PNG figure, numbers that agree with the metrics computed directly, and budgets read
+from
+the checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deblursr_core.cli import main as cli_main
+from deblursr_core.data import SampleConfig, generate_split
+from deblursr_core.edi import EDI
+from deblursr_core.evaluate import load_samples
+from deblursr_core.metrics import frame_metrics
+from deblursr_core.train import TrainConfig, train
+
+TINY = (('unet_widths', (8, 16)), ('feature_dim', 16), ('decoder_out', 8), ('n_segments', 3))
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp('eval')
+    cfg = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_objects=1)
+    test = generate_split(root / 'test', 'test', 2, cfg, progress=False)
+    sr_cfg = SampleConfig(
+        height=16, width=16, n_frames=4, internal_rate=3, hr_scale=4, max_objects=1
+    )
+    sr_test = generate_split(root / 'sr_test', 'test', 2, sr_cfg, progress=False)
+    ckpts = {}
+    for name, extra in (('spike', ()), ('poly', (('representation', 'poly'),))):
+        out = root / name
+        train(
+            TrainConfig(
+                data=str(test),
+                out=str(out),
+                preset='fast',
+                model_overrides=TINY + extra,
+                steps=2,
+                batch_size=1,
+                crop=(16, 16),
+                threads=1,
+                progress=False,
+            )
+        )
+        ckpts[name] = out / 'model.pt'
+    return root, test, sr_test, ckpts
+
+
+def test_evaluate_cli_writes_the_three_tables_json_and_figure(setup):
+    root, test, sr_test, ckpts = setup
+    md = root / 'RESULTS.md'
+    argv = [
+        'evaluate',
+        '--data',
+        str(test),
+        '--model',
+        f'polynomial={ckpts["poly"]}',
+        '--model',
+        f'DeblurSR={ckpts["spike"]}',
+        '--ablation',
+        f'AK+IN+KS={ckpts["spike"]}',
+        '--sr-data',
+        str(sr_test),
+        '--sr',
+        f'polynomial + bicubic={ckpts["poly"]}',
+        '--sr',
+        f'DeblurSR (LR supervision)={ckpts["spike"]}',
+        '--true-c',
+        '0.27',
+        '--out',
+        str(md),
+        '--device',
+        'cpu',
+    ]
+    assert cli_main(argv) == 0
+    text = md.read_text()
+    for heading in (
+        'Table 1: motion deblurring',
+        'Table 2: ablation',
+        'Table 3: super-resolution (x4)',
+    ):
+        assert heading in text
+    results = json.loads(md.with_suffix('.json').read_text())
+    labels = [r['label'] for r in results['tables']['table1']]
+    assert labels == ['EDI (automatic c)', 'EDI (true c = 0.27)', 'polynomial', 'DeblurSR']
+    assert results['sr_scale'] == 4
+    assert [r['label'] for r in results['tables']['super_resolution']] == [
+        'EDI (automatic c) + bicubic',
+        'polynomial + bicubic',
+        'DeblurSR (LR supervision)',
+    ]
+    deblursr = results['tables']['table1'][3]
+    assert deblursr['budget']['steps'] == 2 and deblursr['budget']['parameters'] > 0
+    assert 'Budget of the learned rows (steps, batch, crop): 2 x 1 x [16, 16]' in text
+    png = md.with_suffix('.png')
+    assert png.exists() and png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_edi_row_equals_the_metrics_computed_directly(setup):
+    root, test, _, _ = setup
+    md = root / 'edi_only.md'
+    assert cli_main(['evaluate', '--data', str(test), '--out', str(md), '--device', 'cpu']) == 0
+    row = json.loads(md.with_suffix('.json').read_text())['tables']['table1'][0]
+    psnrs = []
+    for s in load_samples(test):
+        pred = EDI().deblur(
+            s['blurry'] / 255.0, s['events'], tuple(int(v) for v in s['exposure_ns']), s['gt_t_ns']
+        )
+        psnrs.append(frame_metrics(s['sharp'], pred)['psnr'])
+    assert row['psnr'] == pytest.approx(float(np.mean(np.concatenate(psnrs))), abs=1e-9)
+
+
+def test_evaluate_names_a_bad_model_argument(setup):
+    root, test, _, _ = setup
+    with pytest.raises(SystemExit):
+        cli_main(['evaluate', '--data', str(test), '--model', 'no-equals-sign'])
