@@ -7,6 +7,7 @@ full ``Deblurrer.deblur`` call with 14 frames) and the reference-renderer compar
 bench/results/model.json. Timings are medians over ``--repeats`` runs after a warm-up. On a shared
 machine run it with ``nice`` off only briefly and say so next to the numbers.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,8 +51,10 @@ def _scene(h: int, w: int, n_events: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     blurry = rng.random((h, w), dtype=np.float32)
     events = make_events(
-        rng.integers(T0, T1 + 1, n_events), rng.integers(0, w, n_events),
-        rng.integers(0, h, n_events), rng.choice([-1, 1], n_events),
+        rng.integers(T0, T1 + 1, n_events),
+        rng.integers(0, w, n_events),
+        rng.integers(0, h, n_events),
+        rng.choice([-1, 1], n_events),
     )
     return blurry, events
 
@@ -81,12 +84,15 @@ def bench_preset(name: str, h: int, w: int, device: torch.device, repeats: int, 
             tau = torch.linspace(-1, 1, n, device=device)
             render[n] = _median_ms(lambda tau=tau: model.render(rep, tau), repeats, device)
     ts = np.linspace(T0, T1, 14).astype(np.int64)
-    total_ms = _median_ms(
-        lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device
-    )
+    total_ms = _median_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
     return {
-        'preset': name, 'height': h, 'width': w, 'params': net.parameter_count,
-        'predict_ms': predict_ms, 'render14_ms': render[14], 'render120_ms': render[120],
+        'preset': name,
+        'height': h,
+        'width': w,
+        'params': net.parameter_count,
+        'predict_ms': predict_ms,
+        'render14_ms': render[14],
+        'render120_ms': render[120],
         'deblur14_ms': total_ms,
     }
 
@@ -105,13 +111,21 @@ def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 2
     with torch.inference_mode():
         fast_out = render_spikes(kp, slopes, intercepts, blurry, tau)
         ref_out = render_spikes_reference(kp, slopes, intercepts, blurry, tau)
-        fast = _median_ms(lambda: render_spikes(kp, slopes, intercepts, blurry, tau), repeats, device)
+        fast = _median_ms(
+            lambda: render_spikes(kp, slopes, intercepts, blurry, tau), repeats, device
+        )
         ref = _median_ms(
             lambda: render_spikes_reference(kp, slopes, intercepts, blurry, tau), repeats, device
         )
     return {
-        'height': h, 'width': w, 'n_segments': n, 'kernel': 3, 'frames': 14,
-        'fast_ms': fast, 'reference_ms': ref, 'speedup': ref / fast,
+        'height': h,
+        'width': w,
+        'n_segments': n,
+        'kernel': 3,
+        'frames': 14,
+        'fast_ms': fast,
+        'reference_ms': ref,
+        'speedup': ref / fast,
         'max_abs_difference': float((fast_out - ref_out).abs().max()),
     }
 
@@ -128,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     rows = []
-    header = f"{'preset':>6} {'size':>8} {'params':>11} {'net ms':>8} {'rend14':>7} {'rend120':>8} {'deblur14':>9}"
+    header = f'{"preset":>6} {"size":>8} {"params":>11} {"net ms":>8} {"rend14":>7} {"rend120":>8} {"deblur14":>9}'
     print(header)
     for name in args.presets:
         for h, w in RESOLUTIONS:
@@ -136,15 +150,15 @@ def main(argv: list[str] | None = None) -> None:
             row = bench_preset(name, h, w, device, repeats, args.events)
             rows.append(row)
             print(
-                f"{name:>6} {h}x{w:<4} {row['params']:>11,} {row['predict_ms']:>8.1f} "
-                f"{row['render14_ms']:>7.1f} {row['render120_ms']:>8.1f} {row['deblur14_ms']:>9.1f}",
+                f'{name:>6} {h}x{w:<4} {row["params"]:>11,} {row["predict_ms"]:>8.1f} '
+                f'{row["render14_ms"]:>7.1f} {row["render120_ms"]:>8.1f} {row["deblur14_ms"]:>9.1f}',
                 flush=True,
             )
     reference = bench_reference(device, 3)
     print(
-        f"render 180x240, n=10, k=3, N=14: fast {reference['fast_ms']:.1f} ms, reference loop "
-        f"{reference['reference_ms']:.1f} ms ({reference['speedup']:.1f}x), max |diff| "
-        f"{reference['max_abs_difference']:.2e}"
+        f'render 180x240, n=10, k=3, N=14: fast {reference["fast_ms"]:.1f} ms, reference loop '
+        f'{reference["reference_ms"]:.1f} ms ({reference["speedup"]:.1f}x), max |diff| '
+        f'{reference["max_abs_difference"]:.2e}'
     )
     result = {
         'device': str(device),

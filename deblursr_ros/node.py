@@ -13,10 +13,12 @@ diagnostics and the failure table.
 from __future__ import annotations
 
 import collections
+import functools
 import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import rclpy
@@ -57,6 +59,24 @@ __all__ = ['DeblurNode', 'ModelLoadError', 'load_model', 'main']
 
 _SILENCE_S = 1.0  # an input quiet for this long while the other flows is reported
 _TICK_S = 0.05  # how often timeouts are checked
+
+
+def _guarded(callback: Callable[..., None]) -> Callable[..., None]:
+    """A callback that never raises: an unexpected error is logged, counted as 'internal_error' and
+    the input dropped, so one bad message (or a bug it triggers) cannot stop the executor."""
+
+    @functools.wraps(callback)
+    def run(self: DeblurNode, *args: Any) -> None:
+        try:
+            callback(self, *args)
+        except Exception as error:  # noqa: BLE001 - the node must go on serving the next input
+            self._note(
+                'internal_error',
+                f'{callback.__name__} failed on an input and dropped it: '
+                f'{type(error).__name__}: {error}',
+            )
+
+    return run
 
 
 class Model(Protocol):
@@ -114,8 +134,7 @@ class DeblurNode(Node):
         self.camera_info: CameraInfo | None = None
         self.exposure_topic_us: int | None = None
         # Counters shared with the worker thread (under _lock); the Windower has its own, touched
-        # only by
-        # the callbacks of _inputs (mutually exclusive).
+        # only by the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
         self.faults: collections.Counter[str] = collections.Counter()
         self.dropped: collections.Counter[str] = collections.Counter()
@@ -197,6 +216,7 @@ class DeblurNode(Node):
         return NodeParams.from_mapping(values)
 
     # -- callbacks (group _inputs: never concurrent with each other) ------------------------------
+    @_guarded
     def _on_events(self, msg: Any) -> None:
         now = time.monotonic()
         self._rates['event_packets'].add()
@@ -204,15 +224,13 @@ class DeblurNode(Node):
         last = self._last_packet_stamp_ns
         if last is not None and stamp_ns < last - self.windower.config.time_jump_ns:
             # A looped bag: reset the decoder before it reads the packet with the old stream's
-            # state.
+            # state (evt3 would count a clock wrap). The buffer is reset by the Windower once the
+            # decoded times jump back too, and not here: a frame of the new loop may already wait.
             self.decoder.reset()
-            self._handle(
-                self.windower.reset(
-                    'time_jump_backward',
-                    f'event packet stamps jumped backwards by {(last - stamp_ns) / 1e9:.3f} '
-                    's (a looped bag or a restarted driver): reset the decoder, the buffer and '
-                    'the waiting frames',
-                )
+            self._note(
+                'decoder_reset',
+                f'event packet stamps jumped backwards by {(last - stamp_ns) / 1e9:.3f} s (a '
+                'looped bag or a restarted driver): reset the event decoder',
             )
         self._last_packet_stamp_ns = stamp_ns
         self._check_sequence(getattr(msg, 'seq', None))
@@ -249,6 +267,7 @@ class DeblurNode(Node):
                 count=seq - last - 1,
             )
 
+    @_guarded
     def _on_image(self, msg: Image) -> None:
         now = time.monotonic()
         self._rates['frames'].add()
@@ -264,9 +283,11 @@ class DeblurNode(Node):
         self._handle(self.windower.add_frame(frame, now))
         self._dispatch(now)
 
+    @_guarded
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self.camera_info = msg
 
+    @_guarded
     def _on_exposure(self, msg: Int32) -> None:
         if msg.data <= 0:
             self._note(
@@ -275,6 +296,7 @@ class DeblurNode(Node):
             return
         self.exposure_topic_us = int(msg.data)
 
+    @_guarded
     def _on_tick(self) -> None:
         now = time.monotonic()
         ready, reports = self.windower.pop_ready(now)
@@ -323,8 +345,17 @@ class DeblurNode(Node):
     def _work(self) -> None:
         while not self._stop.is_set():
             window = self.queue.get(timeout=0.1)
-            if window is not None and not self._stop.is_set():
+            if window is None or self._stop.is_set():
+                continue
+            try:
                 self._infer(window)
+            except Exception as error:  # noqa: BLE001 - the worker must survive any one window
+                self._note(
+                    'publish_error',
+                    f'could not publish the frames of the window stamped {window.frame.stamp_ns} '
+                    f'ns: {type(error).__name__}: {error}',
+                    dropped=True,
+                )
 
     def _infer(self, window: Window) -> None:
         p, frame = self.params, window.frame
@@ -337,7 +368,7 @@ class DeblurNode(Node):
                 timestamps=window.timestamps_ns,
                 scale=p.scale,
             )
-        except Exception as error:  # noqa: BLE001 - one bad window (or a model failure) must not stop us
+        except Exception as error:  # noqa: BLE001 - a bad window or a model failure: skip it
             self._note(
                 'inference_error',
                 f'skipped the frame stamped {frame.stamp_ns} ns: {type(error).__name__}: {error}',
@@ -391,6 +422,7 @@ class DeblurNode(Node):
             dropped = collections.Counter(self.dropped) + self.windower.dropped
         return dict(faults), dict(dropped)
 
+    @_guarded
     def _on_diagnostics(self) -> None:
         now = time.monotonic()
         faults, dropped = self.counts()

@@ -11,7 +11,7 @@ command -v "$PY" >/dev/null || PY=python3
 STAMP="$V/.deblursr_setup_stamp"
 HASH=$(cat "$ROOT"/requirements*.txt "$ROOT"/tools/setup_env.sh "$ROOT"/tools/build_msgs.sh \
             "$ROOT"/setup.py "$ROOT"/setup.cfg "$ROOT"/package.xml \
-            $(find "$ROOT/msgs" -type f | sort) | sha256sum | cut -d' ' -f1)
+            $(find "$ROOT/msgs" "$ROOT/launch" "$ROOT/config" "$ROOT/resource" -type f 2>/dev/null | sort) | sha256sum | cut -d' ' -f1)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
   exit 0
 fi

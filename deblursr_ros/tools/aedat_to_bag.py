@@ -1,15 +1,18 @@
-"""aedat_to_bag: an AEDAT4 recording (iniVation DAVIS, decoded with the `aedat` package) as a rosbag2 laid out the
-way libcaer_driver publishes:
+"""aedat_to_bag: an AEDAT4 recording (iniVation DAVIS, decoded with the `aedat` package) as a
+rosbag2 laid out the way libcaer_driver publishes:
 
-    /event_camera/events      event_camera_msgs/EventPacket, libcaer_cmp (or mono), one per --packet-us
+    /event_camera/events      event_camera_msgs/EventPacket, libcaer_cmp (or mono),
+                              one per --packet-us
     /event_camera/image_raw   sensor_msgs/Image mono16, stamped MID-exposure in sensor time
-    /event_camera/exposure    std_msgs/Int32, the frame's exposure in us, recorded when the exposure starts
+    /event_camera/exposure    std_msgs/Int32, the frame's exposure in us, recorded when the
+                              exposure starts
 
-Record times are sensor times (the file has no host clock): a packet when its time slice closes, a frame when
-its readout ends, its exposure when the exposure begins (so a subscriber has it before the frame, whatever order
-the middleware delivers two topics in).
+Record times are sensor times (the file has no host clock): a packet when its time slice closes, a
+frame when its readout ends, its exposure when the exposure begins (so a subscriber has it before
+the frame, whatever order the middleware delivers two topics in).
 
     aedat_to_bag recording.aedat4 bags/davis346_cars [--encoding libcaer_cmp] [--storage mcap]
+
 """
 
 from __future__ import annotations
@@ -67,16 +70,29 @@ def read_aedat(path: str | Path) -> AedatRecording:
                 chunks.append(packet['events'])
             elif 'frame' in packet:
                 f = packet['frame']
-                frames.append(AedatFrame(int(f['exposure_begin_t']) * 1000, int(f['exposure_end_t']) * 1000,
-                                         int(f['end_t']) * 1000, np.asarray(f['pixels'])))
+                frames.append(
+                    AedatFrame(
+                        int(f['exposure_begin_t']) * 1000,
+                        int(f['exposure_end_t']) * 1000,
+                        int(f['end_t']) * 1000,
+                        np.asarray(f['pixels']),
+                    )
+                )
     except (OSError, RuntimeError) as error:  # the aedat package raises these on a broken file
-        raise ValueError(f'cannot decode {path} as AEDAT4 ({error}): is the file complete?') from None
-    sizes = [(s['height'], s['width']) for s in streams.values() if s['type'] in ('events', 'frame')]
+        raise ValueError(
+            f'cannot decode {path} as AEDAT4 ({error}): is the file complete?'
+        ) from None
+    sizes = [
+        (s['height'], s['width']) for s in streams.values() if s['type'] in ('events', 'frame')
+    ]
     if not sizes:
         raise ValueError(f'{path} has no event or frame stream: expected a DAVIS recording')
     height, width = sizes[0]
-    raw = np.concatenate(chunks) if chunks else np.empty(0, [('t', '<u8'), ('x', '<u2'), ('y', '<u2'),
-                                                           ('on', '?')])
+    raw = (
+        np.concatenate(chunks)
+        if chunks
+        else np.empty(0, [('t', '<u8'), ('x', '<u2'), ('y', '<u2'), ('on', '?')])
+    )
     events = np.empty(len(raw), EVENT_DTYPE)
     events['t'] = raw['t'].astype(np.int64) * 1000
     events['x'], events['y'] = raw['x'], raw['y']
@@ -86,10 +102,12 @@ def read_aedat(path: str | Path) -> AedatRecording:
 
 
 def _encode(events: NDArray[np.void], encoding: str) -> tuple[int, bytes]:
-    """(time_base ns, payload) of one packet, with the project's encoders (deblursr_ros.decoders.encode).
+    """(time_base ns, payload) of one packet, with the project's encoders
+    (deblursr_ros.decoders.encode).
 
-    libcaer_cmp carries whole microseconds after time_base, as libcaer_driver writes it: time_base is the first
-    event's time (events must sit on the sensor's microsecond grid); mono carries ns after time_base."""
+    libcaer_cmp carries whole microseconds after time_base, as libcaer_driver writes it: time_base
+    is the first event's time (events must sit on the sensor's microsecond grid); mono carries ns
+    after time_base."""
     from deblursr_ros.decoders import encode
 
     time_base = int(events['t'][0])
@@ -99,14 +117,22 @@ def _encode(events: NDArray[np.void], encoding: str) -> tuple[int, bytes]:
 
 
 def write_event_packets(
-    bag: Any, topic: str, events: NDArray[np.void], height: int, width: int, packet_ns: int,
-    encoding: str, frame_id: str, others: Iterable[tuple[int, str, str, Any]] = (),
+    bag: Any,
+    topic: str,
+    events: NDArray[np.void],
+    height: int,
+    width: int,
+    packet_ns: int,
+    encoding: str,
+    frame_id: str,
+    others: Iterable[tuple[int, str, str, Any]] = (),
 ) -> int:
-    """Writes `events` as EventPackets of `packet_ns` of sensor time each, merged in record-time order with
-    `others` ((record time, msgtype, topic, message), sorted); returns the number of packets.
+    """Writes `events` as EventPackets of `packet_ns` of sensor time each, merged in record-time
+    order with `others` ((record time, msgtype, topic, message), sorted); returns the number of
+    packets.
 
-    A packet is recorded when its slice closes; its header stamp is that time (drivers stamp host arrival).
-    Empty slices are skipped, as a driver publishes nothing when no event came.
+    A packet is recorded when its slice closes; its header stamp is that time (drivers stamp host
+    arrival). Empty slices are skipped, as a driver publishes nothing when no event came.
     """
     if encoding not in ENCODINGS:
         raise ValueError(f'event encoding must be one of {ENCODINGS}, got {encoding!r}')
@@ -123,8 +149,9 @@ def write_event_packets(
                 bag.write(pending[k][2], pending[k][1], pending[k][0], pending[k][3])
                 k += 1
             time_base, payload = _encode(chunk, encoding)
-            message = bag.event_packet(closes, frame_id, height, width, packets, time_base, encoding,
-                                       payload)
+            message = bag.event_packet(
+                closes, frame_id, height, width, packets, time_base, encoding, payload
+            )
             bag.write(topic, 'event_camera_msgs/msg/EventPacket', closes, message)
             packets += 1
     for t_ns, msgtype, other_topic, message in pending[k:]:
@@ -133,7 +160,10 @@ def write_event_packets(
 
 
 def convert_aedat(
-    source: str | Path, output: str | Path, encoding: str = 'libcaer_cmp', packet_us: int = 1000,
+    source: str | Path,
+    output: str | Path,
+    encoding: str = 'libcaer_cmp',
+    packet_us: int = 1000,
     storage: str = 'mcap',
 ) -> dict[str, int]:
     """AEDAT4 -> rosbag2; returns the message count per topic."""
@@ -147,20 +177,50 @@ def convert_aedat(
             pixels = frame.pixels
             if pixels.ndim == 3:
                 pixels = pixels[..., 0]
-            # libcaer_driver publishes mono16; 8-bit APS values scale by 257 so v / 255 is kept exactly.
-            mono16 = pixels.astype(np.uint16) * np.uint16(257) if pixels.dtype == np.uint8 else pixels
+            # libcaer_driver publishes mono16; 8-bit APS values scale by 257 so v / 255 is kept
+            # exactly.
+            mono16 = (
+                pixels.astype(np.uint16) * np.uint16(257) if pixels.dtype == np.uint8 else pixels
+            )
             mono16 = np.ascontiguousarray(mono16.astype('<u2'))
-            fields = ImageFields(height=mono16.shape[0], width=mono16.shape[1], encoding='mono16',
-                                 is_bigendian=0, step=mono16.shape[1] * 2, data=mono16.tobytes())
+            fields = ImageFields(
+                height=mono16.shape[0],
+                width=mono16.shape[1],
+                encoding='mono16',
+                is_bigendian=0,
+                step=mono16.shape[1] * 2,
+                data=mono16.tobytes(),
+            )
             stamp = (frame.exposure_begin_ns + frame.exposure_end_ns) // 2
             exposure_us = round((frame.exposure_end_ns - frame.exposure_begin_ns) / 1000)
-            others.append((frame.exposure_begin_ns, 'std_msgs/msg/Int32', EXPOSURE_TOPIC,
-                           bag.int32(exposure_us)))
-            others.append((frame.readout_end_ns, 'sensor_msgs/msg/Image', FRAME_TOPIC,
-                           bag.image(stamp, FRAME_ID, fields)))
+            others.append(
+                (
+                    frame.exposure_begin_ns,
+                    'std_msgs/msg/Int32',
+                    EXPOSURE_TOPIC,
+                    bag.int32(exposure_us),
+                )
+            )
+            others.append(
+                (
+                    frame.readout_end_ns,
+                    'sensor_msgs/msg/Image',
+                    FRAME_TOPIC,
+                    bag.image(stamp, FRAME_ID, fields),
+                )
+            )
         others.sort(key=lambda r: r[0])
-        write_event_packets(bag, EVENTS_TOPIC, recording.events, recording.height, recording.width,
-                            packet_us * 1000, encoding, FRAME_ID, others)
+        write_event_packets(
+            bag,
+            EVENTS_TOPIC,
+            recording.events,
+            recording.height,
+            recording.width,
+            packet_us * 1000,
+            encoding,
+            FRAME_ID,
+            others,
+        )
         return dict(bag.counts)
 
 
@@ -168,13 +228,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='aedat_to_bag', description=__doc__.split('\n\n')[0])
     parser.add_argument('source', help='.aedat4 file')
     parser.add_argument('output', help='rosbag2 folder to create')
-    parser.add_argument('--encoding', default='libcaer_cmp', choices=ENCODINGS,
-                        help='EventPacket encoding (default libcaer_cmp, what libcaer_driver publishes)')
-    parser.add_argument('--packet-us', type=int, default=1000, help='sensor time per EventPacket (default 1000)')
+    parser.add_argument(
+        '--encoding',
+        default='libcaer_cmp',
+        choices=ENCODINGS,
+        help='EventPacket encoding (default libcaer_cmp, what libcaer_driver publishes)',
+    )
+    parser.add_argument(
+        '--packet-us', type=int, default=1000, help='sensor time per EventPacket (default 1000)'
+    )
     parser.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'))
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        counts = convert_aedat(args.source, args.output, args.encoding, args.packet_us, args.storage)
+        counts = convert_aedat(
+            args.source, args.output, args.encoding, args.packet_us, args.storage
+        )
     except (ValueError, OSError) as error:
         print(f'aedat_to_bag: error: {error}', file=sys.stderr)
         return 2

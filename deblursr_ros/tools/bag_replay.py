@@ -1,14 +1,16 @@
 """bag_replay: plays a recorded bag (rosbag2 sqlite3 or MCAP, or ROS 1) into a live ROS graph.
 
-The recorded serialized bytes are published as they are (`Publisher.publish(bytes)`), so nothing is decoded on the
-way. Timing: the original (`--rate 1`), faster or slower (`--rate 4`), as fast as possible (`--rate 0`), or
-`--step`, which waits for the node's answers to every frame: deterministic replays for offline tests. `--clock`
-publishes /clock (the bag's record time) for nodes with `use_sim_time`.
+The recorded serialized bytes are published as they are (`Publisher.publish(bytes)`), so nothing is
+decoded on the way. Timing: the original (`--rate 1`), faster or slower (`--rate 4`), as fast as
+possible (`--rate 0`), or `--step`, which waits for the node's answers to every frame:
+deterministic replays for offline tests. `--clock` publishes /clock (the bag's record time) for
+nodes with `use_sim_time`.
 
-Step mode is pipelined by one frame: after frame k is published, the messages recorded after it still flow (the
-node may need events recorded after the frame to know its exposure is complete), and frame k + 1 is held until
-the node has published `--step-count` answers since frame k went out, or `--step-timeout` has passed (a frame the
-node drops costs one timeout). At the end of the bag, the replay waits for the last frame's answers the same way.
+Step mode is pipelined by one frame: after frame k is published, the messages recorded after it
+still flow (the node may need events recorded after the frame to know its exposure is complete),
+and frame k + 1 is held until the node has published `--step-count` answers since frame k went out,
+or `--step-timeout` has passed (a frame the node drops costs one timeout). At the end of the bag,
+the replay waits for the last frame's answers the same way.
 """
 
 from __future__ import annotations
@@ -50,15 +52,21 @@ class BagMessage:
 class ReplayOptions:
     rate: float = 1.0  # 1 = recorded timing, 0 = as fast as possible
     loop: bool = False
-    clock: bool = False  # publish /clock (rosgraph_msgs/Clock) with the record time of each message
+    clock: bool = (
+        False  # publish /clock (rosgraph_msgs/Clock) with the record time of each message
+    )
     topics: frozenset[str] | None = None  # None = every topic in the bag
     remap: dict[str, str] = field(default_factory=dict)  # bag topic -> published topic
     step: bool = False
-    step_frame_topic: str | None = None  # bag topic of the frames; None = the bag's only raw Image topic
+    step_frame_topic: str | None = (
+        None  # bag topic of the frames; None = the bag's only raw Image topic
+    )
     step_answer_topic: str = '/deblur_node/sharp/image_raw'
     step_count: int = 1  # answers per frame (the node's frames_per_exposure)
     step_timeout_s: float = 10.0
-    wait_for_subscribers_s: float = 5.0  # before the first message: wait until the frames are subscribed
+    wait_for_subscribers_s: float = (
+        5.0  # before the first message: wait until the frames are subscribed
+    )
     qos_depth: int = 1000
 
 
@@ -75,12 +83,15 @@ def parse_remap(spec: str) -> tuple[str, str]:
     """'/from:=/to' -> ('/from', '/to')."""
     source, sep, target = spec.partition(':=')
     if not sep or not source or not target:
-        raise ValueError(f'a remap is written FROM:=TO, got {spec!r}: e.g. /dvs/events:=/deblur_node/events')
+        raise ValueError(
+            f'a remap is written FROM:=TO, got {spec!r}: e.g. /dvs/events:=/deblur_node/events'
+        )
     return source, target
 
 
 class Pacer:
-    """Maps record times to wall-clock deadlines at `rate` times the recorded speed (rate 0: no waiting)."""
+    """Maps record times to wall-clock deadlines at `rate` times the recorded speed (rate 0: no
+    waiting)."""
 
     def __init__(self, rate: float, now: Callable[[], float] = time.monotonic) -> None:
         if rate < 0:
@@ -103,8 +114,9 @@ class Pacer:
 
 
 def read_bag(path: str) -> tuple[dict[str, str], Iterator[BagMessage]]:
-    """(topic -> msgtype, messages in record order) through deblursr_ros.bagio (sqlite3, MCAP, ROS 1 as CDR,
-    and bags like test_events_2 with an empty storage id and an unparsable embedded schema)."""
+    """(topic -> msgtype, messages in record order) through deblursr_ros.bagio (sqlite3, MCAP, ROS
+    1 as CDR, and bags like test_events_2 with an empty storage id and an unparsable embedded
+    schema)."""
     from deblursr_ros.bagio import open_bag
 
     bag = open_bag(path)
@@ -121,12 +133,13 @@ def read_bag(path: str) -> tuple[dict[str, str], Iterator[BagMessage]]:
 
 
 def pick_frame_topic(topics: dict[str, str], requested: str | None) -> str:
-    """The bag topic whose Images step mode waits on: `requested`, or the only Image topic that is not
-    ground truth."""
+    """The bag topic whose Images step mode waits on: `requested`, or the only Image topic that is
+    not ground truth."""
     if requested is not None:
         if requested not in topics:
             raise ValueError(
-                f'--step-frame-topic {requested} is not in the bag; its topics are {sorted(topics)}'
+                f'--step-frame-topic {requested} is not in the bag; '
+                f'its topics are {sorted(topics)}'
             )
         return requested
     images = [t for t, m in topics.items() if m == IMAGE_TYPE and 'ground_truth' not in t]
@@ -146,7 +159,8 @@ def message_class(msgtype: str) -> type:
     except (ImportError, AttributeError) as error:
         raise ValueError(
             f'the bag has messages of type {msgtype}, which this ROS environment lacks ({error}): '
-            'install or build the message package (tools/setup_env.sh builds event_camera_msgs and '
+            'install or build the message package (tools/setup_env.sh builds '
+            'event_camera_msgs and '
             'dvs_msgs), or leave the topic out with --topics'
         ) from None
 
@@ -161,9 +175,10 @@ def replay(
     frame_topic: str | None,
     log: Callable[[str], None] = lambda _text: None,
 ) -> ReplayStats:
-    """The replay loop without ROS: publish in record order at the options' pace; in step mode hold each frame
-    until `answers()` reaches step_count per earlier frame. `wait(s)` sleeps up to s seconds while the
-    middleware runs (it returns early when `stop` is set); returns when the bag ends or `stop` is set."""
+    """The replay loop without ROS: publish in record order at the options' pace; in step mode hold
+    each frame until `answers()` reaches step_count per earlier frame. `wait(s)` sleeps up to s
+    seconds while the middleware runs (it returns early when `stop` is set); returns when the bag
+    ends or `stop` is set."""
     stats = ReplayStats()
     pacer = Pacer(0.0 if options.step else options.rate)
 
@@ -171,8 +186,9 @@ def replay(
     waiting = [False]  # a published frame has not been answered (or timed out) yet
 
     def wait_for_answers() -> None:
-        """Until the node has published step_count answers since the last frame went out. A frame the node
-        drops (no events in its exposure, say) costs one timeout, not one per later frame."""
+        """Until the node has published step_count answers since the last frame went out. A frame
+        the node drops (no events in its exposure, say) costs one timeout, not one per later frame.
+        """
         if not waiting[0]:
             return
         waiting[0] = False
@@ -181,8 +197,10 @@ def replay(
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 stats.step_timeouts += 1
-                log(f'step: {answers() - baseline[0]} answers to frame {stats.frames}, expected '
-                    f'{options.step_count}; going on after {options.step_timeout_s} s')
+                log(
+                    f'step: {answers() - baseline[0]} answers to frame {stats.frames}, expected '
+                    f'{options.step_count}; going on after {options.step_timeout_s} s'
+                )
                 return
             wait(min(remaining, 0.05))
 
@@ -216,7 +234,8 @@ def replay(
 
 
 def _split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Our arguments, and everything from `--ros-args` on (for rclpy: remaps, parameters, log levels)."""
+    """Our arguments, and everything from `--ros-args` on (for rclpy: remaps, parameters, log
+    levels)."""
     argv = list(argv)
     if '--ros-args' in argv:
         i = argv.index('--ros-args')
@@ -228,25 +247,58 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ours, ros_args = _split_ros_args(argv)
     parser = argparse.ArgumentParser(prog='bag_replay', description=__doc__.split('\n\n')[0])
     parser.add_argument('bag', help='rosbag2 folder, .mcap, .db3 or ROS 1 .bag')
-    parser.add_argument('--rate', type=float, default=1.0,
-                        help='speed factor of the recorded timing; 0 = as fast as possible (default 1)')
+    parser.add_argument(
+        '--rate',
+        type=float,
+        default=1.0,
+        help='speed factor of the recorded timing; 0 = as fast as possible (default 1)',
+    )
     parser.add_argument('--loop', action='store_true', help='start again at the end of the bag')
     parser.add_argument('--clock', action='store_true', help='publish /clock for use_sim_time')
-    parser.add_argument('--topics', nargs='+', metavar='TOPIC', help='replay only these bag topics')
-    parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
-                        help='publish bag topic FROM on TO (repeatable)')
-    parser.add_argument('--step', action='store_true',
-                        help='hold each frame until the node has answered the previous ones')
-    parser.add_argument('--step-frame-topic', help='bag topic of the frames (default: the only Image topic)')
-    parser.add_argument('--step-answer-topic', default='/deblur_node/sharp/image_raw',
-                        help="topic of the node's answers (default /deblur_node/sharp/image_raw)")
-    parser.add_argument('--step-count', type=int, default=1,
-                        help="answers per frame: the node's frames_per_exposure (default 1)")
-    parser.add_argument('--step-timeout', type=float, default=10.0,
-                        help='seconds to wait for the answers to a frame (default 10)')
-    parser.add_argument('--wait-for-subscribers', type=float, default=5.0,
-                        help='seconds to wait until the replayed topics are subscribed (default 5)')
-    parser.add_argument('--qos-depth', type=int, default=1000, help='publisher queue depth (default 1000)')
+    parser.add_argument(
+        '--topics', nargs='+', metavar='TOPIC', help='replay only these bag topics'
+    )
+    parser.add_argument(
+        '--remap',
+        action='append',
+        default=[],
+        metavar='FROM:=TO',
+        help='publish bag topic FROM on TO (repeatable)',
+    )
+    parser.add_argument(
+        '--step',
+        action='store_true',
+        help='hold each frame until the node has answered the previous ones',
+    )
+    parser.add_argument(
+        '--step-frame-topic', help='bag topic of the frames (default: the only Image topic)'
+    )
+    parser.add_argument(
+        '--step-answer-topic',
+        default='/deblur_node/sharp/image_raw',
+        help="topic of the node's answers (default /deblur_node/sharp/image_raw)",
+    )
+    parser.add_argument(
+        '--step-count',
+        type=int,
+        default=1,
+        help="answers per frame: the node's frames_per_exposure (default 1)",
+    )
+    parser.add_argument(
+        '--step-timeout',
+        type=float,
+        default=10.0,
+        help='seconds to wait for the answers to a frame (default 10)',
+    )
+    parser.add_argument(
+        '--wait-for-subscribers',
+        type=float,
+        default=5.0,
+        help='seconds to wait until the replayed topics are subscribed (default 5)',
+    )
+    parser.add_argument(
+        '--qos-depth', type=int, default=1000, help='publisher queue depth (default 1000)'
+    )
     args = parser.parse_args(ours)
     args.ros_args = ros_args
     return args
@@ -256,12 +308,17 @@ def _options(args: argparse.Namespace) -> ReplayOptions:
     if args.step_count < 1:
         raise ValueError(f'--step-count must be >= 1, got {args.step_count}')
     return ReplayOptions(
-        rate=args.rate, loop=args.loop, clock=args.clock,
+        rate=args.rate,
+        loop=args.loop,
+        clock=args.clock,
         topics=frozenset(args.topics) if args.topics else None,
         remap=dict(parse_remap(spec) for spec in args.remap),
-        step=args.step, step_frame_topic=args.step_frame_topic,
-        step_answer_topic=args.step_answer_topic, step_count=args.step_count,
-        step_timeout_s=args.step_timeout, wait_for_subscribers_s=args.wait_for_subscribers,
+        step=args.step,
+        step_frame_topic=args.step_frame_topic,
+        step_answer_topic=args.step_answer_topic,
+        step_count=args.step_count,
+        step_timeout_s=args.step_timeout,
+        wait_for_subscribers_s=args.wait_for_subscribers,
         qos_depth=args.qos_depth,
     )
 
@@ -272,12 +329,14 @@ def _fail(text: str) -> int:
 
 
 def describe_error(error: BaseException) -> str:
-    """Our own errors (ValueError and its subclasses, OSError) say what to do; anything else came out of a
-    storage library reading bytes it did not expect."""
+    """Our own errors (ValueError and its subclasses, OSError) say what to do; anything else came
+    out of a storage library reading bytes it did not expect."""
     if isinstance(error, (ValueError, OSError)):
         return str(error)
-    return (f'the bag looks truncated or corrupt ({type(error).__name__}: {error}); '
-            're-record or re-index it (mcap recover / ros2 bag reindex)')
+    return (
+        f'the bag looks truncated or corrupt ({type(error).__name__}: {error}); '
+        're-record or re-index it (mcap recover / ros2 bag reindex)'
+    )
 
 
 def _run_ros(
@@ -295,17 +354,26 @@ def _run_ros(
     from rclpy.signals import SignalHandlerOptions
 
     # Reliable matches both reliable and best-effort subscribers (metavision-style event QoS).
-    qos = QoSProfile(depth=options.qos_depth, history=HistoryPolicy.KEEP_LAST,
-                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    qos = QoSProfile(
+        depth=options.qos_depth,
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
     context = rclpy.context.Context()
-    rclpy.init(args=['bag_replay', *args.ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(
+        args=['bag_replay', *args.ros_args],
+        context=context,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
     node = executor = None
     try:
         node = rclpy.create_node('bag_replay', context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        publishers = {t: node.create_publisher(classes[t], options.remap.get(t, t), qos) for t in topics}
+        publishers = {
+            t: node.create_publisher(classes[t], options.remap.get(t, t), qos) for t in topics
+        }
         clock_publisher = None
         if options.clock:
             from rosgraph_msgs.msg import Clock
@@ -320,17 +388,23 @@ def _run_ros(
                 answered[0] += 1
 
             answer_subscription = node.create_subscription(
-                Image, options.step_answer_topic, on_answer, QoSProfile(depth=1000), raw=True)
+                Image, options.step_answer_topic, on_answer, QoSProfile(depth=1000), raw=True
+            )
 
         def wait(seconds: float) -> None:
             executor.spin_once(timeout_sec=max(seconds, 0.0))
 
-        # Volatile topics drop what is published before a subscriber matched: wait for the graph first.
+        # Volatile topics drop what is published before a subscriber matched: wait for the graph
+        # first.
         awaited = [p for t, p in publishers.items() if 'ground_truth' not in t]
         deadline = time.monotonic() + options.wait_for_subscribers_s
-        while not stop.is_set() and time.monotonic() < deadline and not (
-            all(p.get_subscription_count() > 0 for p in awaited)
-            and (answer_subscription is None or answer_subscription.get_publisher_count() > 0)
+        while (
+            not stop.is_set()
+            and time.monotonic() < deadline
+            and not (
+                all(p.get_subscription_count() > 0 for p in awaited)
+                and (answer_subscription is None or answer_subscription.get_publisher_count() > 0)
+            )
         ):
             wait(0.05)
         lonely = [p.topic_name for p in awaited if p.get_subscription_count() == 0]
@@ -350,16 +424,26 @@ def _run_ros(
             selected = passes.pop() if passes else read_bag(args.bag)[1]
             return (m for m in selected if m.topic in publishers)
 
-        stats = replay(messages, publish, options, stop, wait, lambda: answered[0], frame_topic,
-                       node.get_logger().warning)
+        stats = replay(
+            messages,
+            publish,
+            options,
+            stop,
+            wait,
+            lambda: answered[0],
+            frame_topic,
+            node.get_logger().warning,
+        )
         if not stop.is_set():
             for publisher in publishers.values():  # let reliable readers take the tail of the bag
                 publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
         node.get_logger().info(
-            f'published {stats.published} messages ({stats.frames} frames, {stats.answers} answers, '
-            f'{stats.step_timeouts} step timeouts){" - stopped" if stats.stopped else ""}')
+            f'published {stats.published} messages ({stats.frames} frames, '
+            f'{stats.answers} answers, '
+            f'{stats.step_timeouts} step timeouts){" - stopped" if stats.stopped else ""}'
+        )
         return 0
-    except Exception as error:  # noqa: BLE001 - a bag that breaks half-way ends here, with its reason
+    except Exception as error:  # noqa: BLE001 - a bag that breaks half-way ends here, with why
         return _fail(f'replay of {args.bag} failed: {describe_error(error)}')
     finally:
         if executor is not None:
@@ -384,11 +468,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if options.topics is not None:
             missing = sorted(options.topics - set(topics))
             if missing:
-                raise ValueError(f'--topics {missing} not in the bag; its topics are {sorted(topics)}')
+                raise ValueError(
+                    f'--topics {missing} not in the bag; its topics are {sorted(topics)}'
+                )
             topics = {t: m for t, m in topics.items() if t in options.topics}
         frame_topic = pick_frame_topic(topics, options.step_frame_topic) if options.step else None
         classes = {t: message_class(m) for t, m in topics.items()}
-    except Exception as error:  # noqa: BLE001 - every failure to open the bag ends here, with its reason
+    except Exception as error:  # noqa: BLE001 - every failure to open the bag ends here
         return _fail(f'cannot replay {args.bag}: {describe_error(error)}')
     return _run_ros(args, options, topics, classes, first_pass, frame_topic, stop)
 

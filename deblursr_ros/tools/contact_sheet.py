@@ -1,5 +1,6 @@
-"""The contact sheet: one PNG that shows, per input frame, the blurry frame, its events, the sharp frames the model
-rendered, and the ground truth where the recording has it. Every tile is labelled."""
+"""The contact sheet: one PNG that shows, per input frame, the blurry frame, its events, the sharp
+frames the model rendered, and the ground truth where the recording has it. Every tile is labelled.
+"""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ _OFF_BGR = (230, 110, 30)  # blue: brightness decreased
 
 @dataclass(frozen=True)
 class SheetRow:
-    """One input frame. Images are (H, W) float in [0, 1]; `sharp` and `ground_truth` are (N, H', W')."""
+    """One input frame. Images are (H, W) float in [0, 1]; `sharp` and `ground_truth` are (N, H',
+    W')."""
 
     title: str
     blurry: NDArray[np.floating]
@@ -34,10 +36,11 @@ class SheetRow:
 
 
 def render_events(events: NDArray[np.void], height: int, width: int) -> NDArray[np.uint8]:
-    """(H, W, 3) BGR image of an event slice on white: red where the net polarity is ON, blue where OFF.
+    """(H, W, 3) BGR image of an event slice on white: red where the net polarity is ON, blue where
+    OFF.
 
-    Net polarity per pixel (ON count minus OFF count) decides the colour; pixels with no events or a net of zero
-    stay white. Events outside the sensor are ignored.
+    Net polarity per pixel (ON count minus OFF count) decides the colour; pixels with no events or
+    a net of zero stay white. Events outside the sensor are ignored.
     """
     image = np.full((height, width, 3), 255, np.uint8)
     if len(events) == 0:
@@ -65,13 +68,22 @@ def pick_evenly(count: int, most: int) -> list[int]:
 def _tile(image: NDArray[np.generic], label: str, tile_height: int) -> NDArray[np.uint8]:
     bgr = to_bgr8(image)
     width = max(1, round(bgr.shape[1] * tile_height / bgr.shape[0]))
-    # Nearest-neighbour keeps the pixels a viewer judges sharpness by; area averaging when shrinking.
+    # Nearest-neighbour keeps the pixels a viewer judges sharpness by; area averaging when
+    # shrinking.
     shrink = tile_height < bgr.shape[0]
     interpolation = cv2.INTER_AREA if shrink else cv2.INTER_NEAREST
     bgr = cv2.resize(bgr, (width, tile_height), interpolation=interpolation)
     strip = np.full((_LABEL_HEIGHT, width, 3), _BACKGROUND, np.uint8)
-    cv2.putText(strip, label, (3, _LABEL_HEIGHT - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    cv2.putText(
+        strip,
+        label,
+        (3, _LABEL_HEIGHT - 5),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.42,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return np.vstack([strip, bgr])
 
 
@@ -80,7 +92,7 @@ def _hstack(tiles: Sequence[NDArray[np.uint8]], width: int) -> NDArray[np.uint8]
     line = np.full((height, width, 3), _BACKGROUND, np.uint8)
     x = 0
     for tile in tiles:
-        line[:, x:x + tile.shape[1]] = tile
+        line[:, x : x + tile.shape[1]] = tile
         x += tile.shape[1] + _GAP
     return line
 
@@ -88,24 +100,36 @@ def _hstack(tiles: Sequence[NDArray[np.uint8]], width: int) -> NDArray[np.uint8]
 def make_contact_sheet(
     rows: Sequence[SheetRow], tile_height: int = 160, max_sharp: int = 5
 ) -> NDArray[np.uint8]:
-    """(H, W, 3) uint8 BGR sheet. Per row: input, events, up to `max_sharp` sharp frames spread over the
-    exposure, and beneath them the ground truth at the same indices where the row has it."""
+    """(H, W, 3) uint8 BGR sheet. Per row: input, events, up to `max_sharp` sharp frames spread
+    over the exposure, and beneath them the ground truth at the same indices where the row has it.
+    """
     if not rows:
-        raise ValueError('a contact sheet needs at least one row: the run produced no sharp frames')
+        raise ValueError(
+            'a contact sheet needs at least one row: the run produced no sharp frames'
+        )
     lines: list[list[NDArray[np.uint8]]] = []
     for row in rows:
         picks = pick_evenly(len(row.sharp), max_sharp)
-        top = [_tile(row.blurry, f'{row.title} input', tile_height),
-               _tile(row.event_image, 'events', tile_height)]
+        top = [
+            _tile(row.blurry, f'{row.title} input', tile_height),
+            _tile(row.event_image, 'events', tile_height),
+        ]
         top += [_tile(row.sharp[i], f'sharp {i + 1}/{len(row.sharp)}', tile_height) for i in picks]
         lines.append(top)
         if row.ground_truth is not None and len(row.ground_truth) > 0:
-            gt_picks = [min(round(i * (len(row.ground_truth) - 1) / max(1, len(row.sharp) - 1)),
-                            len(row.ground_truth) - 1) for i in picks]
+            gt_picks = [
+                min(
+                    round(i * (len(row.ground_truth) - 1) / max(1, len(row.sharp) - 1)),
+                    len(row.ground_truth) - 1,
+                )
+                for i in picks
+            ]
             blank = np.full_like(top[0], _BACKGROUND)
             bottom = [blank, np.full_like(top[1], _BACKGROUND)]
-            bottom += [_tile(row.ground_truth[j], f'truth {j + 1}/{len(row.ground_truth)}', tile_height)
-                       for j in gt_picks]
+            bottom += [
+                _tile(row.ground_truth[j], f'truth {j + 1}/{len(row.ground_truth)}', tile_height)
+                for j in gt_picks
+            ]
             lines.append(bottom)
     width = max(sum(t.shape[1] for t in line) + _GAP * (len(line) - 1) for line in lines)
     stacked = []
@@ -121,5 +145,7 @@ def write_contact_sheet(path: str | Path, rows: Sequence[SheetRow], **options: i
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), sheet):
-        raise OSError(f'OpenCV could not write the contact sheet to {path}: check the folder is writable')
+        raise OSError(
+            f'OpenCV could not write the contact sheet to {path}: check the folder is writable'
+        )
     return path

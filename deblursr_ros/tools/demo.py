@@ -1,11 +1,12 @@
-"""What `make demo` runs: a sample bag from bags/ is replayed through deblur_node, both as real processes, with the
-shipped model; a recorder subscribes to the node's sharp frames and writes out/sharp.mcap, out/sharp.mp4 and
-out/contact_sheet.png.
+"""What `make demo` runs: a sample bag from bags/ is replayed through deblur_node, both as real
+processes, with the shipped model; a recorder subscribes to the node's sharp frames and writes
+out/sharp.mcap, out/sharp.mp4 and out/contact_sheet.png.
 
     python -m deblursr_ros.tools.demo --out out [--bag bags/synthetic] [--model fast]
 
-The replay runs in step mode (each frame waits for the node's answers), so the demo shows every frame whatever the
-machine's speed. The pieces (child processes, the recorder) are the ones the end-to-end test uses.
+The replay runs in step mode (each frame waits for the node's answers), so the demo shows every
+frame whatever the machine's speed. The pieces (child processes, the recorder) are the ones the
+end-to-end test uses.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ SHARP_TOPIC = f'/{NODE_NAME}/sharp/image_raw'
 
 
 def executable(name: str, module: str) -> list[str]:
-    """The installed executable `lib/deblursr_ros/<name>` (what `ros2 run deblursr_ros <name>` starts), or
-    `python -m <module>` where the package is not installed in an ament prefix."""
+    """The installed executable `lib/deblursr_ros/<name>` (what `ros2 run deblursr_ros <name>`
+    starts), or `python -m <module>` where the package is not installed in an ament prefix."""
     try:
         from ament_index_python.packages import get_package_prefix
 
@@ -54,8 +55,9 @@ def executable(name: str, module: str) -> list[str]:
 
 
 class ChildProcess:
-    """A child process in its own process group, stopped with SIGTERM (then SIGKILL after `grace_s`) so that it
-    can shut rclpy down and release its shared-memory segments. Its output goes to `log_path`."""
+    """A child process in its own process group, stopped with SIGTERM (then SIGKILL after
+    `grace_s`) so that it can shut rclpy down and release its shared-memory segments. Its output
+    goes to `log_path`."""
 
     def __init__(self, command: Sequence[str], log_path: Path, grace_s: float = 5.0) -> None:
         self.command = list(command)
@@ -63,8 +65,9 @@ class ChildProcess:
         self.grace_s = grace_s
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log: IO[bytes] = open(log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        self.process = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
-                                        start_new_session=True)
+        self.process = subprocess.Popen(
+            self.command, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
     def poll(self) -> int | None:
         return self.process.poll()
@@ -92,17 +95,22 @@ class ChildProcess:
         return self
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.stop()
 
 
 class Recorder:
-    """Subscribes to topics in a private rclpy context and keeps the serialized messages of each in arrival
-    order; spins in a background thread until `close()`. `topics` maps a topic to its message class; a plain
-    list of topics means sensor_msgs/Image."""
+    """Subscribes to topics in a private rclpy context and keeps the serialized messages of each in
+    arrival order; spins in a background thread until `close()`. `topics` maps a topic to its
+    message class; a plain list of topics means sensor_msgs/Image."""
 
-    def __init__(self, topics: Sequence[str] | Mapping[str, type], node_name: str = 'deblursr_recorder') -> None:
+    def __init__(
+        self, topics: Sequence[str] | Mapping[str, type], node_name: str = 'deblursr_recorder'
+    ) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
@@ -118,7 +126,9 @@ class Recorder:
         self.arrivals_s: dict[str, list[float]] = {t: [] for t in classes}  # monotonic
         self._lock = threading.Lock()
         self.subscriptions = [
-            self.node.create_subscription(cls, t, self._callback(t), QoSProfile(depth=1000), raw=True)
+            self.node.create_subscription(
+                cls, t, self._callback(t), QoSProfile(depth=1000), raw=True
+            )
             for t, cls in classes.items()
         ]
         self._executor = SingleThreadedExecutor(context=self.context)
@@ -162,24 +172,52 @@ class Recorder:
         return self
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()
 
 
-def node_command(model: str, frames_per_exposure: int, device: str = 'cpu',
-                 extra_parameters: Sequence[str] = ()) -> list[str]:
-    parameters = [f'model:={model}', f'frames_per_exposure:={frames_per_exposure}', f'device:={device}',
-                  *extra_parameters]
-    return [*executable('deblur_node', 'deblursr_ros.node'), '--ros-args', '-r', f'__node:={NODE_NAME}',
-            *[item for p in parameters for item in ('-p', p)]]
+def node_command(
+    model: str, frames_per_exposure: int, device: str = 'cpu', extra_parameters: Sequence[str] = ()
+) -> list[str]:
+    parameters = [
+        f'model:={model}',
+        f'frames_per_exposure:={frames_per_exposure}',
+        f'device:={device}',
+        *extra_parameters,
+    ]
+    return [
+        *executable('deblur_node', 'deblursr_ros.node'),
+        '--ros-args',
+        '-r',
+        f'__node:={NODE_NAME}',
+        *[item for p in parameters for item in ('-p', p)],
+    ]
 
 
-def replay_command(bag: Path, remap: dict[str, str], frames_per_exposure: int,
-                   step_timeout_s: float = 20.0, frame_topic: str | None = None) -> list[str]:
-    command = [*executable('bag_replay', 'deblursr_ros.tools.bag_replay'), str(bag), '--step',
-               '--step-count', str(frames_per_exposure), '--step-timeout', str(step_timeout_s),
-               '--step-answer-topic', SHARP_TOPIC, '--wait-for-subscribers', '30']
+def replay_command(
+    bag: Path,
+    remap: dict[str, str],
+    frames_per_exposure: int,
+    step_timeout_s: float = 20.0,
+    frame_topic: str | None = None,
+) -> list[str]:
+    command = [
+        *executable('bag_replay', 'deblursr_ros.tools.bag_replay'),
+        str(bag),
+        '--step',
+        '--step-count',
+        str(frames_per_exposure),
+        '--step-timeout',
+        str(step_timeout_s),
+        '--step-answer-topic',
+        SHARP_TOPIC,
+        '--wait-for-subscribers',
+        '30',
+    ]
     if frame_topic is not None:
         command += ['--step-frame-topic', frame_topic]
     for source, target in remap.items():
@@ -196,8 +234,9 @@ def _bag_topics(bag: Path) -> Any:
 
 
 def first_exposure_us(bag: Path, topic: str | None) -> int | None:
-    """The bag's first exposure value (us), for the node's exposure_us: the node takes the latest ~/exposure
-    value for each frame, and the first frame may be handled before the first exposure message."""
+    """The bag's first exposure value (us), for the node's exposure_us: the node takes the latest
+    ~/exposure value for each frame, and the first frame may be handled before the first exposure
+    message."""
     if topic is None:
         return None
     from deblursr_ros.bagio import open_bag
@@ -211,11 +250,18 @@ def first_exposure_us(bag: Path, topic: str | None) -> int | None:
 
 
 def run_pipeline(
-    bag: Path, out: Path, model: str = 'fast', frames_per_exposure: int = 14, device: str = 'cpu',
-    node_parameters: Sequence[str] = (), step_timeout_s: float = 20.0, log: Any = print,
+    bag: Path,
+    out: Path,
+    model: str = 'fast',
+    frames_per_exposure: int = 14,
+    device: str = 'cpu',
+    node_parameters: Sequence[str] = (),
+    step_timeout_s: float = 20.0,
+    log: Any = print,
 ) -> list[bytes]:
-    """Replays `bag` (step mode) through a deblur_node process and records its sharp frames (CDR bytes, in
-    arrival order). Children's logs go to out/logs/. Raises RuntimeError when a child fails."""
+    """Replays `bag` (step mode) through a deblur_node process and records its sharp frames (CDR
+    bytes, in arrival order). Children's logs go to out/logs/. Raises RuntimeError when a child
+    fails."""
     topics = _bag_topics(bag)
     remap = {topics.events: f'/{NODE_NAME}/events', topics.frames: f'/{NODE_NAME}/image_raw'}
     if topics.exposure is not None:
@@ -225,29 +271,38 @@ def run_pipeline(
         node_parameters = [f'exposure_us:={exposure_us}', *node_parameters]
     logs = out / 'logs'
     with Recorder([SHARP_TOPIC]) as recorder:
-        with ChildProcess(node_command(model, frames_per_exposure, device, node_parameters),
-                          logs / 'deblur_node.log') as node:
+        with ChildProcess(
+            node_command(model, frames_per_exposure, device, node_parameters),
+            logs / 'deblur_node.log',
+        ) as node:
             deadline = time.monotonic() + 60.0
             while not recorder.wait_for_publishers(0.2):
                 if node.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f'deblur_node did not start (exit {node.poll()}):\n{node.output()}')
+                    raise RuntimeError(
+                        f'deblur_node did not start (exit {node.poll()}):\n{node.output()}'
+                    )
             log(f'demo: deblur_node is up (model {model!r}); replaying {bag}')
-            command = replay_command(bag, remap, frames_per_exposure, step_timeout_s, topics.frames)
+            command = replay_command(
+                bag, remap, frames_per_exposure, step_timeout_s, topics.frames
+            )
             with ChildProcess(command, logs / 'bag_replay.log') as replay:
                 while replay.wait(0.2) is None:
                     if node.poll() is not None:
                         raise RuntimeError(f'deblur_node exited ({node.poll()}):\n{node.output()}')
                 if replay.process.returncode != 0:
-                    raise RuntimeError(f'bag_replay failed ({replay.process.returncode}):\n{replay.output()}')
+                    raise RuntimeError(
+                        f'bag_replay failed ({replay.process.returncode}):\n{replay.output()}'
+                    )
             time.sleep(0.2)  # the last answers are in flight
         return list(recorder.messages[SHARP_TOPIC])
 
 
-def write_outputs(bag: Path, out: Path, recorded: Sequence[bytes], fps: float = 30.0,
-                  sheet_rows: int = 4) -> dict[str, Any]:
-    """out/sharp.mcap (the recorded messages as they came), out/sharp.mp4 and out/contact_sheet.png (each input
-    frame with its events, the sharp frames stamped in its exposure, and the ground truth where the bag has
-    it); returns a summary with the PSNR against the bag's ground truth."""
+def write_outputs(
+    bag: Path, out: Path, recorded: Sequence[bytes], fps: float = 30.0, sheet_rows: int = 4
+) -> dict[str, Any]:
+    """out/sharp.mcap (the recorded messages as they came), out/sharp.mp4 and out/contact_sheet.png
+    (each input frame with its events, the sharp frames stamped in its exposure, and the ground
+    truth where the bag has it); returns a summary with the PSNR against the bag's ground truth."""
     import numpy as np
 
     from deblursr_ros.bagio import open_bag
@@ -294,7 +349,9 @@ def write_outputs(bag: Path, out: Path, recorded: Sequence[bytes], fps: float = 
             elif topic in (topics.frames, topics.ground_truth):
                 stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
                 if topic == topics.frames:
-                    frames.append((exposure_window(stamp, exposure_ns, 'mid'), image_to_luminance(msg)))
+                    frames.append(
+                        (exposure_window(stamp, exposure_ns, 'mid'), image_to_luminance(msg))
+                    )
                 else:
                     truth[stamp] = image_to_luminance(msg)
     all_events = np.concatenate(events) if events else None
@@ -313,17 +370,25 @@ def write_outputs(bag: Path, out: Path, recorded: Sequence[bytes], fps: float = 
                 scores_blurry.append(psnr(blurry, ref))
         window = all_events[(all_events['t'] >= t0) & (all_events['t'] <= t1)]
         gt = np.stack(refs) if all(r is not None for r in refs) else None
-        rows.append(SheetRow(f'#{index}', blurry, render_events(window, *blurry.shape), images, gt))
+        rows.append(
+            SheetRow(f'#{index}', blurry, render_events(window, *blurry.shape), images, gt)
+        )
     picked = [rows[i] for i in pick_evenly(len(rows), sheet_rows)]
     if picked:
         write_contact_sheet(out / 'contact_sheet.png', picked)
-    summary = {'frames': len(frames), 'frames_answered': answered, 'sharp_frames': len(sharp),
-               'psnr_sharp_db': float(np.mean(scores_sharp)) if scores_sharp else None,
-               'psnr_blurry_db': float(np.mean(scores_blurry)) if scores_blurry else None}
+    summary = {
+        'frames': len(frames),
+        'frames_answered': answered,
+        'sharp_frames': len(sharp),
+        'psnr_sharp_db': float(np.mean(scores_sharp)) if scores_sharp else None,
+        'psnr_blurry_db': float(np.mean(scores_blurry)) if scores_blurry else None,
+    }
     return summary
 
 
-def run_demo(bag: Path, out: Path, model: str, frames_per_exposure: int, device: str) -> dict[str, Any]:
+def run_demo(
+    bag: Path, out: Path, model: str, frames_per_exposure: int, device: str
+) -> dict[str, Any]:
     started = time.monotonic()
     recorded = run_pipeline(bag, out, model, frames_per_exposure, device)
     summary = write_outputs(bag, out, recorded)
@@ -337,15 +402,19 @@ def run_demo(bag: Path, out: Path, model: str, frames_per_exposure: int, device:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', default='out', help='output folder (default out/)')
-    parser.add_argument('--bag', default=str(DEFAULT_BAG), help=f'bag to replay (default {DEFAULT_BAG})')
-    parser.add_argument('--model', default='fast', help='fast (default) | default | edi | checkpoint path')
+    parser.add_argument(
+        '--bag', default=str(DEFAULT_BAG), help=f'bag to replay (default {DEFAULT_BAG})'
+    )
+    parser.add_argument(
+        '--model', default='fast', help='fast (default) | default | edi | checkpoint path'
+    )
     parser.add_argument('--frames-per-exposure', type=int, default=14)
     parser.add_argument('--device', default='cpu')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     out = Path(args.out)
 
     def on_sigterm(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt  # unwinds through the context managers: the children are stopped too
+        raise KeyboardInterrupt  # unwinds the context managers: the children are stopped too
 
     signal.signal(signal.SIGTERM, on_sigterm)
     try:
@@ -356,11 +425,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as error:  # noqa: BLE001 - the user sees why, and where the logs are
         print(f'demo: error: {error}\n(logs in {out / "logs"})', file=sys.stderr)
         return 2
-    print(f'demo: {summary["frames_answered"]}/{summary["frames"]} frames -> {summary["sharp_frames"]} sharp '
-          f'frames in {summary["seconds"]} s with model {args.model!r}')
+    print(
+        f'demo: {summary["frames_answered"]}/{summary["frames"]} frames -> '
+        f'{summary["sharp_frames"]} sharp '
+        f'frames in {summary["seconds"]} s with model {args.model!r}'
+    )
     if summary['psnr_sharp_db'] is not None:
-        print(f'demo: PSNR against the ground truth: sharp {summary["psnr_sharp_db"]:.2f} dB, '
-              f'blurry input {summary["psnr_blurry_db"]:.2f} dB')
+        print(
+            f'demo: PSNR against the ground truth: sharp {summary["psnr_sharp_db"]:.2f} dB, '
+            f'blurry input {summary["psnr_blurry_db"]:.2f} dB'
+        )
     for name in ('sharp.mp4', 'contact_sheet.png', 'sharp.mcap'):
         print(f'demo: wrote {out / name}')
     return 0

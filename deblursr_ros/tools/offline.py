@@ -1,11 +1,12 @@
 """deblur_bag: processes a recording offline, without a running ROS graph.
 
-It reads a bag with frames and events, feeds them through the node's own window logic (deblursr_ros.window) and
-model (deblursr_core), and writes a rosbag2 (MCAP) with the sharp image topic, an MP4 video and a PNG contact sheet
-(input frame, event image, sharp frames, and ground truth where the bag has it).
+It reads a bag with frames and events, feeds them through the node's own window logic
+(deblursr_ros.window) and model (deblursr_core), and writes a rosbag2 (MCAP) with the sharp image
+topic, an MP4 video and a PNG contact sheet (input frame, event image, sharp frames, and ground
+truth where the bag has it).
 
-This module also holds the bag writer the converters use (aedat_to_bag, synth_to_bag): one typestore with the
-event message types registered, message builders, and lazily added connections.
+This module also holds the bag writer the converters use (aedat_to_bag, synth_to_bag): one
+typestore with the event message types registered, message builders, and lazily added connections.
 """
 
 from __future__ import annotations
@@ -43,15 +44,16 @@ SHARP_TOPIC = '/deblur_node/sharp/image_raw'
 
 
 def make_typestore() -> Any:
-    """A rosbags typestore for ROS 2 Jazzy with the event message types (EventPacket, dvs_msgs) registered."""
+    """A rosbags typestore for ROS 2 Jazzy with the event message types (EventPacket, dvs_msgs)
+    registered."""
     from deblursr_ros.msgdefs import typestore
 
     return typestore()
 
 
 class BagWriter:
-    """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per topic on
-    first use. Messages are rosbags message objects or already serialized CDR bytes."""
+    """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per
+    topic on first use. Messages are rosbags message objects or already serialized CDR bytes."""
 
     def __init__(self, path: str | Path, storage: str = 'mcap', typestore: Any = None) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -62,7 +64,8 @@ class BagWriter:
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(
-                f'{self.path} exists: rosbag2 writes a new folder; remove it or choose another output path'
+                f'{self.path} exists: rosbag2 writes a new folder; remove it or choose another '
+                'output path'
             )
         self.typestore = typestore if typestore is not None else make_typestore()
         self.counts: dict[str, int] = {}
@@ -79,7 +82,8 @@ class BagWriter:
             self.counts[topic] = 0
         elif connection.msgtype != msgtype:
             raise ValueError(
-                f'topic {topic} carries {connection.msgtype}, not {msgtype}: write each type to its own topic'
+                f'topic {topic} carries {connection.msgtype}, not {msgtype}: write each type to '
+                'its own topic'
             )
         if isinstance(message, (bytes, bytearray, memoryview)):
             data = bytes(message)
@@ -93,26 +97,46 @@ class BagWriter:
         types = self.typestore.types
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
         return types['std_msgs/msg/Header'](
-            stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), frame_id=frame_id)
+            stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), frame_id=frame_id
+        )
 
     def image(self, stamp_ns: int, frame_id: str, fields: Any) -> Any:
-        """sensor_msgs/Image from deblursr_ros.images.ImageFields (or anything with its attributes)."""
+        """sensor_msgs/Image from deblursr_ros.images.ImageFields (or anything with its
+        attributes)."""
         return self.typestore.types['sensor_msgs/msg/Image'](
-            header=self.header(stamp_ns, frame_id), height=int(fields.height), width=int(fields.width),
-            encoding=str(fields.encoding), is_bigendian=int(fields.is_bigendian), step=int(fields.step),
-            data=np.frombuffer(bytes(fields.data), np.uint8))
+            header=self.header(stamp_ns, frame_id),
+            height=int(fields.height),
+            width=int(fields.width),
+            encoding=str(fields.encoding),
+            is_bigendian=int(fields.is_bigendian),
+            step=int(fields.step),
+            data=np.frombuffer(bytes(fields.data), np.uint8),
+        )
 
     def int32(self, value: int) -> Any:
         return self.typestore.types['std_msgs/msg/Int32'](data=int(value))
 
     def event_packet(
-        self, stamp_ns: int, frame_id: str, height: int, width: int, seq: int, time_base: int,
-        encoding: str, payload: NDArray[np.uint8] | bytes,
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        height: int,
+        width: int,
+        seq: int,
+        time_base: int,
+        encoding: str,
+        payload: NDArray[np.uint8] | bytes,
     ) -> Any:
         return self.typestore.types['event_camera_msgs/msg/EventPacket'](
-            header=self.header(stamp_ns, frame_id), height=int(height), width=int(width), seq=int(seq),
-            time_base=int(time_base), encoding=encoding, is_bigendian=False,
-            events=np.frombuffer(bytes(payload), np.uint8))
+            header=self.header(stamp_ns, frame_id),
+            height=int(height),
+            width=int(width),
+            seq=int(seq),
+            time_base=int(time_base),
+            encoding=encoding,
+            is_bigendian=False,
+            events=np.frombuffer(bytes(payload), np.uint8),
+        )
 
     def close(self) -> None:
         if self._writer is not None:
@@ -123,7 +147,10 @@ class BagWriter:
         return self
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()
 
@@ -139,11 +166,15 @@ class BagTopics:
 
 
 def choose_topics(
-    topics: dict[str, str], events: str | None = None, frames: str | None = None,
-    exposure: str | None = None, ground_truth: str | None = None,
+    topics: dict[str, str],
+    events: str | None = None,
+    frames: str | None = None,
+    exposure: str | None = None,
+    ground_truth: str | None = None,
 ) -> BagTopics:
-    """The bag's topics by type: the one event topic, the one Image topic that is not ground truth, an Int32
-    topic named *exposure*, and an Image topic named *ground_truth*; a named topic must exist."""
+    """The bag's topics by type: the one event topic, the one Image topic that is not ground truth,
+    an Int32 topic named *exposure*, and an Image topic named *ground_truth*; a named topic must
+    exist."""
     for name in (events, frames, exposure, ground_truth):
         if name is not None and name not in topics:
             raise ValueError(f'topic {name} is not in the bag; its topics are {sorted(topics)}')
@@ -156,12 +187,20 @@ def choose_topics(
             )
         return candidates[0]
 
-    truth = ground_truth or next((t for t, m in topics.items() if m == IMAGE and 'ground_truth' in t), None)
-    events = events or only('event', [t for t, m in topics.items() if m in EVENT_TYPES], '--events-topic')
-    frames = frames or only('frame', [t for t, m in topics.items() if m == IMAGE and t != truth
-                                      and 'ground_truth' not in t], '--frames-topic')
+    truth = ground_truth or next(
+        (t for t, m in topics.items() if m == IMAGE and 'ground_truth' in t), None
+    )
+    events = events or only(
+        'event', [t for t, m in topics.items() if m in EVENT_TYPES], '--events-topic'
+    )
+    frames = frames or only(
+        'frame',
+        [t for t, m in topics.items() if m == IMAGE and t != truth and 'ground_truth' not in t],
+        '--frames-topic',
+    )
     exposure = exposure or next(
-        (t for t, m in topics.items() if m == EXPOSURE_TYPE and 'exposure' in t), None)
+        (t for t, m in topics.items() if m == EXPOSURE_TYPE and 'exposure' in t), None
+    )
     return BagTopics(events, frames, exposure, truth)
 
 
@@ -170,14 +209,19 @@ def window_config(params: Any) -> Any:
     from deblursr_ros.window import WindowConfig
 
     return WindowConfig(
-        frames_per_exposure=params.frames_per_exposure, output_rate_hz=params.output_rate_hz,
+        frames_per_exposure=params.frames_per_exposure,
+        output_rate_hz=params.output_rate_hz,
         max_events=params.max_buffer_events,
-        max_duration_ns=round(params.max_buffer_duration_s * 1e9), max_pending=params.max_pending_frames,
-        timeout_s=params.window_timeout_s, time_jump_ns=round(params.time_jump_s * 1e9))
+        max_duration_ns=round(params.max_buffer_duration_s * 1e9),
+        max_pending=params.max_pending_frames,
+        timeout_s=params.window_timeout_s,
+        time_jump_ns=round(params.time_jump_s * 1e9),
+    )
 
 
 def load_model(name: str, device: str = 'cpu') -> Any:
-    """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a path."""
+    """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a
+    path."""
     from deblursr_ros.node import load_model as node_load_model
 
     return node_load_model(name, device)
@@ -197,7 +241,9 @@ class OfflineResult:
     dropped: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     model_seconds: float = 0.0
-    psnr_sharp_db: float | None = None  # mean over sharp frames with a ground-truth frame at their stamp
+    psnr_sharp_db: float | None = (
+        None  # mean over sharp frames with a ground-truth frame at their stamp
+    )
     psnr_blurry_db: float | None = None  # the blurry input against the same ground truth
     outputs: dict[str, str] = field(default_factory=dict)
 
@@ -207,11 +253,17 @@ def _stamp_ns(msg: Any) -> int:
 
 
 def run_offline(
-    bag_path: str | Path, out_dir: str | Path, params: Any = None, topics: BagTopics | None = None,
-    fps: float = 30.0, sheet_rows: int = 4, progress: bool = True, log: Callable[[str], None] = print,
+    bag_path: str | Path,
+    out_dir: str | Path,
+    params: Any = None,
+    topics: BagTopics | None = None,
+    fps: float = 30.0,
+    sheet_rows: int = 4,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
 ) -> OfflineResult:
-    """Deblurs every frame of a bag as deblur_node would (same Windower, same model choice) and writes
-    out_dir/{sharp.mcap, sharp.mp4, contact_sheet.png, metrics.json}."""
+    """Deblurs every frame of a bag as deblur_node would (same Windower, same model choice) and
+    writes out_dir/{sharp.mcap, sharp.mp4, contact_sheet.png, metrics.json}."""
     from tqdm import tqdm
 
     from deblursr_ros.bagio import open_bag
@@ -236,8 +288,11 @@ def run_offline(
     with open_bag(bag_path) as bag:
         topics = topics or choose_topics(bag.topics())
         infos = bag.topic_infos()
-        total = sum(infos[t].count for t in (topics.events, topics.frames, topics.exposure,
-                                             topics.ground_truth) if t is not None)
+        total = sum(
+            infos[t].count
+            for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth)
+            if t is not None
+        )
         frame_count = infos[topics.frames].count
         rows_wanted = set(pick_evenly(frame_count, sheet_rows))
         windower = Windower(window_config(params))
@@ -248,11 +303,14 @@ def run_offline(
         kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
         scores_sharp: list[float] = []
         scores_blurry: list[float] = []
-        unscored: list[tuple[Any, NDArray[np.float32]]] = []  # windows waiting for their ground truth
+        unscored: list[
+            tuple[Any, NDArray[np.float32]]
+        ] = []  # windows waiting for their ground truth
 
         def score(final: bool) -> None:
-            """PSNR of each sharp frame and of its blurry input against the truth at the same stamp, once
-            the bag has given the truth of every stamp of the window (or at the end, what it has)."""
+            """PSNR of each sharp frame and of its blurry input against the truth at the same
+            stamp, once the bag has given the truth of every stamp of the window (or at the end,
+            what it has)."""
             waiting = []
             for window, sharp in unscored:
                 stamps = [int(t) for t in window.timestamps_ns]
@@ -265,15 +323,20 @@ def run_offline(
                         scores_sharp.append(psnr(image, reference))
                         scores_blurry.append(psnr(window.frame.image, reference))
             unscored[:] = waiting
-        wanted = [t for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth) if t]
+
+        wanted = [
+            t for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth) if t
+        ]
         mcap = out / 'sharp.mcap'
         if mcap.exists():
             import shutil
 
             shutil.rmtree(mcap)
-        with BagWriter(mcap) as writer, VideoWriter(out / 'sharp.mp4', fps) as video, tqdm(
-            total=total, unit='msg', disable=not progress, desc='deblur_bag'
-        ) as bar:
+        with (
+            BagWriter(mcap) as writer,
+            VideoWriter(out / 'sharp.mp4', fps) as video,
+            tqdm(total=total, unit='msg', disable=not progress, desc='deblur_bag') as bar,
+        ):
 
             def serve(now_s: float) -> None:
                 windows, reports = windower.pop_ready(now_s)
@@ -282,18 +345,32 @@ def run_offline(
                 for window in windows:
                     frame = window.frame
                     if sensor_size is not None and frame.image.shape != sensor_size:
-                        result.dropped['frame_size_mismatch'] = result.dropped.get('frame_size_mismatch', 0) + 1
-                        bar.write(f'deblur_bag: skipped a frame of {frame.image.shape[::-1]} pixels: the events '
-                                  f'come from a {sensor_size[::-1]} sensor')
+                        result.dropped['frame_size_mismatch'] = (
+                            result.dropped.get('frame_size_mismatch', 0) + 1
+                        )
+                        bar.write(
+                            f'deblur_bag: skipped a frame of {frame.image.shape[::-1]} pixels: '
+                            'the events '
+                            f'come from a {sensor_size[::-1]} sensor'
+                        )
                         continue
                     t_model = time.monotonic()
-                    sharp = model.deblur(frame.image, window.events, (frame.t0_ns, frame.t1_ns),
-                                         window.timestamps_ns, scale=params.scale)
+                    sharp = model.deblur(
+                        frame.image,
+                        window.events,
+                        (frame.t0_ns, frame.t1_ns),
+                        window.timestamps_ns,
+                        scale=params.scale,
+                    )
                     result.model_seconds += time.monotonic() - t_model
                     for image, t_ns in zip(sharp, window.timestamps_ns):
                         fields = luminance_to_fields(image, params.output_encoding)
-                        writer.write(SHARP_TOPIC, IMAGE, int(t_ns), writer.image(int(t_ns), frame.frame_id,
-                                                                                fields))
+                        writer.write(
+                            SHARP_TOPIC,
+                            IMAGE,
+                            int(t_ns),
+                            writer.image(int(t_ns), frame.frame_id, fields),
+                        )
                         video.write(image)
                     index = result.windows
                     result.windows += 1
@@ -313,7 +390,8 @@ def run_offline(
                     for report in windower.add_events(decoder.decode(msg), 0.0):
                         bar.write(f'deblur_bag: {report.kind}: {report.message}')
                 elif topic == topics.exposure:
-                    # As the node: the latest positive ~/exposure value, unless exposure_source is 'param'.
+                    # As the node: the latest positive ~/exposure value, unless exposure_source is
+                    # 'param'.
                     if int(msg.data) > 0 and params.exposure_source != 'param':
                         exposure_ns = int(msg.data) * 1000
                 elif topic == topics.ground_truth:
@@ -322,7 +400,9 @@ def run_offline(
                     result.frames_in += 1
                     stamp = _stamp_ns(msg)
                     t0, t1 = exposure_window(stamp, exposure_ns, params.stamp_position)
-                    pending = PendingFrame(image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id))
+                    pending = PendingFrame(
+                        image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id)
+                    )
                     for report in windower.add_frame(pending, 0.0):
                         bar.write(f'deblur_bag: {report.kind}: {report.message}')
                 serve(0.0)
@@ -337,9 +417,13 @@ def run_offline(
     for index, window, sharp in kept:
         frame = window.frame
         references = [truth.get(int(t)) for t in window.timestamps_ns]
-        gt = np.stack(references) if references and all(r is not None for r in references) else None
+        gt = (
+            np.stack(references) if references and all(r is not None for r in references) else None
+        )
         h, w = frame.image.shape
-        rows.append(SheetRow(f'#{index}', frame.image, render_events(window.events, h, w), sharp, gt))
+        rows.append(
+            SheetRow(f'#{index}', frame.image, render_events(window.events, h, w), sharp, gt)
+        )
     if rows:
         write_contact_sheet(out / 'contact_sheet.png', rows)
         result.outputs['contact_sheet'] = str(out / 'contact_sheet.png')
@@ -350,13 +434,23 @@ def run_offline(
 
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='deblur_bag', description=__doc__.split('\n\n')[0])
-    parser.add_argument('bag', help='rosbag2 folder, .mcap, .db3 or ROS 1 .bag with frames and events')
+    parser.add_argument(
+        'bag', help='rosbag2 folder, .mcap, .db3 or ROS 1 .bag with frames and events'
+    )
     parser.add_argument('--out', default='out', help='output folder (default out/)')
-    parser.add_argument('--model', default=None, help="fast | default | edi | checkpoint path (node default)")
-    parser.add_argument('--device', default=None, help='torch device: cpu, cuda, cuda:N (node default)')
+    parser.add_argument(
+        '--model', default=None, help='fast | default | edi | checkpoint path (node default)'
+    )
+    parser.add_argument(
+        '--device', default=None, help='torch device: cpu, cuda, cuda:N (node default)'
+    )
     parser.add_argument('--frames-per-exposure', type=int, default=None)
-    parser.add_argument('--exposure-us', type=int, default=None,
-                        help='exposure when the bag has no exposure topic (node default)')
+    parser.add_argument(
+        '--exposure-us',
+        type=int,
+        default=None,
+        help='exposure when the bag has no exposure topic (node default)',
+    )
     parser.add_argument('--stamp-position', default=None, choices=('mid', 'start', 'end'))
     parser.add_argument('--output-encoding', default=None, choices=('mono8', 'mono16', '32FC1'))
     parser.add_argument('--scale', type=int, default=None)
@@ -364,7 +458,9 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument('--frames-topic')
     parser.add_argument('--exposure-topic')
     parser.add_argument('--ground-truth-topic')
-    parser.add_argument('--fps', type=float, default=30.0, help='frame rate of sharp.mp4 (default 30)')
+    parser.add_argument(
+        '--fps', type=float, default=30.0, help='frame rate of sharp.mp4 (default 30)'
+    )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     return parser.parse_args(argv)
 
@@ -375,28 +471,49 @@ def main(argv: Sequence[str] | None = None) -> int:
         from deblursr_ros.bagio import open_bag
         from deblursr_ros.params import NodeParams
 
-        overrides = {name: getattr(args, name) for name in (
-            'model', 'device', 'frames_per_exposure', 'exposure_us', 'stamp_position', 'output_encoding',
-            'scale') if getattr(args, name) is not None}
+        overrides = {
+            name: getattr(args, name)
+            for name in (
+                'model',
+                'device',
+                'frames_per_exposure',
+                'exposure_us',
+                'stamp_position',
+                'output_encoding',
+                'scale',
+            )
+            if getattr(args, name) is not None
+        }
         params = NodeParams.from_mapping(overrides)
         with open_bag(args.bag) as bag:
-            topics = choose_topics(bag.topics(), args.events_topic, args.frames_topic, args.exposure_topic,
-                                   args.ground_truth_topic)
-        result = run_offline(args.bag, args.out, params, topics, fps=args.fps,
-                             progress=not args.no_progress)
+            topics = choose_topics(
+                bag.topics(),
+                args.events_topic,
+                args.frames_topic,
+                args.exposure_topic,
+                args.ground_truth_topic,
+            )
+        result = run_offline(
+            args.bag, args.out, params, topics, fps=args.fps, progress=not args.no_progress
+        )
     except KeyboardInterrupt:
         print('deblur_bag: interrupted', file=sys.stderr)
         return 130
-    except Exception as error:  # noqa: BLE001 - a bad bag, model or option ends here, with its reason
+    except Exception as error:  # noqa: BLE001 - a bad bag, model or option ends here, with why
         from deblursr_ros.tools.bag_replay import describe_error
 
         print(f'deblur_bag: error: {args.bag}: {describe_error(error)}', file=sys.stderr)
         return 2
-    print(f'deblur_bag: {result.frames_in} frames -> {result.windows} windows, {result.sharp_frames} sharp '
-          f'frames in {result.seconds:.1f} s (model {result.model_seconds:.1f} s); dropped {result.dropped}')
+    print(
+        f'deblur_bag: {result.frames_in} frames -> {result.windows} windows, '
+        f'{result.sharp_frames} sharp frames in {result.seconds:.1f} s '
+        f'(model {result.model_seconds:.1f} s); dropped {result.dropped}'
+    )
     if result.psnr_sharp_db is not None:
-        print(f'deblur_bag: PSNR against the ground truth: sharp {result.psnr_sharp_db:.2f} dB, '
-              f'blurry input {result.psnr_blurry_db:.2f} dB')
+        print(
+            f'deblur_bag: PSNR against the ground truth: sharp {result.psnr_sharp_db:.2f} dB, '
+            f'blurry input {result.psnr_blurry_db:.2f} dB'
+        )
     for kind, path in result.outputs.items():
         print(f'deblur_bag: {kind}: {path}')
     return 0

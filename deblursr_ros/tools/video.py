@@ -1,4 +1,5 @@
-"""MP4 output of the sharp frames (OpenCV VideoWriter, 'mp4v' fourcc): the file a user opens to judge a run."""
+"""MP4 output of the sharp frames (OpenCV VideoWriter, 'mp4v' fourcc): the file a user opens to
+judge a run."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ __all__ = ['VideoWriter', 'to_bgr8', 'write_video']
 
 
 def to_bgr8(frame: NDArray[np.generic]) -> NDArray[np.uint8]:
-    """(H, W) float in [0, 1] (clipped), (H, W) uint8 or (H, W, 3) uint8 BGR -> (H, W, 3) uint8 BGR."""
+    """(H, W) float in [0, 1] (clipped), (H, W) uint8 or (H, W, 3) uint8 BGR -> (H, W, 3) uint8
+    BGR."""
     array = np.asarray(frame)
     if array.dtype != np.uint8:
         array = (np.clip(array.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
@@ -24,7 +26,8 @@ def to_bgr8(frame: NDArray[np.generic]) -> NDArray[np.uint8]:
     if array.ndim == 3 and array.shape[2] == 3:
         return np.ascontiguousarray(array)
     raise ValueError(
-        f'expected a frame of shape (H, W) or (H, W, 3), got {array.shape}: pass one frame at a time'
+        f'expected a frame of shape (H, W) or (H, W, 3), got {array.shape}: '
+        'pass one frame at a time'
     )
 
 
@@ -52,7 +55,8 @@ class VideoWriter:
             self._writer = cv2.VideoWriter(str(self.path), fourcc, self.fps, size, True)
             if not self._writer.isOpened():
                 raise OSError(
-                    f'OpenCV could not open {self.path} for writing mp4v video: check that the folder '
+                    f'OpenCV could not open {self.path} for writing mp4v video: '
+                    'check that the folder '
                     'is writable and that opencv-python-headless is installed'
                 )
             self._size = size

@@ -116,3 +116,31 @@ def test_empty_timestamps_and_empty_events_are_fine(deblurrer, scene) -> None:
     none = np.empty(0, dtype=EVENT_DTYPE)
     frames = deblurrer.deblur(scene.blurry, none, scene.exposure, np.array([scene.exposure[0]]))
     assert frames.shape == (1, 40, 48)
+
+
+@pytest.mark.parametrize(
+    'changes',
+    [
+        {'keypoints': 'heuristic'},
+        {'representation': 'poly', 'poly_degree': 4},
+        {'backbone_scale': 2, 'head_grid': 'backbone', 'kernel_size': 1},
+    ],
+)
+def test_every_model_variant_runs_behind_the_same_api(scene, changes) -> None:
+    cfg = TINY.replace(**changes)
+    d = Deblurrer.from_model(DeblurSRNet(cfg), cfg)
+    ts = np.array(scene.exposure, dtype=np.int64)
+    frames = d.deblur(scene.blurry, scene.events, scene.exposure, ts, scale=4)
+    assert frames.shape == (2, 160, 192)
+    np.testing.assert_allclose(frames[:, ::4, ::4].mean(), scene.blurry.mean(), atol=0.01)
+
+
+def test_long_timestamp_lists_render_in_chunks_with_the_same_result(
+    deblurrer, scene, monkeypatch
+) -> None:
+    ts = np.linspace(*scene.exposure, 50).astype(np.int64)
+    whole = deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    monkeypatch.setattr(deblurrer_module, '_RENDER_CHUNK_PIXELS', 40 * 48 * 7)
+    np.testing.assert_array_equal(
+        deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts), whole
+    )

@@ -194,3 +194,19 @@ def test_default_threshold_is_what_the_real_davis346_recording_gives():
     estimate = estimate_contrast_threshold(frames, frame_t, events)
     assert estimate.n_pixels > 500
     assert abs(estimate.contrast - DEFAULT_CONTRAST_THRESHOLD) < 0.01
+
+
+def test_simulate_cli_writes_the_events_of_a_frame_file(tmp_path):
+    from deblursr_core.cli import main as cli_main
+
+    frames, t_ns = _ramp_video()
+    np.savez(tmp_path / 'video.npz', frames=(frames * 255).astype(np.uint8), t_ns=t_ns)
+    argv = ['simulate', '--frames', str(tmp_path / 'video.npz'), '--out', str(tmp_path / 'ev.npz'),
+            '--contrast', '0.2']
+    assert cli_main(argv) == 0
+    with np.load(tmp_path / 'ev.npz') as z:
+        events = z['events']
+    expected = simulate_events(np.round(frames * 255).astype(np.uint8) / 255.0, t_ns,
+                               SimConfig(contrast_pos=0.2, contrast_neg=0.2), rng=0)
+    assert len(events) > 0
+    assert np.array_equal(events, expected)

@@ -1,4 +1,5 @@
-"""bag_replay's loop without ROS: pacing, topic choice, and the step protocol, with a fake middleware."""
+"""bag_replay's loop without ROS: pacing, topic choice, and the step protocol, with a fake
+middleware."""
 
 from __future__ import annotations
 
@@ -30,11 +31,13 @@ class FakeClock:
 
 def _bag() -> list[BagMessage]:
     # events, frame, events, frame, events (record times in ms)
-    return [BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 0 * MS, b'e0'),
-            BagMessage(FRAMES, 'sensor_msgs/msg/Image', 10 * MS, b'f0'),
-            BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 20 * MS, b'e1'),
-            BagMessage(FRAMES, 'sensor_msgs/msg/Image', 30 * MS, b'f1'),
-            BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 40 * MS, b'e2')]
+    return [
+        BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 0 * MS, b'e0'),
+        BagMessage(FRAMES, 'sensor_msgs/msg/Image', 10 * MS, b'f0'),
+        BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 20 * MS, b'e1'),
+        BagMessage(FRAMES, 'sensor_msgs/msg/Image', 30 * MS, b'f1'),
+        BagMessage(EVENTS, 'event_camera_msgs/msg/EventPacket', 40 * MS, b'e2'),
+    ]
 
 
 def test_pacer_waits_the_recorded_gaps_divided_by_the_rate() -> None:
@@ -53,16 +56,24 @@ def test_pacer_refuses_a_negative_rate() -> None:
 
 
 def test_remap_is_written_from_colon_equals_to() -> None:
-    assert parse_remap('/dvs/events:=/deblur_node/events') == ('/dvs/events', '/deblur_node/events')
+    assert parse_remap('/dvs/events:=/deblur_node/events') == (
+        '/dvs/events',
+        '/deblur_node/events',
+    )
     with pytest.raises(ValueError, match="a remap is written FROM:=TO, got '/a=/b'"):
         parse_remap('/a=/b')
 
 
 def test_frame_topic_is_the_only_image_topic_that_is_not_ground_truth() -> None:
-    topics = {FRAMES: 'sensor_msgs/msg/Image', '/cam/ground_truth/image_raw': 'sensor_msgs/msg/Image',
-              EVENTS: 'event_camera_msgs/msg/EventPacket'}
+    topics = {
+        FRAMES: 'sensor_msgs/msg/Image',
+        '/cam/ground_truth/image_raw': 'sensor_msgs/msg/Image',
+        EVENTS: 'event_camera_msgs/msg/EventPacket',
+    }
     assert pick_frame_topic(topics, None) == FRAMES
-    with pytest.raises(ValueError, match=r"Image topics \['/a', '/b'\]: name it with --step-frame-topic"):
+    with pytest.raises(
+        ValueError, match=r"Image topics \['/a', '/b'\]: name it with --step-frame-topic"
+    ):
         pick_frame_topic({'/a': 'sensor_msgs/msg/Image', '/b': 'sensor_msgs/msg/Image'}, None)
     with pytest.raises(ValueError, match='--step-frame-topic /x is not in the bag'):
         pick_frame_topic(topics, '/x')
@@ -104,14 +115,23 @@ def test_loop_replays_the_bag_until_stopped() -> None:
         if count[0] == 12:
             stop.set()
 
-    stats = replay(lambda: iter(_bag()), publish, ReplayOptions(rate=0, loop=True), stop,
-                   lambda _s: None, lambda: 0, FRAMES)
+    stats = replay(
+        lambda: iter(_bag()),
+        publish,
+        ReplayOptions(rate=0, loop=True),
+        stop,
+        lambda _s: None,
+        lambda: 0,
+        FRAMES,
+    )
     assert count[0] == 12  # two passes and two messages of the third
     assert stats.stopped
 
 
 def test_step_mode_holds_each_frame_until_the_previous_frames_are_answered() -> None:
-    published, stats = _run(ReplayOptions(step=True, step_count=3, step_timeout_s=2.0), node='answers')
+    published, stats = _run(
+        ReplayOptions(step=True, step_count=3, step_timeout_s=2.0), node='answers'
+    )
     assert published == [b'e0', b'f0', b'e1', b'f1', b'e2']
     assert stats.answers == 6
     assert stats.step_timeouts == 0
@@ -131,14 +151,24 @@ def test_a_stop_request_ends_the_replay_before_the_next_message() -> None:
         sent.append(message.raw)
         stop.set()
 
-    stats = replay(lambda: iter(_bag()), publish, ReplayOptions(rate=1.0), stop, lambda _s: None,
-                   lambda: 0, FRAMES)
+    stats = replay(
+        lambda: iter(_bag()),
+        publish,
+        ReplayOptions(rate=1.0),
+        stop,
+        lambda _s: None,
+        lambda: 0,
+        FRAMES,
+    )
     assert sent == [b'e0']
     assert stats.stopped
 
 
 def test_a_frame_the_node_drops_costs_one_step_timeout_only() -> None:
-    bag = [BagMessage(FRAMES if i % 2 else EVENTS, 'x', i * MS, b'f' if i % 2 else b'e') for i in range(8)]
+    bag = [
+        BagMessage(FRAMES if i % 2 else EVENTS, 'x', i * MS, b'f' if i % 2 else b'e')
+        for i in range(8)
+    ]
     answers = [0]
     frames = [0]
 
@@ -146,9 +176,17 @@ def test_a_frame_the_node_drops_costs_one_step_timeout_only() -> None:
         frames[0] += message.topic == FRAMES
 
     def wait(_seconds: float) -> None:
-        # The node drops the first frame (no events in its exposure) and answers every later one twice.
+        # The node drops the first frame (no events in its exposure) and answers every later one
+        # twice.
         answers[0] = 2 * max(frames[0] - 1, 0)
 
-    stats = replay(lambda: iter(bag), publish, ReplayOptions(step=True, step_count=2, step_timeout_s=0.2),
-                   threading.Event(), wait, lambda: answers[0], FRAMES)
+    stats = replay(
+        lambda: iter(bag),
+        publish,
+        ReplayOptions(step=True, step_count=2, step_timeout_s=0.2),
+        threading.Event(),
+        wait,
+        lambda: answers[0],
+        FRAMES,
+    )
     assert (stats.frames, stats.answers, stats.step_timeouts) == (4, 6, 1)

@@ -1,5 +1,5 @@
-"""bag_replay as a real process against a subscriber in this one: every bag format, timing, topic choice,
-/clock, stopping on signals, and bad bags."""
+"""bag_replay as a real process against a subscriber in this one: every bag format, timing, topic
+choice, /clock, stopping on signals, and bad bags."""
 
 from __future__ import annotations
 
@@ -28,7 +28,8 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(autouse=True)
 def _isolated_graph(ros_env: dict[str, str]) -> None:
-    """A fresh ROS_DOMAIN_ID on loopback for each test (test/conftest.py), inherited by the replay."""
+    """A fresh ROS_DOMAIN_ID on loopback for each test (test/conftest.py), given to the replay."""
+
 
 REPO = Path(__file__).resolve().parents[2]
 REAL = REPO.parent / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
@@ -38,7 +39,9 @@ REPLAY = executable('bag_replay', 'deblursr_ros.tools.bag_replay')
 
 
 def _replay(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*REPLAY, *args], capture_output=True, text=True, timeout=timeout_s, check=False)
+    return subprocess.run(
+        [*REPLAY, *args], capture_output=True, text=True, timeout=timeout_s, check=False
+    )
 
 
 def _recorded(bag: Path) -> list[tuple[str, int, bytes]]:
@@ -49,8 +52,9 @@ def _recorded(bag: Path) -> list[tuple[str, int, bytes]]:
 def _same_cdr(received: list[bytes], recorded: list[bytes]) -> bool:
     """Byte for byte, but for the padding to a 4-byte boundary that the middleware may append."""
     return len(received) == len(recorded) and all(
-        got[:len(raw)] == raw and len(got) - len(raw) < 4 and not any(got[len(raw):])
-        for got, raw in zip(received, recorded))
+        got[: len(raw)] == raw and len(got) - len(raw) < 4 and not any(got[len(raw) :])
+        for got, raw in zip(received, recorded)
+    )
 
 
 def _wait_for(condition, timeout_s: float) -> bool:
@@ -62,16 +66,21 @@ def _wait_for(condition, timeout_s: float) -> bool:
     return condition()
 
 
-@pytest.mark.parametrize('bag', [
-    pytest.param(REAL / 'test_events_1', id='sqlite3'),
-    pytest.param(REAL / 'test_events_1.bag', id='ros1'),
-])
+@pytest.mark.parametrize(
+    'bag',
+    [
+        pytest.param(REAL / 'test_events_1', id='sqlite3'),
+        pytest.param(REAL / 'test_events_1.bag', id='ros1'),
+    ],
+)
 def test_replay_publishes_the_recorded_bytes_of_every_bag_format_in_order(bag: Path) -> None:
     if not bag.exists():
         pytest.skip(f'{bag} is not on this machine')
     expected = [raw for _t, _s, raw in _recorded(bag)]
     with Recorder({'/replayed/events': EventPacket}) as recorder:
-        done = _replay(str(bag), '--rate', '0', '--remap', '/event_camera/events:=/replayed/events')
+        done = _replay(
+            str(bag), '--rate', '0', '--remap', '/event_camera/events:=/replayed/events'
+        )
         assert done.returncode == 0, done.stderr
         assert _wait_for(lambda: recorder.count('/replayed/events') == len(expected), 5.0)
         assert _same_cdr(recorder.messages['/replayed/events'], expected)
@@ -85,7 +94,9 @@ def test_rate_factor_divides_the_recorded_gaps() -> None:
         assert done.returncode == 0, done.stderr
         assert _wait_for(lambda: recorder.count('/event_camera/events') == len(recorded), 5.0)
         arrivals = recorder.arrivals_s['/event_camera/events']
-        assert _same_cdr(recorder.messages['/event_camera/events'], [raw for _t, _s, raw in recorded])
+        assert _same_cdr(
+            recorder.messages['/event_camera/events'], [raw for _t, _s, raw in recorded]
+        )
     # A quarter of the recorded span, give or take the scheduling noise of a shared machine.
     assert arrivals[-1] - arrivals[0] == pytest.approx(span_s / 4, abs=0.12)
 
@@ -95,19 +106,33 @@ def test_topic_selection_remap_and_clock() -> None:
     frames = [(t, raw) for topic, t, raw in recorded if topic == '/event_camera/image_raw']
     topics = {'/renamed/image_raw': Image, '/event_camera/events': EventPacket, '/clock': Clock}
     with Recorder(topics) as recorder:
-        done = _replay(str(SYNTHETIC), '--rate', '0', '--topics', '/event_camera/image_raw', '--clock',
-                       '--remap', '/event_camera/image_raw:=/renamed/image_raw')
+        done = _replay(
+            str(SYNTHETIC),
+            '--rate',
+            '0',
+            '--topics',
+            '/event_camera/image_raw',
+            '--clock',
+            '--remap',
+            '/event_camera/image_raw:=/renamed/image_raw',
+        )
         assert done.returncode == 0, done.stderr
         assert _wait_for(lambda: recorder.count('/clock') == len(frames), 5.0)
         assert _same_cdr(recorder.messages['/renamed/image_raw'], [raw for _t, raw in frames])
         assert recorder.messages['/event_camera/events'] == []
         clocks = [deserialize_message(raw, Clock) for raw in recorder.messages['/clock']]
     # /clock carries each message's record time, published just before it.
-    assert [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in clocks] == [t for t, _raw in frames]
+    assert [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in clocks] == [
+        t for t, _raw in frames
+    ]
 
 
 def _fastdds_segments() -> set[str]:
-    return {name for name in os.listdir('/dev/shm') if name.startswith(('fastrtps_', 'fast_datasharing'))}
+    return {
+        name
+        for name in os.listdir('/dev/shm')
+        if name.startswith(('fastrtps_', 'fast_datasharing'))
+    }
 
 
 def _mapped_segments() -> set[str]:
@@ -115,7 +140,9 @@ def _mapped_segments() -> set[str]:
     for pid in filter(str.isdigit, os.listdir('/proc')):
         try:
             with open(f'/proc/{pid}/maps') as maps:
-                mapped.update(line.rsplit('/', 1)[-1].strip() for line in maps if '/dev/shm/' in line)
+                mapped.update(
+                    line.rsplit('/', 1)[-1].strip() for line in maps if '/dev/shm/' in line
+                )
         except OSError:
             continue
     return mapped
@@ -125,8 +152,12 @@ def _mapped_segments() -> set[str]:
 def test_a_signal_stops_a_looping_replay_within_2_s_leaving_nothing_behind(signum: int) -> None:
     before = _fastdds_segments()
     with Recorder({'/event_camera/events': EventPacket}) as recorder:
-        replay = subprocess.Popen([*REPLAY, str(EVENTS_2), '--loop'], stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True)
+        replay = subprocess.Popen(
+            [*REPLAY, str(EVENTS_2), '--loop'],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             assert _wait_for(lambda: recorder.count('/event_camera/events') > 10, 15.0)
             sent = time.monotonic()
@@ -158,8 +189,8 @@ def truncated_bag(tmp_path: Path) -> Path:
 
 @pytest.fixture
 def corrupt_bag(tmp_path: Path) -> Path:
-    """The summary is intact, but 64 KB inside a chunk in the middle (message records, their headers
-    included) are overwritten: found only once the replay reaches them."""
+    """The summary is intact, but 64 KB inside a chunk in the middle (message records, their
+    headers included) are overwritten: found only once the replay reaches them."""
     from mcap.reader import make_reader
 
     bag = tmp_path / 'corrupt'
@@ -169,7 +200,7 @@ def corrupt_bag(tmp_path: Path) -> Path:
         chunks = make_reader(stream).get_summary().chunk_indexes
     offset = sorted(c.chunk_start_offset for c in chunks)[len(chunks) // 2]
     data = bytearray(path.read_bytes())
-    data[offset + 100_000:offset + 165_536] = b'\xff' * 65_536
+    data[offset + 100_000 : offset + 165_536] = b'\xff' * 65_536
     path.write_bytes(bytes(data))
     return bag
 

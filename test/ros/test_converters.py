@@ -1,5 +1,5 @@
-"""Converters to rosbag2: the real DAVIS346 AEDAT4 recording, and the project's simulator; and the sample
-bags committed in bags/."""
+"""Converters to rosbag2: the real DAVIS346 AEDAT4 recording, and the project's simulator; and the
+sample bags committed in bags/."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ from deblursr_ros.tools.synth_to_bag import SynthConfig, simulate_recording, wri
 from deblursr_ros.window import render_timestamps
 
 REPO = Path(__file__).resolve().parents[2]
-AEDAT = REPO.parent / 'shared' / 'data' / 'real' / 'davis346_aedat4' / 'davis346_cars_sample.aedat4'
+AEDAT = (
+    REPO.parent / 'shared' / 'data' / 'real' / 'davis346_aedat4' / 'davis346_cars_sample.aedat4'
+)
 BAGS = REPO / 'bags'
 
 
@@ -42,12 +44,16 @@ def _read(bag: Path) -> dict[str, list]:
     return out
 
 
-needs_aedat = pytest.mark.skipif(not AEDAT.exists(), reason='the DAVIS346 recording is not on this machine')
+needs_aedat = pytest.mark.skipif(
+    not AEDAT.exists(), reason='the DAVIS346 recording is not on this machine'
+)
 
 
 @needs_aedat
 @pytest.mark.parametrize('encoding', ['libcaer_cmp', 'mono'])
-def test_davis_recording_keeps_every_event_frame_and_exposure(tmp_path: Path, encoding: str) -> None:
+def test_davis_recording_keeps_every_event_frame_and_exposure(
+    tmp_path: Path, encoding: str
+) -> None:
     recording = aedat_to_bag.read_aedat(AEDAT)
     assert aedat_to_bag.main([str(AEDAT), str(tmp_path / 'bag'), '--encoding', encoding]) == 0
     bag = _read(tmp_path / 'bag')
@@ -58,7 +64,9 @@ def test_davis_recording_keeps_every_event_frame_and_exposure(tmp_path: Path, en
     frames = bag['/event_camera/image_raw']
     exposures = bag['/event_camera/exposure']
     assert len(frames) == len(exposures) == len(recording.frames) == 4
-    for (t_frame, image), (t_exposure, exposure), source in zip(frames, exposures, recording.frames):
+    for (t_frame, image), (t_exposure, exposure), source in zip(
+        frames, exposures, recording.frames
+    ):
         # Stamped mid-exposure in sensor time, like libcaer_driver; exposure in us, recorded first.
         assert _stamp(image) == (source.exposure_begin_ns + source.exposure_end_ns) // 2
         assert exposure.data == 500
@@ -78,11 +86,14 @@ def test_aedat_errors_name_the_file_and_leave_no_bag(tmp_path: Path, capsys) -> 
     assert not (tmp_path / 'bag').exists()
 
 
-SMALL = SynthConfig(height=32, width=40, frames=2, ground_truth_per_frame=5, sim_step_us=500,
-                    blur_samples=24)
+SMALL = SynthConfig(
+    height=32, width=40, frames=2, ground_truth_per_frame=5, sim_step_us=500, blur_samples=24
+)
 
 
-def test_synthetic_bag_is_laid_out_like_a_davis_recording_with_its_ground_truth(tmp_path: Path) -> None:
+def test_synthetic_bag_is_laid_out_like_a_davis_recording_with_its_ground_truth(
+    tmp_path: Path,
+) -> None:
     counts = write_synthetic_bag(tmp_path / 'bag', SMALL)
     recording = simulate_recording(SMALL)  # deterministic for a seed
     assert counts['/event_camera/image_raw'] == counts['/event_camera/exposure'] == 2
@@ -98,9 +109,10 @@ def test_synthetic_bag_is_laid_out_like_a_davis_recording_with_its_ground_truth(
         assert _stamp(frame) == (t0 + t1) // 2
         assert t_frame > t1  # published after the exposure
         assert events['t'][0] < t0 and events['t'][-1] > t1  # events beyond both ends
-        gt = truth[5 * k:5 * k + 5]
+        gt = truth[5 * k : 5 * k + 5]
         assert [_stamp(m) for _t, m in gt] == render_timestamps(t0, t1, 5).tolist()
-        # A global-shutter exposure integrates the sharp scene: the blurry frame is the mean of the truth
+        # A global-shutter exposure integrates the sharp scene: the blurry frame is the mean of the
+        # truth
         # (5 samples against the writer's 24, hence the tolerance).
         mean_truth = np.mean([image_to_luminance(m) for _t, m in gt], axis=0)
         assert np.abs(image_to_luminance(frame) - mean_truth).mean() < 0.02
@@ -108,17 +120,26 @@ def test_synthetic_bag_is_laid_out_like_a_davis_recording_with_its_ground_truth(
 
 
 def test_synthetic_converter_refuses_overlapping_exposures() -> None:
-    with pytest.raises(ValueError, match='period_us 10000 < exposure_us 20000: exposures would overlap'):
+    with pytest.raises(
+        ValueError, match='period_us 10000 < exposure_us 20000: exposures would overlap'
+    ):
         SynthConfig(period_us=10_000)
     assert synth_to_bag.main(['/nonexistent-dir/x', '--frames', '0']) == 2
 
 
 # The committed sample bags: golden counts, sizes, and provenance.
 GOLDEN = {
-    'synthetic': {'/event_camera/events': 151, '/event_camera/image_raw': 6, '/event_camera/exposure': 6,
-                  '/event_camera/ground_truth/image_raw': 84},
-    'davis346_cars': {'/event_camera/events': 170, '/event_camera/image_raw': 4,
-                      '/event_camera/exposure': 4},
+    'synthetic': {
+        '/event_camera/events': 151,
+        '/event_camera/image_raw': 6,
+        '/event_camera/exposure': 6,
+        '/event_camera/ground_truth/image_raw': 84,
+    },
+    'davis346_cars': {
+        '/event_camera/events': 170,
+        '/event_camera/image_raw': 4,
+        '/event_camera/exposure': 4,
+    },
     'test_events_2': {'/event_camera/events': 100},
 }
 
@@ -141,4 +162,5 @@ def test_the_committed_synthetic_bag_is_what_synth_to_bag_writes(tmp_path: Path)
     write_synthetic_bag(tmp_path / 'bag', SynthConfig())
     with open_bag(tmp_path / 'bag') as fresh, open_bag(BAGS / 'synthetic') as committed:
         assert [(t, m, ts, bytes(r)) for t, m, ts, r in fresh.messages()] == [
-            (t, m, ts, bytes(r)) for t, m, ts, r in committed.messages()]
+            (t, m, ts, bytes(r)) for t, m, ts, r in committed.messages()
+        ]

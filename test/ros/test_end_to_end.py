@@ -1,6 +1,7 @@
-"""The whole live path, as a user runs it: bag_replay (step mode) and deblur_node in their own processes, and a
-recorder subscribed to the node. Every frame of the synthetic bag must come back as its N sharp frames with
-the right stamps, closer to the bag's ground truth than the blurry input is."""
+"""The whole live path, as a user runs it: bag_replay (step mode) and deblur_node in their own
+processes, and a recorder subscribed to the node. Every frame of the synthetic bag must come back
+as its N sharp frames with the right stamps, closer to the bag's ground truth than the blurry input
+is."""
 
 from __future__ import annotations
 
@@ -35,15 +36,20 @@ def _stamp(msg) -> int:
 
 
 def test_replayed_bag_comes_back_sharp_with_every_frame_and_stamp(ros_env, tmp_path: Path) -> None:
-    recorded = run_pipeline(BAG, tmp_path, model=_model(), frames_per_exposure=N, step_timeout_s=60.0)
+    recorded = run_pipeline(
+        BAG, tmp_path, model=_model(), frames_per_exposure=N, step_timeout_s=60.0
+    )
 
     with open_bag(BAG) as reader:
         store = reader.typestore
         source = [(topic, reader.deserialize(raw, m)) for topic, m, _t, raw in reader.messages()]
     exposure_ns = next(m.data for t, m in source if t == '/event_camera/exposure') * 1000
     frames = [m for t, m in source if t == '/event_camera/image_raw']
-    truth = {_stamp(m): image_to_luminance(m) for t, m in source
-             if t == '/event_camera/ground_truth/image_raw'}
+    truth = {
+        _stamp(m): image_to_luminance(m)
+        for t, m in source
+        if t == '/event_camera/ground_truth/image_raw'
+    }
     sharp = [store.deserialize_cdr(raw, 'sensor_msgs/msg/Image') for raw in recorded]
 
     expected = []
@@ -58,7 +64,9 @@ def test_replayed_bag_comes_back_sharp_with_every_frame_and_stamp(ros_env, tmp_p
         blurry.update({int(t): image_to_luminance(frame) for t in render_timestamps(t0, t1, N)})
     sharp_db = np.mean([psnr(image_to_luminance(m), truth[_stamp(m)]) for m in sharp])
     blurry_db = np.mean([psnr(blurry[_stamp(m)], truth[_stamp(m)]) for m in sharp])
-    assert sharp_db > blurry_db, f'sharp {sharp_db:.2f} dB vs blurry {blurry_db:.2f} dB ({_model()})'
+    assert sharp_db > blurry_db, (
+        f'sharp {sharp_db:.2f} dB vs blurry {blurry_db:.2f} dB ({_model()})'
+    )
 
     summary = write_outputs(BAG, tmp_path, recorded)
     assert summary['frames_answered'] == len(frames)

@@ -220,13 +220,19 @@ def test_a_looped_bag_resets_the_stream_and_serves_the_next_window(node_harness)
     feed(harness, pixels, events, T_BASE + 3_000 * MS)
     harness.wait_for(lambda: len(harness.received()) == 2, 20, 'the first window')
     pixels, events = scene(T_BASE, seed=3)  # the bag starts again, 3 s earlier
-    feed(harness, pixels, events, T_BASE)
+    # The frame of the new loop first (it resets the stream), then the event packets, whose
+    # stamps jump back too: they reset the decoder but must not drop the frame waiting for them.
+    harness.publish_frame(pixels, T_BASE)
+    harness.wait_for(lambda: len(harness.node.windower.pending) == 1, 10, 'the frame to wait')
+    for chunk in np.array_split(events, 3):
+        harness.publish_events(chunk, width=W, height=H)
     harness.wait_for(lambda: len(harness.received()) == 4, 20, 'the window after the loop')
     stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 2)
     assert [stamp_ns(m) for m in harness.received()[2:]] == stamps.tolist()
     for msg, frame in zip(harness.received()[2:], frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
-    assert harness.node.counts()[0]['time_jump_backward'] >= 1
+    faults = harness.node.counts()[0]
+    assert faults['time_jump_backward'] == 1 and faults['decoder_reset'] == 1
 
 
 class SlowEDI(EDI):
@@ -407,3 +413,10 @@ def test_frames_without_events_are_skipped_after_the_timeout_and_diagnosed(node_
     )
     assert harness.received() == []
     assert diag_values(harness)['windows_processed'] == '0'
+
+
+def test_a_callback_never_raises_even_on_an_object_that_is_no_message(node_harness) -> None:
+    harness = node_harness({'model': 'edi'}, model=EDI())
+    harness.node._on_events(object())  # no header, no fields: the decoder is never reached
+    harness.node._on_image(None)
+    assert harness.node.counts()[0]['internal_error'] == 2

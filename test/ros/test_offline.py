@@ -1,4 +1,4 @@
-"""deblur_bag: offline processing of a bag with the node's window logic and model, and its outputs."""
+"""deblur_bag: offline processing of a bag with the node's window logic and model; its outputs."""
 
 from __future__ import annotations
 
@@ -22,8 +22,9 @@ from deblursr_ros.tools.synth_to_bag import SynthConfig, write_synthetic_bag
 from deblursr_ros.window import exposure_window, render_timestamps
 
 REPO = Path(__file__).resolve().parents[2]
-CONFIG = SynthConfig(height=32, width=40, frames=3, ground_truth_per_frame=5, sim_step_us=500,
-                     blur_samples=16)
+CONFIG = SynthConfig(
+    height=32, width=40, frames=3, ground_truth_per_frame=5, sim_step_us=500, blur_samples=16
+)
 N = 5
 
 
@@ -39,7 +40,9 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained 'fast' network: the tools must run any checkpoint the same way."""
     torch.manual_seed(0)
     cfg = ModelConfig.preset('fast')
-    return save_checkpoint(tmp_path_factory.mktemp('models') / 'fast_untrained.pt', DeblurSRNet(cfg), cfg)
+    return save_checkpoint(
+        tmp_path_factory.mktemp('models') / 'fast_untrained.pt', DeblurSRNet(cfg), cfg
+    )
 
 
 def _messages(bag: Path) -> dict[str, list]:
@@ -74,7 +77,9 @@ def test_every_frame_gives_its_sharp_frames_equal_to_the_model_called_on_its_win
         inside = events[(events['t'] >= t0) & (events['t'] <= t1)]
         stamps = render_timestamps(t0, t1, N)
         sharp = model.deblur(image_to_luminance(frame), inside, (t0, t1), stamps)
-        expected += [(int(s), luminance_to_fields(img, 'mono16').data) for s, img in zip(stamps, sharp)]
+        expected += [
+            (int(s), luminance_to_fields(img, 'mono16').data) for s, img in zip(stamps, sharp)
+        ]
 
     written = _messages(tmp_path / 'sharp.mcap')[SHARP_TOPIC]
     assert [(_stamp(m), m.data.tobytes()) for _t, m in written] == expected
@@ -83,7 +88,9 @@ def test_every_frame_gives_its_sharp_frames_equal_to_the_model_called_on_its_win
     capture = cv2.VideoCapture(str(tmp_path / 'sharp.mp4'))
     assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 3 * N
     sheet = cv2.imread(str(tmp_path / 'contact_sheet.png'))
-    assert sheet is not None and sheet.shape[0] > 3 * 2 * 100  # 3 rows, each with a ground-truth line
+    assert (
+        sheet is not None and sheet.shape[0] > 3 * 2 * 100
+    )  # 3 rows, each with a ground-truth line
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     assert metrics['sharp_frames'] == 3 * N
 
@@ -94,7 +101,10 @@ def test_psnr_compares_each_sharp_frame_with_the_truth_at_its_stamp(
     params = NodeParams(model=str(checkpoint), frames_per_exposure=N, output_encoding='32FC1')
     result = run_offline(synthetic_bag, tmp_path, params, progress=False)
     source = _messages(synthetic_bag)
-    truth = {_stamp(m): image_to_luminance(m) for _t, m in source['/event_camera/ground_truth/image_raw']}
+    truth = {
+        _stamp(m): image_to_luminance(m)
+        for _t, m in source['/event_camera/ground_truth/image_raw']
+    }
     frames = [image_to_luminance(m) for _t, m in source['/event_camera/image_raw']]
     sharp = _messages(tmp_path / 'sharp.mcap')[SHARP_TOPIC]
     scores = [offline.psnr(image_to_luminance(m), truth[_stamp(m)]) for _t, m in sharp]
@@ -105,18 +115,28 @@ def test_psnr_compares_each_sharp_frame_with_the_truth_at_its_stamp(
 
 
 def test_topics_are_found_by_type_and_name() -> None:
-    topics = {'/cam/events': 'event_camera_msgs/msg/EventPacket', '/cam/image_raw': 'sensor_msgs/msg/Image',
-              '/cam/exposure': 'std_msgs/msg/Int32', '/cam/ground_truth/image_raw': 'sensor_msgs/msg/Image'}
-    assert choose_topics(topics) == offline.BagTopics('/cam/events', '/cam/image_raw', '/cam/exposure',
-                                                      '/cam/ground_truth/image_raw')
-    with pytest.raises(ValueError, match=r'the bag has 0 frame topics \[\], expected one: name it with '
-                                         '--frames-topic'):
+    topics = {
+        '/cam/events': 'event_camera_msgs/msg/EventPacket',
+        '/cam/image_raw': 'sensor_msgs/msg/Image',
+        '/cam/exposure': 'std_msgs/msg/Int32',
+        '/cam/ground_truth/image_raw': 'sensor_msgs/msg/Image',
+    }
+    assert choose_topics(topics) == offline.BagTopics(
+        '/cam/events', '/cam/image_raw', '/cam/exposure', '/cam/ground_truth/image_raw'
+    )
+    with pytest.raises(
+        ValueError,
+        match=r'the bag has 0 frame topics \[\], expected one: name it with '
+        '--frames-topic',
+    ):
         choose_topics({'/cam/events': 'event_camera_msgs/msg/EventPacket'})
 
 
 def test_deblur_bag_fails_with_a_clear_message(tmp_path: Path, capsys, checkpoint: Path) -> None:
     events_only = REPO / 'bags' / 'test_events_2'
-    assert offline.main([str(events_only), '--out', str(tmp_path), '--model', str(checkpoint)]) == 2
+    assert (
+        offline.main([str(events_only), '--out', str(tmp_path), '--model', str(checkpoint)]) == 2
+    )
     assert 'the bag has 0 frame topics' in capsys.readouterr().err
 
     truncated = tmp_path / 'truncated'
@@ -128,7 +148,13 @@ def test_deblur_bag_fails_with_a_clear_message(tmp_path: Path, capsys, checkpoin
     assert f'deblur_bag: error: {truncated}: the bag looks truncated or corrupt' in err
 
 
-def test_deblur_bag_refuses_a_model_that_does_not_load(synthetic_bag: Path, tmp_path: Path, capsys) -> None:
-    assert offline.main([str(synthetic_bag), '--out', str(tmp_path), '--model',
-                         str(tmp_path / 'missing.pt')]) == 2
+def test_deblur_bag_refuses_a_model_that_does_not_load(
+    synthetic_bag: Path, tmp_path: Path, capsys
+) -> None:
+    assert (
+        offline.main(
+            [str(synthetic_bag), '--out', str(tmp_path), '--model', str(tmp_path / 'missing.pt')]
+        )
+        == 2
+    )
     assert 'cannot load model' in capsys.readouterr().err

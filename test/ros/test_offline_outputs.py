@@ -52,7 +52,9 @@ def test_video_keeps_every_frame_its_size_rate_and_brightness(tmp_path: Path) ->
 def test_video_refuses_a_frame_of_another_size(tmp_path: Path) -> None:
     with VideoWriter(tmp_path / 'v.mp4', fps=10) as writer:
         writer.write(np.zeros((16, 16), np.float32))
-        with pytest.raises(ValueError, match=r'frame size \(8, 16\) differs from the first frame \(16, 16\)'):
+        with pytest.raises(
+            ValueError, match=r'frame size \(8, 16\) differs from the first frame \(16, 16\)'
+        ):
             writer.write(np.zeros((16, 8), np.float32))
 
 
@@ -69,10 +71,17 @@ def test_float_frames_are_clipped_and_rounded_to_8_bit_grey() -> None:
 
 
 def test_event_image_colours_pixels_by_net_polarity() -> None:
-    events = _events([(0, 1, 0, 1), (1, 1, 0, 1), (2, 1, 0, -1),  # net ON at (x=1, y=0)
-                      (3, 2, 1, -1),  # OFF at (2, 1)
-                      (4, 0, 1, 1), (5, 0, 1, -1),  # net zero at (0, 1)
-                      (6, 9, 9, 1)])  # outside a 3x2 sensor: ignored
+    events = _events(
+        [
+            (0, 1, 0, 1),
+            (1, 1, 0, 1),
+            (2, 1, 0, -1),  # net ON at (x=1, y=0)
+            (3, 2, 1, -1),  # OFF at (2, 1)
+            (4, 0, 1, 1),
+            (5, 0, 1, -1),  # net zero at (0, 1)
+            (6, 9, 9, 1),
+        ]
+    )  # outside a 3x2 sensor: ignored
     image = render_events(events, height=2, width=3)
     assert tuple(image[0, 1]) == (40, 40, 230)
     assert tuple(image[1, 2]) == (230, 110, 30)
@@ -86,7 +95,9 @@ def test_pick_evenly_keeps_the_first_and_last_frame() -> None:
     assert pick_evenly(7, 1) == [3]
 
 
-def test_contact_sheet_has_a_ground_truth_line_only_where_the_row_has_truth(tmp_path: Path) -> None:
+def test_contact_sheet_has_a_ground_truth_line_only_where_the_row_has_truth(
+    tmp_path: Path,
+) -> None:
     h, w = 20, 30
     blurry = np.full((h, w), 0.5, np.float32)
     sharp = np.stack([np.full((2 * h, 2 * w), i / 6, np.float32) for i in range(7)])  # scale 2
@@ -102,9 +113,11 @@ def test_contact_sheet_has_a_ground_truth_line_only_where_the_row_has_truth(tmp_
     # The last sharp tile is the brightest frame (1.0): white under its label.
     assert without[18:, -60:].min() == 255
     # The truth line shows all-white frames under the sharp ones.
-    assert with_truth[line + 4 + 18:, 2 * 64:].min() >= 40
-    assert (with_truth[line + 4 + 18:, 2 * 64:] == 255).mean() > 0.9
-    path = write_contact_sheet(tmp_path / 'sheet.png', [SheetRow('f0', blurry, events, sharp, truth)])
+    assert with_truth[line + 4 + 18 :, 2 * 64 :].min() >= 40
+    assert (with_truth[line + 4 + 18 :, 2 * 64 :] == 255).mean() > 0.9
+    path = write_contact_sheet(
+        tmp_path / 'sheet.png', [SheetRow('f0', blurry, events, sharp, truth)]
+    )
     assert cv2.imread(str(path)).shape[2] == 3
 
 

@@ -139,3 +139,15 @@ def test_bad_input_shapes_are_named() -> None:
         net(blurry, voxel[:, :10], torch.zeros(1))
     with pytest.raises(InputError, match=r'blurry must be \(B, 1, H, W\)'):
         net(blurry[0], voxel, torch.zeros(1))
+
+
+def test_keypoints_interpolated_from_the_coarse_grid_stay_monotone_and_spanning() -> None:
+    cfg = ModelConfig(**TINY, backbone_scale=2, head_grid='backbone', n_segments=5)
+    net = DeblurSRNet(cfg).eval()
+    _perturb_output_layer(net, 2.0)
+    with torch.no_grad():
+        rep = net.predict(*_inputs(13, 17), scale=2)
+    kp = rep.keypoints
+    assert kp.shape == (1, 6, 26, 34)
+    assert torch.all(kp[:, 0] == -1) and torch.all(kp[:, -1] == 1)
+    assert torch.all(kp[:, 1:] >= kp[:, :-1])
