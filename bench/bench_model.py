@@ -3,15 +3,17 @@
     tools/run.sh .venv/bin/python bench/bench_model.py [--device cuda] [--threads 2]
 
 Prints a table (preset x resolution: params, backbone+head ms, render ms for N=14 and N=120, the
-full ``Deblurrer.deblur`` call with 14 frames) and the reference-renderer comparison, and writes
-bench/results/model.json. Timings are medians over ``--repeats`` runs after a warm-up. On a shared
-machine run it with ``nice`` off only briefly and say so next to the numbers.
+full ``Deblurrer.deblur`` call with 14 frames, median and min) and the reference-renderer
+comparison, and writes bench/results/model.json. Timings are medians over ``--repeats`` runs after
+a warm-up (the paper preset: 2 runs on a CPU); the load average is recorded next to them, since
+on a shared machine the median mostly measures the other jobs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -27,6 +29,10 @@ from deblursr_core.spiking import keypoints_from_logits, render_spikes, render_s
 from deblursr_core.voxel import voxelize_events
 
 RESOLUTIONS = ((180, 240), (260, 346))
+COLUMNS = (
+    f'{"preset":>22} {"size":>8} {"params":>11} {"net ms":>8} {"render14":>9} {"render120":>10} '
+    f'{"deblur14":>9} {"min":>7}'
+)
 T0, T1 = 0, 40_000_000  # a 40 ms exposure
 
 
@@ -35,7 +41,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def _median_ms(fn, repeats: int, device: torch.device) -> float:
+def _times_ms(fn, repeats: int, device: torch.device) -> list[float]:
     fn()  # warm-up
     _sync(device)
     times = []
@@ -44,7 +50,11 @@ def _median_ms(fn, repeats: int, device: torch.device) -> float:
         fn()
         _sync(device)
         times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
+    return times
+
+
+def _median_ms(fn, repeats: int, device: torch.device) -> float:
+    return statistics.median(_times_ms(fn, repeats, device))
 
 
 def _scene(h: int, w: int, n_events: int, seed: int = 0):
@@ -65,8 +75,19 @@ def _random_head(net: DeblurSRNet) -> None:
         net.head.out.weight.normal_(0.0, 0.05)
 
 
-def bench_preset(name: str, h: int, w: int, device: torch.device, repeats: int, n_events: int):
-    cfg = ModelConfig.preset(name)
+def parse_spec(spec: str) -> tuple[str, dict]:
+    """'fast' or 'fast:backbone_scale=1,n_segments=8' -> (preset, overrides)."""
+    name, _, rest = spec.partition(':')
+    changes = {}
+    for item in filter(None, rest.split(',')):
+        key, _, value = item.partition('=')
+        changes[key] = json.loads(value) if value[:1] in '0123456789-[{' else value
+    return name, changes
+
+
+def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, n_events: int):
+    name, changes = parse_spec(spec)
+    cfg = ModelConfig.preset(name, **changes)
     net = DeblurSRNet(cfg)
     _random_head(net)
     deblurrer = Deblurrer.from_model(net, cfg, device=device)
@@ -84,16 +105,17 @@ def bench_preset(name: str, h: int, w: int, device: torch.device, repeats: int, 
             tau = torch.linspace(-1, 1, n, device=device)
             render[n] = _median_ms(lambda tau=tau: model.render(rep, tau), repeats, device)
     ts = np.linspace(T0, T1, 14).astype(np.int64)
-    total_ms = _median_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
+    total = _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
     return {
-        'preset': name,
+        'preset': spec,
         'height': h,
         'width': w,
         'params': net.parameter_count,
         'predict_ms': predict_ms,
         'render14_ms': render[14],
         'render120_ms': render[120],
-        'deblur14_ms': total_ms,
+        'deblur14_ms': statistics.median(total),
+        'deblur14_min_ms': min(total),
     }
 
 
@@ -130,31 +152,43 @@ def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 2
     }
 
 
+def _format_row(row: dict) -> str:
+    size = f'{row["height"]}x{row["width"]}'
+    return (
+        f'{row["preset"]:>22} {size:>8} {row["params"]:>11,} {row["predict_ms"]:>8.1f} '
+        f'{row["render14_ms"]:>9.1f} {row["render120_ms"]:>10.1f} {row["deblur14_ms"]:>9.1f} '
+        f'{row["deblur14_min_ms"]:>7.1f}'
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--device', default='cpu', help="'cpu' or 'cuda'")
     parser.add_argument('--threads', type=int, default=2, help='torch CPU threads')
     parser.add_argument('--repeats', type=int, default=7)
-    parser.add_argument('--presets', nargs='+', default=['fast', 'base', 'paper'])
+    parser.add_argument(
+        '--presets',
+        nargs='+',
+        default=['fast', 'fast:backbone_scale=1', 'base', 'paper'],
+        help="presets, optionally with overrides: 'fast:backbone_scale=1,n_segments=8'",
+    )
     parser.add_argument('--events', type=int, default=50_000, help='events per exposure')
     parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'model.json'))
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     rows = []
-    header = f'{"preset":>6} {"size":>8} {"params":>11} {"net ms":>8} {"rend14":>7} {"rend120":>8} {"deblur14":>9}'
-    print(header)
+    load_before = os.getloadavg()
+    print(f'device {device}, {args.threads} threads, load average {load_before[0]:.1f}')
+    print(COLUMNS)
     for name in args.presets:
         for h, w in RESOLUTIONS:
-            repeats = args.repeats if name != 'paper' or device.type == 'cuda' else 2
+            heavy = name.startswith('paper') and device.type != 'cuda'
+            repeats = 2 if heavy else args.repeats
             row = bench_preset(name, h, w, device, repeats, args.events)
             rows.append(row)
-            print(
-                f'{name:>6} {h}x{w:<4} {row["params"]:>11,} {row["predict_ms"]:>8.1f} '
-                f'{row["render14_ms"]:>7.1f} {row["render120_ms"]:>8.1f} {row["deblur14_ms"]:>9.1f}',
-                flush=True,
-            )
-    reference = bench_reference(device, 3)
+            print(_format_row(row), flush=True)
+    reference = bench_reference(device, 2)
     print(
         f'render 180x240, n=10, k=3, N=14: fast {reference["fast_ms"]:.1f} ms, reference loop '
         f'{reference["reference_ms"]:.1f} ms ({reference["speedup"]:.1f}x), max |diff| '
@@ -166,6 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         'torch': torch.__version__,
         'machine': platform.processor() or platform.machine(),
         'events_per_exposure': args.events,
+        'load_average_before_after': [load_before[0], os.getloadavg()[0]],
         'rows': rows,
         'reference_renderer': reference,
     }

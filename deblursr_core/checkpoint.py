@@ -19,7 +19,10 @@ from deblursr_core.network.model import DeblurSRNet
 
 __all__ = ['CHECKPOINT_FORMAT', 'load_checkpoint', 'save_checkpoint']
 
-CHECKPOINT_FORMAT = 'deblursr-checkpoint-v1'
+CHECKPOINT_FORMAT = 'deblursr-checkpoint-v2'
+# v1 files came from an earlier model definition (backbone_scale > 1 took log1p before pooling and
+# upsampled width logits, not keypoints): their weights would load but compute something else.
+_RETIRED_FORMATS = {'deblursr-checkpoint-v1'}
 _PLAIN = (str, int, float, bool, type(None))
 
 
@@ -79,6 +82,11 @@ def load_checkpoint(
             f'{path} is not a loadable checkpoint ({type(error).__name__}: {error}); only '
             'files written by save_checkpoint load, and they must hold plain types only'
         ) from error
+    if isinstance(payload, dict) and payload.get('format') in _RETIRED_FORMATS:
+        raise CheckpointError(
+            f'{path} was written by an earlier model definition ({payload["format"]}); its '
+            f'weights do not fit the current code ({CHECKPOINT_FORMAT}): retrain the model'
+        )
     if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
         found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(

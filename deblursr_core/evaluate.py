@@ -133,6 +133,12 @@ def edi_predictor(c: float | None) -> Predictor:
     return predict
 
 
+def blurry_predictor(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
+    """No deblurring: the blurry frame at every timestamp (the floor every method must clear)."""
+    blurry, _, _, ts = _inputs(sample)
+    return _bicubic(np.repeat(blurry[None], len(ts), axis=0), scale)
+
+
 def model_predictor(deblurrer: Deblurrer) -> Predictor:
     """DeblurSR renders at the output resolution itself; the polynomial head has no
     super-resolution
@@ -232,7 +238,7 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
     results: dict[str, Any] = {'data': str(args.data), 'n_samples': len(samples), 'tables': {}}
     figure_preds: dict[str, list[NDArray[np.float32]]] = {}
 
-    table1 = []
+    table1 = [evaluate_method('blurry input (no deblurring)', blurry_predictor, samples)[0]]
     for label, c in [('EDI (automatic c)', None)] + (
         [(f'EDI (true c = {args.true_c})', args.true_c)] if args.true_c else []
     ):

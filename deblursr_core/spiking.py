@@ -143,6 +143,7 @@ def render_spikes(
     blurry: torch.Tensor,
     tau: torch.Tensor,
     normalization: str = 'exact',
+    keypoint_softness: float = 0.0,
 ) -> torch.Tensor:
     """Render L(tau) (B, N, H, W) for any batch of timestamps in the closed interval [-1, 1].
 
@@ -150,6 +151,11 @@ def render_spikes(
     (timestamp, pixel) gathers only its active segment. ``normalization``: 'exact' (the analytic
     integral, independent of the rendered timestamps), 'discrete' (the authors' variant: c makes
     the mean over the N rendered timestamps equal B) or 'none' (c = 0, the ablation).
+
+    ``keypoint_softness`` > 0 (training): the frames stay exactly the hard rendering, but the
+    keypoints also receive the gradient of a soft segment assignment of that width (a
+    straight-through estimator, see ``_soft_keypoint_gradient``); otherwise they learn only
+    through c, since moving a keypoint changes the hard frames discontinuously.
 
     Internally pixels come first and segments / timestamps last ((B, H, W, n), (B, H, W, N)): a
     gather along the last axis is an order of magnitude faster than along the channel axis. The
@@ -171,9 +177,44 @@ def render_spikes(
         torch.gather(intercept_last, 3, index),
         torch.gather(slope_last, 3, index),
         tau[:, None, None, :],
-    ).permute(0, 3, 1, 2)
+    )
+    if keypoint_softness > 0 and keypoints.requires_grad and torch.is_grad_enabled():
+        soft = _soft_keypoint_gradient(
+            keypoints.permute(0, 2, 3, 1),
+            slope_last.detach(),
+            intercept_last.detach(),
+            tau,
+            keypoint_softness,
+        )
+        video = video + (soft - soft.detach())  # the value is the hard video; the gradient not
+    video = video.permute(0, 3, 1, 2)
     if normalization == 'discrete':
         video = video + (blurry - video.mean(1, keepdim=True))
+    return video
+
+
+def _soft_keypoint_gradient(
+    keypoints_last: torch.Tensor,
+    slope_last: torch.Tensor,
+    intercept_last: torch.Tensor,
+    tau: torch.Tensor,
+    softness: float,
+) -> torch.Tensor:
+    """The video under a soft segment assignment, (B, H, W, N), differentiable in the keypoints.
+
+    Segment i holds sigmoid((tau - t_i) / s) - sigmoid((tau - t_{i+1}) / s) of each timestamp
+    (with the fixed ends as hard steps), so the weights sum to 1; telescoping the sum gives
+    V_0 + sum_j sigmoid((tau - t_j) / s) (V_j - V_{j-1}) over the interior keypoints, where
+    V_i = slope_i * tau + intercept_i. As s -> 0 it is the hard rendering.
+    """
+    t = tau[:, None, None, :]  # (B, 1, 1, N)
+    video = torch.addcmul(intercept_last[..., :1], slope_last[..., :1], t)
+    d_slope = slope_last[..., 1:] - slope_last[..., :-1]
+    d_intercept = intercept_last[..., 1:] - intercept_last[..., :-1]
+    for j in range(1, keypoints_last.shape[-1] - 1):
+        step = torch.sigmoid((t - keypoints_last[..., j : j + 1]) / softness)
+        jump = torch.addcmul(d_intercept[..., j - 1 : j], d_slope[..., j - 1 : j], t)
+        video = video + step * jump
     return video
 
 

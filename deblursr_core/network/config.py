@@ -48,6 +48,9 @@ class ModelConfig:
     head_depth: int = 5  # residual blocks of the per-pixel MLP
     keypoints: str = 'auto'  # 'auto' (AK, predicted widths) or 'heuristic' (from event times)
     normalization: str = 'exact'  # IN: 'exact' analytic integral, 'discrete' (authors'), 'none'
+    keypoint_softness: float = 0.05  # training only: keypoints also get the gradient of a soft
+    #                                  segment assignment this wide in tau (frames stay hard);
+    #                                  0 = the authors' (keypoints learn through c alone)
     backbone_scale: int = 1  # the backbone runs on a grid this many times coarser than the input
     head_grid: str = 'output'  # 'output': features upsampled, head per output pixel (the paper's
     #                            super-resolution); 'backbone': head on the backbone grid, its
@@ -72,6 +75,10 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ConfigError(f'{name} must be a non-negative integer, got {value!r}')
+        softness = self.keypoint_softness
+        if isinstance(softness, bool) or not isinstance(softness, (int, float)) or softness < 0:
+            raise ConfigError(f'keypoint_softness must be a number >= 0, got {softness!r}')
+        object.__setattr__(self, 'keypoint_softness', float(softness))
         widths = tuple(self.unet_widths)
         if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
             raise ConfigError(f'unet_widths must be positive integers, got {self.unet_widths!r}')

@@ -7,7 +7,6 @@ once and render many timestamps in chunks.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -191,8 +190,15 @@ class DeblurSRNet(nn.Module):
         """Frames (B, N, Ho, Wo) at normalized times tau (B, N) or (N,) in [-1, 1]; unclipped."""
         if self.cfg.representation == 'poly':
             return render_polynomial(rep.coefficients, rep.blurry, tau)
+        softness = self.cfg.keypoint_softness if self.training else 0.0
         return render_spikes(
-            rep.keypoints, rep.slopes, rep.intercepts, rep.blurry, tau, self.cfg.normalization
+            rep.keypoints,
+            rep.slopes,
+            rep.intercepts,
+            rep.blurry,
+            tau,
+            self.cfg.normalization,
+            softness,
         )
 
     def forward(

@@ -16,12 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_ros.decoders.errors import MalformedPacketError
-from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, pack_events
+from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
     count_field,
     increment_table,
     register_table,
+    word_type_counts,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -34,11 +35,10 @@ _KNOWN = np.zeros(16, dtype=bool)
 _KNOWN[[0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x7, 0x8, 0x9, 0xA, 0xE, 0xF]] = True
 # packed register fields: 0 y, 1 time low, 2 time high, 3 vector base
 _INCREMENT = increment_table({ADDR_Y: 0, TIME_LOW: 1, TIME_HIGH: 2, VECT_BASE_X: 3}, _KNOWN)
-# event word kinds: 1 single event, 2 VECT_12, 3 VECT_8, 4 trigger
+# event word kinds: 1 single event, 2 VECT_12, 3 VECT_8 (triggers are found apart)
 _KIND = np.zeros(16, dtype=np.uint8)
-_KIND[[ADDR_X, VECT_12, VECT_8, EXT_TRIGGER]] = [1, 2, 3, 4]
+_KIND[[ADDR_X, VECT_12, VECT_8]] = [1, 2, 3]
 EVT3_WRAP_JITTER = 10
-_IS_EVENT = _KIND > 0
 _US_TO_NS = 1000
 
 
@@ -69,38 +69,48 @@ class Evt3Stream:
     def decode(self, words: NDArray[np.uint16], width: int, height: int) -> DecodedPacket:
         """Decode one packet's words; raises ``MalformedPacketError`` on a word of unknown type,
         and then the stream state is as before the packet."""
-        st = replace(self.state)  # work on a copy: commit only when the whole packet decoded
-        code = (words >> 12).astype(np.uint8)
-        columns, triggers = [], []
-        for a in range(0, max(words.size, 1), CHUNK_WORDS):
-            cols, trig = _decode_chunk(
-                words[a : a + CHUNK_WORDS], code[a : a + CHUNK_WORDS], a, words.size, st
+        code = words >> 12
+        # histograms of the word types: refuse unknown types, size the output exactly and tell
+        # each chunk whether it needs the vector / trigger paths at all
+        chunk_counts = word_type_counts(code)
+        counts = chunk_counts.sum(axis=0)
+        if counts[~_KNOWN].any():
+            i = int(np.argmax(~_KNOWN[code]))
+            raise MalformedPacketError(
+                f'evt3 word {i} of {words.size} (0x{int(words[i]):04x}) has unknown type '
+                f'0x{int(code[i]):x}: the packet is not evt3 or is corrupt; drop it and decode '
+                'the next one'
             )
-            columns.append(cols)
+        capacity = int(counts[ADDR_X])
+        for word_type, mask in ((VECT_12, 0xFFF), (VECT_8, 0xFF)):
+            if counts[word_type]:
+                capacity += int(np.bitwise_count(words[code == word_type] & mask).sum())
+        st = replace(self.state)  # work on a copy: commit only when the whole packet decoded
+        writer = EventWriter(capacity, width, height)
+        triggers = []
+        for a, n in zip(range(0, max(words.size, 1), CHUNK_WORDS), chunk_counts, strict=True):
+            b = a + CHUNK_WORDS
+            trig = _decode_chunk(words[a:b], code[a:b], st, writer, n)
             if trig is not None:
                 triggers.append(trig)
         self.state = st
-        t, x, y, on = (
-            np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns, strict=True)
-        )
-        events, n_dropped = pack_events(t, x, y, on, width, height)
+        events, n_dropped = writer.finish()
         trig = np.concatenate(triggers) if triggers else np.empty(0, dtype=TRIGGER_DTYPE)
         return DecodedPacket(events, trig, n_dropped)
 
 
 def _decode_chunk(
-    words: NDArray[np.uint16], code: NDArray[np.uint8], offset: int, total: int, st: Evt3State
-) -> tuple[tuple[NDArray, ...], NDArray | None]:
-    """Decode up to CHUNK_WORDS words, updating ``st``: ((t, x, y, on) columns, triggers)."""
-    inc = np.take(_INCREMENT, code)
-    if inc.size and inc.min() < 0:
-        i = int(np.argmax(inc < 0))
-        raise MalformedPacketError(
-            f'evt3 word {offset + i} of {total} (0x{int(words[i]):04x}) has unknown type '
-            f'0x{int(code[i]):x}: the packet is not evt3 or is corrupt; drop it and decode the '
-            'next one'
-        )
-    packed = np.cumsum(inc)
+    words: NDArray[np.uint16],
+    code: NDArray[np.uint16],
+    st: Evt3State,
+    writer: EventWriter,
+    counts: NDArray[np.int64],
+) -> NDArray | None:
+    """Decode up to CHUNK_WORDS words (of known types) into ``writer``, updating ``st``; returns
+    the chunk's triggers. ``counts``: the chunk's word-type histogram (a chunk without vector
+    words takes the short path)."""
+    plain = not (counts[VECT_12] or counts[VECT_8])
+    packed = np.cumsum(np.take(_INCREMENT, code))
 
     # -- the clock: every time word counts, also those before the first valid time
     high_pos = np.flatnonzero(code == TIME_HIGH)
@@ -119,37 +129,49 @@ def _decode_chunk(
     start = 0 if st.has_valid_time else _first_valid_word(code, high_pos, st.has_time_high)
     st.has_time_high = st.has_time_high or bool(high_pos.size)
     if start > words.size:  # no valid time yet: nothing else counts
-        return _no_events(), None
+        return None
     st.has_valid_time = True
 
-    ev = np.flatnonzero(np.take(_IS_EVENT, code))
+    if plain:
+        ev = np.flatnonzero(code == ADDR_X)
+    else:
+        kind = np.take(_KIND, code)
+        ev = np.flatnonzero(kind)
     if start:
         ev = ev[np.searchsorted(ev, start) :]
     skipped = packed[start - 1] if start else 0  # setters before the valid time do not count
-    k = np.take(_KIND, code[ev])
     w = words[ev]
     c = packed[ev]
     y_table = register_table(st.y, np.compress(code == ADDR_Y, words) & 0x7FF)
     y_table[1 : 1 + int(count_field(np.int64(skipped), 0))] = st.y
     # TIME_LOW fills the 12 bits below TIME_HIGH, so | is +: scale the small tables, not t
-    t = (high_table * _US_TO_NS)[count_field(c, 2)] + (low_table * _US_TO_NS)[count_field(c, 1)]
+    high_ns, low_ns = high_table * _US_TO_NS, low_table * _US_TO_NS
+    t = high_ns[count_field(c, 2)]
+    t += low_ns[count_field(c, 1)]
     y = y_table[count_field(c, 0)]
     st.y = int(y_table[-1])
 
     trig = None
-    if k.size and k.max() == 4:
-        is_trig = k == 4
-        trig = np.empty(int(np.count_nonzero(is_trig)), dtype=TRIGGER_DTYPE)
-        trig['t'] = t[is_trig]
-        trig['edge'] = w[is_trig] & 1
-        trig['id'] = (w[is_trig] >> 8) & 0xF
-        keep = ~is_trig
-        ev, k, w, c, t, y = ev[keep], k[keep], w[keep], c[keep], t[keep], y[keep]
+    if counts[EXT_TRIGGER]:
+        at = np.flatnonzero(code == EXT_TRIGGER)
+        at = at[np.searchsorted(at, start) :] if start else at
+        trig = np.empty(at.size, dtype=TRIGGER_DTYPE)
+        trig['t'] = high_ns[count_field(packed[at], 2)] + low_ns[count_field(packed[at], 1)]
+        trig['edge'] = words[at] & 1
+        trig['id'] = (words[at] >> 8) & 0xF
 
+    if plain:
+        # ON = bit 11: p = 2 * on - 1 (-1 wraps to 0xFFFF, whose low byte is int8 -1)
+        writer.write(t, w & 0x7FF, y, ((w >> 10) & 2) - 1)
+        if counts[VECT_BASE_X]:  # only VECT_BASE words can change the vector registers
+            _keep_last_base(words[code == VECT_BASE_X], skipped, st)
+        return trig
+
+    k = kind[ev]
     x = (w & 0x7FF).astype(np.int64)
     on = (w >> 11) & 1
-    is_vector = k > 1
-    if is_vector.any():
+    vec = np.flatnonzero(k > 1)
+    if vec.size:
         base_pos = np.flatnonzero(code == VECT_BASE_X)
         base_words = words[base_pos].astype(np.int64)
         n_skip = int(count_field(np.int64(skipped), 3))
@@ -157,24 +179,32 @@ def _decode_chunk(
         base_on = (base_words >> 11) & 1
         base_values[:n_skip] = st.base_x
         base_on[:n_skip] = st.vector_on
-        base_count = count_field(c, 3)
-        advance = np.where(k == 2, 12, np.where(k == 3, 8, 0))
-        bases, st.base_x = vector_bases(ev, advance, base_pos, base_values, base_count, st.base_x)
+        base_count = count_field(c[vec], 3)
+        kv, wv = k[vec], w[vec]
+        advance = np.where(kv == 2, 12, 8)
+        bases, st.base_x = vector_bases(
+            ev[vec], advance, base_pos, base_values, base_count, st.base_x
+        )
         on_table = register_table(st.vector_on, base_on)
-        on = np.where(is_vector, on_table[base_count], on)
+        on[vec] = on_table[base_count]
         st.vector_on = int(on_table[-1])
-        masks = np.where(k == 2, w & 0xFFF, w & 0xFF)
-        owner, x = expand_event_words(is_vector, masks, np.where(is_vector, bases, x))
-        if owner is not None:
-            t, y, on = t[owner], y[owner], on[owner]
+        masks = np.where(kv == 2, wv & 0xFFF, wv & 0xFF)
+        owner, x = expand_event_words(vec, masks, bases, x)
+        t, y, on = t[owner], y[owner], on[owner]
         x &= 0xFFFF
-    else:
-        # no vector words: only VECT_BASE words can change the vector registers
-        base_words = words[code == VECT_BASE_X][int(count_field(np.int64(skipped), 3)) :]
-        if base_words.size:
-            st.base_x = int(base_words[-1] & 0x7FF)
-            st.vector_on = int(base_words[-1] >> 11) & 1
-    return (t, x, y, on), trig
+    elif counts[VECT_BASE_X]:
+        _keep_last_base(words[code == VECT_BASE_X], skipped, st)
+    writer.write(t, x, y, 2 * on - 1)
+    return trig
+
+
+def _keep_last_base(base_words: NDArray[np.uint16], skipped: int, st: Evt3State) -> None:
+    """A chunk without vector words: the last VECT_BASE word after the valid time sets the
+    vector registers."""
+    base_words = base_words[int(count_field(np.int64(skipped), 3)) :]
+    if base_words.size:
+        st.base_x = int(base_words[-1] & 0x7FF)
+        st.vector_on = int(base_words[-1] >> 11) & 1
 
 
 def _first_valid_word(code: NDArray[np.uint8], high_pos: NDArray, had_high: bool) -> int:
@@ -191,12 +221,3 @@ def _first_valid_word(code: NDArray[np.uint8], high_pos: NDArray, had_high: bool
         return n + 1
     lows = np.flatnonzero(code[first_high:] == TIME_LOW)
     return first_high + int(lows[0]) + 1 if lows.size else n + 1
-
-
-def _no_events() -> tuple[NDArray, ...]:
-    return (
-        np.empty(0, np.int64),
-        np.empty(0, np.int64),
-        np.empty(0, np.int64),
-        np.empty(0, np.int64),
-    )

@@ -16,12 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_ros.decoders.errors import MalformedPacketError
-from deblursr_ros.decoders.packet import DecodedPacket, pack_events
+from deblursr_ros.decoders.packet import DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
     count_field,
     increment_table,
     register_table,
+    word_type_counts,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -32,9 +33,6 @@ TIME_HIGH, TIME_LOW, ADDR_X, ADDR_Y, VECT_BASE_Y, VECT_8 = range(6)
 _KNOWN = np.arange(16) <= VECT_8
 # packed register fields: 0 x, 1 time low, 2 time high, 3 vector base
 _INCREMENT = increment_table({ADDR_X: 0, TIME_LOW: 1, TIME_HIGH: 2, VECT_BASE_Y: 3}, _KNOWN)
-_KIND = np.zeros(16, dtype=np.uint8)
-_KIND[[ADDR_Y, VECT_8]] = [1, 3]
-_IS_EVENT = _KIND > 0
 _RESTART = np.array([TIME_HIGH << 12, TIME_LOW << 12], dtype=np.uint16)
 _US_TO_NS = 1000
 
@@ -86,50 +84,47 @@ class LibcaerCmpStream:
             # packet j >= 1 starts at its restart words
             starts[1:] = np.cumsum([p.size + _RESTART.size for p in packets[:-1]]) - _RESTART.size
         bases = np.asarray(time_bases_ns, dtype=np.int64)
-        code = (words >> 12).astype(np.uint8)
-        columns = [
-            _decode_chunk(
-                words[a : a + CHUNK_WORDS],
-                code[a : a + CHUNK_WORDS],
-                a,
-                words.size,
-                st,
-                starts,
-                bases,
+        code = words >> 12
+        # histograms of the word types: refuse unknown types, size the output exactly and tell
+        # each chunk whether it needs the vector path at all
+        chunk_counts = word_type_counts(code)
+        counts = chunk_counts.sum(axis=0)
+        if counts[~_KNOWN].any():
+            i = int(np.argmax(~_KNOWN[code]))
+            raise MalformedPacketError(
+                f'libcaer_cmp word {i} of {words.size} (0x{int(words[i]):04x}) has unknown '
+                f'type {int(code[i])} (expected 0-5): the packet is not libcaer_cmp or is '
+                'corrupt; drop it and decode the next one'
             )
-            for a in range(0, max(words.size, 1), CHUNK_WORDS)
-        ]
-        t, x, y, on = (
-            np.concatenate(c) if len(columns) > 1 else c[0] for c in zip(*columns, strict=True)
-        )
+        capacity = int(counts[ADDR_Y])
+        if counts[VECT_8]:
+            capacity += int(np.bitwise_count(words[code == VECT_8] & 0xFF).sum())
+        writer = EventWriter(capacity, width, height)
+        for a, n in zip(range(0, max(words.size, 1), CHUNK_WORDS), chunk_counts, strict=True):
+            b = a + CHUNK_WORDS
+            _decode_chunk(words[a:b], code[a:b], a, st, starts, bases, writer, n)
         self.state = st
-        events, n_dropped = pack_events(t, x, y, on, width, height)
+        events, n_dropped = writer.finish()
         return DecodedPacket(events, n_out_of_bounds=n_dropped)
 
 
 def _decode_chunk(
     words: NDArray[np.uint16],
-    code: NDArray[np.uint8],
+    code: NDArray[np.uint16],
     offset: int,
-    total: int,
     st: LibcaerCmpState,
     starts: NDArray[np.int64],
     bases: NDArray[np.int64],
-) -> tuple[NDArray, ...]:
-    """Decode up to CHUNK_WORDS words, updating ``st``: (t ns, x, y, on) columns.
+    writer: EventWriter,
+    counts: NDArray[np.int64],
+) -> None:
+    """Decode up to CHUNK_WORDS words (of known types) at word ``offset`` of the batch into
+    ``writer``, updating ``st``. ``counts``: the chunk's word-type histogram.
 
     The packets of the batch start at word ``starts`` and have time bases ``bases``; every
     TIME_HIGH carries its packet's time base (each packet after the first starts with one).
     """
-    inc = np.take(_INCREMENT, code)
-    if inc.size and inc.min() < 0:
-        i = int(np.argmax(inc < 0))
-        raise MalformedPacketError(
-            f'libcaer_cmp word {offset + i} of {total} (0x{int(words[i]):04x}) has unknown type '
-            f'{int(code[i])} (expected 0-5): the packet is not libcaer_cmp or is corrupt; '
-            'drop it and decode the next one'
-        )
-    packed = np.cumsum(inc)
+    packed = np.cumsum(np.take(_INCREMENT, code))
     high_pos = np.flatnonzero(code == TIME_HIGH)
     high_us = (words[high_pos] & 0xFFF).astype(np.int64) << 12
     if bases.size > 1:
@@ -143,30 +138,39 @@ def _decode_chunk(
     st.time_high_ns, st.time_low_us = int(high_table[-1]), int(low_table[-1])
     st.x = int(x_table[-1])
 
-    ev = np.flatnonzero(np.take(_IS_EVENT, code))
-    k = np.take(_KIND, code[ev])
+    plain = not counts[VECT_8]
+    ev = np.flatnonzero(code == ADDR_Y if plain else (code == ADDR_Y) | (code == VECT_8))
     w = words[ev]
     c = packed[ev]
-    t = high_table[count_field(c, 2)] + (low_table * _US_TO_NS)[count_field(c, 1)]
+    t = high_table[count_field(c, 2)]
+    t += (low_table * _US_TO_NS)[count_field(c, 1)]
     x = x_table[count_field(c, 0)]
+    if plain:
+        # polarity = bit 11: p = 2 * on - 1 (-1 wraps to 0xFFFF, whose low byte is int8 -1)
+        writer.write(t, x, w & 0x7FF, ((w >> 10) & 2) - 1)
+        if counts[VECT_BASE_Y]:  # no vector words: only VECT_BASE words change the registers
+            base_words = words[code == VECT_BASE_Y]
+            if base_words.size:
+                st.base_y = int(base_words[-1] & 0x7FF)
+                st.vector_on = int(base_words[-1] >> 11) & 1
+        return
     y = (w & 0x7FF).astype(np.int64)
     on = (w >> 11) & 1
-    is_vector = k > 1
+    vec = np.flatnonzero(w >= VECT_8 << 12)  # the only event type above ADDR_Y
     base_pos = np.flatnonzero(code == VECT_BASE_Y)
     base_words = words[base_pos].astype(np.int64)
-    if is_vector.any():
-        base_count = count_field(c, 3)
-        bases, st.base_y = vector_bases(
-            ev, is_vector * 8, base_pos, base_words & 0x7FF, base_count, st.base_y
+    if vec.size:
+        base_count = count_field(c[vec], 3)
+        vbases, st.base_y = vector_bases(
+            ev[vec], np.full(vec.size, 8), base_pos, base_words & 0x7FF, base_count, st.base_y
         )
         on_table = register_table(st.vector_on, (base_words >> 11) & 1)
-        on = np.where(is_vector, on_table[base_count], on)
+        on[vec] = on_table[base_count]
         st.vector_on = int(on_table[-1])
-        owner, y = expand_event_words(is_vector, w & 0xFF, np.where(is_vector, bases, y))
-        if owner is not None:
-            t, x, on = t[owner], x[owner], on[owner]
+        owner, y = expand_event_words(vec, w[vec] & 0xFF, vbases, y)
+        t, x, on = t[owner], x[owner], on[owner]
         y &= 0xFFFF
     elif base_words.size:
         st.base_y = int(base_words[-1] & 0x7FF)
         st.vector_on = int(base_words[-1] >> 11) & 1
-    return t, x, y, on
+    writer.write(t, x, y, 2 * on - 1)

@@ -9,12 +9,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_core.events import empty_events
-from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, empty_triggers, pack_events
+from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, EventWriter, empty_triggers
 
 __all__ = ['decode_mono', 'decode_trigger']
 
-# the uint64 split into its fields; a view, so no shifting of 64-bit words is needed
-_MONO_FIELDS = np.dtype([('dt', '<u4'), ('x', '<u2'), ('yp', '<u2')])
+# the uint64 split into its fields; a view, so no shifting of 64-bit words is needed. yp as
+# int16: bit 15 (polarity) is its sign, so an arithmetic shift gives -1 (ON) or 0 (OFF)
+_MONO_FIELDS = np.dtype([('dt', '<u4'), ('x', '<u2'), ('yp', '<i2')])
+# events per chunk: the chunk's output (15 B each) and temporaries stay in the L2 cache while
+# its four fields are written
+_CHUNK_EVENTS = 1 << 15
 
 
 def _fields(data: NDArray[np.uint8], is_bigendian: bool) -> NDArray:
@@ -29,10 +33,18 @@ def decode_mono(
 ) -> DecodedPacket:
     """Decode one 'mono' packet (``data.size`` a multiple of 8, checked by the caller)."""
     f = _fields(data, is_bigendian)
-    yp = f['yp']
-    t = f['dt'].astype(np.int64)
-    t += np.int64(time_base_ns)
-    events, n_dropped = pack_events(t, f['x'], yp & 0x7FFF, yp >> 15, width, height)
+    writer = EventWriter(f.size, width, height)
+    base = np.int64(time_base_ns)
+    sign = np.empty(min(f.size, _CHUNK_EVENTS), dtype=np.int16)
+    for a in range(0, f.size, _CHUNK_EVENTS):
+        chunk = f[a : a + _CHUNK_EVENTS]
+        yp = chunk['yp']
+        s = sign[: yp.size]
+        np.right_shift(yp, 15, out=s)  # -1 ON, 0 OFF
+        s |= 1  # -1 ON, +1 OFF
+        np.negative(s, out=s)  # p = +1 ON, -1 OFF
+        writer.write(np.add(chunk['dt'], base), chunk['x'], yp & 0x7FFF, s)
+    events, n_dropped = writer.finish()
     return DecodedPacket(events, empty_triggers(), n_dropped)
 
 
@@ -44,7 +56,7 @@ def decode_trigger(
     triggers = np.empty(f.size, dtype=TRIGGER_DTYPE)
     triggers['t'] = f['dt'].astype(np.int64) + np.int64(time_base_ns)
     triggers['id'] = 0
-    triggers['edge'] = f['yp'] >> 15
+    triggers['edge'] = f['yp'] < 0  # bit 15
     if triggers.size > 1 and np.any(triggers['t'][1:] < triggers['t'][:-1]):
         triggers = triggers[np.argsort(triggers['t'], kind='stable')]
     return DecodedPacket(empty_events(), triggers, 0)

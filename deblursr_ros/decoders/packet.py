@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from deblursr_core.events import EVENT_DTYPE
 
-__all__ = ['TRIGGER_DTYPE', 'DecodedPacket', 'empty_triggers', 'pack_events']
+__all__ = ['TRIGGER_DTYPE', 'DecodedPacket', 'EventWriter', 'empty_triggers', 'pack_events']
 
 # External trigger edges (evt3 EXT_TRIGGER words, the deprecated 'trigger' encoding):
 # t in sensor-time ns like events, id = trigger channel, edge = 1 rising / 0 falling.
@@ -61,3 +61,61 @@ def pack_events(
     # on in {0, 1} -> p in {-1, +1}
     events['p'] = on.astype(np.int8, copy=False) * np.int8(2) - np.int8(1)
     return events, n_dropped
+
+
+class EventWriter:
+    """Builds a packet's ``EVENT_DTYPE`` array chunk by chunk, writing each chunk's columns
+    straight into the output while they are still in cache (no per-column concatenation, no
+    second pass over the whole packet), then drops and sorts like ``pack_events``.
+
+    ``capacity``: an upper bound on the number of events (the buffer grows if it is exceeded).
+    """
+
+    def __init__(self, capacity: int, width: int, height: int) -> None:
+        self._out = np.empty(max(capacity, 0), dtype=EVENT_DTYPE)
+        self._size = 0
+        self._width, self._height = width, height
+        self._check = width > 0 and height > 0
+        self._outside = False  # some event is outside width x height
+        self._unsorted = False  # some t is below the one before it
+        self._last_t: int | None = None
+
+    def write(self, t: NDArray, x: NDArray, y: NDArray, p: NDArray) -> None:
+        """Append events: ``t`` ns, ``x``, ``y`` (< 2^16) and ``p`` in {-1, +1} (any ints whose
+        low byte is the int8 value, e.g. uint16 65535 for -1)."""
+        n = t.size
+        if n == 0:
+            return
+        end = self._size + n
+        if end > self._out.size:
+            grown = np.empty(max(end, 2 * self._out.size), dtype=EVENT_DTYPE)
+            grown[: self._size] = self._out[: self._size]
+            self._out = grown
+        out = self._out[self._size : end]
+        out['t'] = t
+        out['x'] = x
+        out['y'] = y
+        np.copyto(out['p'], p, casting='unsafe')
+        if self._check and not self._outside:
+            self._outside = bool(x.max() >= self._width or y.max() >= self._height)
+        if not self._unsorted:
+            self._unsorted = bool(
+                (self._last_t is not None and t[0] < self._last_t)
+                or (n > 1 and np.any(t[1:] < t[:-1]))
+            )
+        self._last_t = int(t[-1])
+        self._size = end
+
+    def finish(self) -> tuple[NDArray, int]:
+        """(time-sorted events inside the sensor, number dropped), as ``pack_events`` gives."""
+        events = self._out[: self._size]
+        n_dropped = 0
+        if self._outside:
+            inside = (events['x'] < self._width) & (events['y'] < self._height)
+            n_dropped = int(events.size - np.count_nonzero(inside))
+            events = events[inside]
+        if self._unsorted:
+            events = events[np.argsort(events['t'], kind='stable')]
+        elif 2 * events.size < self._out.size:
+            events = events.copy()  # do not keep a mostly unused buffer alive
+        return events, n_dropped

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CHUNK_WORDS', 'count_field', 'increment_table', 'register_table']
+__all__ = ['CHUNK_WORDS', 'count_field', 'increment_table', 'register_table', 'word_type_counts']
 
 FIELD_BITS = 16
 CHUNK_WORDS = 16384  # at most (1 << FIELD_BITS) - 1; small enough for the arrays to stay in cache
@@ -40,3 +40,14 @@ def register_table(initial: int, values: NDArray) -> NDArray[np.int64]:
     table[0] = initial
     table[1:] = values
     return table
+
+
+def word_type_counts(code: NDArray) -> NDArray[np.int64]:
+    """(chunks, 16) histograms of the word types of each CHUNK_WORDS chunk (one chunk when there
+    are no words): tell each chunk whether it needs the slower vector / trigger paths."""
+    return np.stack(
+        [
+            np.bincount(code[a : a + CHUNK_WORDS], minlength=16)
+            for a in range(0, max(code.size, 1), CHUNK_WORDS)
+        ]
+    )

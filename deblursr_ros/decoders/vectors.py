@@ -12,8 +12,6 @@ from numpy.typing import NDArray
 
 __all__ = ['expand_event_words', 'vector_bases']
 
-_BIT = np.arange(12, dtype=np.uint16)
-
 
 def vector_bases(
     ev: NDArray[np.intp],
@@ -23,15 +21,16 @@ def vector_bases(
     base_count: NDArray[np.int64],
     initial: int,
 ) -> tuple[NDArray[np.int64], int]:
-    """(base at every event word, base after the chunk), modulo 2^16 like the sensor's register.
+    """(base at every vector word, base after the chunk), modulo 2^16 like the sensor's register.
 
-    ``ev``: positions of the event words; ``advance``: how far each moves the base (0 for single
-    events); ``base_pos`` / ``base_values``: the VECT_BASE words (values of skipped ones already
-    replaced by ``initial``); ``base_count``: number of VECT_BASE words up to each event word.
+    ``ev``: positions of the vector words (single-event words move no base); ``advance``: how
+    far each moves the base (12 or 8); ``base_pos`` / ``base_values``: the VECT_BASE words
+    (values of skipped ones already replaced by ``initial``); ``base_count``: number of
+    VECT_BASE words up to each vector word.
     """
     after = np.cumsum(advance)
     before = after - advance
-    # advances before each VECT_BASE word = advances of the event words before it
+    # advances before each VECT_BASE word = advances of the vector words before it
     prior = np.searchsorted(ev, base_pos)
     advanced = np.concatenate([[0], after])[prior]
     anchored = np.empty(base_values.size + 1, dtype=np.int64)
@@ -43,23 +42,34 @@ def vector_bases(
 
 
 def expand_event_words(
-    is_vector: NDArray[np.bool_], masks: NDArray, base: NDArray[np.int64]
-) -> tuple[NDArray | None, NDArray[np.int64]]:
+    vector_index: NDArray[np.intp],
+    vector_masks: NDArray,
+    vector_base: NDArray[np.int64],
+    coord: NDArray,
+) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
     """Expand event words into events, in word order and bit order.
 
-    ``is_vector``, ``masks`` and ``base`` have one entry per event word: a single-event word has
-    ``is_vector`` false and its coordinate in ``base``; a vector word has its bit mask in
-    ``masks``. Returns ``(owner, coord)``: ``owner[k]`` = index of the event word of event k
-    (``None`` when every word is a single event, then owner is the identity) and its coordinate.
+    ``coord``: the coordinate of every event word (that of a single-event word; ignored for a
+    vector word); ``vector_index``: the positions of the vector words among the event words,
+    ``vector_masks`` their bit masks and ``vector_base`` their base coordinates. Returns
+    ``(owner, coord)``: ``owner[k]`` = index of the event word of event k, and its coordinate.
     """
-    if not is_vector.any():
-        return None, base
-    vmask = masks[is_vector].astype(np.uint16)
-    counts = np.ones(is_vector.size, dtype=np.int64)
-    counts[is_vector] = np.bitwise_count(vmask)
-    owner = np.repeat(np.arange(is_vector.size), counts)
-    coord = base[owner]
-    # row-major nonzero = word order, then bit order: the order the events are in
-    _, bit = np.nonzero((vmask[:, None] >> _BIT) & 1)
-    coord[is_vector[owner]] += bit
-    return owner, coord
+    masks = vector_masks.astype('<u2')
+    n_bits = np.bitwise_count(masks).astype(np.int64)
+    counts = np.ones(coord.size, dtype=np.int64)
+    counts[vector_index] = n_bits
+    owner = np.repeat(np.arange(coord.size), counts)
+    word_coord = coord.astype(np.int64)
+    word_coord[vector_index] = vector_base
+    out = word_coord[owner]
+    # the set bits of every mask, word by word, low bit first: the order the events are in
+    # (unpackbits gives 0/1 bytes; as bool, flatnonzero takes its fast path)
+    bit = np.flatnonzero(np.unpackbits(masks.view(np.uint8), bitorder='little').view(bool))
+    bit &= 15
+    if vector_index.size == coord.size:  # every event word is a vector word
+        out += bit
+    else:  # the word's first event in the output + the bit's rank in the word
+        first_out = (np.cumsum(counts) - counts)[vector_index]
+        first_bit = np.cumsum(n_bits) - n_bits
+        out[np.repeat(first_out - first_bit, n_bits) + np.arange(bit.size)] += bit
+    return owner, out

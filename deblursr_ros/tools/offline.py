@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -27,7 +27,9 @@ from numpy.typing import NDArray
 __all__ = [
     'BagTopics',
     'BagWriter',
+    'GroundTruthScore',
     'OfflineResult',
+    'OfflineRun',
     'choose_topics',
     'load_model',
     'main',
@@ -241,15 +243,153 @@ class OfflineResult:
     dropped: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     model_seconds: float = 0.0
-    psnr_sharp_db: float | None = (
-        None  # mean over sharp frames with a ground-truth frame at their stamp
-    )
-    psnr_blurry_db: float | None = None  # the blurry input against the same ground truth
+    # Mean PSNR over the sharp frames that have a ground-truth frame at their stamp, and of the
+    # blurry input against the same ground truth (None where the bag has none).
+    psnr_sharp_db: float | None = None
+    psnr_blurry_db: float | None = None
     outputs: dict[str, str] = field(default_factory=dict)
 
 
 def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+class GroundTruthScore:
+    """PSNR of each sharp frame, and of its blurry input, against the ground truth at its stamp.
+
+    A bag may record a window's ground truth after the window is ready, so windows wait here until
+    the truth of all their stamps has come (or the bag has ended)."""
+
+    def __init__(self) -> None:
+        self.truth: dict[int, NDArray[np.float32]] = {}
+        self.sharp_db: list[float] = []
+        self.blurry_db: list[float] = []
+        self._waiting: list[tuple[Any, NDArray[np.float32]]] = []
+
+    def add(self, window: Any, sharp: NDArray[np.float32]) -> None:
+        self._waiting.append((window, sharp))
+        self.flush(final=False)
+
+    def flush(self, final: bool) -> None:
+        waiting = []
+        for window, sharp in self._waiting:
+            stamps = [int(t) for t in window.timestamps_ns]
+            if not final and not all(t in self.truth for t in stamps):
+                waiting.append((window, sharp))
+                continue
+            for image, t in zip(sharp, stamps):
+                reference = self.truth.get(t)
+                if reference is not None and reference.shape == image.shape:
+                    self.sharp_db.append(psnr(image, reference))
+                    self.blurry_db.append(psnr(window.frame.image, reference))
+        self._waiting = waiting
+
+    def references(self, window: Any) -> NDArray[np.float32] | None:
+        """The truth at every stamp of `window`, or None where one is missing."""
+        found = [self.truth.get(int(t)) for t in window.timestamps_ns]
+        return np.stack(found) if found and all(r is not None for r in found) else None
+
+
+class OfflineRun:
+    """deblur_node's input callbacks and inference, driven by a bag instead of subscriptions: the
+    same Windower (with its wall clock frozen at 0, so no window times out before the bag ends),
+    the same exposure rule, the same size check and the same model."""
+
+    def __init__(
+        self, params: Any, topics: BagTopics, sheet_indices: set[int], sinks: Any
+    ) -> None:
+        from deblursr_ros.decoders import EventDecoder
+        from deblursr_ros.window import Windower
+
+        self.params = params
+        self.topics = topics
+        self.model = load_model(params.model, params.device)
+        self.windower = Windower(window_config(params))
+        self.decoder = EventDecoder()
+        self.exposure_ns = params.exposure_us * 1000
+        self.sensor_size: tuple[int, int] | None = None
+        self.result = OfflineResult()
+        self.score = GroundTruthScore()
+        self.sheet_indices = sheet_indices
+        self.kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
+        self.writer, self.video, self.bar = sinks
+
+    def _report(self, reports: Sequence[Any]) -> None:
+        for report in reports:
+            self.bar.write(f'deblur_bag: {report.kind}: {report.message}')
+
+    def on_message(self, topic: str, msg: Any) -> None:
+        from deblursr_ros.images import image_to_luminance
+        from deblursr_ros.window import PendingFrame, exposure_window
+
+        if topic == self.topics.events:
+            if int(msg.width) > 0 and int(msg.height) > 0:
+                self.sensor_size = (int(msg.height), int(msg.width))
+            self._report(self.windower.add_events(self.decoder.decode(msg), 0.0))
+        elif topic == self.topics.exposure:
+            # As the node: the latest positive ~/exposure value, unless exposure_source is 'param'.
+            if int(msg.data) > 0 and self.params.exposure_source != 'param':
+                self.exposure_ns = int(msg.data) * 1000
+        elif topic == self.topics.ground_truth:
+            self.score.truth[_stamp_ns(msg)] = image_to_luminance(msg)
+        elif topic == self.topics.frames:
+            self.result.frames_in += 1
+            stamp = _stamp_ns(msg)
+            t0, t1 = exposure_window(stamp, self.exposure_ns, self.params.stamp_position)
+            frame = PendingFrame(image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id))
+            self._report(self.windower.add_frame(frame, 0.0))
+
+    def serve(self, now_s: float) -> None:
+        """Deblur the windows that are ready at `now_s` (inf: all of them, the bag has ended)."""
+        windows, reports = self.windower.pop_ready(now_s)
+        self._report(reports)
+        for window in windows:
+            shape = window.frame.image.shape
+            if self.sensor_size is not None and shape != self.sensor_size:
+                dropped = self.result.dropped
+                dropped['frame_size_mismatch'] = dropped.get('frame_size_mismatch', 0) + 1
+                self.bar.write(
+                    f'deblur_bag: skipped a frame of {shape[1]}x{shape[0]} pixels: the '
+                    f'events come from a {self.sensor_size[1]}x{self.sensor_size[0]} '
+                    'sensor'
+                )
+                continue
+            self._deblur(window)
+
+    def _deblur(self, window: Any) -> None:
+        from deblursr_ros.images import luminance_to_fields
+
+        frame, params = window.frame, self.params
+        started = time.monotonic()
+        sharp = self.model.deblur(
+            frame.image,
+            window.events,
+            (frame.t0_ns, frame.t1_ns),
+            window.timestamps_ns,
+            scale=params.scale,
+        )
+        self.result.model_seconds += time.monotonic() - started
+        for image, t_ns in zip(sharp, window.timestamps_ns):
+            fields = luminance_to_fields(image, params.output_encoding)
+            message = self.writer.image(int(t_ns), frame.frame_id, fields)
+            self.writer.write(SHARP_TOPIC, IMAGE, int(t_ns), message)
+            self.video.write(image)
+        if self.result.windows in self.sheet_indices:
+            self.kept.append((self.result.windows, window, sharp))
+        self.result.windows += 1
+        self.result.sharp_frames += len(sharp)
+        if self.topics.ground_truth is not None:
+            self.score.add(window, sharp)
+
+    def sheet_rows(self) -> list[Any]:
+        from deblursr_ros.tools.contact_sheet import SheetRow, render_events
+
+        rows = []
+        for index, window, sharp in self.kept:
+            image = window.frame.image
+            events = render_events(window.events, *image.shape)
+            rows.append(SheetRow(f'#{index}', image, events, sharp, self.score.references(window)))
+        return rows
 
 
 def run_offline(
@@ -260,170 +400,58 @@ def run_offline(
     fps: float = 30.0,
     sheet_rows: int = 4,
     progress: bool = True,
-    log: Callable[[str], None] = print,
 ) -> OfflineResult:
     """Deblurs every frame of a bag as deblur_node would (same Windower, same model choice) and
     writes out_dir/{sharp.mcap, sharp.mp4, contact_sheet.png, metrics.json}."""
+    import shutil
+
     from tqdm import tqdm
 
     from deblursr_ros.bagio import open_bag
-    from deblursr_ros.decoders import EventDecoder
-    from deblursr_ros.images import image_to_luminance, luminance_to_fields
     from deblursr_ros.params import NodeParams
-    from deblursr_ros.tools.contact_sheet import (
-        SheetRow,
-        pick_evenly,
-        render_events,
-        write_contact_sheet,
-    )
+    from deblursr_ros.tools.contact_sheet import pick_evenly, write_contact_sheet
     from deblursr_ros.tools.video import VideoWriter
-    from deblursr_ros.window import PendingFrame, Windower, exposure_window
 
     params = params if params is not None else NodeParams()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    result = OfflineResult()
-    model = load_model(params.model, params.device)
+    mcap = out / 'sharp.mcap'
+    if mcap.exists():
+        shutil.rmtree(mcap)
     with open_bag(bag_path) as bag:
         topics = topics or choose_topics(bag.topics())
         infos = bag.topic_infos()
-        total = sum(
-            infos[t].count
+        wanted = [
+            t
             for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth)
             if t is not None
-        )
-        frame_count = infos[topics.frames].count
-        rows_wanted = set(pick_evenly(frame_count, sheet_rows))
-        windower = Windower(window_config(params))
-        decoder = EventDecoder()
-        exposure_ns = params.exposure_us * 1000
-        sensor_size: tuple[int, int] | None = None
-        truth: dict[int, NDArray[np.float32]] = {}
-        kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
-        scores_sharp: list[float] = []
-        scores_blurry: list[float] = []
-        unscored: list[
-            tuple[Any, NDArray[np.float32]]
-        ] = []  # windows waiting for their ground truth
-
-        def score(final: bool) -> None:
-            """PSNR of each sharp frame and of its blurry input against the truth at the same
-            stamp, once the bag has given the truth of every stamp of the window (or at the end,
-            what it has)."""
-            waiting = []
-            for window, sharp in unscored:
-                stamps = [int(t) for t in window.timestamps_ns]
-                if not final and not all(t in truth for t in stamps):
-                    waiting.append((window, sharp))
-                    continue
-                for image, t in zip(sharp, stamps):
-                    reference = truth.get(t)
-                    if reference is not None and reference.shape == image.shape:
-                        scores_sharp.append(psnr(image, reference))
-                        scores_blurry.append(psnr(window.frame.image, reference))
-            unscored[:] = waiting
-
-        wanted = [
-            t for t in (topics.events, topics.frames, topics.exposure, topics.ground_truth) if t
         ]
-        mcap = out / 'sharp.mcap'
-        if mcap.exists():
-            import shutil
-
-            shutil.rmtree(mcap)
+        sheet = set(pick_evenly(infos[topics.frames].count, sheet_rows))
         with (
             BagWriter(mcap) as writer,
             VideoWriter(out / 'sharp.mp4', fps) as video,
-            tqdm(total=total, unit='msg', disable=not progress, desc='deblur_bag') as bar,
+            tqdm(
+                total=sum(infos[t].count for t in wanted),
+                unit='msg',
+                disable=not progress,
+                desc='deblur_bag',
+            ) as bar,
         ):
-
-            def serve(now_s: float) -> None:
-                windows, reports = windower.pop_ready(now_s)
-                for report in reports:
-                    bar.write(f'deblur_bag: {report.kind}: {report.message}')
-                for window in windows:
-                    frame = window.frame
-                    if sensor_size is not None and frame.image.shape != sensor_size:
-                        result.dropped['frame_size_mismatch'] = (
-                            result.dropped.get('frame_size_mismatch', 0) + 1
-                        )
-                        bar.write(
-                            f'deblur_bag: skipped a frame of {frame.image.shape[::-1]} pixels: '
-                            'the events '
-                            f'come from a {sensor_size[::-1]} sensor'
-                        )
-                        continue
-                    t_model = time.monotonic()
-                    sharp = model.deblur(
-                        frame.image,
-                        window.events,
-                        (frame.t0_ns, frame.t1_ns),
-                        window.timestamps_ns,
-                        scale=params.scale,
-                    )
-                    result.model_seconds += time.monotonic() - t_model
-                    for image, t_ns in zip(sharp, window.timestamps_ns):
-                        fields = luminance_to_fields(image, params.output_encoding)
-                        writer.write(
-                            SHARP_TOPIC,
-                            IMAGE,
-                            int(t_ns),
-                            writer.image(int(t_ns), frame.frame_id, fields),
-                        )
-                        video.write(image)
-                    index = result.windows
-                    result.windows += 1
-                    result.sharp_frames += len(sharp)
-                    if index in rows_wanted:
-                        kept.append((index, window, sharp))
-                    if topics.ground_truth is not None:
-                        unscored.append((window, sharp))
-                score(final=False)
-
+            run = OfflineRun(params, topics, sheet, (writer, video, bar))
             for topic, msgtype, _t_ns, raw in bag.messages(wanted):
                 bar.update(1)
-                msg = bag.deserialize(raw, msgtype)
-                if topic == topics.events:
-                    if int(msg.width) > 0 and int(msg.height) > 0:
-                        sensor_size = (int(msg.height), int(msg.width))
-                    for report in windower.add_events(decoder.decode(msg), 0.0):
-                        bar.write(f'deblur_bag: {report.kind}: {report.message}')
-                elif topic == topics.exposure:
-                    # As the node: the latest positive ~/exposure value, unless exposure_source is
-                    # 'param'.
-                    if int(msg.data) > 0 and params.exposure_source != 'param':
-                        exposure_ns = int(msg.data) * 1000
-                elif topic == topics.ground_truth:
-                    truth[_stamp_ns(msg)] = image_to_luminance(msg)
-                elif topic == topics.frames:
-                    result.frames_in += 1
-                    stamp = _stamp_ns(msg)
-                    t0, t1 = exposure_window(stamp, exposure_ns, params.stamp_position)
-                    pending = PendingFrame(
-                        image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id)
-                    )
-                    for report in windower.add_frame(pending, 0.0):
-                        bar.write(f'deblur_bag: {report.kind}: {report.message}')
-                serve(0.0)
+                run.on_message(topic, bag.deserialize(raw, msgtype))
+                run.serve(0.0)
             # The bag has ended: nothing more can arrive, so every waiting frame times out now.
-            serve(float('inf'))
-    result.dropped = {**dict(windower.dropped), **result.dropped}
-    score(final=True)
-    result.psnr_sharp_db = float(np.mean(scores_sharp)) if scores_sharp else None
-    result.psnr_blurry_db = float(np.mean(scores_blurry)) if scores_blurry else None
+            run.serve(float('inf'))
+    result = run.result
+    result.dropped = {**dict(run.windower.dropped), **result.dropped}
+    run.score.flush(final=True)
+    result.psnr_sharp_db = float(np.mean(run.score.sharp_db)) if run.score.sharp_db else None
+    result.psnr_blurry_db = float(np.mean(run.score.blurry_db)) if run.score.blurry_db else None
     result.outputs = {'bag': str(mcap), 'video': str(out / 'sharp.mp4')}
-    rows = []
-    for index, window, sharp in kept:
-        frame = window.frame
-        references = [truth.get(int(t)) for t in window.timestamps_ns]
-        gt = (
-            np.stack(references) if references and all(r is not None for r in references) else None
-        )
-        h, w = frame.image.shape
-        rows.append(
-            SheetRow(f'#{index}', frame.image, render_events(window.events, h, w), sharp, gt)
-        )
+    rows = run.sheet_rows()
     if rows:
         write_contact_sheet(out / 'contact_sheet.png', rows)
         result.outputs['contact_sheet'] = str(out / 'contact_sheet.png')

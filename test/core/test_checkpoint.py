@@ -51,6 +51,9 @@ def test_loading_names_what_is_wrong(tmp_path) -> None:
     (tmp_path / 'text.pt').write_text('not a checkpoint')
     with pytest.raises(CheckpointError, match='is not a loadable checkpoint'):
         load_checkpoint(tmp_path / 'text.pt')
+    torch.save({'format': 'deblursr-checkpoint-v1'}, tmp_path / 'old.pt')
+    with pytest.raises(CheckpointError, match='written by an earlier model definition'):
+        load_checkpoint(tmp_path / 'old.pt')
     torch.save({'state_dict': {}}, tmp_path / 'other.pt')
     with pytest.raises(CheckpointError, match='is not a DeblurSR checkpoint'):
         load_checkpoint(tmp_path / 'other.pt')

@@ -86,14 +86,20 @@ def test_evaluate_cli_writes_the_three_tables_json_and_figure(setup):
         assert heading in text
     results = json.loads(md.with_suffix('.json').read_text())
     labels = [r['label'] for r in results['tables']['table1']]
-    assert labels == ['EDI (automatic c)', 'EDI (true c = 0.27)', 'polynomial', 'DeblurSR']
+    assert labels == [
+        'blurry input (no deblurring)',
+        'EDI (automatic c)',
+        'EDI (true c = 0.27)',
+        'polynomial',
+        'DeblurSR',
+    ]
     assert results['sr_scale'] == 4
     assert [r['label'] for r in results['tables']['super_resolution']] == [
         'EDI (automatic c) + bicubic',
         'polynomial + bicubic',
         'DeblurSR (LR supervision)',
     ]
-    deblursr = results['tables']['table1'][3]
+    deblursr = results['tables']['table1'][4]
     assert deblursr['budget']['steps'] == 2 and deblursr['budget']['parameters'] > 0
     assert 'Budget of the learned rows (steps, batch, crop): 2 x 1 x [16, 16]' in text
     png = md.with_suffix('.png')
@@ -104,7 +110,7 @@ def test_edi_row_equals_the_metrics_computed_directly(setup):
     root, test, _, _ = setup
     md = root / 'edi_only.md'
     assert cli_main(['evaluate', '--data', str(test), '--out', str(md), '--device', 'cpu']) == 0
-    row = json.loads(md.with_suffix('.json').read_text())['tables']['table1'][0]
+    row = json.loads(md.with_suffix('.json').read_text())['tables']['table1'][1]
     psnrs = []
     for s in load_samples(test):
         pred = EDI().deblur(

@@ -200,13 +200,25 @@ def test_simulate_cli_writes_the_events_of_a_frame_file(tmp_path):
     from deblursr_core.cli import main as cli_main
 
     frames, t_ns = _ramp_video()
-    np.savez(tmp_path / 'video.npz', frames=(frames * 255).astype(np.uint8), t_ns=t_ns)
-    argv = ['simulate', '--frames', str(tmp_path / 'video.npz'), '--out', str(tmp_path / 'ev.npz'),
-            '--contrast', '0.2']
+    video = np.round(frames * 255).astype(np.uint8)
+    np.savez(tmp_path / 'video.npz', frames=video, t_ns=t_ns)
+    argv = [
+        'simulate',
+        '--frames',
+        str(tmp_path / 'video.npz'),
+        '--out',
+        str(tmp_path / 'ev.npz'),
+        '--contrast',
+        '0.2',
+    ]
     assert cli_main(argv) == 0
     with np.load(tmp_path / 'ev.npz') as z:
         events = z['events']
-    expected = simulate_events(np.round(frames * 255).astype(np.uint8) / 255.0, t_ns,
-                               SimConfig(contrast_pos=0.2, contrast_neg=0.2), rng=0)
+    expected = simulate_events(
+        video.astype(np.float32) / 255.0,
+        t_ns,
+        SimConfig(contrast_pos=0.2, contrast_neg=0.2),
+        rng=0,
+    )
     assert len(events) > 0
     assert np.array_equal(events, expected)

@@ -198,3 +198,22 @@ def test_the_batched_renderer_is_at_least_3x_faster_than_the_reference_loop() ->
     finally:
         torch.set_num_threads(threads)
     assert slow > 3 * fast, f'reference {slow * 1e3:.1f} ms vs batched {fast * 1e3:.1f} ms'
+
+
+def test_soft_keypoint_gradient_keeps_the_hard_frames_and_moves_keypoints_toward_an_edge() -> None:
+    # A pixel with an edge at tau = 0.3 (0.2 -> 0.9), modelled with 2 segments whose keypoint
+    # starts at 0: only a soft assignment tells the keypoint which way to move.
+    logits = torch.zeros(1, 2, 1, 1, dtype=torch.float64, requires_grad=True)
+    slopes = torch.zeros(1, 2, 1, 1, 1, dtype=torch.float64)
+    intercepts = torch.tensor([0.2, 0.9], dtype=torch.float64).view(1, 2, 1, 1, 1)
+    blurry = torch.ones(1, 1, 1, 1, dtype=torch.float64)
+    tau = torch.linspace(-1, 1, 41, dtype=torch.float64)
+    levels = torch.tensor([0.2, 0.9], dtype=torch.float64)
+    target = levels[(tau >= 0.3).long()].view(1, -1, 1, 1)
+    kp = keypoints_from_logits(logits)
+    hard = render_spikes(kp, slopes, intercepts, blurry, tau, 'none')
+    soft = render_spikes(kp, slopes, intercepts, blurry, tau, 'none', keypoint_softness=0.05)
+    torch.testing.assert_close(soft, hard, atol=0, rtol=0)
+    (soft - target).abs().mean().backward()
+    # Growing the first segment (logit 0 up) moves the keypoint toward the edge at 0.3.
+    assert logits.grad[0, 0, 0, 0] < 0 < logits.grad[0, 1, 0, 0]

@@ -190,3 +190,15 @@ def test_a_frame_the_node_drops_costs_one_step_timeout_only() -> None:
         FRAMES,
     )
     assert (stats.frames, stats.answers, stats.step_timeouts) == (4, 6, 1)
+
+
+def test_a_message_type_this_environment_lacks_names_the_type_and_the_fix() -> None:
+    from deblursr_ros.tools.bag_replay import message_class
+
+    assert message_class('std_msgs/msg/Int32').__name__ == 'Int32'
+    with pytest.raises(
+        ValueError,
+        match=r'the bag has messages of type acme_msgs/msg/Thing, which this '
+        r'ROS environment lacks .* or leave the topic out with --topics',
+    ):
+        message_class('acme_msgs/msg/Thing')

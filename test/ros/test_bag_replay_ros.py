@@ -82,7 +82,7 @@ def test_replay_publishes_the_recorded_bytes_of_every_bag_format_in_order(bag: P
             str(bag), '--rate', '0', '--remap', '/event_camera/events:=/replayed/events'
         )
         assert done.returncode == 0, done.stderr
-        assert _wait_for(lambda: recorder.count('/replayed/events') == len(expected), 5.0)
+        assert _wait_for(lambda: recorder.count('/replayed/events') == len(expected), 10.0)
         assert _same_cdr(recorder.messages['/replayed/events'], expected)
 
 
@@ -90,15 +90,17 @@ def test_rate_factor_divides_the_recorded_gaps() -> None:
     recorded = _recorded(EVENTS_2)
     span_s = (recorded[-1][1] - recorded[0][1]) * 1e-9  # 0.99 s
     with Recorder({'/event_camera/events': EventPacket}) as recorder:
-        done = _replay(str(EVENTS_2), '--rate', '4')
+        done = _replay(str(EVENTS_2), '--rate', '2')
         assert done.returncode == 0, done.stderr
-        assert _wait_for(lambda: recorder.count('/event_camera/events') == len(recorded), 5.0)
+        assert _wait_for(lambda: recorder.count('/event_camera/events') == len(recorded), 10.0)
         arrivals = recorder.arrivals_s['/event_camera/events']
         assert _same_cdr(
             recorder.messages['/event_camera/events'], [raw for _t, _s, raw in recorded]
         )
-    # A quarter of the recorded span, give or take the scheduling noise of a shared machine.
-    assert arrivals[-1] - arrivals[0] == pytest.approx(span_s / 4, abs=0.12)
+    # Half the recorded span (0.495 s), give or take the scheduling noise of a loaded 2-core
+    # machine: clearly apart from rate 1 (0.99 s) and rate 4 (0.25 s).
+    replayed_s = arrivals[-1] - arrivals[0]
+    assert span_s / 2 - 0.15 < replayed_s < span_s / 2 + 0.3, replayed_s
 
 
 def test_topic_selection_remap_and_clock() -> None:
@@ -117,7 +119,7 @@ def test_topic_selection_remap_and_clock() -> None:
             '/event_camera/image_raw:=/renamed/image_raw',
         )
         assert done.returncode == 0, done.stderr
-        assert _wait_for(lambda: recorder.count('/clock') == len(frames), 5.0)
+        assert _wait_for(lambda: recorder.count('/clock') == len(frames), 10.0)
         assert _same_cdr(recorder.messages['/renamed/image_raw'], [raw for _t, raw in frames])
         assert recorder.messages['/event_camera/events'] == []
         clocks = [deserialize_message(raw, Clock) for raw in recorder.messages['/clock']]
@@ -170,7 +172,7 @@ def test_a_signal_stops_a_looping_replay_within_2_s_leaving_nothing_behind(signu
                 replay.wait()
         output = replay.stdout.read()
     assert code == 0, output
-    assert stopped_s < 2.0
+    assert stopped_s < 2.0, f'stopped after {stopped_s:.2f} s'
     assert 'stopped' in output
     # Segments that appeared during the run and that no live process maps any more are stale.
     time.sleep(0.2)

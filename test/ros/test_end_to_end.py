@@ -5,6 +5,7 @@ is."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,10 @@ N = 14  # the bag's ground-truth frames per exposure, so every sharp frame has i
 
 
 def _model() -> str:
-    """The shipped fast model; EDI (no weights) until it ships."""
+    """$DEBLURSR_E2E_MODEL (a checkpoint to try), else the shipped fast model; EDI (no weights) until it
+    ships."""
+    if os.environ.get('DEBLURSR_E2E_MODEL'):
+        return os.environ['DEBLURSR_E2E_MODEL']
     return 'fast' if (REPO / 'deblursr_core' / 'models' / 'fast.pt').is_file() else 'edi'
 
 

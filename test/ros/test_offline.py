@@ -158,3 +158,25 @@ def test_deblur_bag_refuses_a_model_that_does_not_load(
         == 2
     )
     assert 'cannot load model' in capsys.readouterr().err
+
+
+def test_a_bag_corrupt_in_the_middle_ends_deblur_bag_with_a_clear_error(
+    synthetic_bag: Path, checkpoint: Path, tmp_path: Path, capsys
+) -> None:
+    corrupt = tmp_path / 'corrupt'
+    shutil.copytree(synthetic_bag, corrupt)
+    data_file = next(corrupt.glob('*.mcap'))
+    data = bytearray(data_file.read_bytes())
+    third = len(data) // 3
+    data[third : 2 * third] = b'\xff' * (
+        2 * third - third
+    )  # records of the middle, summary intact
+    data_file.write_bytes(bytes(data))
+    code = offline.main(
+        [str(corrupt), '--out', str(tmp_path / 'out'), '--model', str(checkpoint), '--no-progress']
+    )
+    assert code == 2
+    assert (
+        f'deblur_bag: error: {corrupt}: the bag looks truncated or corrupt'
+        in capsys.readouterr().err
+    )
