@@ -50,7 +50,6 @@ from deblursr_ros.window import (
     Report,
     RollingStats,
     Window,
-    WindowConfig,
     Windower,
     exposure_window,
 )
@@ -117,17 +116,7 @@ class DeblurNode(Node):
 
             torch.set_num_threads(p.num_threads)
         self.model = model if model is not None else load_model(p.model, p.device)
-        self.windower = Windower(
-            WindowConfig(
-                frames_per_exposure=p.frames_per_exposure,
-                output_rate_hz=p.output_rate_hz,
-                max_events=p.max_buffer_events,
-                max_duration_ns=round(p.max_buffer_duration_s * 1e9),
-                max_pending=p.max_pending_frames,
-                timeout_s=p.window_timeout_s,
-                time_jump_ns=round(p.time_jump_s * 1e9),
-            )
-        )
+        self.windower = Windower(p.window_config())
         self.decoder = EventDecoder()
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
         self.sensor_size: tuple[int, int] | None = None  # (H, W) from the event packets
@@ -173,6 +162,10 @@ class DeblurNode(Node):
         self.create_subscription(
             EventMsg, '~/events', self._on_events, event_qos, callback_group=self._inputs
         )
+        # ~/exposure before ~/image_raw: an exposure published with a frame is taken first.
+        self.create_subscription(
+            Int32, '~/exposure', self._on_exposure, 10, callback_group=self._inputs
+        )
         self.create_subscription(
             Image, '~/image_raw', self._on_image, frame_qos, callback_group=self._inputs
         )
@@ -183,11 +176,10 @@ class DeblurNode(Node):
             frame_qos,
             callback_group=self._inputs,
         )
-        self.create_subscription(
-            Int32, '~/exposure', self._on_exposure, 10, callback_group=self._inputs
-        )
-        self.image_pub = self.create_publisher(Image, '~/sharp/image_raw', 10)
-        self.info_pub = self.create_publisher(CameraInfo, '~/sharp/camera_info', 10)
+        # Deep enough for two exposures' worth of frames published at once.
+        out_depth = max(10, 2 * p.frames_per_exposure)
+        self.image_pub = self.create_publisher(Image, '~/sharp/image_raw', out_depth)
+        self.info_pub = self.create_publisher(CameraInfo, '~/sharp/camera_info', out_depth)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(
             min(_TICK_S, p.window_timeout_s / 4), self._on_tick, callback_group=self._inputs

@@ -11,7 +11,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from deblursr_ros.window import WindowConfig
 
 __all__ = ['NodeParams', 'ParamError', 'ParamSpec', 'param_specs', 'render_markdown_table']
 
@@ -210,6 +213,20 @@ class NodeParams:
                 f'{", ".join(sorted(names))}'
             )
         return cls(**dict(values))
+
+    def window_config(self) -> WindowConfig:
+        """The window logic's settings, as the node and the offline tool both build them."""
+        from deblursr_ros.window import WindowConfig
+
+        return WindowConfig(
+            frames_per_exposure=self.frames_per_exposure,
+            output_rate_hz=self.output_rate_hz,
+            max_events=self.max_buffer_events,
+            max_duration_ns=round(self.max_buffer_duration_s * 1e9),
+            max_pending=self.max_pending_frames,
+            timeout_s=self.window_timeout_s,
+            time_jump_ns=round(self.time_jump_s * 1e9),
+        )
 
 
 def param_specs() -> tuple[ParamSpec, ...]:

@@ -36,7 +36,6 @@ __all__ = [
     'make_typestore',
     'psnr',
     'run_offline',
-    'window_config',
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -206,21 +205,6 @@ def choose_topics(
     return BagTopics(events, frames, exposure, truth)
 
 
-def window_config(params: Any) -> Any:
-    """deblursr_ros.window.WindowConfig from NodeParams, as the node builds it."""
-    from deblursr_ros.window import WindowConfig
-
-    return WindowConfig(
-        frames_per_exposure=params.frames_per_exposure,
-        output_rate_hz=params.output_rate_hz,
-        max_events=params.max_buffer_events,
-        max_duration_ns=round(params.max_buffer_duration_s * 1e9),
-        max_pending=params.max_pending_frames,
-        timeout_s=params.window_timeout_s,
-        time_jump_ns=round(params.time_jump_s * 1e9),
-    )
-
-
 def load_model(name: str, device: str = 'cpu') -> Any:
     """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a
     path."""
@@ -304,7 +288,7 @@ class OfflineRun:
         self.params = params
         self.topics = topics
         self.model = load_model(params.model, params.device)
-        self.windower = Windower(window_config(params))
+        self.windower = Windower(params.window_config())
         self.decoder = EventDecoder()
         self.exposure_ns = params.exposure_us * 1000
         self.sensor_size: tuple[int, int] | None = None
