@@ -37,7 +37,7 @@ __all__ = [
 
 MODELS_DIR = Path(__file__).resolve().parent / 'models'
 SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt'}
-_RENDER_CHUNK_PIXELS = 1 << 24  # frames x pixels rendered at once (bounds memory for long N)
+_RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -152,6 +152,8 @@ class Deblurrer:
     def from_model(
         cls, model: DeblurSRNet, cfg: ModelConfig, device: str | torch.device = 'cpu'
     ) -> Deblurrer:
+        """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
+        channels_last memory on the CPU): pass a copy if you go on training it."""
         return cls(model, cfg, device=device)
 
     def prepare(

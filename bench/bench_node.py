@@ -1,0 +1,449 @@
+"""deblur_node while bags are replayed at 1x, 2x, 4x: latency, sustained frame rate, CPU, memory.
+
+Each run starts the installed ``deblur_node`` and ``bag_replay --loop`` as separate processes
+(the node's private topics remapped onto the bag's ``/event_camera/*``) and listens in this
+process to the replayed frames and event packets and to the node's sharp frames and
+/diagnostics. Prints a table, writes bench/results/node.json.
+
+    tools/run.sh .venv/bin/python bench/bench_node.py                  # both bags, 1x 2x 4x, 8 s
+    tools/run.sh .venv/bin/python bench/bench_node.py --rates 1 2 4 8 16 --seconds 15
+    tools/run.sh .venv/bin/python bench/bench_node.py --soak           # + 2 min at 10x: RSS
+
+What is measured, per run:
+- latency: from a frame's window closing to its first sharp frame received here. The window
+  [t0, t1] closes (in wall time) when both its frame and the first event packet whose slice ends
+  after t1 have been received here (the node needs an event past t1 or its timeout); p50 / p99
+  over every frame of every loop of the bag. The node's own figure (frame arrival -> last sharp
+  frame published, from /diagnostics) is given beside it;
+- input frames/s (frames received here), output sharp frames/s, windows the node dropped as
+  ``overload`` (the model slower than the frames) and in all; the sustained input frame rate is
+  the highest one of the runs with no overload drop;
+- CPU use of the node and of the replay (psutil, % of one core) and the node's RSS (max, and the
+  slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event rate).
+The model: ``--model`` (default: the shipped ``fast`` if present, else a ``fast``-preset
+checkpoint with random weights written to a temporary folder: the same cost, so the same timing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.prefix) / 'lib' / 'deblursr_ros'
+BAGS = {'davis346_cars': ROOT / 'bags' / 'davis346_cars', 'synthetic': ROOT / 'bags' / 'synthetic'}
+CAMERA = '/event_camera'
+SHARP = '/deblur_node/sharp/image_raw'
+
+
+@dataclass
+class Traffic:
+    """What this process received, with wall-clock receive times (time.monotonic())."""
+
+    frames: list[tuple[float, int]] = field(default_factory=list)  # (rx, stamp ns)
+    packets: list[tuple[float, int]] = field(default_factory=list)  # (rx, slice end ns)
+    sharp: list[tuple[float, int]] = field(default_factory=list)  # (rx, stamp ns)
+    exposure_us: list[tuple[float, int]] = field(default_factory=list)
+    diagnostics: dict[str, str] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def make_model(choice: str | None, folder: Path) -> tuple[str, str]:
+    """(the node's model parameter, a description)."""
+    from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
+
+    if choice:
+        return choice, choice
+    if (MODELS_DIR / SHIPPED_MODELS['fast']).is_file():
+        return 'fast', 'fast (shipped weights)'
+    import torch
+
+    from deblursr_core.checkpoint import save_checkpoint
+    from deblursr_core.network import DeblurSRNet, ModelConfig
+
+    torch.manual_seed(0)
+    cfg = ModelConfig.preset('fast')
+    net = DeblurSRNet(cfg)
+    with torch.no_grad():  # non-zero output weights: keypoints and slopes are not all trivial
+        net.head.out.weight.normal_(0.0, 0.05)
+    path = save_checkpoint(folder / 'fast_random.pt', net, cfg, note='random weights, timing only')
+    return str(path), 'fast preset, random weights (no shipped fast.pt yet; same cost)'
+
+
+def percentile(values: list[float], q: float) -> float:
+    if not values:
+        return float('nan')
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def loops(items: list[tuple[float, int]], jump_ns: int = 10**9) -> list[int]:
+    """Loop index of every (rx, sensor time) item: a new loop when the time steps back."""
+    index, out, last = 0, [], None
+    for _, t in items:
+        if last is not None and t < last - jump_ns // 10:
+            index += 1
+        out.append(index)
+        last = t
+    return out
+
+
+def latencies_ms(traffic: Traffic, exposure_default_us: int, per_window: int) -> list[float]:
+    """Window closing -> first sharp frame of that window, per deblurred frame.
+
+    The node publishes the ``per_window`` sharp frames of a window one after another, so the
+    received sharp frames fall into groups of ``per_window``; a group belongs to the latest
+    frame received before it whose exposure holds its stamps (the bag loops, so stamps recur).
+    """
+    frames, packets, sharp = traffic.frames, traffic.packets, traffic.sharp
+    frame_loop, packet_loop = loops(frames), loops(packets)
+    windows = []  # (rx, t0, t1, closed) per input frame
+    for (rx, stamp), loop in zip(frames, frame_loop, strict=True):
+        exposure_ns = 1000 * next(
+            (e for r, e in reversed(traffic.exposure_us) if r <= rx), exposure_default_us
+        )
+        t0, t1 = stamp - exposure_ns // 2, stamp + exposure_ns // 2  # stamp_position mid
+        closing = next(
+            (
+                r
+                for (r, end), lp in zip(packets, packet_loop, strict=True)
+                if lp == loop and end > t1
+            ),
+            None,
+        )
+        windows.append((rx, t0, t1, None if closing is None else max(rx, closing)))
+    out, used = [], set()
+    for g in range(0, len(sharp) - per_window + 1, per_window):
+        first_rx, first = sharp[g]
+        last = sharp[g + per_window - 1][1]
+        match = None
+        for i, (rx, t0, t1, _) in enumerate(windows):
+            if rx > first_rx:
+                break
+            if t0 <= first and last <= t1 and i not in used:
+                match = i  # the latest one wins
+        if match is not None and windows[match][3] is not None:
+            used.add(match)
+            out.append((first_rx - windows[match][3]) * 1e3)
+    return out
+
+
+class Listener:
+    """A rclpy node in this process: records the bag's traffic and the node's answers."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from event_camera_msgs.msg import EventPacket
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+        from std_msgs.msg import Int32
+
+        self.traffic = Traffic()
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('bench_node_listener', context=self.context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+        def stamp_ns(msg) -> int:
+            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+        def add(kind: str, value) -> None:
+            with self.traffic.lock:
+                getattr(self.traffic, kind).append((time.monotonic(), value))
+
+        self.node.create_subscription(
+            Image, f'{CAMERA}/image_raw', lambda m: add('frames', stamp_ns(m)), qos
+        )
+        self.node.create_subscription(
+            EventPacket, f'{CAMERA}/events', lambda m: add('packets', stamp_ns(m)), qos
+        )
+        self.node.create_subscription(
+            Int32, f'{CAMERA}/exposure', lambda m: add('exposure_us', int(m.data)), reliable
+        )
+        self.node.create_subscription(Image, SHARP, lambda m: add('sharp', stamp_ns(m)), reliable)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def _on_diagnostics(self, msg) -> None:
+        values = {kv.key: kv.value for s in msg.status if s.hardware_id for kv in s.values}
+        if any(s.name.startswith('deblur_node') for s in msg.status):
+            with self.traffic.lock:
+                self.traffic.diagnostics = values
+
+    def reset(self) -> Traffic:
+        with self.traffic.lock:
+            old, self.traffic = self.traffic, Traffic()
+        return old
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=1)
+        rclpy.try_shutdown(context=self.context)
+
+
+def cpu_seconds(proc: psutil.Process) -> float:
+    try:
+        t = proc.cpu_times()
+        return t.user + t.system
+    except psutil.Error:
+        return float('nan')
+
+
+def stop(child: subprocess.Popen, timeout: float = 10.0) -> None:
+    if child.poll() is None:
+        child.send_signal(signal.SIGINT)
+        try:
+            child.wait(timeout)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
+def run_one(
+    listener: Listener, bag: Path, rate: float, seconds: float, model: str, args, env
+) -> dict:
+    node = subprocess.Popen(
+        [
+            str(BIN / 'deblur_node'),
+            '--ros-args',
+            '-r',
+            f'~/events:={CAMERA}/events',
+            '-r',
+            f'~/image_raw:={CAMERA}/image_raw',
+            '-r',
+            f'~/exposure:={CAMERA}/exposure',
+            '-p',
+            f'model:={model}',
+            '-p',
+            f'num_threads:={args.threads}',
+            '-p',
+            f'frames_per_exposure:={args.frames_per_exposure}',
+            '-p',
+            'diagnostics_period_s:=0.5',
+            '-p',
+            'log_throttle_s:=5.0',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    log: list[str] = []
+    threading.Thread(target=lambda: log.extend(node.stdout), daemon=True).start()
+    replay = None
+    try:
+        deadline = time.monotonic() + 90
+        while not listener.traffic.diagnostics:  # the node is up once it reports
+            if node.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f'deblur_node did not come up: {"".join(log[-20:])}')
+            time.sleep(0.1)
+        node_proc = psutil.Process(node.pid)
+        listener.reset()
+        replay = subprocess.Popen(
+            [
+                str(BIN / 'bag_replay'),
+                str(bag),
+                '--rate',
+                str(rate),
+                '--loop',
+                '--topics',
+                f'{CAMERA}/events',
+                f'{CAMERA}/image_raw',
+                f'{CAMERA}/exposure',
+                '--wait-for-subscribers',
+                '10',
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        replay_proc = psutil.Process(replay.pid)
+        while not listener.traffic.frames and not listener.traffic.packets:
+            if replay.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f'bag_replay published nothing: {replay.stderr.read()}')
+            time.sleep(0.05)
+        start = time.monotonic()
+        node_cpu0, replay_cpu0 = cpu_seconds(node_proc), cpu_seconds(replay_proc)
+        diag0 = dict(listener.traffic.diagnostics)
+        rss: list[tuple[float, float]] = []
+        while (elapsed := time.monotonic() - start) < seconds:
+            rss.append((elapsed, node_proc.memory_info().rss / 2**20))
+            time.sleep(min(1.0, seconds / 20))
+        node_cpu = cpu_seconds(node_proc) - node_cpu0
+        replay_cpu = cpu_seconds(replay_proc) - replay_cpu0
+        wall = time.monotonic() - start
+        stop(replay)
+        time.sleep(1.5)  # the last windows drain, the node reports once more
+        traffic = listener.reset()
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(node)
+    diag = traffic.diagnostics
+
+    def count(key: str, values: dict) -> int:
+        return int(float(values.get(key, 0) or 0))
+
+    frames_in = sum(1 for rx, _ in traffic.frames if rx - start <= wall)
+    lat = latencies_ms(traffic, args.exposure_us, args.frames_per_exposure)
+    half = len(rss) // 2
+    settled = rss[len(rss) // 4 :]  # leave out the warm-up (first allocations, first windows)
+    slope = (
+        statistics.linear_regression([e for e, _ in settled], [m for _, m in settled]).slope * 60
+        if len(settled) > 2
+        else float('nan')
+    )
+    return dict(
+        bag=bag.name,
+        rate=rate,
+        seconds=wall,
+        input_frames=frames_in,
+        input_fps=frames_in / wall,
+        output_frames=len(traffic.sharp),
+        output_fps=len(traffic.sharp) / wall,
+        latency_samples=len(lat),
+        latency_p50_ms=percentile(lat, 50),
+        latency_p99_ms=percentile(lat, 99),
+        node_latency_p50_ms=float(diag.get('latency_p50_ms', 'nan') or 'nan'),
+        node_latency_p99_ms=float(diag.get('latency_p99_ms', 'nan') or 'nan'),
+        inference_p50_ms=float(diag.get('inference_p50_ms', 'nan') or 'nan'),
+        windows_processed=count('windows_processed', diag) - count('windows_processed', diag0),
+        dropped_overload=count('dropped_overload', diag) - count('dropped_overload', diag0),
+        windows_dropped=count('windows_dropped', diag) - count('windows_dropped', diag0),
+        dropped={k[8:]: count(k, diag) for k in diag if k.startswith('dropped_')},
+        node_cpu_percent=100 * node_cpu / wall,
+        replay_cpu_percent=100 * replay_cpu / wall,
+        node_rss_max_mb=max((m for _, m in rss), default=float('nan')),
+        node_rss_first_half_max_mb=max((m for _, m in rss[:half]), default=float('nan')),
+        node_rss_second_half_max_mb=max((m for _, m in rss[half:]), default=float('nan')),
+        node_rss_slope_mb_per_min=slope,
+        rss_samples=rss if args.keep_samples else None,
+    )
+
+
+def print_row(r: dict) -> None:
+    print(
+        f'{r["bag"]:<14} {r["rate"]:>5g}x {r["seconds"]:>5.1f} {r["input_fps"]:>7.1f} '
+        f'{r["output_fps"]:>7.1f} {r["latency_p50_ms"]:>7.1f} {r["latency_p99_ms"]:>7.1f} '
+        f'{r["node_latency_p50_ms"]:>7.1f} {r["node_latency_p99_ms"]:>7.1f} '
+        f'{r["inference_p50_ms"]:>7.1f} {r["dropped_overload"]:>5} {r["windows_dropped"]:>5} '
+        f'{r["node_cpu_percent"]:>5.0f} {r["replay_cpu_percent"]:>5.0f} '
+        f'{r["node_rss_max_mb"]:>7.1f} {r["node_rss_slope_mb_per_min"]:>+7.2f}',
+        flush=True,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument('--bags', nargs='+', default=list(BAGS), choices=list(BAGS))
+    parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 2.0, 4.0])
+    parser.add_argument('--seconds', type=float, default=8.0, help='wall time of each run')
+    parser.add_argument('--model', default=None, help="node's model (default: see the text)")
+    # 1 by default: on a loaded 2-core machine 2 torch threads are several times slower
+    parser.add_argument('--threads', type=int, default=1, help="node's num_threads")
+    parser.add_argument('--frames-per-exposure', type=int, default=14)
+    parser.add_argument(
+        '--exposure-us', type=int, default=5000, help='exposure before ~/exposure arrives'
+    )
+    parser.add_argument('--soak', action='store_true', help='add the 2-minute RSS run')
+    parser.add_argument('--soak-seconds', type=float, default=120.0)
+    parser.add_argument('--soak-rate', type=float, default=10.0, help='replay rate of the soak')
+    parser.add_argument('--keep-samples', action='store_true', help='RSS samples in the JSON')
+    parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'node.json')
+    args = parser.parse_args(argv)
+    if not (BIN / 'deblur_node').is_file():
+        print(f'no deblur_node in {BIN}: run tools/install_package.sh first', file=sys.stderr)
+        return 2
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', OMP_NUM_THREADS='2')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    rows, soak = [], None
+    with tempfile.TemporaryDirectory() as folder:
+        model, model_text = make_model(args.model, Path(folder))
+        print(
+            f'model: {model_text}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores'
+        )
+        print(
+            f'{"bag":<14} {"rate":>6} {"s":>5} {"in fps":>7} {"out fps":>7} {"lat p50":>7} '
+            f'{"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} {"overl":>5} {"drop":>5} '
+            f'{"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
+        )
+        listener = Listener()
+        try:
+            for name in args.bags:
+                for rate in args.rates:
+                    row = run_one(listener, BAGS[name], rate, args.seconds, model, args, env)
+                    rows.append(row)
+                    print_row(row)
+            if args.soak:
+                soak = run_one(
+                    listener,
+                    BAGS['davis346_cars'],
+                    args.soak_rate,
+                    args.soak_seconds,
+                    model,
+                    args,
+                    env,
+                )
+                soak['soak'] = True
+                print_row(soak)
+        finally:
+            listener.close()
+    sustained = {
+        name: max(
+            (r['input_fps'] for r in rows if r['bag'] == name and r['dropped_overload'] == 0),
+            default=0.0,
+        )
+        for name in args.bags
+    }
+    print(
+        'sustained input frames/s without overload drops: '
+        + ', '.join(f'{k} {v:.1f}' for k, v in sustained.items())
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps(
+            dict(
+                machine=dict(
+                    cpu_count=os.cpu_count(),
+                    processor=platform.processor() or platform.machine(),
+                    load_average_1min=os.getloadavg()[0],
+                ),
+                model=model_text,
+                node_threads=args.threads,
+                frames_per_exposure=args.frames_per_exposure,
+                rows=rows,
+                soak=soak,
+                sustained_input_fps_without_overload=sustained,
+            ),
+            indent=2,
+        )
+        + '\n'
+    )
+    print(f'wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
