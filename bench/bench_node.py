@@ -106,7 +106,8 @@ def latencies_ms(traffic: Traffic, exposure_default_us: int, per_window: int) ->
 
     The node publishes the ``per_window`` sharp frames of a window one after another, so the
     received sharp frames fall into groups of ``per_window``; a group belongs to the latest
-    frame received before it whose exposure holds its stamps (the bag loops, so stamps recur).
+    frame received before it whose exposure holds its stamps and whose window had closed (the bag
+    loops, so stamps recur).
     """
     frames, packets, sharp = traffic.frames, traffic.packets, traffic.sharp
     frame_loop, packet_loop = loops(frames), loops(packets)
@@ -130,12 +131,14 @@ def latencies_ms(traffic: Traffic, exposure_default_us: int, per_window: int) ->
         first_rx, first = sharp[g]
         last = sharp[g + per_window - 1][1]
         match = None
-        for i, (rx, t0, t1, _) in enumerate(windows):
+        for i, (rx, t0, t1, closed) in enumerate(windows):
             if rx > first_rx:
                 break
-            if t0 <= first and last <= t1 and i not in used:
+            # the node answers a window once it closed (or after window_timeout_s, 0.5 s)
+            closed_before = closed is not None and closed <= first_rx
+            if t0 <= first and last <= t1 and closed_before and i not in used:
                 match = i  # the latest one wins
-        if match is not None and windows[match][3] is not None:
+        if match is not None:
             used.add(match)
             out.append((first_rx - windows[match][3]) * 1e3)
     return out
@@ -321,6 +324,7 @@ def run_one(
         input_fps=frames_in / wall,
         output_frames=len(traffic.sharp),
         output_fps=len(traffic.sharp) / wall,
+        windows_per_s=len(traffic.sharp) / args.frames_per_exposure / wall,
         latency_samples=len(lat),
         latency_p50_ms=percentile(lat, 50),
         latency_p99_ms=percentile(lat, 99),
@@ -344,7 +348,8 @@ def run_one(
 def print_row(r: dict) -> None:
     print(
         f'{r["bag"]:<14} {r["rate"]:>5g}x {r["seconds"]:>5.1f} {r["input_fps"]:>7.1f} '
-        f'{r["output_fps"]:>7.1f} {r["latency_p50_ms"]:>7.1f} {r["latency_p99_ms"]:>7.1f} '
+        f'{r["output_fps"]:>7.1f} {r["windows_per_s"]:>6.1f} {r["latency_p50_ms"]:>7.1f} '
+        f'{r["latency_p99_ms"]:>7.1f} '
         f'{r["node_latency_p50_ms"]:>7.1f} {r["node_latency_p99_ms"]:>7.1f} '
         f'{r["inference_p50_ms"]:>7.1f} {r["dropped_overload"]:>5} {r["windows_dropped"]:>5} '
         f'{r["node_cpu_percent"]:>5.0f} {r["replay_cpu_percent"]:>5.0f} '
@@ -385,9 +390,9 @@ def main(argv: list[str] | None = None) -> int:
             f'model: {model_text}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores'
         )
         print(
-            f'{"bag":<14} {"rate":>6} {"s":>5} {"in fps":>7} {"out fps":>7} {"lat p50":>7} '
-            f'{"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} {"overl":>5} {"drop":>5} '
-            f'{"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
+            f'{"bag":<14} {"rate":>6} {"s":>5} {"in fps":>7} {"out fps":>7} {"win/s":>6} '
+            f'{"lat p50":>7} {"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} '
+            f'{"overl":>5} {"drop":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
         )
         listener = Listener()
         try:

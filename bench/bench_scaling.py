@@ -207,11 +207,12 @@ def plot(rows: list[dict], path: Path) -> None:
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
     sweeps = (
         ('frames', 'frames', 'N (sharp frames rendered)', ('render',)),
-        ('size', 'pixels', 'pixels (180x240 .. 1280x720)', ('network', 'render', 'voxel')),
+        ('size', 'pixels', 'image size (H x W)', ('network', 'render', 'voxel')),
         (
             'events',
             'events',
@@ -225,10 +226,20 @@ def plot(rows: list[dict], path: Path) -> None:
             xs = [r['height'] * r['width'] if x_key == 'pixels' else r[x_key] for r in sel]
             axes[0, col].plot(xs, [r['ms'] for r in sel], 'o-', label=kind)
             axes[1, col].plot(xs, [r['peak_mb'] for r in sel], 'o-', label=kind)
+        sel = [r for r in rows if r['sweep'] == sweep and r['kind'] in kinds]
+        ticks = sorted({r['height'] * r['width'] if x_key == 'pixels' else r[x_key] for r in sel})
+        names = {r['height'] * r['width']: f'{r["height"]}x{r["width"]}' for r in sel}
         for row, unit in ((0, 'ms per call (median)'), (1, 'peak extra memory, MB')):
             ax = axes[row, col]
             ax.set_xscale('log')
             ax.set_yscale('log')
+            ax.set_xticks(ticks)
+            ax.set_xticklabels(
+                [names[t] if x_key == 'pixels' else f'{t:,}' for t in ticks],
+                rotation=30,
+                fontsize=8,
+            )
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.set_xlabel(label)
             ax.set_ylabel(unit)
             ax.grid(True, which='both', alpha=0.3)
@@ -254,10 +265,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--repeat', type=int, default=3, help='median of this many calls')
     parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'scaling.json')
     parser.add_argument('--plot', type=Path, default=ROOT / 'docs' / 'scaling.png')
+    parser.add_argument('--plot-only', action='store_true', help='redraw the plot from --out')
     parser.add_argument('--worker', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(json.loads(args.worker))))
+        return
+    if args.plot_only:
+        plot(json.loads(args.out.read_text())['rows'], args.plot)
+        print(f'wrote {args.plot}')
         return
     rows = []
     print(

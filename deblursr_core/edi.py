@@ -20,15 +20,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import gaussian_filter, maximum_filter
 
 from deblursr_core.deblurrer import check_exposure, check_timestamps, normalize_frame
 from deblursr_core.errors import InputError
 from deblursr_core.events import slice_window, validate_events
 
-__all__ = ['EDI', 'EventIntegrals', 'edi_energy']
+__all__ = ['EDI', 'EventIntegrals', 'edi_energy', 'reference_windows']
 
 LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity
+SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent inside the energy
+MASK_MARGIN = 2  # event masks are dilated by this many pixels (the smoothed gradient spreads)
 
 
 @dataclass
@@ -102,28 +104,70 @@ class EventIntegrals:
         return out
 
 
-def _gradient_magnitude(image: NDArray[np.float64]) -> NDArray[np.float64]:
-    gy, gx = np.gradient(image)
-    return np.hypot(gx, gy)
-
-
-def edi_energy(latents: NDArray[np.float64], active: NDArray[np.bool_]) -> float:
+def edi_energy(
+    latents: NDArray[np.float64],
+    active: NDArray[np.bool_],
+    moving: NDArray[np.bool_],
+    smoothing: float = SMOOTHING,
+) -> float:
     """Energy of latent frames (R, H, W) given where events fire around each frame's time
-    (R, H, W) bool: the fraction of the gradient magnitude that lies on pixels with no event near
-    that time, averaged over the R frames. Lower is better.
+    (R, H, W) bool and where the scene moves at all during the exposure (H, W) bool: the
+    gradient magnitude of the smoothed log latent that lies on moving pixels with no event near
+    that time, over the square root of all the gradient on moving pixels, averaged over the R
+    frames. Lower is better.
 
     Pan et al. (CVPR 2019, Sec. 4.2) choose c so that the latent image's edges agree with the
-    events; this is that idea as one scale-free number: at the true c an edge of L(t) sits where
-    the edge is crossing pixels at t (so events fire there), while a wrong c leaves ghost edges
-    along the rest of the motion path (c too small: the blur remains; too large: overshoot).
+    events: at the true c an edge of L(t) sits where the edge is crossing pixels at t (so events
+    fire there), while a wrong c leaves ghost edges along the rest of the motion path (c too
+    small: the blur remains; too large: overshoot). On a real sensor both extreme normalizations
+    are biased (measured on the simulator with read noise, mismatch and noise events):
+    - the fraction off / total (the old energy) runs to the top of the range: read noise of the
+      blurry frame (amplified by the log in dark regions) is a c-independent part of both sums,
+      so anything that grows with c, the on-event edges included, lowers the fraction;
+    - off alone runs low: the EDI model's own per-pixel error (events quantize log intensity to
+      steps of c; thresholds vary per pixel; noise events), edges parallel to the motion (real,
+      but event-free) all grow with c.
+    Dividing by the square root balances the two; smoothing (sigma in pixels) keeps the per-pixel
+    noise out of the gradients; static pixels (c-independent: L = B there) are left out.
     """
-    total = 0.0
-    for latent, mask in zip(latents, active):
-        # Edges in log intensity (what events measure): a huge c cannot hide its ghosts by
-        # darkening everything, as it can in linear intensity.
-        edges = _gradient_magnitude(np.log(np.maximum(latent, 0.0) + LOG_EPS))
-        total += float(edges[~mask].sum()) / max(float(edges.sum()), 1e-12)
+    # Edges in log intensity (what events measure): a huge c cannot hide its ghosts by
+    # darkening everything, as it can in linear intensity.
+    log_latents = np.log(np.maximum(latents, 0.0) + LOG_EPS)
+    log_latents = gaussian_filter(log_latents, (0.0, smoothing, smoothing))
+    _, gy, gx = np.gradient(log_latents)
+    edges = np.hypot(gx, gy) * moving  # (R, H, W)
+    off = (edges * ~active).sum(axis=(1, 2))
+    total = float((off / np.sqrt(np.maximum(edges.sum(axis=(1, 2)), 1e-12))).sum())
     return total / max(len(latents), 1)
+
+
+def reference_windows(
+    events: NDArray, references: int, height: int, width: int, margin: int = MASK_MARGIN
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Times (R,), active masks (R, H, W) and the moving mask (H, W) for ``edi_energy``.
+
+    Window j holds the j-th R-quantile of the events (by count, not by time), so every window
+    sees motion even when events come in bursts; its reference time is the window's middle.
+    ``margin``: the masks are dilated by this many pixels (the smoothed gradient spreads).
+    """
+    h, w = height, width
+    bounds = np.linspace(0, events.size, references + 1).astype(np.int64)
+    times = np.empty(references, dtype=np.int64)
+    active = np.zeros((references, h, w), dtype=bool)
+    for j in range(references):
+        if bounds[j + 1] <= bounds[j]:  # fewer events than windows
+            times[j] = int(events['t'][min(bounds[j], events.size - 1)]) if events.size else 0
+            continue
+        first, last = int(events['t'][bounds[j]]), int(events['t'][bounds[j + 1] - 1])
+        times[j] = (first + last) // 2
+        near = slice_window(events, first, last + 1)
+        active[j, near['y'], near['x']] = True
+    size = 2 * margin + 1
+    active = maximum_filter(active, size=(1, size, size))
+    # Moving pixels: at least two events (a background-activity event alone is not motion).
+    pixel = events['y'].astype(np.int64) * w + events['x'].astype(np.int64)
+    moving = np.bincount(pixel, minlength=h * w).reshape(h, w) >= 2
+    return times, active, maximum_filter(moving, size=size)
 
 
 class EDI:
@@ -171,21 +215,14 @@ class EDI:
 
     def _choose_c(self, frame: NDArray, integrals: EventIntegrals) -> float:
         h, w = frame.shape
-        t0, t1 = integrals.t0, integrals.t1
-        span = t1 - t0
-        references = t0 + (np.arange(self.references) + 0.5) * span / self.references
-        references = references.astype(np.int64)
-        half = span // (2 * self.references)
-        active = np.zeros((self.references, h, w), dtype=bool)
-        for j, t in enumerate(references):
-            near = slice_window(integrals.events, int(t) - half, int(t) + half)
-            active[j, near['y'], near['x']] = True
-        active = maximum_filter(active, size=(1, 3, 3))  # the gradient spreads one pixel
+        if integrals.events.size == 0:  # nothing moves: every c gives the blurry frame
+            return float(np.sqrt(self.c_range[0] * self.c_range[1]))
+        references, active, moving = reference_windows(integrals.events, self.references, h, w)
         counts = integrals.counts_at(references)
 
         def energy(log_c: float) -> float:
             latents = self._latent(frame, integrals, counts, float(np.exp(log_c)))
-            return edi_energy(latents.reshape(-1, h, w), active)
+            return edi_energy(latents.reshape(-1, h, w), active, moving)
 
         grid = np.linspace(*np.log(self.c_range), self.candidates)
         best = int(np.argmin([energy(v) for v in grid]))

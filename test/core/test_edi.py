@@ -5,9 +5,13 @@ import pytest
 from core_scenes import translating_scene
 
 from deblursr_core import EDI
+from deblursr_core.data.generate import generate_sample
+from deblursr_core.data.synth import REALISTIC_SENSOR, SampleConfig
 from deblursr_core.edi import EventIntegrals
 from deblursr_core.errors import InputError
 from deblursr_core.events import make_events
+from deblursr_core.metrics import psnr
+from deblursr_core.sim import DEFAULT_CONTRAST_THRESHOLD
 
 
 def test_edi_with_the_true_threshold_recovers_the_sharp_video_exactly(scene) -> None:
@@ -49,3 +53,26 @@ def test_edi_rejects_bad_thresholds() -> None:
         EDI(c=-0.1)
     with pytest.raises(InputError, match=r'c_range must be \(low, high\)'):
         EDI(c_range=(0.5, 0.1))
+
+
+@pytest.mark.parametrize('index', [0, 1, 3])
+def test_automatic_threshold_survives_mismatch_noise_events_and_read_noise(index: int) -> None:
+    # The data set's sensor: mismatch sigma 0.03, background activity, hot pixels, refractory
+    # period, read noise on the blurry frame. The old energy chose c at the top of its range here.
+    cfg = SampleConfig(height=48, width=64, internal_rate=4)
+    assert cfg.sensor == REALISTIC_SENSOR and cfg.sensor.threshold_sigma > 0
+    sample = generate_sample('test', index, 7, cfg)
+    exposure = tuple(int(t) for t in sample['exposure_ns'])
+    edi = EDI()
+    frames = edi.deblur(sample['blurry'], sample['events'], exposure, sample['gt_t_ns'])
+    assert edi.last_c == pytest.approx(DEFAULT_CONTRAST_THRESHOLD, rel=0.25)
+    deblurred = np.mean([psnr(gt, frame) for gt, frame in zip(sample['sharp'], frames)])
+    blurry = np.mean([psnr(gt, sample['blurry']) for gt in sample['sharp']])
+    assert deblurred > blurry + 1.0
+
+
+def test_automatic_threshold_of_an_exposure_without_events_is_finite() -> None:
+    blurry = np.full((8, 8), 0.5, dtype=np.float32)
+    events = make_events([], [], [], [])
+    frame = EDI().deblur(blurry, events, (0, 100), np.array([50]))[0]
+    np.testing.assert_allclose(frame, blurry, atol=1e-6)
