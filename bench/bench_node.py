@@ -15,7 +15,8 @@ What is measured, per run:
   after t1 have been received here (the node needs an event past t1 or its timeout); p50 / p99
   over every frame of every loop of the bag. The node's own figure (frame arrival -> last sharp
   frame published, from /diagnostics) is given beside it;
-- input frames/s (frames received here), output sharp frames/s, windows the node dropped as
+- input frames/s (frames received here), input events/s (the node's ``events_total``), output
+  sharp frames/s, windows the node dropped as
   ``overload`` (the model slower than the frames) and in all; the sustained input frame rate is
   the highest one of the runs with no overload drop;
 - CPU use of the node and of the replay (psutil, % of one core) and the node's RSS (max, and the
@@ -331,6 +332,7 @@ def run_one(
         node_latency_p50_ms=float(diag.get('latency_p50_ms', 'nan') or 'nan'),
         node_latency_p99_ms=float(diag.get('latency_p99_ms', 'nan') or 'nan'),
         inference_p50_ms=float(diag.get('inference_p50_ms', 'nan') or 'nan'),
+        events_per_s=(count('events_total', diag) - count('events_total', diag0)) / wall,
         windows_processed=count('windows_processed', diag) - count('windows_processed', diag0),
         dropped_overload=count('dropped_overload', diag) - count('dropped_overload', diag0),
         windows_dropped=count('windows_dropped', diag) - count('windows_dropped', diag0),

@@ -29,7 +29,8 @@ RESULTS = ROOT / 'bench' / 'results'
 BENCHES: dict[str, tuple[str, list[str], list[str]]] = {
     'decoders': ('bench_decoders.py', ['--repeat', '5'], ['--repeat', '9']),
     'voxel': ('bench_voxel.py', ['--repeat', '5'], ['--repeat', '9']),
-    'model': ('bench_model.py', [], ['--repeats', '11']),
+    # 1 torch thread: on the shared 2-core machine 2 threads are several times slower
+    'model': ('bench_model.py', ['--threads', '1'], ['--threads', '1', '--repeats', '11']),
     'scaling': ('bench_scaling.py', ['--quick'], []),
     'node': ('bench_node.py', ['--seconds', '8'], ['--seconds', '15', '--soak']),
     'node_overload': ('bench_node_overload.py', ['--rate-mev', '2', '--seconds', '4'], []),
@@ -117,7 +118,11 @@ def rows_scaling(d: dict) -> list[Row]:
 
 def rows_node(d: dict) -> list[Row]:
     out = []
-    for r in d.get('rows', []) + ([d['soak']] if d.get('soak') else []):
+    soak_file = RESULTS / 'node_soak.json'  # a separate --soak run, if one was written there
+    soak = d.get('soak') or (
+        json.loads(soak_file.read_text()).get('soak') if soak_file.is_file() else None
+    )
+    for r in d.get('rows', []) + ([soak] if soak else []):
         case = f'{r["bag"]} {r["rate"]:g}x' + (' soak' if r.get('soak') else '')
         out += [
             ('node', f'{case}: latency p50', r['latency_p50_ms'], 'ms', ''),

@@ -16,7 +16,7 @@ __all__ = ['decode_mono', 'decode_trigger']
 # the uint64 split into its fields; a view, so no shifting of 64-bit words is needed. yp as
 # int16: bit 15 (polarity) is its sign, so an arithmetic shift gives -1 (ON) or 0 (OFF)
 _MONO_FIELDS = np.dtype([('dt', '<u4'), ('x', '<u2'), ('yp', '<i2')])
-# events per chunk: the chunk's output (15 B each) and temporaries stay in the L2 cache while
+# events per chunk: the chunk's output (13 B each) and temporaries stay in the L2 cache while
 # its four fields are written
 _CHUNK_EVENTS = 1 << 15
 

@@ -15,7 +15,8 @@ from numpy.typing import NDArray
 __all__ = ['CHUNK_WORDS', 'count_field', 'increment_table', 'register_table', 'word_type_counts']
 
 FIELD_BITS = 16
-CHUNK_WORDS = 16384  # at most (1 << FIELD_BITS) - 1; small enough for the arrays to stay in cache
+CHUNK_WORDS = (1 << FIELD_BITS) - 1  # the most the fields hold: fewer numpy calls per word (faster
+# than 16384 on the real recordings, measured in docs/PERFORMANCE.md); its int64 arrays fit in L2
 _FIELD_MASK = (1 << FIELD_BITS) - 1
 
 
