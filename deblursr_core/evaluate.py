@@ -49,7 +49,7 @@ class MethodResult:
 
 
 def _labelled(text: str) -> tuple[str, str]:
-    label, sep, path = text.partition('=')
+    label, sep, path = text.rpartition('=')
     if not sep:
         raise argparse.ArgumentTypeError(f'expected LABEL=CHECKPOINT, got {text!r}')
     return label, path

@@ -4,7 +4,8 @@ Channels are ordered ``[bin0+, bin0-, bin1+, bin1-, ...]`` (2m channels, m = 13 
 the authors voxelize them. ``mode='count'`` puts every event in the bin that holds its time (the
 exposure end belongs to the last bin); ``mode='bilinear'`` splits each event between the two bins
 whose centres surround it, linearly in time (an event before the first or after the last centre
-goes to the edge bin whole). Both are vectorized (``np.bincount``) and keep the total count.
+goes to the edge bin whole). Both are vectorized (one scatter-add per bin over the time-sorted
+events) and keep the total count.
 """
 
 from __future__ import annotations
@@ -51,34 +52,48 @@ def voxelize_events(
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
-    pixel = window['y'].astype(np.int64) * width + window['x'].astype(np.int64)
-    negative = (window['p'] < 0).astype(np.int64)
-    offset = window['t'] - np.int64(t0_ns)
-    duration = np.int64(t1_ns - t0_ns)
     plane, channels = height * width, 2 * bins
-
-    def flat(index: NDArray[np.int64]) -> NDArray[np.int64]:
-        channel = 2 * index + negative
-        return pixel * channels + channel if channels_last else channel * plane + pixel
-
-    def shaped(grid: NDArray) -> NDArray[np.float32]:
-        grid = grid.astype(np.float32)
-        if channels_last:
-            return grid.reshape(height, width, channels).transpose(2, 0, 1)
-        return grid.reshape(channels, height, width)
-
+    grid = np.zeros(channels * plane, dtype=np.float32)
+    # Flat index inside one bin's (2, H, W) block, or inside its slice of (H, W, 2m) memory.
+    index = window['y'].astype(np.intp)
+    index *= width
+    index += window['x']
+    negative = window['p'] < 0
+    if channels_last:
+        index *= channels
+        index += negative
+    else:
+        index += negative * np.intp(plane)
+    bin_step = 2 if channels_last else 2 * plane  # where bin b starts in the flat tensor
+    offset = window['t'] - np.int64(t0_ns)
+    duration = t1_ns - t0_ns
+    # The events are time-sorted, so each bin is one contiguous slice, found by binary search
+    # instead of per-event division.
     if mode == 'count':
-        # Integer arithmetic: an event exactly on a bin edge goes to the later bin, t1 to the last.
-        index = np.minimum(offset * bins // duration, bins - 1)
-        return shaped(np.bincount(flat(index), minlength=channels * plane))
-    position = offset.astype(np.float64) * (bins / float(duration)) - 0.5  # in bin-centre units
-    position = np.clip(position, 0.0, bins - 1.0)
-    lower = np.floor(position).astype(np.int64)
-    upper = np.minimum(lower + 1, bins - 1)
-    weight_upper = position - lower
-    grid = np.bincount(flat(lower), weights=1.0 - weight_upper, minlength=channels * plane)
-    grid += np.bincount(flat(upper), weights=weight_upper, minlength=channels * plane)
-    return shaped(grid)
+        # Bin b holds the offsets o with b * duration <= o * bins (integer arithmetic: an event
+        # on a bin edge goes to the later bin, t1 to the last).
+        edges = -(-np.arange(1, bins, dtype=np.int64) * duration // bins)
+        cuts = np.concatenate([[0], np.searchsorted(offset, edges, side='left'), [offset.size]])
+        for b in range(bins):
+            part = index[cuts[b] : cuts[b + 1]]
+            if part.size:
+                np.add.at(grid[b * bin_step :], part, np.float32(1.0))
+    else:
+        position = offset.astype(np.float64) * (bins / float(duration)) - 0.5  # bin-centre units
+        np.clip(position, 0.0, bins - 1.0, out=position)
+        cuts = np.concatenate(
+            [[0], np.searchsorted(position, np.arange(1, bins), side='left'), [offset.size]]
+        )
+        for k in range(bins):  # floor(position) == k on one slice
+            a, b = cuts[k], cuts[k + 1]
+            if a == b:
+                continue
+            upper_weight = (position[a:b] - k).astype(np.float32)
+            np.add.at(grid[k * bin_step :], index[a:b], np.float32(1.0) - upper_weight)
+            np.add.at(grid[min(k + 1, bins - 1) * bin_step :], index[a:b], upper_weight)
+    if channels_last:
+        return grid.reshape(height, width, channels).transpose(2, 0, 1)
+    return grid.reshape(channels, height, width)
 
 
 def voxelize_events_torch(
@@ -101,9 +116,16 @@ def voxelize_events_torch(
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
     if layout not in ('chw', 'hwc'):
         raise InputError(f"layout must be 'chw' or 'hwc', got {layout!r}")
+    dev = torch.device(device)
+    if dev.type == 'cpu':  # the numpy path is faster on a CPU; wrap its memory without a copy
+        grid = voxelize_events(
+            events, t0_ns, t1_ns, height, width, bins, mode, channels_last=layout == 'hwc'
+        )
+        if layout == 'hwc':
+            return torch.from_numpy(grid.transpose(1, 2, 0))
+        return torch.from_numpy(grid)
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
-    dev = torch.device(device)
     x = torch.from_numpy(window['x'].astype(np.int64)).to(dev)
     y = torch.from_numpy(window['y'].astype(np.int64)).to(dev)
     negative = torch.from_numpy((window['p'] < 0).astype(np.int64)).to(dev)

@@ -55,6 +55,12 @@ class ModelConfig:
     head_grid: str = 'output'  # 'output': features upsampled, head per output pixel (the paper's
     #                            super-resolution); 'backbone': head on the backbone grid, its
     #                            parameters upsampled (cheap; for real time)
+    integral_thresholds: tuple[float, ...] = ()  # contrast thresholds c for which the EDI latent
+    #                           frames at the m bins are extra input channels (network/features.py);
+    #                           () = the paper's input (blurry frame + counts only)
+    input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
+    #                           event channels) to the upsampled features before the head: with a
+    #                           coarse backbone, per-pixel parameters still see pixel-exact events
     coords: str = 'local'  # coordinate embedding input: 'local' sub-pixel offset from the nearest
     #                        backbone pixel (size-agnostic) or 'global' [-1, 1] image position
 
@@ -79,10 +85,20 @@ class ModelConfig:
         if isinstance(softness, bool) or not isinstance(softness, (int, float)) or softness < 0:
             raise ConfigError(f'keypoint_softness must be a number >= 0, got {softness!r}')
         object.__setattr__(self, 'keypoint_softness', float(softness))
+        thresholds = tuple(self.integral_thresholds)
+        if any(isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 < c < 5 for c in thresholds):
+            raise ConfigError(
+                f'integral_thresholds must be contrast thresholds in (0, 5), got {self.integral_thresholds!r}'
+            )
+        object.__setattr__(self, 'integral_thresholds', tuple(float(c) for c in thresholds))
         widths = tuple(self.unet_widths)
         if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
             raise ConfigError(f'unet_widths must be positive integers, got {self.unet_widths!r}')
         object.__setattr__(self, 'unet_widths', widths)
+        if not isinstance(self.input_skip, bool):
+            raise ConfigError(f'input_skip must be true or false, got {self.input_skip!r}')
+        if self.input_skip and self.head_grid != 'output':
+            raise ConfigError("input_skip=True needs head_grid='output' (the head per output pixel)")
         if self.representation == 'poly' and self.keypoints != 'auto':
             raise ConfigError("keypoints='heuristic' only applies to representation='spike'")
 
@@ -92,6 +108,11 @@ class ModelConfig:
         return 2 * self.bins
 
     @property
+    def input_channels(self) -> int:
+        """Blurry frame + 2m counts + m EDI latent frames per integral threshold."""
+        return 1 + self.event_channels + self.bins * len(self.integral_thresholds)
+
+    @property
     def unet_levels(self) -> int:
         return len(self.unet_widths)
 
@@ -99,6 +120,7 @@ class ModelConfig:
         """Plain types only (tuples become lists): safe for torch.load(weights_only=True)."""
         out = dataclasses.asdict(self)
         out['unet_widths'] = list(self.unet_widths)
+        out['integral_thresholds'] = list(self.integral_thresholds)
         return out
 
     @classmethod
@@ -111,8 +133,9 @@ class ModelConfig:
                 f'another version; known keys are {sorted(known)}'
             )
         values = dict(data)
-        if 'unet_widths' in values:
-            values['unet_widths'] = tuple(values['unet_widths'])
+        for key in ('unet_widths', 'integral_thresholds'):
+            if key in values:
+                values[key] = tuple(values[key])
         return cls(**values)
 
     def replace(self, **changes: Any) -> ModelConfig:

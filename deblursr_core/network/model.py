@@ -15,6 +15,7 @@ from torch import nn
 
 from deblursr_core.errors import InputError
 from deblursr_core.network.config import ModelConfig
+from deblursr_core.network.features import integral_features
 from deblursr_core.network.head import PixelHead
 from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
@@ -73,7 +74,7 @@ class DeblurSRNet(nn.Module):
             widths = cfg.n_segments if cfg.keypoints == 'auto' else 0
             self.n_params = widths + 2 * cfg.n_segments * self.taps
         self.backbone = UNet(
-            1 + cfg.event_channels,
+            cfg.input_channels,
             cfg.feature_dim,
             widths=cfg.unet_widths,
             kernel=cfg.unet_kernel,
@@ -83,6 +84,11 @@ class DeblurSRNet(nn.Module):
             decoder_out=cfg.decoder_out,
         )
         self.head = PixelHead(cfg.feature_dim, self.n_params, cfg.head_depth)
+        # The authors' last 1x1 conv sees the raw input at full resolution; with a coarse backbone
+        # (backbone_scale > 1) this projection gives the head the same pixel-exact view.
+        self.skip = (
+            nn.Conv2d(cfg.input_channels, cfg.feature_dim, 1) if cfg.input_skip else None
+        )
 
     @property
     def parameter_count(self) -> int:
@@ -114,18 +120,34 @@ class DeblurSRNet(nn.Module):
             raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
-        small_blurry, events = blurry, voxel
+        transform = cfg.event_transform == 'log1p'
+        extra = (
+            integral_features(blurry, voxel, cfg.integral_thresholds)
+            if cfg.integral_thresholds
+            else None
+        )
+        small_blurry, events, small_extra = blurry, voxel, extra
         if cfg.backbone_scale > 1:  # pool first: the concatenation and transform see fewer pixels
             small_blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
             events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
-        if cfg.event_transform == 'log1p':
+            if extra is not None:
+                small_extra = F.avg_pool2d(extra, cfg.backbone_scale, ceil_mode=True)
+        if transform:
             events = torch.log1p(events.clamp_min(0))
-        x = torch.cat([small_blurry, events], 1)
+        parts = [small_blurry, events] + ([small_extra] if extra is not None else [])
+        x = torch.cat(parts, 1)
         features = self.backbone(x)  # (B, d, Hb, Wb)
         grid_hw = tuple(features.shape[-2:])
         if cfg.head_grid == 'output':
             if grid_hw != out_hw:
                 features = F.interpolate(features, out_hw, mode='bilinear', align_corners=False)
+            if self.skip is not None:
+                full = torch.log1p(voxel.clamp_min(0)) if transform else voxel
+                parts = [blurry, full] + ([extra] if extra is not None else [])
+                skip = self.skip(torch.cat(parts, 1))  # (B, d, H, W)
+                if skip.shape[-2:] != features.shape[-2:]:
+                    skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
+                features = features + skip
             coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
             raw = self.head(features, coords)
         else:
