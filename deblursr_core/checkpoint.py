@@ -77,7 +77,7 @@ def load_checkpoint(
         raise CheckpointError(f'no checkpoint at {path}: check the path')
     try:
         payload = torch.load(path, map_location='cpu', weights_only=True)
-    except Exception as error:  # noqa: BLE001 - torch raises many types for a bad file
+    except Exception as error:  # torch raises many types for a bad file
         raise CheckpointError(
             f'{path} is not a loadable checkpoint ({type(error).__name__}: {error}); only '
             'files written by save_checkpoint load, and they must hold plain types only'

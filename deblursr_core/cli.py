@@ -74,15 +74,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_dataset(args: argparse.Namespace) -> int:
     from deblursr_core.data import REALISTIC_SENSOR, SampleConfig, generate_split
 
-    if args.from_hqf or args.from_bag:
-        from deblursr_core.data.bags import convert_bag
+    if args.from_hqf:
         from deblursr_core.data.hqf import convert_hqf
 
-        out = (
-            convert_hqf(args.from_hqf, args.out, n_frames=args.frames)
-            if args.from_hqf
-            else convert_bag(args.from_bag, args.out, n_frames=args.frames)
-        )
+        out = convert_hqf(args.from_hqf, args.out, n_frames=args.frames)
         print(f'real data -> {out}')
         return 0
 
@@ -195,13 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs='+',
         default=None,
         metavar='H5',
-        help='convert HQF-style HDF5 recordings instead (blocks of --frames frames)',
-    )
-    p.add_argument(
-        '--from-bag',
-        default=None,
-        metavar='BAG',
-        help='convert a bag with frames and events instead (blocks of --frames frames)',
+        help='convert HQF-style HDF5 recordings instead (blocks of --frames frames); for bags '
+        'with frames and events: python -m deblursr_ros.bag_dataset',
     )
     _sim_args(p)
     p.set_defaults(func=_cmd_dataset, threshold_sigma=None)

@@ -94,7 +94,8 @@ class EventIntegrals:
         out = np.empty((timestamps.size, size))
         running = np.zeros(size)
         done = 0
-        for j, end in zip(order, ends):  # one bincount per timestamp over the new events only
+        # one bincount per timestamp over the new events only
+        for j, end in zip(order, ends, strict=True):
             if end > done:
                 running = running + np.bincount(
                     pixel[done:end], weights=self.events['p'][done:end], minlength=size

@@ -54,7 +54,7 @@ def make_events(
     columns = [_as_1d(name, v) for name, v in (('t', t), ('x', x), ('y', y), ('p', p))]
     sizes = {c.shape[0] for c in columns}
     if len(sizes) != 1:
-        lengths = ', '.join(f'{n}={c.shape[0]}' for n, c in zip('txyp', columns))
+        lengths = ', '.join(f'{n}={c.shape[0]}' for n, c in zip('txyp', columns, strict=True))
         raise EventError(f'event columns must have one length, got {lengths}')
     t_col, x_col, y_col, p_col = (c.astype(np.int64) for c in columns)
     for name, col in (('x', x_col), ('y', y_col)):

@@ -83,7 +83,7 @@ def frame_metrics(gt_stack: ArrayLike, pred_stack: ArrayLike) -> dict[str, NDArr
             f'gt and pred stacks must be (N, H, W) of one shape, got {gt_stack.shape} and '
             f'{pred_stack.shape}'
         )
-    pairs = list(zip(gt_stack, pred_stack))
+    pairs = list(zip(gt_stack, pred_stack, strict=True))
     return {
         'psnr': np.array([psnr(g, p) for g, p in pairs]),
         'ssim': np.array([ssim(g, p) for g, p in pairs]),

@@ -164,7 +164,7 @@ def render_spikes(
     """
     if normalization not in NORMALIZATIONS:
         raise InputError(f'normalization must be one of {NORMALIZATIONS}, got {normalization!r}')
-    kernel_size = int(round(slopes.shape[2] ** 0.5))
+    kernel_size = round(slopes.shape[2] ** 0.5)
     neighbourhood = blurry_neighbourhood(blurry, kernel_size)
     slope, intercept = segment_coefficients(slopes, intercepts, neighbourhood)
     if normalization == 'exact':  # c is per pixel: fold it into every segment's intercept
@@ -228,7 +228,7 @@ def render_spikes_reference(
 ) -> torch.Tensor:
     """Plain reference renderer: a loop over timestamps, segments and taps, written straight from
     the equations. Slow; the tests check ``render_spikes`` against it."""
-    kernel_size = int(round(slopes.shape[2] ** 0.5))
+    kernel_size = round(slopes.shape[2] ** 0.5)
     neighbourhood = blurry_neighbourhood(blurry, kernel_size)  # (B, K, H, W)
     tau = _tau_batch(tau.to(blurry.dtype), blurry.shape[0])
     n = slopes.shape[1]

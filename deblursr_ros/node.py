@@ -98,7 +98,7 @@ def load_model(name: str, device: str) -> Model:
         from deblursr_core import Deblurrer
 
         return Deblurrer.load(model=name, device=device)
-    except Exception as error:  # noqa: BLE001 - any failure to load is fatal at start, with its reason
+    except Exception as error:  # any failure to load is fatal at start, with its reason
         raise ModelLoadError(
             f'cannot load model {name!r} on device {device!r}: {error} '
             "(set the parameter model to 'fast', 'default', 'edi' or the path of a checkpoint, "

@@ -13,6 +13,7 @@ sensor time, at most ``max_pending`` frames wait, and ready windows go through a
 from __future__ import annotations
 
 import collections
+import itertools
 import threading
 import zlib
 from collections.abc import Iterable
@@ -244,7 +245,7 @@ class EventBuffer:
         """
         tail = self._chunks[-count:]
         merged = np.concatenate(tail)
-        if any(int(b['t'][0]) < int(a['t'][-1]) for a, b in zip(tail, tail[1:], strict=False)):
+        if any(int(b['t'][0]) < int(a['t'][-1]) for a, b in itertools.pairwise(tail)):
             merged = merged[np.argsort(merged['t'], kind='stable')]
         self._chunks[-count:] = [merged]
         self._small_run = 1 if len(merged) < _SMALL_CHUNK else 0
@@ -386,15 +387,17 @@ class Windower:
         if any(p.t0_ns == frame.t0_ns and p.t1_ns == frame.t1_ns for p in self.pending) or (
             self._last_taken_t1 is not None and frame.t1_ns == self._last_taken_t1
         ):
-            return reports + [
+            return [
+                *reports,
                 self._drop(
                     'duplicate_frame', f'dropped a duplicate frame stamped {frame.stamp_ns} ns'
-                )
+                ),
             ]
         complete = self.buffer.complete_from_ns
         if complete is not None and frame.t0_ns < complete:
             newest = self.buffer.newest_ns or 0
-            return reports + [
+            return [
+                *reports,
                 self._drop(
                     'frame_too_old',
                     f'frame exposure starts at {frame.t0_ns} ns, '
@@ -402,7 +405,7 @@ class Windower:
                     'newest event and before the oldest buffered one: its events are gone (frames '
                     'stamped in '
                     'another clock than the events? or raise max_buffer_duration_s)',
-                )
+                ),
             ]
         self._last_frame_t1 = frame.t1_ns
         self.pending.append(frame)

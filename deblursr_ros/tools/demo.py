@@ -64,7 +64,7 @@ class ChildProcess:
         self.log_path = log_path
         self.grace_s = grace_s
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log: IO[bytes] = open(log_path, 'wb')  # noqa: SIM115 - closed in stop()
+        self._log: IO[bytes] = open(log_path, 'wb')  # closed in stop()
         self.process = subprocess.Popen(
             self.command, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True
         )
@@ -364,7 +364,7 @@ def write_outputs(
         answered += 1
         images = np.stack([sharp[i][1] for i in inside])
         refs = [truth.get(int(stamps[i])) for i in inside]
-        for image, ref in zip(images, refs):
+        for image, ref in zip(images, refs, strict=True):
             if ref is not None and ref.shape == image.shape:
                 scores_sharp.append(psnr(image, ref))
                 scores_blurry.append(psnr(blurry, ref))

@@ -261,7 +261,7 @@ class GroundTruthScore:
             if not final and not all(t in self.truth for t in stamps):
                 waiting.append((window, sharp))
                 continue
-            for image, t in zip(sharp, stamps):
+            for image, t in zip(sharp, stamps, strict=True):
                 reference = self.truth.get(t)
                 if reference is not None and reference.shape == image.shape:
                     self.sharp_db.append(psnr(image, reference))
@@ -353,7 +353,7 @@ class OfflineRun:
             scale=params.scale,
         )
         self.result.model_seconds += time.monotonic() - started
-        for image, t_ns in zip(sharp, window.timestamps_ns):
+        for image, t_ns in zip(sharp, window.timestamps_ns, strict=True):
             fields = luminance_to_fields(image, params.output_encoding)
             message = self.writer.image(int(t_ns), frame.frame_id, fields)
             self.writer.write(SHARP_TOPIC, IMAGE, int(t_ns), message)

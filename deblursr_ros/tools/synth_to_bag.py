@@ -169,7 +169,9 @@ def write_synthetic_bag(
                     bag.image(stamp, FRAME_ID, luminance_to_fields(recording.blurry[k], 'mono16')),
                 )
             )
-            for image, t_ns in zip(recording.ground_truth[k], recording.ground_truth_ns[k]):
+            for image, t_ns in zip(
+                recording.ground_truth[k], recording.ground_truth_ns[k], strict=True
+            ):
                 records.append(
                     (
                         sent,

@@ -58,6 +58,7 @@ def translating_scene(
                     yy[keep],
                     np.sign(change[yy, xx][keep]),
                 ),
+                strict=True,
             ):
                 column.append(values)
     events = make_events(*(np.concatenate(column) for column in columns))

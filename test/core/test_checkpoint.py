@@ -46,7 +46,7 @@ def test_a_checkpoint_holds_plain_types_only(tmp_path) -> None:
 
 
 def test_loading_names_what_is_wrong(tmp_path) -> None:
-    with pytest.raises(CheckpointError, match='no checkpoint at .*missing.pt'):
+    with pytest.raises(CheckpointError, match=r'no checkpoint at .*missing\.pt'):
         load_checkpoint(tmp_path / 'missing.pt')
     (tmp_path / 'text.pt').write_text('not a checkpoint')
     with pytest.raises(CheckpointError, match='is not a loadable checkpoint'):

@@ -25,7 +25,7 @@ def _write_hqf(path, n_images=30, height=12, width=16, seed=0):
         f.create_dataset('events/ys', data=rng.integers(0, height, n_ev).astype(np.int16))
         f.create_dataset('events/ps', data=rng.integers(0, 2, n_ev).astype(np.int8))
         images = rng.integers(0, 256, (n_images, height, width)).astype(np.uint8)
-        for i, (image, t) in enumerate(zip(images, frame_t)):
+        for i, (image, t) in enumerate(zip(images, frame_t, strict=True)):
             ds = f.create_dataset(f'images/image{i:09d}', data=image)
             ds.attrs['timestamp'] = t
         f.attrs['sensor_resolution'] = (height, width)
@@ -41,7 +41,7 @@ def test_hqf_reader_gives_frames_times_and_events_in_nanoseconds(tmp_path):
 
 
 def test_hqf_blocks_of_14_frames_average_to_the_blurry_frame(tmp_path):
-    images, frame_t, _ = _write_hqf(tmp_path / 'rec.h5')
+    images, _, _ = _write_hqf(tmp_path / 'rec.h5')
     out = convert_hqf([tmp_path / 'rec.h5'], tmp_path / 'real')
     samples = read_shard(out / 'shard_00000.npz')
     assert len(samples) == 2  # 30 frames -> two disjoint blocks of 14
@@ -74,32 +74,6 @@ def test_reader_errors_name_what_is_missing(tmp_path):
     frames = np.zeros((3, 4, 4), np.float32)
     with pytest.raises(InputError, match=r'3 frames are fewer than one block of n_frames=14'):
         list(samples_from_stream(frames, np.arange(3), make_events([], [], [], [])))
-
-
-REAL_AEDAT = (
-    __import__('pathlib').Path(__file__).resolve().parents[3]
-    / 'shared/data/real/davis346_aedat4/davis346_cars_sample.aedat4'
-)
-
-
-@pytest.mark.skipif(
-    not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine'
-)
-def test_bag_with_frames_and_events_becomes_blocks_with_its_events(tmp_path):
-    aedat_to_bag = pytest.importorskip('deblursr_ros.tools.aedat_to_bag')
-    from deblursr_core.data.bags import convert_bag
-    from deblursr_core.sim import read_aedat4_frames_events
-
-    aedat_to_bag.convert_aedat(REAL_AEDAT, tmp_path / 'bag')
-    out = convert_bag(tmp_path / 'bag', tmp_path / 'real', n_frames=2)
-    samples = read_shard(out / 'shard_00000.npz')
-    frames, frame_t, events = read_aedat4_frames_events(REAL_AEDAT)
-    assert len(samples) == 2  # 4 APS frames -> 2 blocks of 2
-    assert np.array_equal(samples[0]['gt_t_ns'], frame_t[:2])
-    assert np.abs(samples[1]['sharp'] / 255.0 - frames[2:4]).max() <= 0.5 / 255 + 1e-6
-    t0, t1 = samples[0]['exposure_ns']
-    expected = events[(events['t'] >= t0) & (events['t'] <= t1)]
-    assert len(samples[0]['events']) == len(expected) > 0
 
 
 def test_dataset_cli_converts_hqf_files_into_shards(tmp_path):

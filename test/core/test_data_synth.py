@@ -34,7 +34,9 @@ def test_same_seed_gives_identical_shards(tmp_path):
     b = generate_split(tmp_path / 'b', 'train', 3, TINY, seed=5, shard_size=2, progress=False)
     c = generate_split(tmp_path / 'c', 'train', 3, TINY, seed=6, shard_size=2, progress=False)
     for name in ('shard_00000.npz', 'shard_00001.npz'):
-        for sa, sb, sc in zip(read_shard(a / name), read_shard(b / name), read_shard(c / name)):
+        for sa, sb, sc in zip(
+            read_shard(a / name), read_shard(b / name), read_shard(c / name), strict=True
+        ):
             for key in ('blurry', 'sharp', 'gt_t_ns', 'exposure_ns', 'events'):
                 assert np.array_equal(sa[key], sb[key]), key
             assert not np.array_equal(sa['events'], sc['events'])

@@ -18,7 +18,7 @@ def test_edi_with_the_true_threshold_recovers_the_sharp_video_exactly(scene) -> 
     t0, t1 = scene.exposure
     ts = np.linspace(t0, t1, 23).astype(np.int64)
     frames = EDI(c=scene.c).deblur(scene.blurry, scene.events, scene.exposure, ts)
-    for frame, t in zip(frames, ts):
+    for frame, t in zip(frames, ts, strict=True):
         np.testing.assert_allclose(frame, scene.sharp(int(t)), atol=2e-6)
 
 
@@ -48,7 +48,7 @@ def test_the_exposure_integral_is_exact_for_piecewise_constant_counts() -> None:
 
 def test_edi_rejects_bad_thresholds() -> None:
     with pytest.raises(
-        InputError, match='threshold c must be a positive number or None, got -0.1'
+        InputError, match=r'threshold c must be a positive number or None, got -0\.1'
     ):
         EDI(c=-0.1)
     with pytest.raises(InputError, match=r'c_range must be \(low, high\)'):
@@ -66,7 +66,9 @@ def test_automatic_threshold_survives_mismatch_noise_events_and_read_noise(index
     edi = EDI()
     frames = edi.deblur(sample['blurry'], sample['events'], exposure, sample['gt_t_ns'])
     assert edi.last_c == pytest.approx(DEFAULT_CONTRAST_THRESHOLD, rel=0.25)
-    deblurred = np.mean([psnr(gt, frame) for gt, frame in zip(sample['sharp'], frames)])
+    deblurred = np.mean(
+        [psnr(gt, frame) for gt, frame in zip(sample['sharp'], frames, strict=True)]
+    )
     blurry = np.mean([psnr(gt, sample['blurry']) for gt in sample['sharp']])
     assert deblurred > blurry + 1.0
 

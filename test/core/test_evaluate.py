@@ -121,6 +121,6 @@ def test_edi_row_equals_the_metrics_computed_directly(setup):
 
 
 def test_evaluate_names_a_bad_model_argument(setup):
-    root, test, _, _ = setup
+    _, test, _, _ = setup
     with pytest.raises(SystemExit):
         cli_main(['evaluate', '--data', str(test), '--model', 'no-equals-sign'])

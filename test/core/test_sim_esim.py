@@ -72,7 +72,9 @@ def test_per_pixel_thresholds_keep_the_invariant_with_their_own_values():
     cfg = SimConfig(contrast_pos=0.2, contrast_neg=0.2, threshold_sigma=0.05)
     sim = EventSimulator(12, 16, cfg, rng=7)
     sim.reset(frames[0], int(t_ns[0]))
-    events = np.concatenate([sim.step(f, int(t)) for f, t in zip(frames[1:], t_ns[1:])])
+    events = np.concatenate(
+        [sim.step(f, int(t)) for f, t in zip(frames[1:], t_ns[1:], strict=True)]
+    )
     c_pos, c_neg = sim.c_pos.reshape(12, 16), sim.c_neg.reshape(12, 16)
     assert c_pos.std() > 0.02  # the mismatch is really there
     change = np.zeros((12, 16))

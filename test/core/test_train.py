@@ -96,7 +96,10 @@ def test_resume_continues_exactly_where_it_stopped(split, tmp_path):
     assert rest['losses'] == straight['losses'][4:]  # bitwise: same batches, same arithmetic
     a, _, meta = load_checkpoint(tmp_path / 'a' / 'model.pt')
     b, _, _ = load_checkpoint(tmp_path / 'b' / 'model.pt')
-    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+    assert all(
+        torch.equal(p, q)
+        for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
+    )
     assert meta['steps'] == 8
     steps = [int(r['step']) for r in csv.DictReader((tmp_path / 'b' / 'log.csv').open())]
     assert steps == list(range(1, 9))
@@ -215,5 +218,7 @@ def test_ddp_with_gloo_and_two_processes_equals_one_process_averaging_both_ranks
         loss.backward()
         opt.step()
     ddp_model, _, _ = load_checkpoint(out / 'model.pt')
-    for (name, p), q in zip(model.state_dict().items(), ddp_model.state_dict().values()):
+    for (name, p), q in zip(
+        model.state_dict().items(), ddp_model.state_dict().values(), strict=True
+    ):
         assert torch.allclose(p, q, atol=1e-5), name

@@ -71,7 +71,7 @@ def test_voxel_rejects_bad_exposure_mode_and_events_outside_the_image() -> None:
     events = make_events([5], [10], [0], [1])
     with pytest.raises(InputError, match='must be after its start'):
         voxelize_events(events, 10, 10, 4, 4)
-    with pytest.raises(InputError, match="voxel mode must be one of .* got 'linear'"):
+    with pytest.raises(InputError, match=r"voxel mode must be one of .* got 'linear'"):
         voxelize_events(events, 0, 10, 4, 20, mode='linear')
     with pytest.raises(EventError, match='x=10 is outside the image'):
         voxelize_events(events, 0, 10, 4, 4)

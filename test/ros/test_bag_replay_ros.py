@@ -15,13 +15,13 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('event_camera_msgs.msg')
 
-from event_camera_msgs.msg import EventPacket  # noqa: E402
-from rclpy.serialization import deserialize_message  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from event_camera_msgs.msg import EventPacket
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
 
-from deblursr_ros.bagio import open_bag  # noqa: E402
-from deblursr_ros.tools.demo import Recorder, executable  # noqa: E402
+from deblursr_ros.bagio import open_bag
+from deblursr_ros.tools.demo import Recorder, executable
 
 pytestmark = pytest.mark.ros
 
@@ -53,7 +53,7 @@ def _same_cdr(received: list[bytes], recorded: list[bytes]) -> bool:
     """Byte for byte, but for the padding to a 4-byte boundary that the middleware may append."""
     return len(received) == len(recorded) and all(
         got[: len(raw)] == raw and len(got) - len(raw) < 4 and not any(got[len(raw) :])
-        for got, raw in zip(received, recorded)
+        for got, raw in zip(received, recorded, strict=True)
     )
 
 

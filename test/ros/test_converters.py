@@ -65,7 +65,7 @@ def test_davis_recording_keeps_every_event_frame_and_exposure(
     exposures = bag['/event_camera/exposure']
     assert len(frames) == len(exposures) == len(recording.frames) == 4
     for (t_frame, image), (t_exposure, exposure), source in zip(
-        frames, exposures, recording.frames
+        frames, exposures, recording.frames, strict=True
     ):
         # Stamped mid-exposure in sensor time, like libcaer_driver; exposure in us, recorded first.
         assert _stamp(image) == (source.exposure_begin_ns + source.exposure_end_ns) // 2

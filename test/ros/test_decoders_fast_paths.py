@@ -102,7 +102,7 @@ def test_a_packet_decodes_like_its_pieces_when_only_some_chunks_hold_vectors(enc
     words = (types.astype(np.uint16) << 12) | payload.astype(np.uint16)
     whole = EventDecoder().decode(packet(encoding, words.tobytes(), 1_000_000))
     dec = EventDecoder()
-    cuts = list(range(0, n, 250)) + [n]
+    cuts = [*range(0, n, 250), n]
     if encoding == 'evt3':
         parts = [
             dec.decode(packet(encoding, words[a:b].tobytes())) for a, b in itertools.pairwise(cuts)

@@ -14,11 +14,11 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('event_camera_msgs.msg')
 
-from deblursr_ros.bagio import open_bag  # noqa: E402
-from deblursr_ros.images import image_to_luminance  # noqa: E402
-from deblursr_ros.tools.demo import run_pipeline, write_outputs  # noqa: E402
-from deblursr_ros.tools.offline import psnr  # noqa: E402
-from deblursr_ros.window import exposure_window, render_timestamps  # noqa: E402
+from deblursr_ros.bagio import open_bag
+from deblursr_ros.images import image_to_luminance
+from deblursr_ros.tools.demo import run_pipeline, write_outputs
+from deblursr_ros.tools.offline import psnr
+from deblursr_ros.window import exposure_window, render_timestamps
 
 pytestmark = pytest.mark.ros
 

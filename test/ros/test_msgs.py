@@ -80,7 +80,6 @@ def test_a_message_round_trips_through_cdr() -> None:
 def test_msgs_package_files_define_the_same_types(name) -> None:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    package, _, msg = name.split('/')
     store = get_typestore(Stores.ROS2_JAZZY)
     for other in MSG_DEFINITIONS:  # dependencies first (dvs EventArray needs Event)
         pkg, _, m = other.split('/')

@@ -280,7 +280,7 @@ def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_laten
     assert dropped >= frames // 2
     assert harness.node.windows_processed >= 2
     # With one window queued and one in the model, no frame waits much longer than two inferences.
-    p50, p99 = harness.node.latency_s.percentiles([50, 99])
+    _, p99 = harness.node.latency_s.percentiles([50, 99])
     assert p99 < 3 * delay + 0.5
     # What came out last is the newest window's, and right.
     harness.wait_for(

@@ -228,7 +228,7 @@ def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_n
     params_file = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'deblur_node.yaml'
     argv = node_argv(model='edi', diagnostics_period_s=0.25, event_qos='reliable')
     child = processes.start(
-        argv[:2] + ['--params-file', str(params_file)] + argv[2:]
+        [*argv[:2], '--params-file', str(params_file), *argv[2:]]
     )  # -p wins over it
     peer = Peer(ros_context)
     try:

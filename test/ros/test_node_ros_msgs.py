@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip('sensor_msgs.msg')
 
-from sensor_msgs.msg import CameraInfo  # noqa: E402
+from sensor_msgs.msg import CameraInfo
 
-from deblursr_ros.images import luminance_to_fields  # noqa: E402
-from deblursr_ros.ros_msgs import (  # noqa: E402
+from deblursr_ros.images import luminance_to_fields
+from deblursr_ros.ros_msgs import (
     StatusEntry,
     make_diagnostics,
     make_image,

@@ -78,7 +78,8 @@ def test_every_frame_gives_its_sharp_frames_equal_to_the_model_called_on_its_win
         stamps = render_timestamps(t0, t1, N)
         sharp = model.deblur(image_to_luminance(frame), inside, (t0, t1), stamps)
         expected += [
-            (int(s), luminance_to_fields(img, 'mono16').data) for s, img in zip(stamps, sharp)
+            (int(s), luminance_to_fields(img, 'mono16').data)
+            for s, img in zip(stamps, sharp, strict=True)
         ]
 
     written = _messages(tmp_path / 'sharp.mcap')[SHARP_TOPIC]

@@ -45,7 +45,7 @@ def test_video_keeps_every_frame_its_size_rate_and_brightness(tmp_path: Path) ->
     assert fps == pytest.approx(12)
     assert read[0].shape == (48, 64, 3)
     # mp4v is lossy, but a flat frame keeps its level within a few grey values.
-    for frame, level in zip(read, levels):
+    for frame, level in zip(read, levels, strict=True):
         assert abs(frame.mean() - level * 255) < 6
 
 

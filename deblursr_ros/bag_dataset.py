@@ -1,17 +1,18 @@
-"""Reader for bags a user brings with frames and events (rosbag2 sqlite3/MCAP or ROS 1): the
-frames'
-header stamps (mid-exposure, as libcaer_driver and rpg_dvs_ros stamp them) and the decoded events
-become
-a stream, then samples with the HQF protocol (``samples_from_stream``).
+"""Training data from bags a user brings with frames and events (rosbag2 sqlite3/MCAP or ROS 1).
 
-Bag access and event decoding are the ROS package's (``deblursr_ros.bagio``, ``EventDecoder``,
-``image_to_luminance``: plain numpy and rosbags, no rclpy); they are imported when a bag is read,
-so the
-library itself keeps no dependency on the ROS side.
+The frames' header stamps (mid-exposure, as libcaer_driver and rpg_dvs_ros stamp them) and the
+decoded events become a stream, then samples with the HQF protocol
+(``deblursr_core.data.real.samples_from_stream``), written as the library's shards. It lives on the
+ROS side because it needs the bag reader and the decoders (plain numpy and rosbags, no rclpy);
+the library never imports this package.
+
+    python -m deblursr_ros.bag_dataset BAG OUT_DIR [--frames 14] [--image-topic T] [--event-topic T]
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,11 @@ from deblursr_core.data.real import samples_from_stream
 from deblursr_core.data.shards import write_meta, write_shard
 from deblursr_core.errors import InputError
 from deblursr_core.events import EVENT_DTYPE
+from deblursr_ros.bagio import open_bag
+from deblursr_ros.decoders import EventDecoder
+from deblursr_ros.images import image_to_luminance
 
-__all__ = ['EVENT_TYPES', 'IMAGE_TYPE', 'convert_bag', 'read_bag_stream']
+__all__ = ['EVENT_TYPES', 'IMAGE_TYPE', 'convert_bag', 'main', 'read_bag_stream']
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 EVENT_TYPES = (
@@ -53,14 +57,6 @@ def read_bag_stream(
 ) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray]:
     """Frames (F, H, W) in [0, 1], their stamps (ns) and all events (EVENT_DTYPE, sorted) of a
     bag."""
-    try:
-        from deblursr_ros.bagio import open_bag
-        from deblursr_ros.decoders import EventDecoder
-        from deblursr_ros.images import image_to_luminance
-    except ImportError as error:
-        raise InputError(
-            f'reading bags needs the deblursr_ros package ({error}): install the project'
-        ) from error
     frames, stamps, chunks = [], [], []
     decoder = EventDecoder()
     with open_bag(path) as bag:
@@ -112,3 +108,28 @@ def convert_bag(
         },
     )
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='python -m deblursr_ros.bag_dataset',
+        description='a bag with frames and events -> training/evaluation shards (HQF protocol: '
+        'blocks of --frames frames, blurry = their mean)',
+    )
+    parser.add_argument('bag')
+    parser.add_argument('out')
+    parser.add_argument('--frames', type=int, default=14)
+    parser.add_argument('--image-topic', default=None)
+    parser.add_argument('--event-topic', default=None)
+    args = parser.parse_args(argv)
+    try:
+        out = convert_bag(args.bag, args.out, args.frames, args.image_topic, args.event_topic)
+    except (ValueError, OSError) as error:  # InputError, BagError, DecodeError: all ValueError
+        print(f'error: {error}', file=sys.stderr)
+        return 2
+    print(f'{args.bag} -> {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
