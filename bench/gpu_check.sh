@@ -72,7 +72,7 @@ PY
     --format=csv || true
   uptime || true
   timeout 420 "$PY" bench/bench_model.py --device "$DEVICE" --out "$OUT/model_$DEVICE.json" "${PASS[@]}"
-  timeout 60 "$PY" bench/bench_voxel.py --events 1000000 --repeat 3 --out "$OUT/voxel_$DEVICE.json" \
+  timeout 60 "$PY" bench/bench_voxel.py --device "$DEVICE" --events 1000000 --repeat 3 --out "$OUT/voxel_$DEVICE.json" \
     || echo "gpu_check: bench_voxel failed (rc $?)"
 } 2>&1 | tee "$LOG"
 echo "gpu_check: results in $OUT"

@@ -7,6 +7,7 @@
 Each script writes its own JSON in bench/results/; this one reads them back, prints the headline
 figures against the targets of issue #6 and writes bench/results/summary.json (with the machine
 and the load average before and after). A script that fails is reported and the others still run.
+With ``--only`` / ``--skip`` the summary keeps the rows of the areas not run this time.
 """
 
 from __future__ import annotations
@@ -62,12 +63,13 @@ def rows_decoders(d: dict) -> list[Row]:
 
 
 def rows_voxel(d: dict) -> list[Row]:
+    # CPU cases are timed in CPU time, cases on another device in wall time ('clock')
     return [
         (
             'voxel',
             f'{r["height"]}x{r["width"]} {r["events"]:,} ev, {r["case"]}',
-            r['cpu_mev_per_s'],
-            'M ev/s (CPU time)',
+            r.get('mev_per_s', r['cpu_mev_per_s']),
+            f'M ev/s ({"CPU" if r.get("clock", "cpu") == "cpu" else "wall"} time)',
             f'>= {r["target_mev_per_s"]:g}',
         )
         for r in d.get('rows', [])
@@ -154,6 +156,15 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
 }
 
 
+def _read_summary(path: Path) -> dict:
+    """The summary.json of an earlier run, or {} when there is none or it is unreadable."""
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return summary if isinstance(summary, dict) else {}
+
+
 def meets(value: float, target: str) -> str:
     if not target or value is None or (isinstance(value, float) and math.isnan(value)):
         return ''
@@ -208,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         f'\nmachine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}; '
         f'load average (1 min) {load_before:.1f} before, {load_after:.1f} after'
     )
+    # --only / --skip / --report-only of some areas: the other areas' rows and runs are kept
+    previous = _read_summary(RESULTS / 'summary.json')
+    kept = [r for r in previous.get('rows', []) if r.get('area') not in names]
     summary = {
         'machine': {
             'cpu_count': os.cpu_count(),
@@ -216,8 +230,9 @@ def main(argv: list[str] | None = None) -> int:
             'load_average_before': load_before,
             'load_average_after': load_after,
         },
-        'runs': status,
-        'rows': [
+        'runs': {**previous.get('runs', {}), **status},
+        'rows': kept
+        + [
             {'area': a, 'case': c, 'value': v, 'unit': u, 'target': t, 'check': meets(v, t)}
             for a, c, v, u, t in table
         ],

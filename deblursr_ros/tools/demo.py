@@ -187,6 +187,9 @@ def node_command(
         f'model:={model}',
         f'frames_per_exposure:={frames_per_exposure}',
         f'device:={device}',
+        # On a machine of 2 cores or fewer the replay and the recorder need a core too: one torch
+        # thread there is several times faster than two (docs/PERFORMANCE.md).
+        *(['num_threads:=1'] if device == 'cpu' and (os.cpu_count() or 1) <= 2 else []),
         *extra_parameters,
     ]
     return [

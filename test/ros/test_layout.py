@@ -95,7 +95,8 @@ def test_the_parameter_yaml_lists_every_parameter_at_its_default() -> None:
     )  # ROS types are strict
 
 
-def test_docs_node_md_shows_the_current_parameter_table() -> None:
-    doc = (REPO / 'docs' / 'NODE.md').read_text()
-    table = doc.split('<!-- params:begin -->\n')[1].split('<!-- params:end -->')[0]
+@pytest.mark.parametrize('doc', ['README.md', 'docs/NODE.md'])
+def test_the_docs_show_the_current_parameter_table(doc: str) -> None:
+    text = (REPO / doc).read_text()
+    table = text.split('<!-- params:begin -->\n')[1].split('<!-- params:end -->')[0]
     assert table == render_markdown_table(), 'regenerate the table with render_markdown_table()'
