@@ -143,8 +143,8 @@ class ModelConfig:
 
     @classmethod
     def preset(cls, name: str, **changes: Any) -> ModelConfig:
-        """'paper' (the paper's sizes, ~20 M parameters), 'base' (the default shipped model: the
-        paper's representation on a smaller backbone), 'fast' (real time on a CPU)."""
+        """'paper' (the paper's sizes, ~20 M parameters), 'base' (3.3 M), 'mid' (the shipped
+        default, 0.53 M), 'fast' (the shipped real-time model, 0.14 M)."""
         if name not in PRESETS:
             raise ConfigError(f'unknown preset {name!r}: choose one of {sorted(PRESETS)}')
         return cls(**{**PRESETS[name], **changes})
@@ -161,12 +161,25 @@ PRESETS: dict[str, dict[str, Any]] = {
         'decoder_out': 32,
         'head_depth': 3,
     },
-    # Real time on a CPU: backbone and head on a 2x coarser grid, parameters upsampled to the
-    # output and applied to the full-resolution blurry frame.
+    # The shipped default (deblursr_core/models/default.pt): the paper's representation (n = 10,
+    # k = 3) with a full-resolution head on a narrow full-resolution backbone; 0.53 M parameters.
+    'mid': {
+        'feature_dim': 32,
+        'unet_widths': (32, 64, 128),
+        'unet_kernel': 3,
+        'unet_res_blocks': 1,
+        'unet_up': 'resize',
+        'decoder_out': 16,
+        'head_depth': 2,
+    },
+    # Real time on a CPU: the backbone on a 2x coarser grid; the head runs per output pixel on the
+    # upsampled features plus a 1x1 projection of the full-resolution input (input_skip), so the
+    # parameters see pixel-exact events (predicting them on the coarse grid and upsampling them
+    # cost 0.9 dB on the test split: docs/RESULTS.md).
     'fast': {
         'n_segments': 6,
         'kernel_size': 1,  # a 3x3 kernel costs 9x the full-resolution parameter traffic
-        'feature_dim': 32,
+        'feature_dim': 24,
         'unet_widths': (16, 32, 64),
         'unet_kernel': 3,
         'unet_res_blocks': 1,
@@ -174,6 +187,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         'decoder_out': 16,
         'head_depth': 1,
         'backbone_scale': 2,
-        'head_grid': 'backbone',
+        'head_grid': 'output',
+        'input_skip': True,
     },
 }

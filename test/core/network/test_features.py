@@ -33,9 +33,7 @@ def test_latent_frames_follow_the_events_and_average_to_the_blurry_frame() -> No
 
 
 def test_a_model_with_features_and_input_skip_starts_as_the_identity_on_any_size() -> None:
-    cfg = ModelConfig.preset(
-        'fast', head_grid='output', input_skip=True, integral_thresholds=(0.2, 0.35)
-    )
+    cfg = ModelConfig.preset('fast', integral_thresholds=(0.2, 0.35))
     assert cfg.input_channels == 1 + 26 + 26
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     model = DeblurSRNet(cfg).eval()
@@ -47,7 +45,7 @@ def test_a_model_with_features_and_input_skip_starts_as_the_identity_on_any_size
 
 
 def test_the_input_skip_reaches_every_pixel_of_a_coarse_backbone() -> None:
-    cfg = ModelConfig.preset('fast', head_grid='output', input_skip=True)
+    cfg = ModelConfig.preset('fast')
     model = DeblurSRNet(cfg).eval()  # BatchNorm statistics need more than one value per channel
     for parameter in model.head.out.parameters():
         torch.nn.init.normal_(parameter, std=0.1)
@@ -64,4 +62,4 @@ def test_bad_feature_settings_are_refused_with_the_reason() -> None:
     with pytest.raises(ConfigError, match='integral_thresholds'):
         ModelConfig.preset('fast', integral_thresholds=(0.0,))
     with pytest.raises(ConfigError, match="input_skip=True needs head_grid='output'"):
-        ModelConfig.preset('fast', input_skip=True)
+        ModelConfig.preset('fast', head_grid='backbone')
