@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from deblursr_ros.closing import Closing
 from deblursr_ros.msgdefs import typestore as event_typestore
 
 __all__ = ['BagError', 'BagReader', 'TopicInfo', 'open_bag']
@@ -45,7 +46,7 @@ class TopicInfo:
     offered_qos: str = ''
 
 
-class BagReader:
+class BagReader(Closing):
     """An open bag. Use ``open_bag(path)``; close it (or use ``with``) when done."""
 
     def __init__(self, path: Path, storage: str, typestore: Any, backend: Any) -> None:
@@ -83,12 +84,6 @@ class BagReader:
 
     def close(self) -> None:
         self._backend.close()
-
-    def __enter__(self) -> BagReader:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def open_bag(path: str | Path) -> BagReader:

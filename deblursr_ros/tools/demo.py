@@ -24,6 +24,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Self
 
+from deblursr_ros.closing import Closing
+
 __all__ = [
     'ChildProcess',
     'Recorder',
@@ -103,7 +105,7 @@ class ChildProcess:
         self.stop()
 
 
-class Recorder:
+class Recorder(Closing):
     """Subscribes to topics in a private rclpy context and keeps the serialized messages of each in
     arrival order; spins in a background thread until `close()`. `topics` maps a topic to its
     message class; a plain list of topics means sensor_msgs/Image."""
@@ -167,17 +169,6 @@ class Recorder:
         self._executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def node_command(

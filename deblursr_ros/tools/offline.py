@@ -18,11 +18,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from deblursr_ros.closing import Closing
 
 __all__ = [
     'BagTopics',
@@ -52,7 +53,7 @@ def make_typestore() -> Any:
     return typestore()
 
 
-class BagWriter:
+class BagWriter(Closing):
     """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per
     topic on first use. Messages are rosbags message objects or already serialized CDR bytes."""
 
@@ -143,17 +144,6 @@ class BagWriter:
         if self._writer is not None:
             self._writer.close()
             self._writer = None
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 @dataclass(frozen=True)

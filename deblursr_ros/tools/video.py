@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
-from types import TracebackType
-from typing import Self
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+from deblursr_ros.closing import Closing
 
 __all__ = ['VideoWriter', 'to_bgr8', 'write_video']
 
@@ -31,7 +31,7 @@ def to_bgr8(frame: NDArray[np.generic]) -> NDArray[np.uint8]:
     )
 
 
-class VideoWriter:
+class VideoWriter(Closing):
     """Streams frames into an MP4 file; the size is fixed by the first frame.
 
     Use as a context manager so the file is finalized even when processing fails half-way.
@@ -72,17 +72,6 @@ class VideoWriter:
         if self._writer is not None:
             self._writer.release()
             self._writer = None
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def write_video(path: str | Path, frames: Iterable[NDArray[np.generic]], fps: float) -> int:
