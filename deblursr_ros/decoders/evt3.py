@@ -15,14 +15,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_ros.decoders.errors import MalformedPacketError
 from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
+    checked_type_counts,
     count_field,
     increment_table,
     register_table,
-    word_type_counts,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -72,15 +71,7 @@ class Evt3Stream:
         code = words >> 12
         # histograms of the word types: refuse unknown types, size the output exactly and tell
         # each chunk whether it needs the vector / trigger paths at all
-        chunk_counts = word_type_counts(code)
-        counts = chunk_counts.sum(axis=0)
-        if counts[~_KNOWN].any():
-            i = int(np.argmax(~_KNOWN[code]))
-            raise MalformedPacketError(
-                f'evt3 word {i} of {words.size} (0x{int(words[i]):04x}) has unknown type '
-                f'0x{int(code[i]):x}: the packet is not evt3 or is corrupt; drop it and decode '
-                'the next one'
-            )
+        chunk_counts, counts = checked_type_counts(words, code, _KNOWN, 'evt3', '0x{:x}')
         capacity = int(counts[ADDR_X])
         for word_type, mask in ((VECT_12, 0xFFF), (VECT_8, 0xFF)):
             if counts[word_type]:

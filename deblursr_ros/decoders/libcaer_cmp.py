@@ -15,14 +15,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_ros.decoders.errors import MalformedPacketError
 from deblursr_ros.decoders.packet import DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
+    checked_type_counts,
     count_field,
     increment_table,
     register_table,
-    word_type_counts,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -87,15 +86,9 @@ class LibcaerCmpStream:
         code = words >> 12
         # histograms of the word types: refuse unknown types, size the output exactly and tell
         # each chunk whether it needs the vector path at all
-        chunk_counts = word_type_counts(code)
-        counts = chunk_counts.sum(axis=0)
-        if counts[~_KNOWN].any():
-            i = int(np.argmax(~_KNOWN[code]))
-            raise MalformedPacketError(
-                f'libcaer_cmp word {i} of {words.size} (0x{int(words[i]):04x}) has unknown '
-                f'type {int(code[i])} (expected 0-5): the packet is not libcaer_cmp or is '
-                'corrupt; drop it and decode the next one'
-            )
+        chunk_counts, counts = checked_type_counts(
+            words, code, _KNOWN, 'libcaer_cmp', '{} (expected 0-5)'
+        )
         capacity = int(counts[ADDR_Y])
         if counts[VECT_8]:
             capacity += int(np.bitwise_count(words[code == VECT_8] & 0xFF).sum())

@@ -12,7 +12,16 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CHUNK_WORDS', 'count_field', 'increment_table', 'register_table', 'word_type_counts']
+from deblursr_ros.decoders.errors import MalformedPacketError
+
+__all__ = [
+    'CHUNK_WORDS',
+    'checked_type_counts',
+    'count_field',
+    'increment_table',
+    'register_table',
+    'word_type_counts',
+]
 
 FIELD_BITS = 16
 CHUNK_WORDS = (1 << FIELD_BITS) - 1  # the most the fields hold: fewer numpy calls per word (faster
@@ -52,3 +61,23 @@ def word_type_counts(code: NDArray) -> NDArray[np.int64]:
             for a in range(0, max(code.size, 1), CHUNK_WORDS)
         ]
     )
+
+
+def checked_type_counts(
+    words: NDArray[np.uint16], code: NDArray, known: NDArray[np.bool_], encoding: str, type_text: str
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``word_type_counts`` and their totals, refusing a packet with a word of unknown type.
+
+    ``type_text`` formats the bad type for the message (e.g. ``'0x{:x}'``); the error names the
+    word and tells the caller to drop the packet (the stream state is not touched yet).
+    """
+    chunk_counts = word_type_counts(code)
+    counts = chunk_counts.sum(axis=0)
+    if counts[~known].any():
+        i = int(np.argmax(~known[code]))
+        raise MalformedPacketError(
+            f'{encoding} word {i} of {words.size} (0x{int(words[i]):04x}) has unknown type '
+            f'{type_text.format(int(code[i]))}: the packet is not {encoding} or is corrupt; drop '
+            'it and decode the next one'
+        )
+    return chunk_counts, counts
