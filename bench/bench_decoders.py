@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from common import machine_info
 
 from deblursr_core.events import make_events
 from deblursr_ros import EventDecoder
@@ -157,13 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out.write_text(
         json.dumps(
             dict(
-                machine=dict(
-                    cpu_count=os.cpu_count(),
-                    python=platform.python_version(),
-                    numpy=np.__version__,
-                    omp_num_threads=os.environ.get('OMP_NUM_THREADS'),
-                    load_average_1min=os.getloadavg()[0],
-                ),
+                machine=machine_info(),
                 repeat=args.repeat,
                 rows=rows,
             ),

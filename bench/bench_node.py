@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -42,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import psutil
+from common import machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.prefix) / 'lib' / 'deblursr_ros'
@@ -432,11 +432,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text(
         json.dumps(
             dict(
-                machine=dict(
-                    cpu_count=os.cpu_count(),
-                    processor=platform.processor() or platform.machine(),
-                    load_average_1min=os.getloadavg()[0],
-                ),
+                machine=machine_info(),
                 model=model_text,
                 node_threads=args.threads,
                 frames_per_exposure=args.frames_per_exposure,

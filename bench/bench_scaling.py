@@ -22,13 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from common import machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
 T0, T1 = 0, 40_000_000
@@ -300,11 +301,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out.write_text(
         json.dumps(
             dict(
-                machine=dict(
-                    cpu_count=os.cpu_count(),
-                    processor=platform.processor() or platform.machine(),
-                    load_average_1min=os.getloadavg()[0],
-                ),
+                machine=machine_info(),
                 model='fast preset, random weights',
                 device=args.device,
                 threads=args.threads,

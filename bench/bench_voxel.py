@@ -19,13 +19,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
+from common import machine_info
 from numpy.typing import NDArray
 
 from deblursr_core.events import make_events
@@ -161,16 +161,11 @@ def main(argv: list[str] | None = None) -> None:
     args.out.write_text(
         json.dumps(
             dict(
-                machine=dict(
-                    cpu_count=os.cpu_count(),
-                    python=platform.python_version(),
-                    numpy=np.__version__,
+                machine=machine_info(
                     torch=torch.__version__,
                     torch_threads=args.threads,
                     torch_device=args.device,
-                    omp_num_threads=os.environ.get('OMP_NUM_THREADS'),
                     load_average_1min_before=load_before,
-                    load_average_1min=os.getloadavg()[0],
                 ),
                 bins=BINS,
                 exposure_ns=T1 - T0,
