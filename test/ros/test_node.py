@@ -250,7 +250,7 @@ class SlowEDI(EDI):
 def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_latency_bounded(
     node_harness,
 ) -> None:
-    delay = 0.25
+    delay = 0.5  # long against the 10 ms frame spacing, so a stall of the feeding test stays small
     harness = node_harness(
         {
             'model': 'edi',
@@ -262,7 +262,7 @@ def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_laten
         model=SlowEDI(delay),
     )
     frames = 12
-    for k in range(frames):  # 100 frames/s for a model that does 4
+    for k in range(frames):  # 100 frames/s for a model that does 2
         stamp = T_BASE + k * 10 * MS
         pixels, events = scene(stamp, seed=k, n=400, span_ns=10 * MS)
         feed(harness, pixels, events, stamp, packets=1)
