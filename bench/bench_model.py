@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from deblursr_core import render_cpu
 from deblursr_core.deblurrer import Deblurrer
 from deblursr_core.events import make_events
 from deblursr_core.network import DeblurSRNet, ModelConfig
@@ -31,7 +32,7 @@ from deblursr_core.voxel import voxelize_events
 RESOLUTIONS = ((180, 240), (260, 346))
 COLUMNS = (
     f'{"preset":>22} {"size":>8} {"params":>11} {"net ms":>8} {"render14":>9} {"render120":>10} '
-    f'{"deblur14":>9} {"min":>7}'
+    f'{"deblur14":>9} {"min":>7} {"fused":>6} {"torch-path":>10}'
 )
 T0, T1 = 0, 40_000_000  # a 40 ms exposure
 
@@ -81,7 +82,10 @@ def parse_spec(spec: str) -> tuple[str, dict]:
     changes = {}
     for item in filter(None, rest.split(',')):
         key, _, value = item.partition('=')
-        changes[key] = json.loads(value) if value[:1] in '0123456789-[{' else value
+        try:
+            changes[key] = json.loads(value)  # numbers, true/false, lists
+        except json.JSONDecodeError:
+            changes[key] = value  # a bare word: a string
     return name, changes
 
 
@@ -105,7 +109,12 @@ def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, 
             tau = torch.linspace(-1, 1, n, device=device)
             render[n] = _median_ms(lambda tau=tau: model.render(rep, tau), repeats, device)
     ts = np.linspace(T0, T1, 14).astype(np.int64)
+    deblurrer.warm_up()
     total = _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
+    fused = deblurrer.fused_render
+    deblurrer.fused_render = False  # the torch renderer, for comparison
+    torch_path = _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
+    deblurrer.fused_render = fused
     return {
         'preset': spec,
         'height': h,
@@ -116,6 +125,8 @@ def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, 
         'render120_ms': render[120],
         'deblur14_ms': statistics.median(total),
         'deblur14_min_ms': min(total),
+        'fused_render': fused,
+        'deblur14_torch_render_ms': statistics.median(torch_path),
     }
 
 
@@ -130,6 +141,13 @@ def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 2
     blurry = torch.rand(1, 1, h, w, generator=g).to(device)
     tau = torch.linspace(-1, 1, 14, device=device)
     kp = keypoints_from_logits(logits)
+    # The same parameters as raw cells for the fused CPU renderer (the inverse of the decoding:
+    # logits as they are, intercepts minus the identity kernel's centre tap).
+    residual = intercepts.clone()
+    residual[:, :, taps // 2] -= 1.0
+    raw = torch.cat([logits, slopes.flatten(1, 2), residual.flatten(1, 2)], 1)
+    cells = raw.permute(0, 2, 3, 1)[0, :, :, None, None].contiguous().cpu().numpy()
+    blurry_np, tau_np = blurry[0, 0].cpu().numpy(), tau.cpu().numpy()
     with torch.inference_mode():
         fast_out = render_spikes(kp, slopes, intercepts, blurry, tau)
         ref_out = render_spikes_reference(kp, slopes, intercepts, blurry, tau)
@@ -138,6 +156,15 @@ def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 2
         )
         ref = _median_ms(
             lambda: render_spikes_reference(kp, slopes, intercepts, blurry, tau), repeats, device
+        )
+    fused = {}
+    if render_cpu.AVAILABLE:
+        fused_out = render_cpu.render_cells(cells, blurry_np, tau_np, n, 3)
+        fused['fused_ms'] = _median_ms(
+            lambda: render_cpu.render_cells(cells, blurry_np, tau_np, n, 3), repeats, device
+        )
+        fused['fused_max_abs_difference'] = float(
+            np.abs(fused_out - ref_out[0].clamp(0, 1).cpu().numpy()).max()
         )
     return {
         'height': h,
@@ -149,6 +176,7 @@ def bench_reference(device: torch.device, repeats: int, h: int = 180, w: int = 2
         'reference_ms': ref,
         'speedup': ref / fast,
         'max_abs_difference': float((fast_out - ref_out).abs().max()),
+        **fused,
     }
 
 
@@ -157,7 +185,8 @@ def _format_row(row: dict) -> str:
     return (
         f'{row["preset"]:>22} {size:>8} {row["params"]:>11,} {row["predict_ms"]:>8.1f} '
         f'{row["render14_ms"]:>9.1f} {row["render120_ms"]:>10.1f} {row["deblur14_ms"]:>9.1f} '
-        f'{row["deblur14_min_ms"]:>7.1f}'
+        f'{row["deblur14_min_ms"]:>7.1f} {"yes" if row["fused_render"] else "no":>6} '
+        f'{row["deblur14_torch_render_ms"]:>10.1f}'
     )
 
 
@@ -169,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         '--presets',
         nargs='+',
-        default=['fast', 'fast:backbone_scale=1', 'base', 'paper'],
+        default=['fast', 'fast:head_grid=output,input_skip=true', 'mid', 'base', 'paper'],
         help="presets, optionally with overrides: 'fast:backbone_scale=1,n_segments=8'",
     )
     parser.add_argument('--events', type=int, default=50_000, help='events per exposure')
@@ -194,6 +223,11 @@ def main(argv: list[str] | None = None) -> None:
         f'{reference["reference_ms"]:.1f} ms ({reference["speedup"]:.1f}x), max |diff| '
         f'{reference["max_abs_difference"]:.2e}'
     )
+    if 'fused_ms' in reference:
+        print(
+            f'fused CPU renderer (decode + render + clip) {reference["fused_ms"]:.1f} ms, max |diff| '
+            f'vs the reference (clipped) {reference["fused_max_abs_difference"]:.2e}'
+        )
     result = {
         'device': str(device),
         'threads': args.threads,

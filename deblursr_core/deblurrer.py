@@ -17,9 +17,10 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from deblursr_core import render_cpu
 from deblursr_core.checkpoint import load_checkpoint
 from deblursr_core.errors import InputError, ModelNotAvailableError
-from deblursr_core.events import normalized_time, slice_window, validate_events
+from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import DeblurSRNet
 from deblursr_core.spiking import heuristic_keypoints
@@ -128,6 +129,15 @@ class Deblurrer:
         self.model = model.to(self.device).eval()
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
+        # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies;
+        # set False to use the torch renderer (the reference; CUDA always uses it).
+        self.fused_render = (
+            self.device.type == 'cpu'
+            and render_cpu.AVAILABLE
+            and cfg.representation == 'spike'
+            and cfg.keypoints == 'auto'
+            and self.model.predicts_cells
+        )
 
     @classmethod
     def load(
@@ -155,6 +165,13 @@ class Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
         return cls(model, cfg, device=device)
+
+    def warm_up(self) -> None:
+        """Run one tiny deblur so that nothing is compiled or first touched on the first real
+        frame: the fused CPU renderer compiles on first use (a few seconds the first time on a
+        machine, then cached). The ROS node calls this at start-up."""
+        empty = np.empty(0, dtype=EVENT_DTYPE)
+        self.deblur(np.zeros((16, 16), np.float32), empty, (0, 1000), np.array([0, 500, 1000]))
 
     def prepare(
         self, blurry: ArrayLike, events: NDArray, exposure: Any
@@ -200,11 +217,25 @@ class Deblurrer:
         if cfg.representation == 'spike' and cfg.keypoints == 'heuristic':
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
+        tau_np = normalized_time(ts, t0, t1).astype(np.float32)
+        if self.fused_render and scale == 1:
+            cells = self.model.predict_cells(blurry_t, voxel_t)[0].numpy()
+            return render_cpu.render_cells(
+                cells,
+                frame,
+                tau_np,
+                cfg.n_segments,
+                cfg.kernel_size,
+                cfg.normalization,
+                threads=torch.get_num_threads(),
+            )
         rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
-        tau = torch.from_numpy(normalized_time(ts, t0, t1)).to(self.device, torch.float32)
+        tau = torch.from_numpy(tau_np).to(self.device)
         chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
+        if ts.size <= chunk:  # the usual single pass: the rendered tensor's memory is the result
+            return self.model.render(rep, tau)[0].clamp_(0.0, 1.0).cpu().numpy()
         out = np.empty((ts.size, h * scale, w * scale), dtype=np.float32)
-        for start in range(0, ts.size, chunk):  # chunks bound memory; usually a single pass
+        for start in range(0, ts.size, chunk):  # chunks bound memory
             frames = self.model.render(rep, tau[start : start + chunk])[0]
             out[start : start + chunk] = frames.clamp_(0.0, 1.0).cpu().numpy()
         return out

@@ -114,26 +114,23 @@ def _tau_batch(tau: torch.Tensor, batch: int) -> torch.Tensor:
     return tau
 
 
-def _segment_index_last(keypoints_last: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """Segment index (B, H, W, N) from keypoints (B, H, W, n+1) and tau (B, N)."""
-    tau = tau[:, None, None, :]  # (B, 1, 1, N)
-    n_interior = keypoints_last.shape[-1] - 2
-    # Count in uint8 (n <= 255 segments), widen once: a fraction of int64 counting's traffic.
-    dtype = torch.uint8 if n_interior < 255 else torch.long
-    index = torch.zeros(
-        (*keypoints_last.shape[:3], tau.shape[-1]), dtype=dtype, device=keypoints_last.device
-    )
-    for i in range(1, n_interior + 1):  # a loop over the n-1 interior keypoints, never over tau
-        index += tau >= keypoints_last[..., i : i + 1]
-    return index.long()
-
-
 def segment_index(keypoints: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     """Index (B, N, H, W) of the segment holding each timestamp: the number of interior keypoints
     <= tau. Segments are half-open [t_i, t_{i+1}) except the last, which is closed: tau = +1 falls
     in segment n-1 (the authors' t < end test left it in none)."""
     tau = _tau_batch(tau, keypoints.shape[0])
-    return _segment_index_last(keypoints.permute(0, 2, 3, 1), tau).permute(0, 3, 1, 2)
+    t = tau[:, :, None, None].to(keypoints.dtype)  # (B, N, 1, 1)
+    n_interior = keypoints.shape[1] - 2
+    b, _, h, w = keypoints.shape
+    if n_interior == 0:
+        return torch.zeros((b, t.shape[1], h, w), dtype=torch.long, device=keypoints.device)
+    # A loop over the n-1 interior keypoints, never over tau; each step is one vectorized compare
+    # over (N, H*W) with the pixels innermost. Counting in uint8 (n <= 255 segments) and widening
+    # once costs a fraction of int64 counting's memory traffic.
+    index = (t >= keypoints[:, 1:2]).to(torch.uint8 if n_interior < 255 else torch.long)
+    for i in range(2, n_interior + 1):
+        index += t >= keypoints[:, i : i + 1]
+    return index.long()
 
 
 def render_spikes(
@@ -157,10 +154,9 @@ def render_spikes(
     straight-through estimator, see ``_soft_keypoint_gradient``); otherwise they learn only
     through c, since moving a keypoint changes the hard frames discontinuously.
 
-    Internally pixels come first and segments / timestamps last ((B, H, W, n), (B, H, W, N)): a
-    gather along the last axis is an order of magnitude faster than along the channel axis. The
-    result is a (B, N, H, W) view of (B, H, W, N) memory; parameters in channels-last memory (as
-    a channels_last model produces them) need no copy at all.
+    Frame-major throughout: the per-segment coefficients are (B, n, H, W) planes and the video is
+    gathered along the segment axis straight into (B, N, H, W), the layout callers return, so no
+    transposing copy follows (measured faster than a pixel-last gather plus that copy).
     """
     if normalization not in NORMALIZATIONS:
         raise InputError(f'normalization must be one of {NORMALIZATIONS}, got {normalization!r}')
@@ -169,51 +165,44 @@ def render_spikes(
     slope, intercept = segment_coefficients(slopes, intercepts, neighbourhood)
     if normalization == 'exact':  # c is per pixel: fold it into every segment's intercept
         intercept = intercept + integral_constant(keypoints, slope, intercept, blurry)
+    keypoints = keypoints.contiguous()
+    slope = slope.contiguous()  # plane-major: each gather reads n planes, not strided pixels
+    intercept = intercept.contiguous()
     tau = _tau_batch(tau.to(blurry.dtype), blurry.shape[0])
-    index = _segment_index_last(keypoints.permute(0, 2, 3, 1), tau)  # (B, H, W, N)
-    slope_last = slope.permute(0, 2, 3, 1).contiguous()  # no copy when channels-last already
-    intercept_last = intercept.permute(0, 2, 3, 1).contiguous()
-    video = torch.addcmul(
-        torch.gather(intercept_last, 3, index),
-        torch.gather(slope_last, 3, index),
-        tau[:, None, None, :],
-    )
+    t = tau[:, :, None, None]  # (B, N, 1, 1)
+    index = segment_index(keypoints, tau)  # (B, N, H, W)
+    video = torch.gather(intercept, 1, index)
+    video = video.addcmul(torch.gather(slope, 1, index), t)
     if keypoint_softness > 0 and keypoints.requires_grad and torch.is_grad_enabled():
         soft = _soft_keypoint_gradient(
-            keypoints.permute(0, 2, 3, 1),
-            slope_last.detach(),
-            intercept_last.detach(),
-            tau,
-            keypoint_softness,
+            keypoints, slope.detach(), intercept.detach(), t, keypoint_softness
         )
         video = video + (soft - soft.detach())  # the value is the hard video; the gradient not
-    video = video.permute(0, 3, 1, 2)
     if normalization == 'discrete':
         video = video + (blurry - video.mean(1, keepdim=True))
     return video
 
 
 def _soft_keypoint_gradient(
-    keypoints_last: torch.Tensor,
-    slope_last: torch.Tensor,
-    intercept_last: torch.Tensor,
-    tau: torch.Tensor,
+    keypoints: torch.Tensor,
+    slope: torch.Tensor,
+    intercept: torch.Tensor,
+    t: torch.Tensor,
     softness: float,
 ) -> torch.Tensor:
-    """The video under a soft segment assignment, (B, H, W, N), differentiable in the keypoints.
+    """The video under a soft segment assignment, (B, N, H, W), differentiable in the keypoints.
 
     Segment i holds sigmoid((tau - t_i) / s) - sigmoid((tau - t_{i+1}) / s) of each timestamp
     (with the fixed ends as hard steps), so the weights sum to 1; telescoping the sum gives
     V_0 + sum_j sigmoid((tau - t_j) / s) (V_j - V_{j-1}) over the interior keypoints, where
-    V_i = slope_i * tau + intercept_i. As s -> 0 it is the hard rendering.
+    V_i = slope_i * tau + intercept_i. As s -> 0 it is the hard rendering. ``t``: (B, N, 1, 1).
     """
-    t = tau[:, None, None, :]  # (B, 1, 1, N)
-    video = torch.addcmul(intercept_last[..., :1], slope_last[..., :1], t)
-    d_slope = slope_last[..., 1:] - slope_last[..., :-1]
-    d_intercept = intercept_last[..., 1:] - intercept_last[..., :-1]
-    for j in range(1, keypoints_last.shape[-1] - 1):
-        step = torch.sigmoid((t - keypoints_last[..., j : j + 1]) / softness)
-        jump = torch.addcmul(d_intercept[..., j - 1 : j], d_slope[..., j - 1 : j], t)
+    video = torch.addcmul(intercept[:, :1], slope[:, :1], t)
+    d_slope = slope[:, 1:] - slope[:, :-1]
+    d_intercept = intercept[:, 1:] - intercept[:, :-1]
+    for j in range(1, keypoints.shape[1] - 1):
+        step = torch.sigmoid((t - keypoints[:, j : j + 1]) / softness)
+        jump = torch.addcmul(d_intercept[:, j - 1 : j], d_slope[:, j - 1 : j], t)
         video = video + step * jump
     return video
 

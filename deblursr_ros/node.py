@@ -97,7 +97,9 @@ def load_model(name: str, device: str) -> Model:
             return EDI()  # numpy: runs on the CPU whatever the device
         from deblursr_core import Deblurrer
 
-        return Deblurrer.load(model=name, device=device)
+        deblurrer = Deblurrer.load(model=name, device=device)
+        deblurrer.warm_up()  # compile before the first frame, not on it
+        return deblurrer
     except Exception as error:  # any failure to load is fatal at start, with its reason
         raise ModelLoadError(
             f'cannot load model {name!r} on device {device!r}: {error} '

@@ -22,7 +22,7 @@ _CHOICES = {
     'unet_up': ('transpose', 'resize'),
     'keypoints': ('auto', 'heuristic'),
     'normalization': ('exact', 'discrete', 'none'),
-    'head_grid': ('output', 'backbone'),
+    'head_grid': ('output', 'backbone', 'subpixel'),
     'coords': ('local', 'global'),
 }
 
@@ -54,7 +54,10 @@ class ModelConfig:
     backbone_scale: int = 1  # the backbone runs on a grid this many times coarser than the input
     head_grid: str = 'output'  # 'output': features upsampled, head per output pixel (the paper's
     #                            super-resolution); 'backbone': head on the backbone grid, its
-    #                            parameters upsampled (cheap; for real time)
+    #                            parameters upsampled; 'subpixel': head on the backbone grid, each
+    #                            pixel predicting its s x s input pixels from its features and
+    #                            their full-resolution input (network/subpixel.py; for real time)
+    head_hidden: int = 0  # hidden width of the 'subpixel' head (0: feature_dim)
     integral_thresholds: tuple[float, ...] = ()  # contrast thresholds c for which the EDI latent
     #                           frames at the m bins are extra input channels (network/features.py);
     #                           () = the paper's input (blurry frame + counts only)
@@ -86,7 +89,10 @@ class ModelConfig:
             raise ConfigError(f'keypoint_softness must be a number >= 0, got {softness!r}')
         object.__setattr__(self, 'keypoint_softness', float(softness))
         thresholds = tuple(self.integral_thresholds)
-        if any(isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 < c < 5 for c in thresholds):
+        if any(
+            isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 < c < 5
+            for c in thresholds
+        ):
             raise ConfigError(
                 f'integral_thresholds must be contrast thresholds in (0, 5), got {self.integral_thresholds!r}'
             )
@@ -97,8 +103,16 @@ class ModelConfig:
         object.__setattr__(self, 'unet_widths', widths)
         if not isinstance(self.input_skip, bool):
             raise ConfigError(f'input_skip must be true or false, got {self.input_skip!r}')
+        if (
+            isinstance(self.head_hidden, bool)
+            or not isinstance(self.head_hidden, int)
+            or (self.head_hidden < 0)
+        ):
+            raise ConfigError(f'head_hidden must be an integer >= 0, got {self.head_hidden!r}')
         if self.input_skip and self.head_grid != 'output':
-            raise ConfigError("input_skip=True needs head_grid='output' (the head per output pixel)")
+            raise ConfigError(
+                "input_skip=True needs head_grid='output' (the head per output pixel)"
+            )
         if self.representation == 'poly' and self.keypoints != 'auto':
             raise ConfigError("keypoints='heuristic' only applies to representation='spike'")
 
@@ -172,10 +186,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         'decoder_out': 16,
         'head_depth': 2,
     },
-    # Real time on a CPU: the backbone on a 2x coarser grid; the head runs per output pixel on the
-    # upsampled features plus a 1x1 projection of the full-resolution input (input_skip), so the
-    # parameters see pixel-exact events (predicting them on the coarse grid and upsampling them
-    # cost 0.9 dB on the test split: docs/RESULTS.md).
+    # Real time on a CPU: the backbone on a 2x coarser grid and the sub-pixel head on that grid,
+    # each backbone pixel predicting its 2 x 2 output pixels from its features and their
+    # full-resolution input (network/subpixel.py): pixel-exact events, no full-resolution
+    # feature map. (Parameters predicted on the coarse grid and upsampled cost 0.9 dB on the test
+    # split: docs/RESULTS.md.)
     'fast': {
         'n_segments': 6,
         'kernel_size': 1,  # a 3x3 kernel costs 9x the full-resolution parameter traffic
@@ -187,7 +202,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         'decoder_out': 16,
         'head_depth': 1,
         'backbone_scale': 2,
-        'head_grid': 'output',
-        'input_skip': True,
+        'head_grid': 'subpixel',
+        'head_hidden': 48,
     },
 }

@@ -17,6 +17,7 @@ from deblursr_core.errors import InputError
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.features import integral_features
 from deblursr_core.network.head import PixelHead
+from deblursr_core.network.subpixel import SubpixelHead, depth_to_space
 from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
 from deblursr_core.spiking import keypoints_from_logits, render_spikes
@@ -83,12 +84,20 @@ class DeblurSRNet(nn.Module):
             up=cfg.unet_up,
             decoder_out=cfg.decoder_out,
         )
-        self.head = PixelHead(cfg.feature_dim, self.n_params, cfg.head_depth)
+        if cfg.head_grid == 'subpixel':
+            self.head = SubpixelHead(
+                cfg.feature_dim,
+                cfg.input_channels,
+                cfg.head_hidden or cfg.feature_dim,
+                self.n_params,
+                cfg.head_depth,
+                cfg.backbone_scale,
+            )
+        else:
+            self.head = PixelHead(cfg.feature_dim, self.n_params, cfg.head_depth)
         # The authors' last 1x1 conv sees the raw input at full resolution; with a coarse backbone
         # (backbone_scale > 1) this projection gives the head the same pixel-exact view.
-        self.skip = (
-            nn.Conv2d(cfg.input_channels, cfg.feature_dim, 1) if cfg.input_skip else None
-        )
+        self.skip = nn.Conv2d(cfg.input_channels, cfg.feature_dim, 1) if cfg.input_skip else None
 
     @property
     def parameter_count(self) -> int:
@@ -120,39 +129,17 @@ class DeblurSRNet(nn.Module):
             raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
-        transform = cfg.event_transform == 'log1p'
-        extra = (
-            integral_features(blurry, voxel, cfg.integral_thresholds)
-            if cfg.integral_thresholds
-            else None
-        )
-        small_blurry, events, small_extra = blurry, voxel, extra
-        if cfg.backbone_scale > 1:  # pool first: the concatenation and transform see fewer pixels
-            small_blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
-            events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
-            if extra is not None:
-                small_extra = F.avg_pool2d(extra, cfg.backbone_scale, ceil_mode=True)
-        if transform:
-            events = torch.log1p(events.clamp_min(0))
-        parts = [small_blurry, events] + ([small_extra] if extra is not None else [])
-        x = torch.cat(parts, 1)
-        features = self.backbone(x)  # (B, d, Hb, Wb)
+        features, extra = self._backbone(blurry, voxel)
         grid_hw = tuple(features.shape[-2:])
         if cfg.head_grid == 'output':
-            if grid_hw != out_hw:
-                features = F.interpolate(features, out_hw, mode='bilinear', align_corners=False)
-            if self.skip is not None:
-                full = torch.log1p(voxel.clamp_min(0)) if transform else voxel
-                parts = [blurry, full] + ([extra] if extra is not None else [])
-                skip = self.skip(torch.cat(parts, 1))  # (B, d, H, W)
-                if skip.shape[-2:] != features.shape[-2:]:
-                    skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
-                features = features + skip
-            coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
-            raw = self.head(features, coords)
+            raw = depth_to_space(self._cells(blurry, voxel, features, extra, scale), out_hw)
         else:
-            coords = coordinate_grid(grid_hw, grid_hw, cfg.coords, features)
-            raw = self.head(features, coords)
+            if cfg.head_grid == 'subpixel':  # parameters on the input grid, from the coarse one
+                raw = depth_to_space(self._cells(blurry, voxel, features, extra, 1), (h, w))
+                grid_hw = (h, w)
+            else:
+                coords = coordinate_grid(grid_hw, grid_hw, cfg.coords, features)
+                raw = self.head(features, coords).permute(0, 3, 1, 2)
             if cfg.representation == 'spike' and cfg.keypoints == 'auto' and grid_hw != out_hw:
                 # Keypoints on the coarse grid, then interpolated: a convex combination of
                 # monotone sequences is monotone, and the ends are re-pinned to -1 and +1.
@@ -170,6 +157,93 @@ class DeblurSRNet(nn.Module):
         if cfg.representation == 'poly':
             return Representation(blurry=blurry, coefficients=raw)
         return self._spike_parameters(raw, blurry, out_hw, keypoints)
+
+    @property
+    def predicts_cells(self) -> bool:
+        """Whether ``predict_cells`` applies: a head that runs per output pixel or sub-pixel."""
+        return self.cfg.head_grid in ('output', 'subpixel')
+
+    def predict_cells(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+        """The raw head output for the input grid (scale 1) before any decoding, as
+        (B, Hb, Wb, s, s, P) cells, each output pixel's P parameters contiguous (s = 1 unless
+        head_grid='subpixel'): the input of the fused CPU renderer (render_cpu.py), which decodes
+        and renders them in one pass. ``predict`` = these cells decoded into planes."""
+        if not self.predicts_cells:
+            raise InputError(
+                f"predict_cells needs head_grid 'output' or 'subpixel', not {self.cfg.head_grid!r}"
+            )
+        self._check_inputs(blurry, voxel, 1)
+        features, extra = self._backbone(blurry, voxel)
+        return self._cells(blurry, voxel, features, extra, 1)
+
+    def _backbone(
+        self, blurry: torch.Tensor, voxel: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Backbone features (B, d, Hb, Wb) and the extra input channels (or None)."""
+        cfg = self.cfg
+        extra = (
+            integral_features(blurry, voxel, cfg.integral_thresholds)
+            if cfg.integral_thresholds
+            else None
+        )
+        small_blurry, events, small_extra = blurry, voxel, extra
+        if cfg.backbone_scale > 1:  # pool first: the concatenation and transform see fewer pixels
+            small_blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
+            events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
+            if extra is not None:
+                small_extra = F.avg_pool2d(extra, cfg.backbone_scale, ceil_mode=True)
+        if cfg.event_transform == 'log1p':
+            events = torch.log1p(events.clamp_min(0))
+        parts = [small_blurry, events] + ([small_extra] if extra is not None else [])
+        return self.backbone(torch.cat(parts, 1)), extra
+
+    def _cells(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor,
+        features: torch.Tensor,
+        extra: torch.Tensor | None,
+        scale: int,
+    ) -> torch.Tensor:
+        """The 'output' or 'subpixel' head's raw parameters as (B, Hb, Wb, s, s, P) cells."""
+        cfg = self.cfg
+        transform = cfg.event_transform == 'log1p'
+        if cfg.head_grid == 'subpixel':
+            groups = [(blurry, 'replicate', False), (voxel, 'constant', transform)]
+            if extra is not None:
+                groups.append((extra, 'replicate', False))
+            return self.head(features, groups)
+        h, w = blurry.shape[-2:]
+        out_hw = (h * scale, w * scale)
+        grid_hw = tuple(features.shape[-2:])
+        if grid_hw != out_hw:
+            features = F.interpolate(features, out_hw, mode='bilinear', align_corners=False)
+        skip = None
+        if self.skip is not None:
+            skip = self._input_skip(blurry, voxel, extra, transform)  # (B, d, H, W)
+            if skip.shape[-2:] != features.shape[-2:]:
+                skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
+        coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
+        return self.head(features, coords, skip)[:, :, :, None, None]
+
+    def _input_skip(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor,
+        extra: torch.Tensor | None,
+        transform: bool,
+    ) -> torch.Tensor:
+        """The 1x1 projection of the full-resolution input [blurry, events, extra], without
+        concatenating it: the weight is split by input group and each group is one pixel-last
+        GEMM (the blurry frame, one channel, is a broadcast multiply-add)."""
+        weight = self.skip.weight.flatten(1)  # (d, C_in): blurry | 2m events | extra
+        m2 = self.cfg.event_channels
+        events = voxel.clamp_min(0).log1p_() if transform else voxel
+        out = F.linear(events.permute(0, 2, 3, 1), weight[:, 1 : 1 + m2], self.skip.bias)
+        out.addcmul_(blurry.permute(0, 2, 3, 1), weight[:, 0])
+        if extra is not None:
+            out += F.linear(extra.permute(0, 2, 3, 1), weight[:, 1 + m2 :])
+        return out.permute(0, 3, 1, 2)
 
     def _spike_parameters(
         self,

@@ -44,8 +44,13 @@ def test_a_model_with_features_and_input_skip_starts_as_the_identity_on_any_size
     torch.testing.assert_close(frames, blurry.expand(-1, 5, -1, -1))
 
 
-def test_the_input_skip_reaches_every_pixel_of_a_coarse_backbone() -> None:
-    cfg = ModelConfig.preset('fast')
+@pytest.mark.parametrize(
+    'changes',
+    [{}, {'head_grid': 'output', 'input_skip': True}],
+    ids=['subpixel head', 'full-resolution input skip'],
+)
+def test_a_coarse_backbone_still_sees_every_pixel_of_its_input(changes: dict) -> None:
+    cfg = ModelConfig.preset('fast', **changes)
     model = DeblurSRNet(cfg).eval()  # BatchNorm statistics need more than one value per channel
     for parameter in model.head.out.parameters():
         torch.nn.init.normal_(parameter, std=0.1)
@@ -62,4 +67,4 @@ def test_bad_feature_settings_are_refused_with_the_reason() -> None:
     with pytest.raises(ConfigError, match='integral_thresholds'):
         ModelConfig.preset('fast', integral_thresholds=(0.0,))
     with pytest.raises(ConfigError, match="input_skip=True needs head_grid='output'"):
-        ModelConfig.preset('fast', head_grid='backbone')
+        ModelConfig.preset('fast', head_grid='backbone', input_skip=True)

@@ -19,12 +19,14 @@ def _samples(seeds: range) -> list[tuple[torch.Tensor, ...]]:
     for seed in seeds:
         scene = translating_scene(c=0.25, seed=seed, shifts=10)
         ts = np.linspace(*scene.exposure, 14).astype(np.int64)
-        out.append((
-            torch.from_numpy(scene.blurry)[None, None],
-            torch.from_numpy(voxelize_events(scene.events, *scene.exposure, 40, 48))[None],
-            torch.from_numpy(normalized_time(ts, *scene.exposure)).float(),
-            torch.from_numpy(np.stack([scene.sharp(int(t)) for t in ts])).float()[None],
-        ))
+        out.append(
+            (
+                torch.from_numpy(scene.blurry)[None, None],
+                torch.from_numpy(voxelize_events(scene.events, *scene.exposure, 40, 48))[None],
+                torch.from_numpy(normalized_time(ts, *scene.exposure)).float(),
+                torch.from_numpy(np.stack([scene.sharp(int(t)) for t in ts])).float()[None],
+            )
+        )
     return out
 
 

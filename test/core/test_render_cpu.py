@@ -1,0 +1,104 @@
+"""The fused CPU renderer against the torch reference path (decode + render_spikes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deblursr_core import Deblurrer, render_cpu
+from deblursr_core.errors import InputError
+from deblursr_core.network import DeblurSRNet, ModelConfig
+from deblursr_core.network.subpixel import depth_to_space
+
+pytestmark = pytest.mark.skipif(not render_cpu.AVAILABLE, reason='numba is not installed')
+
+TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+
+
+def _random_model(cfg: ModelConfig, std: float = 0.5) -> DeblurSRNet:
+    net = DeblurSRNet(cfg).eval()
+    with torch.no_grad():  # large raw values: keypoints bunch up, slopes are steep
+        net.head.out.weight.normal_(0, std)
+        net.head.out.bias.normal_(0, std)
+    return net
+
+
+@pytest.mark.parametrize(
+    'changes',
+    [
+        {},  # n = 10, k = 3, the output head
+        {'kernel_size': 1, 'n_segments': 1},
+        {'normalization': 'discrete'},
+        {'normalization': 'none', 'kernel_size': 5, 'n_segments': 3},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'head_hidden': 12, 'kernel_size': 1},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'n_segments': 4},
+        {'backbone_scale': 2, 'head_grid': 'output', 'input_skip': True},
+    ],
+)
+@pytest.mark.parametrize('size', [(17, 23), (24, 32)])
+def test_the_fused_renderer_equals_the_torch_path(changes: dict, size: tuple) -> None:
+    cfg = TINY.replace(**changes)
+    net = _random_model(cfg)
+    h, w = size
+    blurry = torch.rand(1, 1, h, w)
+    voxel = torch.poisson(torch.rand(1, cfg.event_channels, h, w) * 2)
+    # Both ends of the exposure, the middle, and timestamps in no particular order.
+    tau = torch.tensor([-1.0, 1.0, 0.0, -0.37, 0.999, 0.5, -0.9999])
+    with torch.inference_mode():
+        reference = net(blurry, voxel, tau)[0].clamp(0, 1).numpy()
+        cells = net.predict_cells(blurry, voxel)[0].numpy()
+    fused = render_cpu.render_cells(
+        cells,
+        blurry[0, 0].numpy(),
+        tau.numpy(),
+        cfg.n_segments,
+        cfg.kernel_size,
+        cfg.normalization,
+    )
+    assert fused.shape == reference.shape == (7, h, w)
+    assert fused.dtype == np.float32
+    np.testing.assert_allclose(fused, reference, atol=2e-5)
+    assert 0.0 <= fused.min() and fused.max() <= 1.0
+
+
+def test_cells_decode_into_the_planes_predict_returns() -> None:
+    cfg = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1)
+    net = _random_model(cfg)
+    blurry, voxel = torch.rand(1, 1, 9, 11), torch.rand(1, 26, 9, 11)
+    with torch.inference_mode():
+        cells = net.predict_cells(blurry, voxel)
+        planes = depth_to_space(cells, (9, 11))
+    assert cells.shape == (1, 5, 6, 2, 2, cfg.n_segments * 3)
+    assert planes.shape == (1, cfg.n_segments * 3, 9, 11)
+    # Output pixel (y, x) = cell (y // 2, x // 2, y % 2, x % 2).
+    torch.testing.assert_close(planes[0, :, 7, 4], cells[0, 3, 2, 1, 0])
+
+
+def test_the_deblurrer_uses_the_fused_path_on_the_cpu_with_the_same_frames(scene) -> None:
+    cfg = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1, head_hidden=12)
+    d = Deblurrer.from_model(_random_model(cfg, std=0.05), cfg)
+    assert d.fused_render
+    ts = np.linspace(*scene.exposure, 9).astype(np.int64)
+    fused = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    d.fused_render = False
+    reference = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    np.testing.assert_allclose(fused, reference, atol=2e-5)
+    # Super-resolution and the variants without cells keep the torch path.
+    assert d.deblur(scene.blurry, scene.events, scene.exposure, ts[:2], scale=2).shape[1:] == (
+        2 * scene.blurry.shape[0],
+        2 * scene.blurry.shape[1],
+    )
+    heuristic = TINY.replace(keypoints='heuristic')
+    assert not Deblurrer.from_model(DeblurSRNet(heuristic), heuristic).fused_render
+
+
+def test_bad_cells_are_refused_with_the_reason() -> None:
+    blurry = np.zeros((4, 4), np.float32)
+    tau = np.zeros(1, np.float32)
+    with pytest.raises(InputError, match=r'cells must be \(Hb, Wb, s, s, P=3\)'):
+        render_cpu.render_cells(np.zeros((4, 4, 1, 1, 5), np.float32), blurry, tau, 1, 1)
+    with pytest.raises(InputError, match='do not cover'):
+        render_cpu.render_cells(np.zeros((2, 4, 1, 1, 3), np.float32), blurry, tau, 1, 1)
+    with pytest.raises(InputError, match='normalization must be one of'):
+        render_cpu.render_cells(np.zeros((4, 4, 1, 1, 3), np.float32), blurry, tau, 1, 1, 'x')
