@@ -6,14 +6,17 @@ for ``--seconds``. Samples the child's memory (RSS) and reads its /diagnostics; 
 writes bench/results/node_overload.json. What must hold: RSS stays bounded (no growth with time),
 latency p99 stays bounded, drops are counted.
 
-tools/run.sh .venv/bin/python bench/bench_node_overload.py                 # the full flood: 20
-M/s, 10 s tools/run.sh .venv/bin/python bench/bench_node_overload.py --rate-mev 2 --seconds 4   # a
-quick look
+    tools/run.sh .venv/bin/python bench/bench_node_overload.py                 # the flood: 20 M/s, 10 s
+    tools/run.sh .venv/bin/python bench/bench_node_overload.py --rate-mev 2 --seconds 4   # a quick look
+    tools/run.sh .venv/bin/python bench/bench_node_overload.py --model fast --frames-per-exposure 14 \
+        --rate-mev 0.4 --frame-hz 25 --seconds 120 --out bench/results/node_soak_10x.json
+                                         # the soak: 10x the DAVIS346 cars recording's event rate
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -182,6 +185,22 @@ def main() -> int:
 
     rss_mb = [r / 2**20 for _, r in rss]
     half = len(rss_mb) // 2
+    # Growth after the warm-up (the first quarter: model load, first windows, allocator pools):
+    # a least-squares slope, and the mean RSS of five equal intervals of the run.
+    times = np.array([t for t, _ in rss])
+    values = np.array(rss_mb)
+    settled = times >= 0.25 * times[-1]
+    slope = (
+        float(np.polyfit(times[settled], values[settled], 1)[0] * 60.0)
+        if settled.sum() >= 3
+        else float('nan')
+    )
+    edges = np.linspace(0.0, times[-1], 6)
+    intervals = [
+        float(values[(times >= a) & (times <= b)].mean())
+        for a, b in itertools.pairwise(edges)
+        if ((times >= a) & (times <= b)).any()
+    ]
     result = {
         'rate_mev_s_offered': args.rate_mev,
         'rate_mev_s_sent': sent_events / args.seconds / 1e6,
@@ -206,6 +225,8 @@ def main() -> int:
         'rss_max_mb': max(rss_mb),
         'rss_first_half_max_mb': max(rss_mb[:half] or rss_mb),
         'rss_second_half_max_mb': max(rss_mb[half:]),
+        'rss_slope_mb_per_min_after_first_quarter': slope,
+        'rss_mean_mb_of_five_intervals': intervals,
         'feeder_max_lag_s': late_s,
         'sigterm_exit_s': stop_s,
         'exit_code': child.returncode,

@@ -141,6 +141,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         progress=not args.no_progress,
+        init=args.init,
+        loss=args.loss,
+        ema=args.ema,
     )
     command = args.command_text or 'deblursr ' + ' '.join(shlex.quote(a) for a in args.argv)
     summary = train(cfg, resume=args.resume, command=command, stop_after=args.stop_after)
@@ -230,6 +233,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--device', default='auto')
     p.add_argument('--threads', type=int, default=None)
     p.add_argument('--resume', action='store_true', help='continue exactly from OUT/state.pt')
+    p.add_argument(
+        '--loss',
+        choices=('l1', 'mse'),
+        default='l1',
+        help="'l1' (the paper's) or 'mse' (PSNR's criterion, for a fine-tuning phase)",
+    )
+    p.add_argument(
+        '--ema',
+        type=float,
+        default=0.0,
+        help='keep a moving average of the weights with this decay (e.g. 0.999); model.pt is '
+        'the average',
+    )
+    p.add_argument(
+        '--init',
+        default=None,
+        help="start from these weights ('fast', 'default' or a checkpoint): fine-tuning, with "
+        'a fresh optimizer and schedule; use the same --preset and --set as the checkpoint',
+    )
     p.add_argument(
         '--stop-after', type=int, default=None, help='stop (with a checkpoint) at this step'
     )

@@ -26,9 +26,10 @@ import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
-from deblursr_core.checkpoint import save_checkpoint
+from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
 from deblursr_core.data.dataset import DeblurDataset
 from deblursr_core.errors import ConfigError
 from deblursr_core.network.config import ModelConfig
@@ -66,6 +67,12 @@ class TrainConfig:
     device: str = 'auto'  # 'auto': CUDA when present (the local rank's GPU under torchrun)
     threads: int | None = None  # torch CPU threads per process
     progress: bool = True
+    loss: str = 'l1'  # 'l1' (the paper's) or 'mse' (PSNR's own criterion: a fine-tuning phase)
+    ema: float = 0.0  # > 0: also keep an exponential moving average of the weights with this
+    #                   decay (e.g. 0.999) and write it as model.pt, the inference checkpoint
+    init: str | None = None  # start from these weights ('fast', 'default' or a checkpoint path):
+    #                          fine-tuning, with a fresh optimizer and schedule; the checkpoint's
+    #                          model config must be the run's (preset + overrides)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -107,24 +114,53 @@ def _batch(ds: DeblurDataset, cfg: TrainConfig, rank: int, step: int) -> dict[st
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
+LOSSES = {'l1': F.l1_loss, 'mse': F.mse_loss}
+
+
 def _loss(
     model: torch.nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, scale: int
 ) -> torch.Tensor:
     keypoints = batch.get('keypoints')
+    criterion = LOSSES[cfg.loss]
     terms = []
     if cfg.lr_supervision:
         pred = model(batch['blurry'], batch['voxel'], batch['tau'], 1, keypoints)
-        terms.append(F.l1_loss(pred, batch['sharp']))
+        terms.append(criterion(pred, batch['sharp']))
     if cfg.hr_supervision:
         pred_hr = model(batch['blurry'], batch['voxel'], batch['tau'], scale, keypoints)
-        terms.append(F.l1_loss(pred_hr, batch['sharp_hr']))
+        terms.append(criterion(pred_hr, batch['sharp_hr']))
     return sum(terms)
 
 
-def _load_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict[str, Any]:
+def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> None:
+    """Copy the weights of a checkpoint ('fast'/'default': the shipped ones) into ``model``."""
+    from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
+
+    path = MODELS_DIR / SHIPPED_MODELS[name] if name in SHIPPED_MODELS else Path(name)
+    source, source_cfg, _ = load_checkpoint(path, device=torch.device('cpu'))
+    if source_cfg != model_cfg:
+        theirs, ours = source_cfg.to_dict(), model_cfg.to_dict()
+        diff = {k: (theirs[k], ours[k]) for k in ours if theirs[k] != ours[k]}
+        raise ConfigError(
+            f"--init {name}: its model config differs from this run's (checkpoint, run): {diff}; "
+            'train with the same --preset and --set values'
+        )
+    model.load_state_dict(source.state_dict())
+
+
+def _load_state(
+    path: Path,
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    ema: AveragedModel | None = None,
+) -> dict[str, Any]:
     state = torch.load(path, map_location='cpu', weights_only=True)
     model.load_state_dict(state['model'])
     opt.load_state_dict(state['optimizer'])
+    if ema is not None:
+        if 'ema' not in state:
+            raise ConfigError(f'{path} holds no weight average: resume without --ema')
+        ema.load_state_dict(state['ema'])
     return state
 
 
@@ -146,6 +182,10 @@ def train(
         )
     if not (cfg.lr_supervision or cfg.hr_supervision):
         raise ConfigError('nothing to learn from: enable lr_supervision and/or hr_supervision')
+    if cfg.loss not in LOSSES:
+        raise ConfigError(f'loss must be one of {sorted(LOSSES)}, got {cfg.loss!r}')
+    if not 0.0 <= cfg.ema < 1.0:
+        raise ConfigError(f'ema must be a decay in [0, 1), got {cfg.ema}')
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     rank, world, device = _setup_distributed(cfg)
@@ -165,8 +205,16 @@ def train(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     out = Path(cfg.out)
     start_step, elapsed_before = 0, 0.0
+    if cfg.init and not (resume and (out / STATE_NAME).exists()):
+        _init_weights(cfg.init, model, model_cfg)
+    # The weights' moving average (torch's own AveragedModel), updated after every step.
+    ema = (
+        AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)
+        if cfg.ema > 0
+        else None
+    )
     if resume and (out / STATE_NAME).exists():
-        state = _load_state(out / STATE_NAME, model, opt)
+        state = _load_state(out / STATE_NAME, model, opt, ema)
         start_step, elapsed_before = int(state['step']), float(state['elapsed_s'])
     net: torch.nn.Module = model
     if world > 1:
@@ -207,6 +255,8 @@ def train(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
         step += 1
         value = float(loss.detach())
         if world > 1:
@@ -244,6 +294,7 @@ def train(
                 step,
                 elapsed_before + time.monotonic() - t_start,
                 command,
+                ema,
             )
     bar.close()
     elapsed = elapsed_before + time.monotonic() - t_start
@@ -251,7 +302,7 @@ def train(
     checksum = float(sum(p.detach().double().sum() for p in model.parameters()))
     summary: dict[str, Any] = {'rank': rank, 'weights_checksum': checksum}
     if is_main:
-        _save(out, model, opt, model_cfg, cfg, step, elapsed, command)
+        _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema)
         log_file.close()
         summary.update(
             {
@@ -286,19 +337,21 @@ def _machine(device: torch.device) -> str:
     return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
-def _save(out, model, opt, model_cfg, cfg, step, elapsed, command) -> None:
+def _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None) -> None:
     state = {
         'model': model.state_dict(),
         'optimizer': opt.state_dict(),
         'step': step,
         'elapsed_s': elapsed,
     }
+    if ema is not None:
+        state['ema'] = ema.state_dict()
     tmp = out / (STATE_NAME + '.tmp')
     torch.save(state, tmp)
     os.replace(tmp, out / STATE_NAME)
     save_checkpoint(
         out / MODEL_NAME,
-        model,
+        ema.module if ema is not None else model,  # the average is the inference model
         model_cfg,
         steps=step,
         wall_time_s=round(elapsed, 1),

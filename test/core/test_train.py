@@ -105,6 +105,40 @@ def test_resume_continues_exactly_where_it_stopped(split, tmp_path):
     assert steps == list(range(1, 9))
 
 
+def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_path):
+    train(_cfg(split, tmp_path / 'a'))
+    source = tmp_path / 'a' / 'model.pt'
+    # A vanishing learning rate: after one step the weights are still the checkpoint's.
+    train(_cfg(split, tmp_path / 'b', init=str(source), steps=1, lr=1e-12))
+    a, _, _ = load_checkpoint(source)
+    b, _, _ = load_checkpoint(tmp_path / 'b' / 'model.pt')
+    for (name, p), q in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        if p.is_floating_point():
+            torch.testing.assert_close(p, q, atol=1e-9, rtol=0, msg=name)
+    other = tuple(kv for kv in TINY_MODEL if kv[0] != 'n_segments') + (('n_segments', 4),)
+    with pytest.raises(ConfigError, match=r'n_segments.*\(3, 4\)'):
+        train(_cfg(split, tmp_path / 'd', init=str(source), model_overrides=other))
+
+
+def test_ema_writes_the_weight_average_and_resumes_exactly(split, tmp_path):
+    straight = train(_cfg(split, tmp_path / 'a', ema=0.9, loss='mse'))
+    train(_cfg(split, tmp_path / 'b', ema=0.9, loss='mse'), stop_after=4)
+    rest = train(_cfg(split, tmp_path / 'b', ema=0.9, loss='mse'), resume=True)
+    assert rest['losses'] == straight['losses'][4:]
+    a, _, _ = load_checkpoint(tmp_path / 'a' / 'model.pt')
+    b, _, _ = load_checkpoint(tmp_path / 'b' / 'model.pt')
+    for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
+        assert torch.equal(p, q)
+    # model.pt is the average, not the last weights (state.pt holds those).
+    last = torch.load(tmp_path / 'a' / 'state.pt', weights_only=True)['model']
+    differs = [
+        not torch.equal(last[k], v) for k, v in a.state_dict().items() if v.is_floating_point()
+    ]
+    assert any(differs)
+    with pytest.raises(ConfigError, match='loss must be one of'):
+        train(_cfg(split, tmp_path / 'c', loss='huber'))
+
+
 def test_cli_trains_an_ablation_and_writes_log_and_a_loadable_checkpoint(split, tmp_path):
     from deblursr_core.deblurrer import Deblurrer
 
