@@ -90,11 +90,17 @@ def parse_spec(spec: str) -> tuple[str, dict]:
 
 
 def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, n_events: int):
-    name, changes = parse_spec(spec)
-    cfg = ModelConfig.preset(name, **changes)
-    net = DeblurSRNet(cfg)
-    _random_head(net)
-    deblurrer = Deblurrer.from_model(net, cfg, device=device)
+    """``spec``: a preset (random weights: the cost does not depend on them) or 'shipped:NAME',
+    the shipped checkpoint itself (``Deblurrer.load(NAME)``)."""
+    if spec.startswith('shipped:'):
+        deblurrer = Deblurrer.load(spec.partition(':')[2], device=device)
+        cfg, net = deblurrer.cfg, deblurrer.model
+    else:
+        name, changes = parse_spec(spec)
+        cfg = ModelConfig.preset(name, **changes)
+        net = DeblurSRNet(cfg)
+        _random_head(net)
+        deblurrer = Deblurrer.from_model(net, cfg, device=device)
     model = deblurrer.model
     blurry, events = _scene(h, w, n_events)
     voxel = voxelize_events(events, T0, T1, h, w, cfg.bins, cfg.voxel_mode)
@@ -198,8 +204,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         '--presets',
         nargs='+',
-        default=['fast', 'fast:head_grid=output,input_skip=true', 'mid', 'base', 'paper'],
-        help="presets, optionally with overrides: 'fast:backbone_scale=1,n_segments=8'",
+        default=[
+            'shipped:fast',
+            'shipped:default',
+            'fast',
+            'fast:head_grid=output,input_skip=true',
+            'base',
+            'paper',
+        ],
+        help="presets, optionally with overrides ('fast:backbone_scale=1,n_segments=8'), or "
+        "'shipped:fast' / 'shipped:default' for the shipped checkpoints",
     )
     parser.add_argument('--events', type=int, default=50_000, help='events per exposure')
     parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'model.json'))

@@ -81,7 +81,10 @@ def rows_model(d: dict) -> list[Row]:
     device = d.get('device', '?')
     for r in d.get('rows', []):
         case = f'{r.get("preset")} {r.get("height")}x{r.get("width")} {device}'
-        fast_dvs = r.get('preset') == 'fast' and (r.get('height'), r.get('width')) == (260, 346)
+        fast_dvs = r.get('preset') == 'shipped:fast' and (r.get('height'), r.get('width')) == (
+            260,
+            346,
+        )
         out += [
             ('model', f'{case}: backbone + head', r.get('predict_ms', math.nan), 'ms', ''),
             ('model', f'{case}: render N=14', r.get('render14_ms', math.nan), 'ms', ''),

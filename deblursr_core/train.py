@@ -132,12 +132,12 @@ def _loss(
     return sum(terms)
 
 
-def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> None:
+def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
     """Copy the weights of a checkpoint ('fast'/'default': the shipped ones) into ``model``."""
     from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
 
     path = MODELS_DIR / SHIPPED_MODELS[name] if name in SHIPPED_MODELS else Path(name)
-    source, source_cfg, _ = load_checkpoint(path, device=torch.device('cpu'))
+    source, source_cfg, meta = load_checkpoint(path, device=torch.device('cpu'))
     if source_cfg != model_cfg:
         theirs, ours = source_cfg.to_dict(), model_cfg.to_dict()
         diff = {k: (theirs[k], ours[k]) for k in ours if theirs[k] != ours[k]}
@@ -146,6 +146,12 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
             'train with the same --preset and --set values'
         )
     model.load_state_dict(source.state_dict())
+    record = {
+        k: v
+        for k, v in meta.items()
+        if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
+    }
+    return {'checkpoint': str(path), **record}
 
 
 def _load_state(
@@ -205,8 +211,10 @@ def train(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     out = Path(cfg.out)
     start_step, elapsed_before = 0, 0.0
-    if cfg.init and not (resume and (out / STATE_NAME).exists()):
-        _init_weights(cfg.init, model, model_cfg)
+    # What the weights started from (the checkpoint's own record), kept in model.pt: a
+    # fine-tuned model's card can state its whole training.
+    # On --resume the state's weights then replace these; the record stays.
+    init_meta = _init_weights(cfg.init, model, model_cfg) if cfg.init else None
     # The weights' moving average (torch's own AveragedModel), updated after every step.
     ema = (
         AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)
@@ -295,6 +303,7 @@ def train(
                 elapsed_before + time.monotonic() - t_start,
                 command,
                 ema,
+                init_meta,
             )
     bar.close()
     elapsed = elapsed_before + time.monotonic() - t_start
@@ -302,7 +311,7 @@ def train(
     checksum = float(sum(p.detach().double().sum() for p in model.parameters()))
     summary: dict[str, Any] = {'rank': rank, 'weights_checksum': checksum}
     if is_main:
-        _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema)
+        _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema, init_meta)
         log_file.close()
         summary.update(
             {
@@ -337,7 +346,9 @@ def _machine(device: torch.device) -> str:
     return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
-def _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None) -> None:
+def _save(
+    out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None, init_meta=None
+) -> None:
     state = {
         'model': model.state_dict(),
         'optimizer': opt.state_dict(),
@@ -358,6 +369,7 @@ def _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None) -> 
         train_config=cfg.to_dict(),
         command=command or ' '.join(sys.argv),
         machine=_machine(next(model.parameters()).device),
+        **({'init_from': init_meta} if init_meta else {}),
     )
     if cfg.keep_checkpoints:
         shutil.copyfile(out / MODEL_NAME, out / f'model_step{step}.pt')

@@ -110,8 +110,11 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_
     source = tmp_path / 'a' / 'model.pt'
     # A vanishing learning rate: after one step the weights are still the checkpoint's.
     train(_cfg(split, tmp_path / 'b', init=str(source), steps=1, lr=1e-12))
-    a, _, _ = load_checkpoint(source)
-    b, _, _ = load_checkpoint(tmp_path / 'b' / 'model.pt')
+    a, _, meta_a = load_checkpoint(source)
+    b, _, meta_b = load_checkpoint(tmp_path / 'b' / 'model.pt')
+    # The fine-tuned checkpoint records what it started from.
+    assert meta_b['init_from']['checkpoint'] == str(source)
+    assert meta_b['init_from']['steps'] == meta_a['steps'] == 8
     for (name, p), q in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         if p.is_floating_point():
             torch.testing.assert_close(p, q, atol=1e-9, rtol=0, msg=name)
