@@ -176,12 +176,24 @@ def evaluate_method(
     return MethodResult(label, means['psnr'], means['ssim'], means['mse'], seconds), predictions
 
 
+def training_stages(meta: dict[str, Any]) -> list[dict[str, Any]]:
+    """A checkpoint's training, first stage first: the ``init_from`` records of fine-tunes."""
+    stages = []
+    while meta:
+        stages.append(meta)
+        meta = meta.get('init_from') or {}
+    return stages[::-1]
+
+
 def _budget(deblurrer: Deblurrer) -> dict[str, Any]:
     meta = deblurrer.meta
     tc = meta.get('train_config', {})
+    stages = training_stages(meta)
+    steps = [s.get('steps') for s in stages]
     return {
-        'steps': meta.get('steps'),
-        'wall_time_min': round(float(meta.get('wall_time_s', 0.0)) / 60.0, 1),
+        # '10000 + 3000' for a model fine-tuned from another; the stages' wall times add up
+        'steps': ' + '.join(str(v) for v in steps) if len(steps) > 1 else meta.get('steps'),
+        'wall_time_min': round(sum(float(s.get('wall_time_s', 0.0)) for s in stages) / 60.0, 1),
         'batch_size': tc.get('batch_size'),
         'crop': tc.get('crop'),
         'machine': meta.get('machine'),

@@ -124,3 +124,14 @@ def test_evaluate_names_a_bad_model_argument(setup):
     _, test, _, _ = setup
     with pytest.raises(SystemExit):
         cli_main(['evaluate', '--data', str(test), '--model', 'no-equals-sign'])
+
+
+def test_a_fine_tuned_checkpoint_reports_every_stage_of_its_training() -> None:
+    from deblursr_core.evaluate import training_stages
+
+    first = {'steps': 10000, 'wall_time_s': 600.0, 'command': 'deblursr train ...'}
+    meta = {'steps': 3000, 'wall_time_s': 120.0, 'init_from': {'checkpoint': 'a.pt', **first}}
+    stages = training_stages(meta)
+    assert [s['steps'] for s in stages] == [10000, 3000]
+    assert training_stages({'steps': 5}) == [{'steps': 5}]
+    assert training_stages({}) == []
