@@ -25,7 +25,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
@@ -524,8 +524,16 @@ class DeblurNode(Node):
             self.destroy_node()
 
 
+# The inference worker shares the GIL with the executor's callback threads. Every torch call
+# inside one deblur releases and retakes it, and each retake can wait a whole switch interval
+# while a callback runs Python: with the default 5 ms, a 260 x 346 deblur beside one busy Python
+# thread took 491 ms instead of 72 ms (median of 15); with 0.2 ms, 89 ms.
+GIL_SWITCH_INTERVAL_S = 0.0002
+
+
 def main(args: list[str] | None = None) -> int:
     """The console script. Exits the process itself once ROS is shut down (see ``_exit_now``)."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     node = None
     code = 0
@@ -538,7 +546,10 @@ def main(args: list[str] | None = None) -> int:
             print(f'[deblur_node] fatal: {error}', file=sys.stderr, flush=True)
             code = 2
         else:
-            executor = MultiThreadedExecutor(num_threads=2, context=node.context)
+            # Every callback is in one mutually exclusive group and inference has its own thread,
+            # so one executor thread is all the node can use (a multi-threaded one only adds
+            # threads contending for the GIL with the inference worker).
+            executor = SingleThreadedExecutor(context=node.context)
             executor.add_node(node)
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
