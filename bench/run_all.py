@@ -27,14 +27,34 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / 'bench' / 'results'
 
 # name -> (script, arguments of the default run, arguments of --full)
-BENCHES: dict[str, tuple[str, list[str], list[str]]] = {
+BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     'decoders': ('bench_decoders.py', ['--repeat', '5'], ['--repeat', '9']),
     'voxel': ('bench_voxel.py', ['--repeat', '5'], ['--repeat', '9']),
-    # 1 torch thread: on the shared 2-core machine 2 threads are several times slower
-    'model': ('bench_model.py', ['--threads', '1'], ['--threads', '1', '--repeats', '11']),
+    # 2 torch threads, the setting (on a loaded 2-core machine 1 thread is faster: pass
+    # --threads 1 to bench_model.py by hand there)
+    'model': ('bench_model.py', ['--threads', '2'], ['--threads', '2', '--repeats', '15']),
     'scaling': ('bench_scaling.py', ['--quick'], []),
     'node': ('bench_node.py', ['--seconds', '8'], ['--seconds', '15', '--soak']),
     'node_overload': ('bench_node_overload.py', ['--rate-mev', '2', '--seconds', '4'], []),
+    # the 2-minute soak at 10x the davis346_cars recording's event rate: --full only
+    'node_soak_10x': (
+        'bench_node_overload.py',
+        None,
+        [
+            '--model',
+            'fast',
+            '--frames-per-exposure',
+            '14',
+            '--rate-mev',
+            '0.4',
+            '--frame-hz',
+            '25',
+            '--seconds',
+            '120',
+            '--out',
+            str(RESULTS / 'node_soak_10x.json'),
+        ],
+    ),
 }
 
 Row = tuple[str, str, float, str, str]  # area, case, value, unit, target ('' = none)
@@ -149,6 +169,17 @@ def rows_node_overload(d: dict) -> list[Row]:
     return [('node_overload', k, d.get(k, math.nan), '', '') for k in keys]
 
 
+def rows_node_soak(d: dict) -> list[Row]:
+    keys = (
+        'rate_mev_s_sent',
+        'seconds',
+        'rss_slope_mb_per_min_after_first_quarter',
+        'rss_first_half_max_mb',
+        'rss_second_half_max_mb',
+    )
+    return [('node_soak_10x', k, d.get(k, math.nan), '', '') for k in keys]
+
+
 READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'decoders': ('decoders.json', rows_decoders),
     'voxel': ('voxel.json', rows_voxel),
@@ -156,6 +187,7 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'scaling': ('scaling.json', rows_scaling),
     'node': ('node.json', rows_node),
     'node_overload': ('node_overload.json', rows_node_overload),
+    'node_soak_10x': ('node_soak_10x.json', rows_node_soak),
 }
 
 
@@ -190,9 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     status = {}
     for name in names:
         script, quick, full = BENCHES[name]
-        command = [sys.executable, str(ROOT / 'bench' / script), *(full if args.full else quick)]
         if args.report_only:
             break
+        if quick is None and not args.full:
+            continue  # a --full-only bench (the soak): its last JSON is still tabulated
+        command = [sys.executable, str(ROOT / 'bench' / script), *(full if args.full else quick)]
         print(f'== {name}: {" ".join(command[1:])}', flush=True)
         start = time.monotonic()
         rc = subprocess.run(command, cwd=ROOT, check=False).returncode
