@@ -32,7 +32,7 @@ from deblursr_core.voxel import voxelize_events
 RESOLUTIONS = ((180, 240), (260, 346))
 COLUMNS = (
     f'{"preset":>22} {"size":>8} {"params":>11} {"net ms":>8} {"render14":>9} {"render120":>10} '
-    f'{"deblur14":>9} {"min":>7} {"fused":>6} {"torch-path":>10}'
+    f'{"deblur14":>9} {"min":>7} {"fused":>6} {"fused-path":>10} {"torch-path":>10}'
 )
 T0, T1 = 0, 40_000_000  # a 40 ms exposure
 
@@ -117,10 +117,14 @@ def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, 
     ts = np.linspace(T0, T1, 14).astype(np.int64)
     deblurrer.warm_up()
     total = _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
-    fused = deblurrer.fused_render
-    deblurrer.fused_render = False  # the torch renderer, for comparison
-    torch_path = _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
-    deblurrer.fused_render = fused
+    default = deblurrer.fused_render  # 'auto' where the fused CPU renderer applies, else False
+    paths = {}
+    for choice in (True, False) if default else (False,):  # forced fused, the torch renderer
+        deblurrer.fused_render = choice
+        paths[choice] = statistics.median(
+            _times_ms(lambda: deblurrer.deblur(blurry, events, (T0, T1), ts), repeats, device)
+        )
+    deblurrer.fused_render = default
     return {
         'preset': spec,
         'height': h,
@@ -131,8 +135,9 @@ def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, 
         'render120_ms': render[120],
         'deblur14_ms': statistics.median(total),
         'deblur14_min_ms': min(total),
-        'fused_render': fused,
-        'deblur14_torch_render_ms': statistics.median(torch_path),
+        'fused_render': default,
+        'deblur14_fused_render_ms': paths.get(True, float('nan')),
+        'deblur14_torch_render_ms': paths[False],
     }
 
 
@@ -191,8 +196,8 @@ def _format_row(row: dict) -> str:
     return (
         f'{row["preset"]:>22} {size:>8} {row["params"]:>11,} {row["predict_ms"]:>8.1f} '
         f'{row["render14_ms"]:>9.1f} {row["render120_ms"]:>10.1f} {row["deblur14_ms"]:>9.1f} '
-        f'{row["deblur14_min_ms"]:>7.1f} {"yes" if row["fused_render"] else "no":>6} '
-        f'{row["deblur14_torch_render_ms"]:>10.1f}'
+        f'{row["deblur14_min_ms"]:>7.1f} {str(row["fused_render"]).lower():>6} '
+        f'{row["deblur14_fused_render_ms"]:>10.1f} {row["deblur14_torch_render_ms"]:>10.1f}'
     )
 
 

@@ -129,15 +129,18 @@ class Deblurrer:
         self.model = model.to(self.device).eval()
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
-        # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies;
-        # set False to use the torch renderer (the reference; CUDA always uses it).
-        self.fused_render = (
+        # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
+        # 'auto' takes it where it measured faster (docs/PERFORMANCE.md: always with one torch
+        # thread, and for k x k kernels; with 2 threads and k = 1 the torch path was ~10 % faster),
+        # True always, False never (the torch renderer, the reference; CUDA always uses it).
+        capable = (
             self.device.type == 'cpu'
             and render_cpu.AVAILABLE
             and cfg.representation == 'spike'
             and cfg.keypoints == 'auto'
             and self.model.predicts_cells
         )
+        self.fused_render: bool | str = 'auto' if capable else False
 
     @classmethod
     def load(
@@ -218,7 +221,10 @@ class Deblurrer:
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
         tau_np = normalized_time(ts, t0, t1).astype(np.float32)
-        if self.fused_render and scale == 1:
+        fused = self.fused_render
+        if fused == 'auto':
+            fused = cfg.kernel_size > 1 or torch.get_num_threads() == 1
+        if fused and scale == 1:
             cells = self.model.predict_cells(blurry_t, voxel_t)[0].numpy()
             return render_cpu.render_cells(
                 cells,

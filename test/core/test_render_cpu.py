@@ -78,7 +78,8 @@ def test_cells_decode_into_the_planes_predict_returns() -> None:
 def test_the_deblurrer_uses_the_fused_path_on_the_cpu_with_the_same_frames(scene) -> None:
     cfg = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1, head_hidden=12)
     d = Deblurrer.from_model(_random_model(cfg, std=0.05), cfg)
-    assert d.fused_render
+    assert d.fused_render == 'auto'
+    d.fused_render = True
     ts = np.linspace(*scene.exposure, 9).astype(np.int64)
     fused = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
     d.fused_render = False
