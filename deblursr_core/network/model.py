@@ -17,6 +17,7 @@ from deblursr_core.errors import InputError
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.features import integral_features
 from deblursr_core.network.head import PixelHead
+from deblursr_core.network.linear import matmul_last
 from deblursr_core.network.subpixel import SubpixelHead, depth_to_space
 from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
@@ -47,7 +48,7 @@ def coordinate_grid(
     pixel lies, whatever the image size.
     """
     axes = []
-    for size_out, size_grid in zip(out_hw, grid_hw):
+    for size_out, size_grid in zip(out_hw, grid_hw, strict=True):
         index = torch.arange(size_out, device=like.device, dtype=torch.int64)
         if mode == 'global':
             axes.append((2 * index + 1).double() / size_out - 1.0)
@@ -239,7 +240,7 @@ class DeblurSRNet(nn.Module):
         weight = self.skip.weight.flatten(1)  # (d, C_in): blurry | 2m events | extra
         m2 = self.cfg.event_channels
         events = voxel.clamp_min(0).log1p_() if transform else voxel
-        out = F.linear(events.permute(0, 2, 3, 1), weight[:, 1 : 1 + m2], self.skip.bias)
+        out = matmul_last(events.permute(0, 2, 3, 1), weight[:, 1 : 1 + m2], self.skip.bias)
         out.addcmul_(blurry.permute(0, 2, 3, 1), weight[:, 0])
         if extra is not None:
             out += F.linear(extra.permute(0, 2, 3, 1), weight[:, 1 + m2 :])

@@ -21,8 +21,7 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
-from typing import IO, Any, Self
+from typing import IO, Any
 
 from deblursr_ros.closing import Closing
 
@@ -56,10 +55,10 @@ def executable(name: str, module: str) -> list[str]:
     return [sys.executable, '-m', module]
 
 
-class ChildProcess:
+class ChildProcess(Closing):
     """A child process in its own process group, stopped with SIGTERM (then SIGKILL after
     `grace_s`) so that it can shut rclpy down and release its shared-memory segments. Its output
-    goes to `log_path`."""
+    goes to `log_path`. `with ChildProcess(...)` stops it on the way out."""
 
     def __init__(self, command: Sequence[str], log_path: Path, grace_s: float = 5.0) -> None:
         self.command = list(command)
@@ -93,15 +92,7 @@ class ChildProcess:
         self._log.flush()
         return self.log_path.read_text(errors='replace')
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def close(self) -> None:
         self.stop()
 
 
