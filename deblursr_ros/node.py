@@ -43,6 +43,7 @@ from deblursr_ros.ros_msgs import (
     scale_camera_info,
     time_to_ns,
 )
+from deblursr_ros.spinning import spin_until_shutdown
 from deblursr_ros.window import (
     DropOldestQueue,
     PendingFrame,
@@ -551,7 +552,7 @@ def main(args: list[str] | None = None) -> int:
             # threads contending for the GIL with the inference worker).
             executor = SingleThreadedExecutor(context=node.context)
             executor.add_node(node)
-            executor.spin()
+            spin_until_shutdown(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -139,8 +139,10 @@ class Recorder(Closing):
         return record
 
     def _spin(self) -> None:
-        while self._running and self.context.ok():
-            self._executor.spin_once(timeout_sec=0.05)
+        from deblursr_ros.spinning import spin_once_unless_shutdown
+
+        while self._running and spin_once_unless_shutdown(self._executor, self.context, 0.05):
+            pass
 
     def count(self, topic: str) -> int:
         with self._lock:

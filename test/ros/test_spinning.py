@@ -1,0 +1,77 @@
+"""The spin loop ends normally however ROS is shut down, including the race rclpy's own
+``spin()`` loses (context shut down between its ``ok()`` check and building the wait set)."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
+
+from deblursr_ros.spinning import spin_once_unless_shutdown, spin_until_shutdown  # noqa: E402
+
+
+class StaleOk:
+    """A context whose first ``ok()`` answers True after it was shut down: the race, made
+    deterministic."""
+
+    def __init__(self, context) -> None:
+        self.context = context
+        self.calls = 0
+
+    def ok(self) -> bool:
+        self.calls += 1
+        return True if self.calls == 1 else self.context.ok()
+
+
+def make_executor(context):
+    node = rclpy.create_node('spin_test', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return node, executor
+
+
+def test_rclpy_spin_once_on_a_shut_down_context_raises_rclerror(ros_context) -> None:
+    # The failure mode itself, so this file notices if rclpy ever changes it.
+    node, executor = make_executor(ros_context)
+    executor.spin_once(timeout_sec=0.01)
+    ros_context.shutdown()
+    with pytest.raises(_rclpy.RCLError, match='context is not valid'):
+        executor.spin_once(timeout_sec=0.01)
+
+
+def test_the_race_ends_the_loop_instead_of_raising(ros_context) -> None:
+    node, executor = make_executor(ros_context)
+    executor.spin_once(timeout_sec=0.01)
+    ros_context.shutdown()
+    stale = StaleOk(ros_context)
+    assert spin_once_unless_shutdown(executor, stale, 0.01) is False
+    assert stale.calls == 2  # it did spin, hit the RCLError and then asked again
+
+
+def test_an_rclerror_with_the_context_still_valid_propagates(ros_context) -> None:
+    class Broken:
+        def spin_once(self, timeout_sec: float) -> None:
+            raise _rclpy.RCLError('something else failed')
+
+    with pytest.raises(_rclpy.RCLError, match='something else'):
+        spin_once_unless_shutdown(Broken(), ros_context, 0.01)
+
+
+def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context) -> None:
+    node, executor = make_executor(ros_context)
+    timer = threading.Timer(0.3, ros_context.shutdown)
+    timer.start()
+    done = threading.Event()
+
+    def spin() -> None:
+        spin_until_shutdown(executor, ros_context, timeout_sec=0.05)
+        done.set()
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    assert done.wait(5.0), 'spin_until_shutdown did not return after the shutdown'
+    timer.join()
