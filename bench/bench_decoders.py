@@ -19,6 +19,7 @@ from common import machine_info
 from deblursr_core.events import make_events
 from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
+from deblursr_ros.decoders import jit
 from deblursr_ros.decoders.encode import (
     encode_evt3,
     encode_libcaer,
@@ -28,6 +29,8 @@ from deblursr_ros.decoders.encode import (
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT / '..' / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
+# evt3 and libcaer_cmp: the numba state machine (the default) and the numpy reference
+STATEFUL_DECODERS = ('numba', 'numpy') if jit.AVAILABLE else ('numpy',)
 TARGETS_MEV_S = {'evt3': 20.0, 'libcaer_cmp': 20.0, 'mono': 100.0}
 
 
@@ -54,14 +57,17 @@ def evt3_vector_packet(n_words: int, seed: int = 0) -> bytes:
     return words.reshape(-1).tobytes()
 
 
-def time_decode(msgs: list, repeat: int, batch: bool = False) -> tuple[float, float, int]:
+def time_decode(
+    msgs: list, repeat: int, batch: bool = False, compiled: bool | None = None
+) -> tuple[float, float, int]:
     """Best of ``repeat`` runs over all messages with a fresh decoder: (wall seconds, CPU
     seconds of this process, events). CPU time leaves out the waits for a core that the other
     jobs of a shared machine cause. ``batch``: one ``decode_many`` call instead of one
-    ``decode`` per message."""
+    ``decode`` per message. ``compiled``: EventDecoder's choice of evt3 / libcaer_cmp decoder."""
     wall, cpu, n = float('inf'), float('inf'), 0
+    EventDecoder(compiled).decode(msgs[0])  # numba compiles (or loads its cache) on first use
     for _ in range(repeat):
-        dec = EventDecoder()
+        dec = EventDecoder(compiled)
         w0, c0 = time.perf_counter(), time.process_time()
         n = dec.decode_many(msgs).size if batch else sum(dec.decode(m).size for m in msgs)
         wall = min(wall, time.perf_counter() - w0)
@@ -125,11 +131,21 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rows = []
     print(
-        f'{"case":<44} {"encoding":<12} {"events":>10} {"wall ms":>8} {"Mev/s":>6} '
-        f'{"cpu ms":>8} {"Mev/s":>6} {"target":>6}'
+        f'{"case":<44} {"encoding":<12} {"decoder":<7} {"events":>10} {"wall ms":>8} '
+        f'{"Mev/s":>6} {"cpu ms":>8} {"Mev/s":>6} {"target":>6}'
     )
-    for label, encoding, msgs, batch in real_cases() + synthetic_cases(args.events):
-        seconds, cpu_seconds, n = time_decode(msgs, args.repeat, batch)
+    runs = [
+        (*case, decoder)
+        for case in real_cases() + synthetic_cases(args.events)
+        for decoder in (STATEFUL_DECODERS if case[1] in ('evt3', 'libcaer_cmp') else ('numpy',))
+    ]
+    for label, encoding, msgs, batch, decoder in runs:
+        compiled = (
+            {'numba': True, 'numpy': False}[decoder]
+            if encoding in ('evt3', 'libcaer_cmp')
+            else None
+        )
+        seconds, cpu_seconds, n = time_decode(msgs, args.repeat, batch, compiled)
         rate = n / seconds / 1e6
         cpu_rate = n / max(cpu_seconds, 1e-9) / 1e6
         target = TARGETS_MEV_S.get(encoding)
@@ -138,6 +154,7 @@ def main(argv: list[str] | None = None) -> None:
             dict(
                 case=label,
                 encoding=encoding,
+                decoder=decoder,
                 events=n,
                 messages=len(msgs),
                 decode_many=batch,
@@ -149,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
             )
         )
         print(
-            f'{label:<44} {encoding:<12} {n:>10,} {seconds * 1e3:>8.1f} {rate:>6.1f} '
+            f'{label:<44} {encoding:<12} {decoder:<7} {n:>10,} {seconds * 1e3:>8.1f} {rate:>6.1f} '
             f'{cpu_seconds * 1e3:>8.1f} {cpu_rate:>6.1f} {target_text:>6}'
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Int32
 
 from deblursr_ros.decoders import EventDecoder, UnknownEncodingError
+from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
 from deblursr_ros.images import ImageError, image_to_luminance, luminance_to_fields
 from deblursr_ros.params import NodeParams, ParamError, param_specs
 from deblursr_ros.ros_msgs import (
@@ -121,6 +122,7 @@ class DeblurNode(Node):
         self.model = model if model is not None else load_model(p.model, p.device)
         self.windower = Windower(p.window_config())
         self.decoder = EventDecoder()
+        decoder_warm_up()  # compile the decoders before the first packet, not on it
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
         self.sensor_size: tuple[int, int] | None = None  # (H, W) from the event packets
         self.camera_info: CameraInfo | None = None

@@ -50,13 +50,17 @@ class EventDecoder:
     EXT_TRIGGER, the 'trigger' encoding) are in ``last_triggers``, never among the events.
     A bad packet raises ``DecodeError`` (a ValueError) naming the problem; the stream state is
     then as before that packet, so decoding the next packet just works.
+
+    ``compiled``: decode evt3 and libcaer_cmp with the numba state machines (the default where
+    numba is installed, about 10x faster on drivers' small packets) or with the vectorized numpy
+    decoders (``False``; the reference). Both give identical results.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, compiled: bool | None = None) -> None:
         self.counters = DecoderCounters()
         self.last_triggers: NDArray = empty_triggers()
-        self._evt3 = Evt3Stream()
-        self._libcaer_cmp = LibcaerCmpStream()
+        self._evt3 = Evt3Stream(compiled)
+        self._libcaer_cmp = LibcaerCmpStream(compiled)
 
     def reset(self) -> None:
         """Forget the stream state (e.g. after a bag loops or a driver restarts)."""

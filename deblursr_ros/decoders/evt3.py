@@ -10,11 +10,12 @@ counted when a TIME_HIGH is below the one before by more than ``EVT3_WRAP_JITTER
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_ros.decoders import jit
 from deblursr_ros.decoders.packet import TRIGGER_DTYPE, DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
@@ -22,6 +23,7 @@ from deblursr_ros.decoders.registers import (
     count_field,
     increment_table,
     register_table,
+    unknown_type_error,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -57,17 +59,44 @@ class Evt3State:
 
 
 class Evt3Stream:
-    """Decodes the evt3 packets of one stream, in order."""
+    """Decodes the evt3 packets of one stream, in order. ``compiled``: use the numba decoder
+    (``jit.py``, the default where numba is installed) or the vectorized numpy one (the
+    reference); both give the same results."""
 
-    def __init__(self) -> None:
-        self.state = Evt3State()
+    def __init__(self, compiled: bool | None = None) -> None:
+        self.compiled = jit.AVAILABLE if compiled is None else bool(compiled)
+        self.reset()
 
     def reset(self) -> None:
         self.state = Evt3State()
 
+    # The registers live in an int64 array (the compiled decoder's form, no conversion per
+    # packet); ``state`` shows them as an Evt3State.
+    @property
+    def state(self) -> Evt3State:
+        r = self._registers.tolist()
+        return Evt3State(bool(r[0]), bool(r[1]), *r[2:])
+
+    @state.setter
+    def state(self, value: Evt3State) -> None:
+        self._registers = np.array(
+            [int(getattr(value, name)) for name in jit.EVT3_STATE], dtype=np.int64
+        )
+
     def decode(self, words: NDArray[np.uint16], width: int, height: int) -> DecodedPacket:
         """Decode one packet's words; raises ``MalformedPacketError`` on a word of unknown type,
         and then the stream state is as before the packet."""
+        if not self.compiled:
+            return self._decode_numpy(words, width, height)
+        bad, events, triggers, dropped, registers = jit.decode_evt3_words(
+            words, self._registers, width, height, EVT3_WRAP_JITTER
+        )
+        if bad >= 0:
+            raise unknown_type_error(words, bad, 'evt3', '0x{:x}')
+        self._registers = registers
+        return DecodedPacket(events, triggers, dropped)
+
+    def _decode_numpy(self, words: NDArray[np.uint16], width: int, height: int) -> DecodedPacket:
         code = words >> 12
         # histograms of the word types: refuse unknown types, size the output exactly and tell
         # each chunk whether it needs the vector / trigger paths at all
@@ -76,7 +105,7 @@ class Evt3Stream:
         for word_type, mask in ((VECT_12, 0xFFF), (VECT_8, 0xFF)):
             if counts[word_type]:
                 capacity += int(np.bitwise_count(words[code == word_type] & mask).sum())
-        st = replace(self.state)  # work on a copy: commit only when the whole packet decoded
+        st = self.state  # a copy: committed only when the whole packet decoded
         writer = EventWriter(capacity, width, height)
         triggers = []
         for a, n in zip(range(0, max(words.size, 1), CHUNK_WORDS), chunk_counts, strict=True):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_ros.decoders import jit
 from deblursr_ros.decoders.packet import DecodedPacket, EventWriter
 from deblursr_ros.decoders.registers import (
     CHUNK_WORDS,
@@ -22,6 +23,7 @@ from deblursr_ros.decoders.registers import (
     count_field,
     increment_table,
     register_table,
+    unknown_type_error,
 )
 from deblursr_ros.decoders.vectors import expand_event_words, vector_bases
 
@@ -49,13 +51,29 @@ class LibcaerCmpState:
 
 
 class LibcaerCmpStream:
-    """Decodes the libcaer_cmp packets of one stream, in order."""
+    """Decodes the libcaer_cmp packets of one stream, in order. ``compiled``: use the numba
+    decoder (``jit.py``, the default where numba is installed) or the vectorized numpy one (the
+    reference); both give the same results."""
 
-    def __init__(self) -> None:
-        self.state = LibcaerCmpState()
+    def __init__(self, compiled: bool | None = None) -> None:
+        self.compiled = jit.AVAILABLE if compiled is None else bool(compiled)
+        self.reset()
 
     def reset(self) -> None:
         self.state = LibcaerCmpState()
+
+    # The carried registers live in an int64 array (the compiled decoder's form, no conversion
+    # per packet); ``state`` shows them as a LibcaerCmpState (time offset 0: it restarts at
+    # every packet).
+    @property
+    def state(self) -> LibcaerCmpState:
+        return LibcaerCmpState(*self._registers.tolist())
+
+    @state.setter
+    def state(self, value: LibcaerCmpState) -> None:
+        self._registers = np.array(
+            [int(getattr(value, name)) for name in jit.LIBCAER_CMP_STATE], dtype=np.int64
+        )
 
     def decode(
         self, words: NDArray[np.uint16], time_base_ns: int, width: int, height: int
@@ -70,6 +88,33 @@ class LibcaerCmpStream:
         """Decode consecutive packets of the stream at once (one pass over all their words):
         the events of all, sorted by t. Each packet's time offset restarts at 0, as if decoded
         one by one. On a bad word, raises with the state as before the batch."""
+        if self.compiled:
+            return self._decode_compiled(packets, time_bases_ns, width, height)
+        return self._decode_numpy(packets, time_bases_ns, width, height)
+
+    def _decode_compiled(
+        self, packets: list[NDArray[np.uint16]], time_bases_ns: list[int], width: int, height: int
+    ) -> DecodedPacket:
+        words = packets[0] if len(packets) == 1 else np.concatenate(packets)
+        starts = np.zeros(len(packets), dtype=np.int64)
+        if len(packets) > 1:
+            starts[1:] = np.cumsum([p.size for p in packets[:-1]])
+        bad, events, dropped, registers = jit.decode_libcaer_cmp_words(
+            words,
+            starts,
+            np.asarray(time_bases_ns, dtype=np.int64),
+            self._registers,
+            width,
+            height,
+        )
+        if bad >= 0:
+            raise unknown_type_error(words, bad, 'libcaer_cmp', '{} (expected 0-5)')
+        self._registers = registers
+        return DecodedPacket(events, n_out_of_bounds=dropped)
+
+    def _decode_numpy(
+        self, packets: list[NDArray[np.uint16]], time_bases_ns: list[int], width: int, height: int
+    ) -> DecodedPacket:
         st = replace(self.state, time_high_ns=int(time_bases_ns[0]), time_low_us=0)
         starts = np.zeros(len(packets), dtype=np.int64)
         if len(packets) == 1:

@@ -9,7 +9,14 @@ from numpy.typing import NDArray
 
 from deblursr_core.events import EVENT_DTYPE
 
-__all__ = ['TRIGGER_DTYPE', 'DecodedPacket', 'EventWriter', 'empty_triggers', 'pack_events']
+__all__ = [
+    'TRIGGER_DTYPE',
+    'DecodedPacket',
+    'EventWriter',
+    'empty_triggers',
+    'pack_events',
+    'trimmed',
+]
 
 # External trigger edges (evt3 EXT_TRIGGER words, the deprecated 'trigger' encoding):
 # t in sensor-time ns like events, id = trigger channel, edge = 1 rising / 0 falling.
@@ -19,6 +26,15 @@ TRIGGER_DTYPE = np.dtype([('t', '<i8'), ('id', 'u1'), ('edge', 'u1')])
 def empty_triggers() -> NDArray:
     """A trigger array with no triggers."""
     return np.empty(0, dtype=TRIGGER_DTYPE)
+
+
+def trimmed(records: NDArray, n: int) -> NDArray:
+    """The first ``n`` records of a buffer; copied when they fill less than half of it, so the
+    buffer is not kept alive. Copied as bytes: numpy copies a packed structured dtype field by
+    field, several times slower than a memcpy."""
+    if 2 * n >= records.size:
+        return records[:n]
+    return records.view(np.uint8)[: n * records.itemsize].copy().view(records.dtype)
 
 
 @dataclass(frozen=True)
@@ -116,6 +132,6 @@ class EventWriter:
             events = events[inside]
         if self._unsorted:
             events = events[np.argsort(events['t'], kind='stable')]
-        elif 2 * events.size < self._out.size:
-            events = events.copy()  # do not keep a mostly unused buffer alive
+        elif not self._outside:  # still a view of the buffer
+            events = trimmed(self._out, self._size)
         return events, n_dropped

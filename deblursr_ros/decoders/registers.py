@@ -20,6 +20,7 @@ __all__ = [
     'count_field',
     'increment_table',
     'register_table',
+    'unknown_type_error',
     'word_type_counts',
 ]
 
@@ -64,7 +65,11 @@ def word_type_counts(code: NDArray) -> NDArray[np.int64]:
 
 
 def checked_type_counts(
-    words: NDArray[np.uint16], code: NDArray, known: NDArray[np.bool_], encoding: str, type_text: str
+    words: NDArray[np.uint16],
+    code: NDArray,
+    known: NDArray[np.bool_],
+    encoding: str,
+    type_text: str,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """``word_type_counts`` and their totals, refusing a packet with a word of unknown type.
 
@@ -74,10 +79,16 @@ def checked_type_counts(
     chunk_counts = word_type_counts(code)
     counts = chunk_counts.sum(axis=0)
     if counts[~known].any():
-        i = int(np.argmax(~known[code]))
-        raise MalformedPacketError(
-            f'{encoding} word {i} of {words.size} (0x{int(words[i]):04x}) has unknown type '
-            f'{type_text.format(int(code[i]))}: the packet is not {encoding} or is corrupt; drop '
-            'it and decode the next one'
-        )
+        raise unknown_type_error(words, int(np.argmax(~known[code])), encoding, type_text)
     return chunk_counts, counts
+
+
+def unknown_type_error(
+    words: NDArray[np.uint16], i: int, encoding: str, type_text: str
+) -> MalformedPacketError:
+    """The error for word ``i`` of a packet, whose type (top 4 bits) is not one of ``encoding``'s."""
+    return MalformedPacketError(
+        f'{encoding} word {i} of {words.size} (0x{int(words[i]):04x}) has unknown type '
+        f'{type_text.format(int(words[i]) >> 12)}: the packet is not {encoding} or is corrupt; '
+        'drop it and decode the next one'
+    )

@@ -36,7 +36,7 @@ def make_executor(context):
 
 def test_rclpy_spin_once_on_a_shut_down_context_raises_rclerror(ros_context) -> None:
     # The failure mode itself, so this file notices if rclpy ever changes it.
-    node, executor = make_executor(ros_context)
+    _node, executor = make_executor(ros_context)
     executor.spin_once(timeout_sec=0.01)
     ros_context.shutdown()
     with pytest.raises(_rclpy.RCLError, match='context is not valid'):
@@ -44,7 +44,7 @@ def test_rclpy_spin_once_on_a_shut_down_context_raises_rclerror(ros_context) -> 
 
 
 def test_the_race_ends_the_loop_instead_of_raising(ros_context) -> None:
-    node, executor = make_executor(ros_context)
+    _node, executor = make_executor(ros_context)
     executor.spin_once(timeout_sec=0.01)
     ros_context.shutdown()
     stale = StaleOk(ros_context)
@@ -62,7 +62,7 @@ def test_an_rclerror_with_the_context_still_valid_propagates(ros_context) -> Non
 
 
 def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context) -> None:
-    node, executor = make_executor(ros_context)
+    _node, executor = make_executor(ros_context)
     timer = threading.Timer(0.3, ros_context.shutdown)
     timer.start()
     done = threading.Event()
