@@ -9,9 +9,10 @@ Target (issue #6): at least 50 M events/s. CPU cases are timed in CPU seconds of
 Cases on another ``--device`` are timed in wall seconds (with a synchronize), as their work is not
 this process's CPU time, and are checked against the numpy tensor in the same run.
 
-Cases: numpy ``voxelize_events`` (count, count channels_last, bilinear) and
-``voxelize_events_torch`` on the CPU (count, hwc = what ``Deblurrer.deblur`` uses there; chw),
-which calls the numpy version and wraps its memory without a copy.
+Cases: ``voxelize_events`` compiled (numba, the default) and numpy (the reference), each in count,
+count channels_last and bilinear; ``voxelize_events_torch`` on the CPU (count, hwc = what
+``Deblurrer.deblur`` uses there; chw), which calls the default and wraps its memory without a copy;
+and the floor: allocating the tensor and writing every page of it, with no events.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import torch
 from common import machine_info
 from numpy.typing import NDArray
 
+from deblursr_core import voxel_cpu
 from deblursr_core.events import make_events
 from deblursr_core.voxel import VOXEL_MODES, voxelize_events, voxelize_events_torch
 
@@ -74,8 +76,13 @@ def cases(
 ) -> dict[str, tuple[str, Callable[[], object]]]:
     """label -> (clock, call); clock 'cpu' (process time) or 'wall' (work on another device)."""
 
-    def np_case(mode: str, channels_last: bool = False) -> tuple[str, Callable[[], object]]:
-        return 'cpu', lambda: voxelize_events(events, T0, T1, h, w, BINS, mode, channels_last)
+    def np_case(
+        mode: str, channels_last: bool = False, compiled: bool = False
+    ) -> tuple[str, Callable[[], object]]:
+        def call() -> object:
+            return voxelize_events(events, T0, T1, h, w, BINS, mode, channels_last, compiled)
+
+        return 'cpu', call
 
     def torch_case(mode: str, dev: str, layout: str) -> tuple[str, Callable[[], object]]:
         def call() -> object:
@@ -84,6 +91,17 @@ def cases(
         return ('cpu' if dev == 'cpu' else 'wall'), synced(call, dev)
 
     out = {
+        # the floor at this size: a fresh tensor with every page written, no events
+        'tensor floor (np.ones, no events)': (
+            'cpu',
+            lambda: np.ones(2 * BINS * h * w, np.float32),
+        ),
+    }
+    if voxel_cpu.AVAILABLE:
+        out['compiled count (default)'] = np_case('count', compiled=True)
+        out['compiled count channels_last'] = np_case('count', True, compiled=True)
+        out['compiled bilinear'] = np_case('bilinear', compiled=True)
+    out |= {
         'numpy count': np_case('count'),
         'numpy count channels_last': np_case('count', True),
         'numpy bilinear': np_case('bilinear'),

@@ -6,9 +6,12 @@ time), ``x``/``y`` pixel coordinates, ``p`` = +1 / -1, sorted by ``t`` (ties in 
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from deblursr_core import events_scan
 from deblursr_core.errors import EventError
 
 __all__ = [
@@ -17,6 +20,7 @@ __all__ = [
     'make_events',
     'normalized_time',
     'slice_window',
+    'time_index',
     'validate_events',
 ]
 
@@ -95,21 +99,26 @@ def validate_events(events: NDArray, height: int | None = None, width: int | Non
         raise EventError(f'events must be 1-D, got shape {events.shape}')
     if events.size == 0:
         return
-    t = events['t']
-    if np.any(t[1:] < t[:-1]):
+    t, p = events['t'], events['p']
+    if events_scan.AVAILABLE:  # one compiled pass instead of five numpy ones
+        is_sorted, good_p, top_x, top_y = events_scan.scan_events(events)
+    else:
+        is_sorted = not np.any(t[1:] < t[:-1])
+        good_p = not ((p != 1) & (p != -1)).any()
+        top_x = top_y = None
+    if not is_sorted:
         first = int(np.argmax(t[1:] < t[:-1]))
         raise EventError(
             f'events must be sorted by t, but event {first + 1} (t={t[first + 1]}) precedes '
             f'event {first} (t={t[first]}): sort them or use make_events(..., sort=True)'
         )
-    p = events['p']
-    bad_p = (p != 1) & (p != -1)
-    if bad_p.any():
-        raise EventError(f'polarity must be +1/-1, found {np.unique(p[bad_p])[:5].tolist()}')
-    for name, limit in (('x', width), ('y', height)):
+    if not good_p:
+        found = np.unique(p[(p != 1) & (p != -1)])[:5].tolist()
+        raise EventError(f'polarity must be +1/-1, found {found}')
+    for name, limit, top in (('x', width, top_x), ('y', height, top_y)):
         if limit is None:
             continue
-        top = int(events[name].max())
+        top = int(events[name].max()) if top is None else int(top)
         if top >= limit:
             size = 'width' if name == 'x' else 'height'
             raise EventError(
@@ -126,9 +135,20 @@ def slice_window(events: NDArray, t0_ns: int, t1_ns: int) -> NDArray:
     if t1_ns < t0_ns:
         raise EventError(f'window end t1={t1_ns} ns is before its start t0={t0_ns} ns')
     t = events['t']
-    lo = int(np.searchsorted(t, t0_ns, side='left'))
-    hi = int(np.searchsorted(t, t1_ns, side='right'))
-    return events[lo:hi]
+    lo = time_index(t, t0_ns, 'left')
+    return events[lo : time_index(t, t1_ns, 'right', lo)]
+
+
+def time_index(t: NDArray, t_ns: int, side: str = 'left', lo: int = 0) -> int:
+    """``np.searchsorted(t, t_ns, side)`` for the sorted ``t`` field of an event array, without
+    the copy: on a strided field (a column of the structured array) numpy first copies it to
+    contiguous memory, 8 bytes per event (45 ms at 10 M events); bisecting reads log2(n)
+    elements. ``lo``: search from there on."""
+    if side == 'left':
+        return bisect.bisect_left(t, t_ns, lo)
+    if side == 'right':
+        return bisect.bisect_right(t, t_ns, lo)
+    raise ValueError(f"side must be 'left' or 'right', got {side!r}")
 
 
 def normalized_time(t_ns: ArrayLike, t0_ns: int, t1_ns: int) -> NDArray[np.float64]:

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from deblursr_core import voxel_cpu
 from deblursr_core.errors import InputError
 from deblursr_core.events import slice_window, validate_events
 
@@ -42,18 +43,26 @@ def voxelize_events(
     bins: int = 13,
     mode: str = 'count',
     channels_last: bool = False,
+    compiled: bool | None = None,
 ) -> NDArray[np.float32]:
     """Voxelize the events of the closed exposure [t0, t1] into a (2*bins, H, W) float32 tensor.
 
     Events outside the exposure are ignored; the rest must lie inside the image. With
     ``channels_last`` the (2*bins, H, W) result is a transposed view of (H, W, 2*bins) memory,
-    which ``torch.from_numpy`` turns into a channels_last tensor without a copy.
+    which ``torch.from_numpy`` turns into a channels_last tensor without a copy. ``compiled``:
+    one numba pass over the events (``voxel_cpu.py``; the default where numba is installed) or
+    the numpy scatter below (the reference); both give bitwise the same tensor.
     """
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
     plane, channels = height * width, 2 * bins
     grid = np.zeros(channels * plane, dtype=np.float32)
+    if voxel_cpu.AVAILABLE if compiled is None else compiled:
+        voxel_cpu.voxelize_into(
+            window, t0_ns, t1_ns, width, plane, bins, mode == 'bilinear', channels_last, grid
+        )
+        return _shaped(grid, height, width, channels, channels_last)
     # Flat index inside one bin's (2, H, W) block, or inside its slice of (H, W, 2m) memory.
     index = window['y'].astype(np.intp)
     index *= width
@@ -91,6 +100,13 @@ def voxelize_events(
             upper_weight = (position[a:b] - k).astype(np.float32)
             np.add.at(grid[k * bin_step :], index[a:b], np.float32(1.0) - upper_weight)
             np.add.at(grid[min(k + 1, bins - 1) * bin_step :], index[a:b], upper_weight)
+    return _shaped(grid, height, width, channels, channels_last)
+
+
+def _shaped(
+    grid: NDArray[np.float32], height: int, width: int, channels: int, channels_last: bool
+) -> NDArray[np.float32]:
+    """The flat tensor as (channels, H, W): a view of (H, W, channels) memory if channels_last."""
     if channels_last:
         return grid.reshape(height, width, channels).transpose(2, 0, 1)
     return grid.reshape(channels, height, width)

@@ -23,6 +23,8 @@ from typing import Generic, NamedTuple, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_core.events import time_index
+
 __all__ = [
     'STAMP_POSITIONS',
     'DropOldestQueue',
@@ -174,10 +176,8 @@ class EventBuffer:
             t = chunk['t']
             if int(t[0]) > t1_ns or int(t[-1]) < t0_ns:
                 continue
-            lo, hi = (
-                int(np.searchsorted(t, t0_ns, 'left')),
-                int(np.searchsorted(t, t1_ns, 'right')),
-            )
+            lo = time_index(t, t0_ns, 'left')
+            hi = time_index(t, t1_ns, 'right', lo)
             if hi > lo:
                 pieces.append(chunk[lo:hi])
         if not pieces:
@@ -203,7 +203,7 @@ class EventBuffer:
             if int(t[-1]) < t_ns:
                 dropped += len(chunk)
             elif int(t[0]) < t_ns:
-                lo = int(np.searchsorted(t, t_ns, 'left'))
+                lo = time_index(t, t_ns, 'left')
                 dropped += lo
                 kept.append(chunk[lo:])
             else:

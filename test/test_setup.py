@@ -1,4 +1,5 @@
 """The set-up gives the layout `ros2 run deblursr_ros <exe>` needs (checked without the ros2 CLI)."""
+
 from __future__ import annotations
 
 import os

@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from deblursr_core import events_scan
 from deblursr_core.errors import EventError
 from deblursr_core.events import (
     EVENT_DTYPE,
@@ -12,6 +13,7 @@ from deblursr_core.events import (
     make_events,
     normalized_time,
     slice_window,
+    time_index,
     validate_events,
 )
 
@@ -90,3 +92,39 @@ def test_normalized_time_maps_the_exposure_ends_exactly() -> None:
     tau = normalized_time(np.array([t0, t1, (t0 + t1) // 2]), t0, t1)
     assert tau[0] == -1.0 and tau[1] == 1.0
     assert abs(tau[2]) < 1e-7
+
+
+@pytest.mark.skipif(not events_scan.AVAILABLE, reason='numba is not installed')
+@pytest.mark.parametrize('seed', range(30))
+def test_the_compiled_scan_finds_what_the_numpy_checks_find(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 2000))
+    events = np.zeros(n, dtype=EVENT_DTYPE)
+    events['t'] = np.sort(rng.integers(0, 10**6, n))
+    events['x'] = rng.integers(0, 1 << 16, n)
+    events['y'] = rng.integers(0, 1 << 16, n)
+    events['p'] = rng.choice([-1, 1], n)
+    if seed % 3 == 1 and n > 1:  # one step back in time
+        i = int(rng.integers(1, n))
+        events['t'][i] = events['t'][i - 1] - 1
+    if seed % 2 == 1:
+        events['p'][rng.integers(0, n)] = rng.choice([0, 2, -5])
+    t, p = events['t'], events['p']
+    expected = (
+        not np.any(t[1:] < t[:-1]),
+        not np.any((p != 1) & (p != -1)),
+        int(events['x'].max()),
+        int(events['y'].max()),
+    )
+    assert events_scan.scan_events(events) == expected
+
+
+@given(st.lists(st.integers(-50, 50), max_size=60), st.integers(-60, 60))
+def test_time_index_is_searchsorted_on_the_strided_field(times: list[int], value: int) -> None:
+    events = make_events(sorted(times), [0] * len(times), [0] * len(times), [1] * len(times))
+    t = events['t']
+    assert not t.flags.c_contiguous or t.size < 2  # a strided view: what numpy would copy
+    for side in ('left', 'right'):
+        assert time_index(t, value, side) == int(np.searchsorted(t, value, side))
+    with pytest.raises(ValueError, match="side must be 'left' or 'right'"):
+        time_index(t, value, 'middle')

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from deblursr_core import voxel_cpu
 from deblursr_core.errors import EventError, InputError
 from deblursr_core.events import make_events
 from deblursr_core.voxel import voxelize_events, voxelize_events_torch
@@ -84,3 +85,22 @@ def test_channels_last_voxel_is_the_same_tensor_in_hwc_memory(mode: str) -> None
     hwc = voxelize_events(events, 0, 1000, 5, 6, 3, mode, channels_last=True)
     np.testing.assert_array_equal(hwc, plain)
     assert torch.from_numpy(hwc)[None].is_contiguous(memory_format=torch.channels_last)
+
+
+@pytest.mark.skipif(not voxel_cpu.AVAILABLE, reason='numba is not installed')
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+@pytest.mark.parametrize('channels_last', [False, True])
+@pytest.mark.parametrize('seed', range(4))
+def test_the_compiled_voxelizer_equals_the_numpy_one_bitwise(mode, channels_last, seed) -> None:
+    rng = np.random.default_rng(seed)
+    t0, t1, h, w, bins = 10**9, 10**9 + 40_000_000, 13, 17, int(rng.integers(1, 16))
+    events = _random_events(20_000, t0, t1, h, w, seed)  # ~90 per pixel: float32 order matters
+    edges = t0 + np.arange(bins + 1) * (t1 - t0) // bins  # events exactly on bin edges and ends
+    on_edges = make_events(edges, np.zeros_like(edges), np.ones_like(edges), np.ones_like(edges))
+    events = np.sort(np.concatenate([events, on_edges]), order='t', kind='stable')
+    args = (events, t0, t1, h, w, bins, mode, channels_last)
+    compiled = voxelize_events(*args, compiled=True)
+    reference = voxelize_events(*args, compiled=False)
+    assert compiled.strides == reference.strides
+    np.testing.assert_array_equal(compiled, reference)
+    assert compiled.sum() == pytest.approx(((events['t'] >= t0) & (events['t'] <= t1)).sum())
