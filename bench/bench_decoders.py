@@ -148,7 +148,12 @@ def main(argv: list[str] | None = None) -> None:
         seconds, cpu_seconds, n = time_decode(msgs, args.repeat, batch, compiled)
         rate = n / seconds / 1e6
         cpu_rate = n / max(cpu_seconds, 1e-9) / 1e6
-        target = TARGETS_MEV_S.get(encoding)
+        # the target applies to the default decoder; the numpy reference rows are for comparison
+        target = (
+            TARGETS_MEV_S.get(encoding)
+            if decoder == STATEFUL_DECODERS[0] or encoding not in ('evt3', 'libcaer_cmp')
+            else None
+        )
         target_text = '' if target is None else f'{target:.0f}'
         rows.append(
             dict(

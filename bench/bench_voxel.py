@@ -162,12 +162,15 @@ def main(argv: list[str] | None = None) -> None:
                         mev_per_s=rate,
                         cpu_mev_per_s=n / max(cpu, 1e-9) / 1e6,
                         wall_mev_per_s=n / wall / 1e6,
-                        target_mev_per_s=TARGET_MEV_S,
+                        target_mev_per_s=None
+                        if label.startswith('tensor floor')
+                        else TARGET_MEV_S,
                     )
                 )
+                target = '' if label.startswith('tensor floor') else f'{TARGET_MEV_S:.0f}'
                 print(
                     f'{h:>4}x{w:<4} {n:>10,} {label:<36} {seconds * 1e3:>8.2f} {clock:<5} '
-                    f'{rate:>6.1f} {TARGET_MEV_S:>6.0f}',
+                    f'{rate:>6.1f} {target:>6}',
                     flush=True,
                 )
     for c in checks:

@@ -29,7 +29,11 @@ RESULTS = ROOT / 'bench' / 'results'
 # name -> (script, arguments of the default run, arguments of --full)
 BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     'decoders': ('bench_decoders.py', ['--repeat', '5'], ['--repeat', '9']),
-    'voxel': ('bench_voxel.py', ['--repeat', '5'], ['--repeat', '9']),
+    'voxel': (
+        'bench_voxel.py',
+        ['--repeat', '5', '--events', '100000', '1000000', '10000000'],
+        ['--repeat', '9', '--events', '100000', '1000000', '10000000'],
+    ),
     # 2 torch threads, the issue's setting (on a loaded 2-core machine 1 thread is faster: pass
     # --threads 1 to bench_model.py by hand there)
     'model': ('bench_model.py', ['--threads', '2'], ['--threads', '2', '--repeats', '15']),
@@ -73,7 +77,7 @@ def rows_decoders(d: dict) -> list[Row]:
         out.append(
             (
                 'decoders',
-                r['case'],
+                f'{r["case"]}, {r["decoder"]}' if 'decoder' in r else r['case'],
                 r['cpu_mev_per_s'],
                 'M ev/s (CPU time)',
                 f'>= {target:g}' if target else '',
@@ -90,7 +94,7 @@ def rows_voxel(d: dict) -> list[Row]:
             f'{r["height"]}x{r["width"]} {r["events"]:,} ev, {r["case"]}',
             r.get('mev_per_s', r['cpu_mev_per_s']),
             f'M ev/s ({"CPU" if r.get("clock", "cpu") == "cpu" else "wall"} time)',
-            f'>= {r["target_mev_per_s"]:g}',
+            f'>= {r["target_mev_per_s"]:g}' if r.get('target_mev_per_s') else '',
         )
         for r in d.get('rows', [])
     ]
