@@ -12,8 +12,9 @@ that both give identical events, triggers, drop counts, errors and stream state.
 Each kernel makes one pass into output the caller allocates (numpy allocates faster than numba
 returns a new record array): room for one event per word, which only a packet dense in vector
 words exceeds. Then a counting pass sizes the output exactly and the packet is decoded again.
-A kernel stops at the first word of an unknown type. The stream state goes in and out as a small int64 array; the caller commits it only
-when the packet decoded, so a bad packet leaves the stream as it was.
+A kernel stops at the first word of an unknown type. The stream state goes in and out as a small
+int64 array; the caller commits it only when the packet decoded, so a bad packet leaves the
+stream as it was.
 """
 
 from __future__ import annotations
