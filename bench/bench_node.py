@@ -239,6 +239,7 @@ def run_one(
             f'model:={model}',
             '-p',
             f'num_threads:={args.threads}',
+            f'executor:={args.executor}',
             '-p',
             f'frames_per_exposure:={args.frames_per_exposure}',
             '-p',
@@ -370,6 +371,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--model', default=None, help="node's model (default: see the text)")
     # 1 by default: on a loaded 2-core machine 2 torch threads are several times slower
     parser.add_argument('--threads', type=int, default=1, help="node's num_threads")
+    parser.add_argument(
+        '--executor', default='events', choices=('events', 'single'), help="node's executor"
+    )
     parser.add_argument('--frames-per-exposure', type=int, default=14)
     parser.add_argument(
         '--exposure-us', type=int, default=5000, help='exposure before ~/exposure arrives'
@@ -435,6 +439,7 @@ def main(argv: list[str] | None = None) -> int:
                 machine=machine_info(),
                 model=model_text,
                 node_threads=args.threads,
+                node_executor=args.executor,
                 frames_per_exposure=args.frames_per_exposure,
                 rows=rows,
                 soak=soak,

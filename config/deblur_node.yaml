@@ -15,6 +15,7 @@
     model: 'fast'
     device: 'cpu'
     num_threads: 0
+    executor: 'events'
     window_timeout_s: 0.5
     max_buffer_events: 5000000
     max_buffer_duration_s: 2.0

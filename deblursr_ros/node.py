@@ -534,11 +534,25 @@ class DeblurNode(Node):
 GIL_SWITCH_INTERVAL_S = 0.0002
 
 
+def make_executor(kind: str, context: Any) -> Any:
+    """The node's executor. 'events': rclpy's EventsExecutor (experimental in Jazzy, C++). The
+    SingleThreadedExecutor rebuilds its wait set in Python on every wake-up, and py-spy showed
+    that code holding the GIL in 6 % of all samples, more than the callbacks themselves, while
+    the inference worker waited for it. On davis346_cars at 1x the EventsExecutor took the node
+    from 8.7 to 12.3 windows/s with no overload drop (docs/PERFORMANCE.md, section 4).
+    'single': the SingleThreadedExecutor."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
 def main(args: list[str] | None = None) -> int:
     """The console script. Exits the process itself once ROS is shut down (see ``_exit_now``)."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
-    node = None
+    node = executor = None
     code = 0
     try:
         try:
@@ -551,13 +565,18 @@ def main(args: list[str] | None = None) -> int:
         else:
             # Every callback is in one mutually exclusive group and inference has its own thread,
             # so one executor thread is all the node can use (a multi-threaded one only adds
-            # threads contending for the GIL with the inference worker).
-            executor = SingleThreadedExecutor(context=node.context)
+            # threads contending for the GIL with the inference worker). See make_executor.
+            executor = make_executor(node.params.executor, node.context)
             executor.add_node(node)
             spin_until_shutdown(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None:
+            # the EventsExecutor holds the node's handles in C++: release them first, or the
+            # DDS participant (and its shared-memory segments) outlives the node
+            executor.remove_node(node)
+            executor.shutdown()
         if node is not None:
             node.close()
         rclpy.try_shutdown()

@@ -150,6 +150,13 @@ class NodeParams:
     num_threads: int = _p(
         0, 'torch intra-op threads for inference (0 = torch default)', low=0, high=256
     )
+    executor: str = _p(
+        'events',
+        "the rclpy executor: 'events' (rclpy.experimental.EventsExecutor, written in C++: far "
+        "less Python holding the GIL beside the inference worker) or 'single' "
+        '(SingleThreadedExecutor)',
+        choices=('events', 'single'),
+    )
     # Bounds and timing
     window_timeout_s: float = _p(
         0.5,

@@ -61,8 +61,13 @@ def test_an_rclerror_with_the_context_still_valid_propagates(ros_context) -> Non
         spin_once_unless_shutdown(Broken(), ros_context, 0.01)
 
 
-def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context) -> None:
-    _node, executor = make_executor(ros_context)
+@pytest.mark.parametrize('kind', ['single', 'events'])
+def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context, kind) -> None:
+    from deblursr_ros.node import make_executor as node_executor
+
+    node = rclpy.create_node('spin_test', context=ros_context)
+    executor = node_executor(kind, ros_context)
+    executor.add_node(node)
     timer = threading.Timer(0.3, ros_context.shutdown)
     timer.start()
     done = threading.Event()
@@ -75,3 +80,6 @@ def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context)
     thread.start()
     assert done.wait(5.0), 'spin_until_shutdown did not return after the shutdown'
     timer.join()
+    executor.remove_node(node)
+    executor.shutdown()
+    node.destroy_node()
