@@ -239,6 +239,7 @@ def run_one(
             f'model:={model}',
             '-p',
             f'num_threads:={args.threads}',
+            '-p',
             f'executor:={args.executor}',
             '-p',
             f'frames_per_exposure:={args.frames_per_exposure}',

@@ -26,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
@@ -551,7 +552,16 @@ def make_executor(kind: str, context: Any) -> Any:
 def main(args: list[str] | None = None) -> int:
     """The console script. Exits the process itself once ROS is shut down (see ``_exit_now``)."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except _rclpy.UnknownROSArgsError as error:
+        print(
+            f'[deblur_node] fatal: unknown ROS arguments {error}: after --ros-args a parameter '
+            'needs -p (-p name:=value) and a remapping -r (-r ~/events:=/camera/events)',
+            file=sys.stderr,
+            flush=True,
+        )
+        return 2
     node = executor = None
     code = 0
     try:

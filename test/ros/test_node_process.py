@@ -301,6 +301,15 @@ def test_an_out_of_range_parameter_stops_the_node_with_a_clear_message(processes
     assert child.returncode == 2 and 'fatal' in output and 'scale' in output
 
 
+def test_a_parameter_without_its_p_flag_stops_the_node_with_a_clear_message(processes) -> None:
+    child = processes.start([str(NODE_EXE), '--ros-args', 'executor:=single'])
+    child.wait(60)
+    output = child.stdout.read()
+    assert child.returncode == 2, output
+    assert "fatal: unknown ROS arguments ['executor:=single']" in output
+    assert '-p name:=value' in output and 'Traceback' not in output
+
+
 def test_sigterm_during_a_long_inference_still_stops_the_node_within_2_s(
     ros_context, processes
 ) -> None:
