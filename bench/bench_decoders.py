@@ -30,6 +30,7 @@ from deblursr_ros.decoders.encode import (
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT / '..' / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
 # evt3 and libcaer_cmp: the numba state machine (the default) and the numpy reference
+STATEFUL = ('evt3', 'libcaer_cmp')  # the encodings with a compiled decoder
 STATEFUL_DECODERS = ('numba', 'numpy') if jit.AVAILABLE else ('numpy',)
 TARGETS_MEV_S = {'evt3': 20.0, 'libcaer_cmp': 20.0, 'mono': 100.0}
 
@@ -137,23 +138,15 @@ def main(argv: list[str] | None = None) -> None:
     runs = [
         (*case, decoder)
         for case in real_cases() + synthetic_cases(args.events)
-        for decoder in (STATEFUL_DECODERS if case[1] in ('evt3', 'libcaer_cmp') else ('numpy',))
+        for decoder in (STATEFUL_DECODERS if case[1] in STATEFUL else ('numpy',))
     ]
     for label, encoding, msgs, batch, decoder in runs:
-        compiled = (
-            {'numba': True, 'numpy': False}[decoder]
-            if encoding in ('evt3', 'libcaer_cmp')
-            else None
-        )
-        seconds, cpu_seconds, n = time_decode(msgs, args.repeat, batch, compiled)
+        seconds, cpu_seconds, n = time_decode(msgs, args.repeat, batch, decoder == 'numba')
         rate = n / seconds / 1e6
         cpu_rate = n / max(cpu_seconds, 1e-9) / 1e6
         # the target applies to the default decoder; the numpy reference rows are for comparison
-        target = (
-            TARGETS_MEV_S.get(encoding)
-            if decoder == STATEFUL_DECODERS[0] or encoding not in ('evt3', 'libcaer_cmp')
-            else None
-        )
+        default = decoder == STATEFUL_DECODERS[0] or encoding not in STATEFUL
+        target = TARGETS_MEV_S.get(encoding) if default else None
         target_text = '' if target is None else f'{target:.0f}'
         rows.append(
             dict(

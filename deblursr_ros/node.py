@@ -537,11 +537,10 @@ GIL_SWITCH_INTERVAL_S = 0.0002
 
 def make_executor(kind: str, context: Any) -> Any:
     """The node's executor. 'events': rclpy's EventsExecutor (experimental in Jazzy, C++). The
-    SingleThreadedExecutor rebuilds its wait set in Python on every wake-up, and py-spy showed
-    that code holding the GIL in 6 % of all samples, more than the callbacks themselves, while
-    the inference worker waited for it. On davis346_cars at 1x the EventsExecutor took the node
-    from 8.7 to 12.3 windows/s with no overload drop (docs/PERFORMANCE.md, section 4).
-    'single': the SingleThreadedExecutor."""
+    SingleThreadedExecutor rebuilds its wait set in Python on every wake-up; py-spy found that
+    code holding the GIL more than all the callbacks together, while the inference worker waited
+    for it. Paired runs on davis346_cars: inference 58-74 instead of 76-91 ms, 11.7 instead of
+    10.0 windows/s at 1x (docs/PERFORMANCE.md, section 4). 'single': the SingleThreadedExecutor."""
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
 

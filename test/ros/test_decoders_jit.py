@@ -18,7 +18,7 @@ from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders import DecodeError, jit
 from deblursr_ros.decoders.evt3 import Evt3Stream
-from deblursr_ros.decoders.libcaer_cmp import LibcaerCmpStream
+from deblursr_ros.decoders.libcaer_cmp import LibcaerCmpState, LibcaerCmpStream
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
 REAL = (
@@ -56,7 +56,7 @@ def carried(state) -> dict:
     """The state that carries over to the next packet (libcaer_cmp's time offset restarts at
     every packet, so the numpy decoder's last offset is scratch)."""
     fields = dataclasses.asdict(state)
-    if isinstance(state, LibcaerCmpStream().state.__class__):
+    if isinstance(state, LibcaerCmpState):
         return {k: fields[k] for k in jit.LIBCAER_CMP_STATE}
     return fields
 
