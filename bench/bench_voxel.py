@@ -9,10 +9,11 @@ Target (issue #6): at least 50 M events/s. CPU cases are timed in CPU seconds of
 Cases on another ``--device`` are timed in wall seconds (with a synchronize), as their work is not
 this process's CPU time, and are checked against the numpy tensor in the same run.
 
-Cases: ``voxelize_events`` compiled (numba, the default) and numpy (the reference), each in count,
-count channels_last and bilinear; ``voxelize_events_torch`` on the CPU (count, hwc = what
-``Deblurrer.deblur`` uses there; chw), which calls the default and wraps its memory without a copy;
-and the floor: allocating the tensor and writing every page of it, with no events.
+Cases: ``voxelize_events`` compiled (numba, the default) and numpy (the reference), in count, count
+channels_last and bilinear; ``Voxelizer``, the reused tensor cleared
+where the last window wrote (count, and channels_last = what ``Deblurrer.deblur`` uses on the CPU);
+and the floor: allocating a fresh tensor and writing every page of it, with no events. Every call
+of a case gets the same events, so a reused tensor is cleared of the cells it is about to write.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from numpy.typing import NDArray
 
 from deblursr_core import voxel_cpu
 from deblursr_core.events import make_events
-from deblursr_core.voxel import VOXEL_MODES, voxelize_events, voxelize_events_torch
+from deblursr_core.voxel import VOXEL_MODES, Voxelizer, voxelize_events, voxelize_events_torch
 
 __all__ = ['main']
 
@@ -84,11 +85,17 @@ def cases(
 
         return 'cpu', call
 
+    def reused_case(
+        channels_last: bool = False,
+    ) -> tuple[str, Callable[[], object]]:
+        vox = Voxelizer(h, w, BINS, 'count', channels_last)
+        return 'cpu', lambda: vox(events, T0, T1)
+
     def torch_case(mode: str, dev: str, layout: str) -> tuple[str, Callable[[], object]]:
         def call() -> object:
             return voxelize_events_torch(events, T0, T1, h, w, BINS, mode, dev, layout)
 
-        return ('cpu' if dev == 'cpu' else 'wall'), synced(call, dev)
+        return 'wall', synced(call, dev)
 
     out = {
         # the floor at this size: a fresh tensor with every page written, no events
@@ -98,15 +105,15 @@ def cases(
         ),
     }
     if voxel_cpu.AVAILABLE:
-        out['compiled count (default)'] = np_case('count', compiled=True)
+        out['compiled count'] = np_case('count', compiled=True)
         out['compiled count channels_last'] = np_case('count', True, compiled=True)
         out['compiled bilinear'] = np_case('bilinear', compiled=True)
+        out['Voxelizer count (reused tensor)'] = reused_case()
+        out['Voxelizer channels_last (deblur path)'] = reused_case(True)
     out |= {
         'numpy count': np_case('count'),
         'numpy count channels_last': np_case('count', True),
         'numpy bilinear': np_case('bilinear'),
-        'torch count cpu hwc (deblur path)': torch_case('count', 'cpu', 'hwc'),
-        'torch count cpu chw': torch_case('count', 'cpu', 'chw'),
     }
     if device != 'cpu':
         out[f'torch count {device} chw (deblur path)'] = torch_case('count', device, 'chw')
@@ -138,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     rows, checks = [], []
     load_before = os.getloadavg()[0]
-    print(f'{"size":>9} {"events":>10} {"case":<36} {"ms":>8} {"clock":<5} {"Mev/s":>6} target')
+    print(f'{"size":>9} {"events":>10} {"case":<38} {"ms":>8} {"clock":<5} {"Mev/s":>6} target')
     for h, w in SIZES:
         for n in args.events:
             events = random_events(n, h, w)
@@ -169,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
                 )
                 target = '' if label.startswith('tensor floor') else f'{TARGET_MEV_S:.0f}'
                 print(
-                    f'{h:>4}x{w:<4} {n:>10,} {label:<36} {seconds * 1e3:>8.2f} {clock:<5} '
+                    f'{h:>4}x{w:<4} {n:>10,} {label:<38} {seconds * 1e3:>8.2f} {clock:<5} '
                     f'{rate:>6.1f} {target:>6}',
                     flush=True,
                 )

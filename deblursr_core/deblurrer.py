@@ -9,7 +9,10 @@ blurry frame + its events into sharp frames at any timestamps of the closed expo
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +27,7 @@ from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, val
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import DeblurSRNet
 from deblursr_core.spiking import heuristic_keypoints
-from deblursr_core.voxel import voxelize_events_torch
+from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
 __all__ = [
     'MODELS_DIR',
@@ -141,6 +144,11 @@ class Deblurrer:
             and self.model.predicts_cells
         )
         self.fused_render: bool | str = 'auto' if capable else False
+        # On the CPU the event tensor is written into one reused buffer (voxel.Voxelizer: at
+        # 1280 x 720 a fresh one costs more than the events); one deblur at a time uses it, a
+        # concurrent call from another thread gets a fresh tensor.
+        self._voxelizer: Voxelizer | None = None
+        self._voxelizer_lock = threading.Lock()
 
     @classmethod
     def load(
@@ -206,15 +214,55 @@ class Deblurrer:
         h, w = frame.shape
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
+        with self._event_tensor(window, t0, t1, h, w) as voxel_t:
+            return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t)
+
+    @contextlib.contextmanager
+    def _event_tensor(
+        self, window: NDArray, t0: int, t1: int, h: int, w: int
+    ) -> Iterator[torch.Tensor]:
+        """The (1, 2m, H, W) event tensor on the model's device, valid inside the ``with``.
+
+        On the CPU: (1, H, W, 2m) memory seen as (1, 2m, H, W), channels_last without a copy.
+        unsqueeze before permute gives the batch stride H*W*2m: with any other batch stride
+        some CPU kernels (avg_pool2d) fall back to a 15x slower path."""
         cfg = self.cfg
-        on_cpu = self.device.type == 'cpu'
-        voxel = voxelize_events_torch(
-            window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, self.device, 'hwc' if on_cpu else 'chw'
-        )
-        # On the CPU: (1, H, W, 2m) memory seen as (1, 2m, H, W), channels_last without a copy.
-        # unsqueeze before permute gives the batch stride H*W*2m: with any other batch stride
-        # some CPU kernels (avg_pool2d) fall back to a 15x slower path.
-        voxel_t = voxel.unsqueeze(0).permute(0, 3, 1, 2) if on_cpu else voxel.unsqueeze(0)
+        if self.device.type != 'cpu':
+            voxel = voxelize_events_torch(
+                window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, self.device, 'chw'
+            )
+            yield voxel.unsqueeze(0)
+            return
+        if not self._voxelizer_lock.acquire(blocking=False):  # another thread holds the buffer
+            voxel = voxelize_events_torch(
+                window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, 'cpu', 'hwc'
+            )
+            yield voxel.unsqueeze(0).permute(0, 3, 1, 2)
+            return
+        try:
+            vox = self._voxelizer
+            if vox is None or (vox.height, vox.width) != (h, w):
+                self._voxelizer = vox = None  # free the old size's buffer first
+                vox = self._voxelizer = Voxelizer(
+                    h, w, cfg.bins, cfg.voxel_mode, channels_last=True
+                )
+            grid = torch.from_numpy(vox(window, t0, t1).transpose(1, 2, 0))  # (H, W, 2m)
+            yield grid.unsqueeze(0).permute(0, 3, 1, 2)
+        finally:
+            self._voxelizer_lock.release()
+
+    def _deblur_tensor(
+        self,
+        frame: NDArray[np.float32],
+        window: NDArray,
+        exposure: tuple[int, int],
+        ts: NDArray[np.int64],
+        scale: int,
+        voxel_t: torch.Tensor,
+    ) -> NDArray[np.float32]:
+        """``deblur`` from the event tensor on: the network, then the renderer."""
+        cfg = self.cfg
+        (t0, t1), (h, w) = exposure, frame.shape
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
         keypoints = None
         if cfg.representation == 'spike' and cfg.keypoints == 'heuristic':

@@ -17,28 +17,15 @@ Rows are spread over numba's threads (``numba.set_num_threads``).
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_core.compiled import numba  # configured: the workqueue threading layer
 from deblursr_core.errors import InputError
 
 __all__ = ['AVAILABLE', 'NORMALIZATION_CODES', 'render_cells']
 
 NORMALIZATION_CODES = {'exact': 0, 'discrete': 1, 'none': 2}
-
-try:
-    import numba
-except ImportError:  # numba is a requirement; without it the torch renderer is used
-    numba = None
-else:
-    # numba's OpenMP threading layer spins its idle threads, and beside torch's own OpenMP pool
-    # that made every torch call in the process 20-30x slower (measured: a 96 x 128 deblur
-    # 0.29 s instead of 0.010 s). The workqueue layer sleeps when idle. NUMBA_THREADING_LAYER,
-    # if set, still wins.
-    if 'NUMBA_THREADING_LAYER' not in os.environ:
-        numba.config.THREADING_LAYER = 'workqueue'
 
 AVAILABLE = numba is not None
 

@@ -18,7 +18,7 @@ from deblursr_core import voxel_cpu
 from deblursr_core.errors import InputError
 from deblursr_core.events import slice_window, validate_events
 
-__all__ = ['VOXEL_MODES', 'voxelize_events', 'voxelize_events_torch']
+__all__ = ['VOXEL_MODES', 'Voxelizer', 'voxelize_events', 'voxelize_events_torch']
 
 VOXEL_MODES = ('count', 'bilinear')
 
@@ -51,18 +51,47 @@ def voxelize_events(
     ``channels_last`` the (2*bins, H, W) result is a transposed view of (H, W, 2*bins) memory,
     which ``torch.from_numpy`` turns into a channels_last tensor without a copy. ``compiled``:
     one numba pass over the events (``voxel_cpu.py``; the default where numba is installed) or
-    the numpy scatter below (the reference); both give bitwise the same tensor.
+    the numpy scatter below (the reference); both give bitwise the same tensor. ``Voxelizer``
+    writes into one reused tensor instead.
     """
     _check_args(t0_ns, t1_ns, height, width, bins, mode)
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
+    grid = np.zeros(2 * bins * height * width, dtype=np.float32)
+    _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
+    return _shaped(grid, height, width, 2 * bins, channels_last)
+
+
+def _add_events(
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    height: int,
+    width: int,
+    bins: int,
+    mode: str,
+    channels_last: bool,
+    compiled: bool | None,
+    grid: NDArray[np.float32],
+    touched: NDArray[np.int64] | None = None,
+) -> None:
+    """Add the validated events of the exposure into the flat ``grid`` (see ``voxelize_events``);
+    ``touched`` (compiled only) receives the flat index of every cell written."""
     plane, channels = height * width, 2 * bins
-    grid = np.zeros(channels * plane, dtype=np.float32)
     if voxel_cpu.AVAILABLE if compiled is None else compiled:
         voxel_cpu.voxelize_into(
-            window, t0_ns, t1_ns, width, plane, bins, mode == 'bilinear', channels_last, grid
+            window,
+            t0_ns,
+            t1_ns,
+            width,
+            plane,
+            bins,
+            mode == 'bilinear',
+            channels_last,
+            grid,
+            touched,
         )
-        return _shaped(grid, height, width, channels, channels_last)
+        return
     # Flat index inside one bin's (2, H, W) block, or inside its slice of (H, W, 2m) memory.
     index = window['y'].astype(np.intp)
     index *= width
@@ -100,7 +129,67 @@ def voxelize_events(
             upper_weight = (position[a:b] - k).astype(np.float32)
             np.add.at(grid[k * bin_step :], index[a:b], np.float32(1.0) - upper_weight)
             np.add.at(grid[min(k + 1, bins - 1) * bin_step :], index[a:b], upper_weight)
-    return _shaped(grid, height, width, channels, channels_last)
+
+
+class Voxelizer:
+    """The event tensor of one sensor size and layout, written into one reused buffer.
+
+    ``voxelize_events`` allocates a fresh 2m x H x W tensor per window, and the OS zeroes its
+    pages as they are first written: at 1280 x 720 (96 MB) that alone costs about 10-16 ms, a
+    hundred times the scatter of a 100 k-event window. A ``Voxelizer`` keeps one tensor and
+    clears only the cells the previous window wrote (the compiled pass records them), or the
+    whole buffer with one memset when that window touched more than an eighth of it, so a
+    window costs in proportion to its events. The tensor is bitwise ``voxelize_events``'s.
+
+    The returned array is a view of the buffer: valid until the next call. Not thread-safe (one
+    caller at a time; ``Deblurrer`` keeps one per size behind a lock).
+    """
+
+    def __init__(
+        self,
+        height: int,
+        width: int,
+        bins: int = 13,
+        mode: str = 'count',
+        channels_last: bool = False,
+    ) -> None:
+        _check_args(0, 1, height, width, bins, mode)
+        self.height, self.width, self.bins, self.mode = height, width, bins, mode
+        self.channels_last = channels_last
+        self.compiled = voxel_cpu.AVAILABLE
+        self._grid = np.zeros(2 * bins * height * width, dtype=np.float32)
+        self._touched = np.empty(0, dtype=np.int64)
+        self._dirty = 0  # slots of _touched written by the last window, or -1: clear it all
+
+    @property
+    def nbytes(self) -> int:
+        return self._grid.nbytes + self._touched.nbytes
+
+    def __call__(self, events: NDArray, t0_ns: int, t1_ns: int) -> NDArray[np.float32]:
+        """``voxelize_events(events, t0_ns, t1_ns, ...)`` in the reused buffer."""
+        _check_args(t0_ns, t1_ns, self.height, self.width, self.bins, self.mode)
+        window = slice_window(events, t0_ns, t1_ns)
+        validate_events(window, self.height, self.width)  # before the buffer is touched
+        self._clear()
+        slots = len(window) * (2 if self.mode == 'bilinear' else 1)
+        record = self.compiled and slots * 8 <= self._grid.size
+        if record and self._touched.size < slots:
+            self._touched = np.empty(max(slots, 2 * self._touched.size), dtype=np.int64)
+        self._dirty = -1  # until the pass has finished: an error inside it leaves the buffer dirty
+        _add_events(
+            window, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode,
+            self.channels_last, self.compiled, self._grid,
+            self._touched[:slots] if record else None,
+        )  # fmt: skip
+        self._dirty = slots if record else -1
+        return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
+
+    def _clear(self) -> None:
+        if self._dirty < 0:
+            self._grid.fill(0.0)
+        elif self._dirty:
+            voxel_cpu.clear_cells(self._grid, self._touched[: self._dirty])
+        self._dirty = 0
 
 
 def _shaped(

@@ -144,3 +144,17 @@ def test_long_timestamp_lists_render_in_chunks_with_the_same_result(
     np.testing.assert_array_equal(
         deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts), whole
     )
+
+
+def test_consecutive_deblurs_reuse_the_event_tensor_without_leaking_a_window(
+    deblurrer, scene
+) -> None:
+    """The CPU event tensor is one reused buffer (voxel.Voxelizer): a window's result must not
+    depend on the window before it, nor on a size change in between."""
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    fresh = Deblurrer.from_model(deblurrer.model, TINY)
+    expected = fresh.deblur(scene.blurry, scene.events[::2], scene.exposure, ts)
+    deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    deblurrer.deblur(scene.blurry[:20, :24], scene.events[:0], scene.exposure, ts)
+    got = deblurrer.deblur(scene.blurry, scene.events[::2], scene.exposure, ts)
+    np.testing.assert_array_equal(got, expected)

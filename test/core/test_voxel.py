@@ -7,7 +7,7 @@ import torch
 from deblursr_core import voxel_cpu
 from deblursr_core.errors import EventError, InputError
 from deblursr_core.events import make_events
-from deblursr_core.voxel import voxelize_events, voxelize_events_torch
+from deblursr_core.voxel import Voxelizer, voxelize_events, voxelize_events_torch
 
 
 def _random_events(n: int, t0: int, t1: int, h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -104,3 +104,30 @@ def test_the_compiled_voxelizer_equals_the_numpy_one_bitwise(mode, channels_last
     assert compiled.strides == reference.strides
     np.testing.assert_array_equal(compiled, reference)
     assert compiled.sum() == pytest.approx(((events['t'] >= t0) & (events['t'] <= t1)).sum())
+
+
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+@pytest.mark.parametrize('channels_last', [False, True])
+def test_a_reused_voxelizer_gives_each_window_its_own_tensor(mode, channels_last) -> None:
+    """Windows of every size in a row, each cleared from the last: sparse clears (few events),
+    whole-buffer clears (more events than an eighth of the cells), empty windows."""
+    t0, t1, h, w, bins = 0, 40_000, 23, 31, 7
+    vox = Voxelizer(h, w, bins, mode, channels_last)
+    for k, n in enumerate([40, 3000, 0, 200, 12_000, 5, 0, 700]):
+        events = np.sort(_random_events(n, t0, t1, h, w, seed=k), order='t', kind='stable')
+        got = vox(events, t0, t1)
+        reference = voxelize_events(events, t0, t1, h, w, bins, mode, channels_last, False)
+        assert got.strides == reference.strides
+        np.testing.assert_array_equal(got, reference)
+
+
+def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
+    t0, t1, h, w = 0, 1000, 5, 6
+    vox = Voxelizer(h, w, bins=3)
+    good = np.sort(_random_events(50, t0, t1, h, w, seed=1), order='t', kind='stable')
+    vox(good, t0, t1)
+    outside = make_events([10], [6], [0], [1])
+    with pytest.raises(EventError, match='outside'):
+        vox(outside, t0, t1)
+    other = np.sort(_random_events(20, t0, t1, h, w, seed=2), order='t', kind='stable')
+    np.testing.assert_array_equal(vox(other, t0, t1), voxelize_events(other, t0, t1, h, w, 3))
