@@ -17,8 +17,11 @@ What is measured, per run:
   frame published, from /diagnostics) is given beside it;
 - input frames/s (frames received here), input events/s (the node's ``events_total``), output
   sharp frames/s, windows the node dropped as
-  ``overload`` (the model slower than the frames) and in all; the sustained input frame rate is
-  the highest one of the runs with no overload drop;
+  ``overload`` (the model slower than the frames) and in all; inputs lost in the node's
+  subscription queues before any callback runs: frames (published after the node's first report
+  here, minus its ``frames_accepted``) and event packets (gaps in EventPacket.seq, the node's
+  ``fault_lost_packets``); the sustained input frame rate is the highest one of the runs with no
+  overload drop and no input lost;
 - CPU use of the node and of the replay (psutil, % of one core) and the node's RSS (max, and the
   slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event rate).
 The model: ``--model`` (default: the shipped ``fast`` if present, else a ``fast``-preset
@@ -59,6 +62,7 @@ class Traffic:
     sharp: list[tuple[float, int]] = field(default_factory=list)  # (rx, stamp ns)
     exposure_us: list[tuple[float, int]] = field(default_factory=list)
     diagnostics: dict[str, str] = field(default_factory=dict)
+    diagnostics_rx: float = 0.0  # when the latest /diagnostics arrived
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -191,6 +195,7 @@ class Listener:
         if any(s.name.startswith('deblur_node') for s in msg.status):
             with self.traffic.lock:
                 self.traffic.diagnostics = values
+                self.traffic.diagnostics_rx = time.monotonic()
 
     def reset(self) -> Traffic:
         with self.traffic.lock:
@@ -290,7 +295,8 @@ def run_one(
             time.sleep(0.05)
         start = time.monotonic()
         node_cpu0, replay_cpu0 = cpu_seconds(node_proc), cpu_seconds(replay_proc)
-        diag0 = dict(listener.traffic.diagnostics)
+        with listener.traffic.lock:
+            diag0, diag0_rx = dict(listener.traffic.diagnostics), listener.traffic.diagnostics_rx
         rss: list[tuple[float, float]] = []
         while (elapsed := time.monotonic() - start) < seconds:
             rss.append((elapsed, node_proc.memory_info().rss / 2**20))
@@ -311,6 +317,11 @@ def run_one(
         return int(float(values.get(key, 0) or 0))
 
     frames_in = sum(1 for rx, _ in traffic.frames if rx - start <= wall)
+    # Losses before any callback of the node runs (its subscription queues overflowing): the
+    # frames published after the first report against the node's own count of frames it took,
+    # and the event packets missing from the node's EventPacket.seq sequence.
+    frames_sent = sum(1 for rx, _ in traffic.frames if rx > diag0_rx)
+    frames_taken = count('frames_accepted', diag) - count('frames_accepted', diag0)
     lat = latencies_ms(traffic, args.exposure_us, args.frames_per_exposure)
     half = len(rss) // 2
     settled = rss[len(rss) // 4 :]  # leave out the warm-up (first allocations, first windows)
@@ -339,6 +350,8 @@ def run_one(
         dropped_overload=count('dropped_overload', diag) - count('dropped_overload', diag0),
         windows_dropped=count('windows_dropped', diag) - count('windows_dropped', diag0),
         dropped={k[8:]: count(k, diag) for k in diag if k.startswith('dropped_')},
+        frames_lost_in_queue=max(0, frames_sent - frames_taken),
+        event_packets_lost=count('fault_lost_packets', diag) - count('fault_lost_packets', diag0),
         node_cpu_percent=100 * node_cpu / wall,
         replay_cpu_percent=100 * replay_cpu / wall,
         node_rss_max_mb=max((m for _, m in rss), default=float('nan')),
@@ -349,6 +362,16 @@ def run_one(
     )
 
 
+def keeps_up(r: dict) -> bool:
+    """No window dropped for overload and no input lost in a queue (a frame or two of slack:
+    the two counts are read at slightly different moments)."""
+    return (
+        r['dropped_overload'] == 0
+        and r['frames_lost_in_queue'] <= 2
+        and r['event_packets_lost'] == 0
+    )
+
+
 def print_row(r: dict) -> None:
     print(
         f'{r["bag"]:<14} {r["rate"]:>5g}x {r["seconds"]:>5.1f} {r["input_fps"]:>7.1f} '
@@ -356,6 +379,7 @@ def print_row(r: dict) -> None:
         f'{r["latency_p99_ms"]:>7.1f} '
         f'{r["node_latency_p50_ms"]:>7.1f} {r["node_latency_p99_ms"]:>7.1f} '
         f'{r["inference_p50_ms"]:>7.1f} {r["dropped_overload"]:>5} {r["windows_dropped"]:>5} '
+        f'{r["frames_lost_in_queue"]:>5} {r["event_packets_lost"]:>5} '
         f'{r["node_cpu_percent"]:>5.0f} {r["replay_cpu_percent"]:>5.0f} '
         f'{r["node_rss_max_mb"]:>7.1f} {r["node_rss_slope_mb_per_min"]:>+7.2f}',
         flush=True,
@@ -399,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f'{"bag":<14} {"rate":>6} {"s":>5} {"in fps":>7} {"out fps":>7} {"win/s":>6} '
             f'{"lat p50":>7} {"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} '
-            f'{"overl":>5} {"drop":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
+            f'{"overl":>5} {"drop":>5} {"fLost":>5} {"pLost":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
         )
         listener = Listener()
         try:
@@ -423,14 +447,11 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             listener.close()
     sustained = {
-        name: max(
-            (r['input_fps'] for r in rows if r['bag'] == name and r['dropped_overload'] == 0),
-            default=0.0,
-        )
+        name: max((r['input_fps'] for r in rows if r['bag'] == name and keeps_up(r)), default=0.0)
         for name in args.bags
     }
     print(
-        'sustained input frames/s without overload drops: '
+        'sustained input frames/s (no overload drop, no frame or event packet lost in a queue): '
         + ', '.join(f'{k} {v:.1f}' for k, v in sustained.items())
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
