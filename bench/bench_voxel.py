@@ -12,13 +12,16 @@ this process's CPU time, and are checked against the numpy tensor in the same ru
 Cases: ``voxelize_events`` compiled (numba, the default) and numpy (the reference), in count, count
 channels_last and bilinear; ``Voxelizer``, the reused tensor cleared
 where the last window wrote (count, and channels_last = what ``Deblurrer.deblur`` uses on the CPU);
-and the floor: allocating a fresh tensor and writing every page of it, with no events. Every call
-of a case gets the same events, so a reused tensor is cleared of the cells it is about to write.
+and the floor: allocating a fresh tensor and writing every page of it, with no events. The calls of
+a case cycle through 3 sets of random events (seeds 0-2): with one set, a reused tensor would find
+the cells it clears and fills still in the cache, which a camera's next window does not give it
+(at 1280 x 720 with 100 k events: 1.1 ms against 3.0 ms measured).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -73,15 +76,22 @@ def synced(fn: Callable[[], object], device: str) -> Callable[[], object]:
 
 
 def cases(
-    events: NDArray, h: int, w: int, device: str
+    event_sets: list[NDArray], h: int, w: int, device: str
 ) -> dict[str, tuple[str, Callable[[], object]]]:
-    """label -> (clock, call); clock 'cpu' (process time) or 'wall' (work on another device)."""
+    """label -> (clock, call); clock 'cpu' (process time) or 'wall' (work on another device).
+    Each call takes the next of ``event_sets``."""
+
+    def rotation() -> Callable[[], NDArray]:
+        sets = itertools.cycle(event_sets)
+        return lambda: next(sets)
 
     def np_case(
         mode: str, channels_last: bool = False, compiled: bool = False
     ) -> tuple[str, Callable[[], object]]:
+        events = rotation()
+
         def call() -> object:
-            return voxelize_events(events, T0, T1, h, w, BINS, mode, channels_last, compiled)
+            return voxelize_events(events(), T0, T1, h, w, BINS, mode, channels_last, compiled)
 
         return 'cpu', call
 
@@ -89,11 +99,14 @@ def cases(
         channels_last: bool = False,
     ) -> tuple[str, Callable[[], object]]:
         vox = Voxelizer(h, w, BINS, 'count', channels_last)
-        return 'cpu', lambda: vox(events, T0, T1)
+        events = rotation()
+        return 'cpu', lambda: vox(events(), T0, T1)
 
     def torch_case(mode: str, dev: str, layout: str) -> tuple[str, Callable[[], object]]:
+        events = rotation()
+
         def call() -> object:
-            return voxelize_events_torch(events, T0, T1, h, w, BINS, mode, dev, layout)
+            return voxelize_events_torch(events(), T0, T1, h, w, BINS, mode, dev, layout)
 
         return 'wall', synced(call, dev)
 
@@ -148,12 +161,13 @@ def main(argv: list[str] | None = None) -> None:
     print(f'{"size":>9} {"events":>10} {"case":<38} {"ms":>8} {"clock":<5} {"Mev/s":>6} target')
     for h, w in SIZES:
         for n in args.events:
-            events = random_events(n, h, w)
+            event_sets = [random_events(n, h, w, seed) for seed in range(3)]
+            events = event_sets[0]
             if args.device != 'cpu':
                 checks.append(
                     dict(height=h, width=w, events=n, **check_device(events, h, w, args.device))
                 )
-            for label, (clock, fn) in cases(events, h, w, args.device).items():
+            for label, (clock, fn) in cases(event_sets, h, w, args.device).items():
                 wall, cpu = best_time(fn, args.repeat)
                 seconds = cpu if clock == 'cpu' else wall
                 rate = n / max(seconds, 1e-9) / 1e6
