@@ -135,11 +135,12 @@ class Voxelizer:
     """The event tensor of one sensor size and layout, written into one reused buffer.
 
     ``voxelize_events`` allocates a fresh 2m x H x W tensor per window, and the OS zeroes its
-    pages as they are first written: at 1280 x 720 (96 MB) that alone costs about 10-16 ms, a
-    hundred times the scatter of a 100 k-event window. A ``Voxelizer`` keeps one tensor and
-    clears only the cells the previous window wrote (the compiled pass records them), or the
-    whole buffer with one memset when that window touched more than an eighth of it, so a
-    window costs in proportion to its events. The tensor is bitwise ``voxelize_events``'s.
+    pages as they are first written: at 1280 x 720 (96 MB) that alone costs 14-18 ms, against
+    about 3 ms for the scatter and clear of a 100 k-event window (docs/PERFORMANCE.md, section
+    2). A ``Voxelizer`` keeps one tensor and clears only the cells the previous window wrote (the
+    compiled pass records them), or the whole buffer with one memset when that window had more
+    weights than 1/32 of the cells (there the memset measured faster), so a sparse window costs
+    in proportion to its events. The tensor is bitwise ``voxelize_events``'s.
 
     The returned array is a view of the buffer: valid until the next call. Not thread-safe (one
     caller at a time; ``Deblurrer`` keeps one per size behind a lock).
@@ -172,7 +173,7 @@ class Voxelizer:
         validate_events(window, self.height, self.width)  # before the buffer is touched
         self._clear()
         slots = len(window) * (2 if self.mode == 'bilinear' else 1)
-        record = self.compiled and slots * 8 <= self._grid.size
+        record = self.compiled and slots * 32 <= self._grid.size
         if record and self._touched.size < slots:
             self._touched = np.empty(max(slots, 2 * self._touched.size), dtype=np.int64)
         self._dirty = -1  # until the pass has finished: an error inside it leaves the buffer dirty

@@ -110,10 +110,10 @@ def test_the_compiled_voxelizer_equals_the_numpy_one_bitwise(mode, channels_last
 @pytest.mark.parametrize('channels_last', [False, True])
 def test_a_reused_voxelizer_gives_each_window_its_own_tensor(mode, channels_last) -> None:
     """Windows of every size in a row, each cleared from the last: sparse clears (few events),
-    whole-buffer clears (more events than an eighth of the cells), empty windows."""
+    whole-buffer clears (more weights than 1/32 of the cells), empty windows."""
     t0, t1, h, w, bins = 0, 40_000, 23, 31, 7
     vox = Voxelizer(h, w, bins, mode, channels_last)
-    for k, n in enumerate([40, 3000, 0, 200, 12_000, 5, 0, 700]):
+    for k, n in enumerate([40, 3000, 0, 150, 12_000, 5, 100, 0, 700]):
         events = np.sort(_random_events(n, t0, t1, h, w, seed=k), order='t', kind='stable')
         got = vox(events, t0, t1)
         reference = voxelize_events(events, t0, t1, h, w, bins, mode, channels_last, False)
