@@ -39,7 +39,7 @@ def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, 
     scale = bins / duration
     b = 0  # count mode: the bin of the current event (the events are time-sorted)
     for i in range(t.size):
-        j = np.uint64(i)  # unsigned indices: no negative-index wraparound test (25 % faster)
+        j = np.uint64(i)  # unsigned indices: no negative-index (wraparound) test per access
         offset = t[j] - t0
         pixel = np.int64(y[j]) * width + np.int64(x[j])
         negative = np.int64(p[j] < 0)
