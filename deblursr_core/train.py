@@ -132,18 +132,24 @@ def _loss(
     return sum(terms)
 
 
+# ModelConfig fields a fine-tune (--init) may change: they change what the network is given or how
+# its training gradient flows, not the shapes of its weights (e.g. count -> bilinear event voxels).
+INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness')
+
+
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
     """Copy the weights of a checkpoint ('fast'/'default': the shipped ones) into ``model``."""
     from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
 
     path = MODELS_DIR / SHIPPED_MODELS[name] if name in SHIPPED_MODELS else Path(name)
     source, source_cfg, meta = load_checkpoint(path, device=torch.device('cpu'))
-    if source_cfg != model_cfg:
-        theirs, ours = source_cfg.to_dict(), model_cfg.to_dict()
-        diff = {k: (theirs[k], ours[k]) for k in ours if theirs[k] != ours[k]}
+    theirs, ours = source_cfg.to_dict(), model_cfg.to_dict()
+    diff = {k: (theirs[k], ours[k]) for k in ours if theirs[k] != ours[k]}
+    if set(diff) - set(INIT_MAY_CHANGE):
         raise ConfigError(
             f"--init {name}: its model config differs from this run's (checkpoint, run): {diff}; "
-            'train with the same --preset and --set values'
+            'train with the same --preset and --set values (only '
+            f'{", ".join(INIT_MAY_CHANGE)} may differ)'
         )
     model.load_state_dict(source.state_dict())
     record = {
@@ -151,7 +157,8 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
         for k, v in meta.items()
         if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
     }
-    return {'checkpoint': str(path), **record}
+    changed = {k: {'checkpoint': a, 'run': b} for k, (a, b) in diff.items()}
+    return {'checkpoint': str(path), **record, **({'changed': changed} if changed else {})}
 
 
 def _load_state(

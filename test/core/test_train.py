@@ -121,6 +121,14 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_
     other = tuple(kv for kv in TINY_MODEL if kv[0] != 'n_segments') + (('n_segments', 4),)
     with pytest.raises(ConfigError, match=r'n_segments.*\(3, 4\)'):
         train(_cfg(split, tmp_path / 'd', init=str(source), model_overrides=other))
+    # The event encoding may change (same weights, other input): the record says so.
+    bilinear = (*TINY_MODEL, ('voxel_mode', 'bilinear'))
+    train(_cfg(split, tmp_path / 'e', init=str(source), steps=1, model_overrides=bilinear))
+    _, cfg_e, meta_e = load_checkpoint(tmp_path / 'e' / 'model.pt')
+    assert cfg_e.voxel_mode == 'bilinear'
+    assert meta_e['init_from']['changed'] == {
+        'voxel_mode': {'checkpoint': 'count', 'run': 'bilinear'}
+    }
 
 
 def test_ema_writes_the_weight_average_and_resumes_exactly(split, tmp_path):
