@@ -250,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
         '--init',
         default=None,
         help="start from these weights ('fast', 'default' or a checkpoint): fine-tuning, with "
-        'a fresh optimizer and schedule; use the same --preset and --set as the checkpoint',
+        'a fresh optimizer and schedule; use the same --preset and --set as the checkpoint '
+        '(voxel_mode and keypoint_softness may differ)',
     )
     p.add_argument(
         '--stop-after', type=int, default=None, help='stop (with a checkpoint) at this step'
