@@ -124,6 +124,7 @@ def test_empty_timestamps_and_empty_events_are_fine(deblurrer, scene) -> None:
         {'keypoints': 'heuristic'},
         {'representation': 'poly', 'poly_degree': 4},
         {'backbone_scale': 2, 'head_grid': 'backbone', 'kernel_size': 1},
+        {'voxel_mode': 'bilinear'},
     ],
 )
 def test_every_model_variant_runs_behind_the_same_api(scene, changes) -> None:
