@@ -190,8 +190,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # each backbone pixel predicting its 2 x 2 output pixels from its features and their
     # full-resolution input (network/subpixel.py): pixel-exact events, no full-resolution
     # feature map. (Parameters predicted on the coarse grid and upsampled cost 0.9 dB on the test
-    # split: docs/RESULTS.md.)
+    # split: docs/RESULTS.md.) Bilinear voxels: each event split between its two nearest time bins
+    # keeps its sub-bin timing (+0.21 dB at 3000 steps, +0.25 dB fine-tuned; docs/RESULTS.md).
     'fast': {
+        'voxel_mode': 'bilinear',
         'n_segments': 6,
         'kernel_size': 1,  # a 3x3 kernel costs 9x the full-resolution parameter traffic
         'feature_dim': 24,

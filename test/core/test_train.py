@@ -77,10 +77,12 @@ def test_a_few_steps_on_the_cpu_lower_the_loss(split, tmp_path):
     )
     assert len(train(cfg)['losses']) == 40
     # The L1 on all full frames (no crop, no flip), before and after training.
-    items = [DeblurDataset(split)[i] for i in range(4)]
+    model_cfg = model_config_for(cfg)
+    ds = DeblurDataset(split, bins=model_cfg.bins, voxel_mode=model_cfg.voxel_mode)
+    items = [ds[i] for i in range(4)]
     batch = {k: torch.stack([it[k] for it in items]) for k in items[0]}
     torch.manual_seed(cfg.seed)
-    before = DeblurSRNet(model_config_for(cfg)).eval()
+    before = DeblurSRNet(model_cfg).eval()
     after, _, _ = load_checkpoint(tmp_path / 'run' / 'model.pt')
     with torch.no_grad():
         loss_before = float(_loss(before, batch, cfg, 1))
@@ -122,12 +124,14 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_
     with pytest.raises(ConfigError, match=r'n_segments.*\(3, 4\)'):
         train(_cfg(split, tmp_path / 'd', init=str(source), model_overrides=other))
     # The event encoding may change (same weights, other input): the record says so.
-    bilinear = (*TINY_MODEL, ('voxel_mode', 'bilinear'))
-    train(_cfg(split, tmp_path / 'e', init=str(source), steps=1, model_overrides=bilinear))
+    mode = load_checkpoint(source)[1].voxel_mode
+    other_mode = 'count' if mode == 'bilinear' else 'bilinear'
+    switched = (*TINY_MODEL, ('voxel_mode', other_mode))
+    train(_cfg(split, tmp_path / 'e', init=str(source), steps=1, model_overrides=switched))
     _, cfg_e, meta_e = load_checkpoint(tmp_path / 'e' / 'model.pt')
-    assert cfg_e.voxel_mode == 'bilinear'
+    assert cfg_e.voxel_mode == other_mode
     assert meta_e['init_from']['changed'] == {
-        'voxel_mode': {'checkpoint': 'count', 'run': 'bilinear'}
+        'voxel_mode': {'checkpoint': mode, 'run': other_mode}
     }
 
 
@@ -251,9 +255,12 @@ def test_ddp_with_gloo_and_two_processes_equals_one_process_averaging_both_ranks
 
     # The reference: one process, same initialization, the mean of both ranks' losses per step.
     cfg = _cfg(split, tmp_path / 'ref', steps=steps, lr=3e-3, model_overrides=TINY_MODEL)
-    ds = DeblurDataset(split, crop=cfg.crop, augment=True)
+    model_cfg = model_config_for(cfg)
+    ds = DeblurDataset(
+        split, crop=cfg.crop, augment=True, bins=model_cfg.bins, voxel_mode=model_cfg.voxel_mode
+    )
     torch.manual_seed(cfg.seed)
-    model = DeblurSRNet(model_config_for(cfg))
+    model = DeblurSRNet(model_cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     for step in range(steps):
         for group in opt.param_groups:
