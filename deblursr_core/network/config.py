@@ -157,8 +157,8 @@ class ModelConfig:
 
     @classmethod
     def preset(cls, name: str, **changes: Any) -> ModelConfig:
-        """'paper' (the paper's sizes, ~20 M parameters), 'base' (3.3 M), 'mid' (the shipped
-        default, 0.53 M), 'fast' (the shipped real-time model, 0.14 M)."""
+        """'paper' (the paper's sizes, ~20 M parameters), 'base' (the shipped default, 3.3 M),
+        'mid' (0.53 M), 'fast' (the shipped real-time model, 0.15 M)."""
         if name not in PRESETS:
             raise ConfigError(f'unknown preset {name!r}: choose one of {sorted(PRESETS)}')
         return cls(**{**PRESETS[name], **changes})
@@ -167,16 +167,18 @@ class ModelConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # Section 4 of the paper / the authors' code: d = 256, n = 10, k = 3, m = 13.
     'paper': {},
-    # The default model: the full representation (n = 10, k = 3) on a 4x narrower backbone.
+    # The shipped default (deblursr_core/models/default.pt): the full representation (n = 10,
+    # k = 3) on a 4x narrower backbone, 3.3 M parameters, with bilinear voxels (docs/RESULTS.md).
     'base': {
+        'voxel_mode': 'bilinear',
         'feature_dim': 64,
         'unet_widths': (32, 64, 128, 256),
         'unet_kernel': 3,
         'decoder_out': 32,
         'head_depth': 3,
     },
-    # The shipped default (deblursr_core/models/default.pt): the paper's representation (n = 10,
-    # k = 3) with a full-resolution head on a narrow full-resolution backbone; 0.53 M parameters.
+    # The paper's representation (n = 10, k = 3) with a full-resolution head on a narrow
+    # full-resolution backbone; 0.53 M parameters (the previous shipped default, count voxels).
     'mid': {
         'feature_dim': 32,
         'unet_widths': (32, 64, 128),
