@@ -227,22 +227,19 @@ class Deblurrer:
         unsqueeze before permute gives the batch stride H*W*2m: with any other batch stride
         some CPU kernels (avg_pool2d) fall back to a 15x slower path."""
         cfg = self.cfg
-        if self.device.type != 'cpu':
+        on_cpu = self.device.type == 'cpu'
+        # a fresh tensor off the CPU, or while another thread holds the reused buffer
+        if not on_cpu or not self._voxelizer_lock.acquire(blocking=False):
             voxel = voxelize_events_torch(
-                window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, self.device, 'chw'
-            )
-            yield voxel.unsqueeze(0)
-            return
-        if not self._voxelizer_lock.acquire(blocking=False):  # another thread holds the buffer
-            voxel = voxelize_events_torch(
-                window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, 'cpu', 'hwc'
-            )
-            yield voxel.unsqueeze(0).permute(0, 3, 1, 2)
+                window, t0, t1, h, w, cfg.bins, cfg.voxel_mode, self.device,
+                'hwc' if on_cpu else 'chw',
+            )  # fmt: skip
+            yield voxel.unsqueeze(0).permute(0, 3, 1, 2) if on_cpu else voxel.unsqueeze(0)
             return
         try:
             vox = self._voxelizer
             if vox is None or (vox.height, vox.width) != (h, w):
-                self._voxelizer = vox = None  # free the old size's buffer first
+                self._voxelizer = None  # free the old size's buffer first
                 vox = self._voxelizer = Voxelizer(
                     h, w, cfg.bins, cfg.voxel_mode, channels_last=True
                 )

@@ -54,12 +54,20 @@ def voxelize_events(
     the numpy scatter below (the reference); both give bitwise the same tensor. ``Voxelizer``
     writes into one reused tensor instead.
     """
-    _check_args(t0_ns, t1_ns, height, width, bins, mode)
-    window = slice_window(events, t0_ns, t1_ns)
-    validate_events(window, height, width)
+    window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
     _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
     return _shaped(grid, height, width, 2 * bins, channels_last)
+
+
+def _exposure_events(
+    events: NDArray, t0_ns: int, t1_ns: int, height: int, width: int, bins: int, mode: str
+) -> NDArray:
+    """The arguments checked and the events of the closed exposure, validated for the image."""
+    _check_args(t0_ns, t1_ns, height, width, bins, mode)
+    window = slice_window(events, t0_ns, t1_ns)
+    validate_events(window, height, width)
+    return window
 
 
 def _add_events(
@@ -162,15 +170,12 @@ class Voxelizer:
         self._touched = np.empty(0, dtype=np.int64)
         self._dirty = 0  # slots of _touched written by the last window, or -1: clear it all
 
-    @property
-    def nbytes(self) -> int:
-        return self._grid.nbytes + self._touched.nbytes
-
     def __call__(self, events: NDArray, t0_ns: int, t1_ns: int) -> NDArray[np.float32]:
         """``voxelize_events(events, t0_ns, t1_ns, ...)`` in the reused buffer."""
-        _check_args(t0_ns, t1_ns, self.height, self.width, self.bins, self.mode)
-        window = slice_window(events, t0_ns, t1_ns)
-        validate_events(window, self.height, self.width)  # before the buffer is touched
+        # validated before the buffer is touched: a rejected window leaves it as it was
+        window = _exposure_events(
+            events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
+        )
         self._clear()
         slots = len(window) * (2 if self.mode == 'bilinear' else 1)
         record = self.compiled and slots * 32 <= self._grid.size
