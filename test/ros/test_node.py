@@ -156,7 +156,9 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
             'model': 'edi',
             'frames_per_exposure': 4,
             'output_encoding': '32FC1',
-            'window_timeout_s': 0.3,
+            # generous: the good window must close on its own trailing events; with 0.3 s a
+            # loaded CI machine delivered them late once and the window closed without them
+            'window_timeout_s': 3.0,
             'diagnostics_period_s': 0.2,
             'log_throttle_s': 0.0,
         },
