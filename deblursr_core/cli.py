@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -149,6 +150,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     summary = train(cfg, resume=args.resume, command=command, stop_after=args.stop_after)
     if summary.get('steps') is not None:
         print(json.dumps({k: v for k, v in summary.items() if k != 'losses'}))
+    if int(os.environ.get('WORLD_SIZE', '1')) > 1:
+        # Under torchrun every file is written and the process group is gone; end here, without
+        # the interpreter's teardown. There, gloo's C++ threads can meet destroyed objects and
+        # abort the process ("terminate called without an active exception"), which torchrun
+        # reports as a failed job after a good training (CI once; here 1 of 15 runs with the 2 cores busy, 0 of 70 otherwise).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import gc
 import json
 import os
 import platform
@@ -333,6 +334,10 @@ def train(
         )
         (out / 'summary.json').write_text(json.dumps({**summary, 'losses': None}, indent=2) + '\n')
     if world > 1:
+        # DDP's reducer holds the process group: free it first, so that destroy_process_group
+        # really tears the group down now, while the interpreter is whole, and not at exit.
+        del net
+        gc.collect()
         dist.barrier()
         dist.destroy_process_group()
     return summary
