@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +63,7 @@ def _skimage_data_dir() -> Path:
     return Path(skimage.data.__file__).parent
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_source(name: str) -> NDArray[np.float32]:
     """The image as grey (H, W) float32 in [0, 1] (Rec. 601 luma of RGB; alpha dropped)."""
     import skimage.io

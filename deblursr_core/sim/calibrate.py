@@ -75,7 +75,7 @@ def estimate_contrast_threshold(
             'no pixel fired enough events between frames: lower min_count or min_log_change'
         )
     q25, q50, q75 = np.percentile(r, [25, 50, 75])
-    return ThresholdEstimate(float(q50), int(len(r)), (float(q25), float(q75)))
+    return ThresholdEstimate(float(q50), len(r), (float(q25), float(q75)))
 
 
 def read_aedat4_frames_events(

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from core_scenes import translating_scene
+
 from deblursr_core.events import normalized_time
 from deblursr_core.metrics import psnr
 from deblursr_core.network import DeblurSRNet, ModelConfig
