@@ -154,8 +154,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         # Under torchrun every file is written and the process group is gone; end here, without
         # the interpreter's teardown. There, gloo's C++ threads can meet destroyed objects and
         # abort the process ("terminate called without an active exception"), which torchrun
-        # reports as a failed job after a good training (CI once; here 1 of 15 runs with both
-        # cores busy, 0 of 70 otherwise).
+        # reports as a failed job after a good training (CI once; here 1 of 40 runs with both
+        # cores kept busy, 0 of 45 beside two trainings; 0 of 80 busy with this exit).
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)
