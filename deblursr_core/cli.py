@@ -150,7 +150,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     summary = train(cfg, resume=args.resume, command=command, stop_after=args.stop_after)
     if summary.get('steps') is not None:
         print(json.dumps({k: v for k, v in summary.items() if k != 'losses'}))
-    if int(os.environ.get('WORLD_SIZE', '1')) > 1:
+    if summary['world_size'] > 1:
         # Under torchrun every file is written and the process group is gone; end here, without
         # the interpreter's teardown. There, gloo's C++ threads can meet destroyed objects and
         # abort the process ("terminate called without an active exception"), which torchrun

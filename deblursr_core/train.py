@@ -317,7 +317,7 @@ def train(
     elapsed = elapsed_before + time.monotonic() - t_start
     # Every rank reports a checksum of its weights: under DDP they must agree.
     checksum = float(sum(p.detach().double().sum() for p in model.parameters()))
-    summary: dict[str, Any] = {'rank': rank, 'weights_checksum': checksum}
+    summary: dict[str, Any] = {'rank': rank, 'world_size': world, 'weights_checksum': checksum}
     if is_main:
         _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema, init_meta)
         log_file.close()
@@ -329,7 +329,6 @@ def train(
                 'final_loss': losses[-1] if losses else None,
                 'losses': losses,
                 'machine': _machine(device),
-                'world_size': world,
             }
         )
         (out / 'summary.json').write_text(json.dumps({**summary, 'losses': None}, indent=2) + '\n')

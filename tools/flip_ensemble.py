@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_core.deblurrer import Deblurrer
-from deblursr_core.evaluate import _inputs, evaluate_method, load_samples
+from deblursr_core.evaluate import _inputs, evaluate_method, load_samples, model_predictor
 
 
 def flipped_mean(deblurrer: Deblurrer, sample: dict[str, Any]) -> NDArray[np.float32]:
@@ -49,14 +49,10 @@ def main() -> None:
     for path in args.checkpoints:
         deblurrer = Deblurrer.load(path)
 
-        def plain(sample: dict[str, Any], scale: int, d: Deblurrer = deblurrer) -> NDArray:
-            blurry, events, exposure, ts = _inputs(sample)
-            return d.deblur(blurry, events, exposure, ts)
-
         def ensemble(sample: dict[str, Any], scale: int, d: Deblurrer = deblurrer) -> NDArray:
             return flipped_mean(d, sample)
 
-        a, _ = evaluate_method('plain', plain, samples, progress=False)
+        a, _ = evaluate_method('plain', model_predictor(deblurrer), samples, progress=False)
         b, _ = evaluate_method('flip x4', ensemble, samples, progress=False)
         print(
             f'| {path} | {a.psnr:.3f} / {a.ssim:.4f} | {b.psnr:.3f} / {b.ssim:.4f} |', flush=True
