@@ -15,7 +15,9 @@ where the last window wrote (count, and channels_last = what ``Deblurrer.deblur`
 and the floor: allocating a fresh tensor and writing every page of it, with no events. The calls of
 a case cycle through 3 sets of random events (seeds 0-2): with one set, a reused tensor would find
 the cells it clears and fills still in the cache, which a camera's next window does not give it
-(at 1280 x 720 with 100 k events: 1.1 ms against 3.0 ms measured).
+(at 1280 x 720 with 100 k events: 1.1 ms against 3.0 ms measured). The compiled cases take the
+banded pass for dense windows (``voxel._banded``); ``--one-pass`` runs them as before it, so the two
+can be compared in one quiet run each.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import torch
 from common import machine_info
 from numpy.typing import NDArray
 
-from deblursr_core import voxel_cpu
+from deblursr_core import voxel, voxel_cpu
 from deblursr_core.events import make_events
 from deblursr_core.voxel import VOXEL_MODES, Voxelizer, voxelize_events, voxelize_events_torch
 
@@ -95,10 +97,8 @@ def cases(
 
         return 'cpu', call
 
-    def reused_case(
-        channels_last: bool = False,
-    ) -> tuple[str, Callable[[], object]]:
-        vox = Voxelizer(h, w, BINS, 'count', channels_last)
+    def reused_case(mode: str, channels_last: bool = False) -> tuple[str, Callable[[], object]]:
+        vox = Voxelizer(h, w, BINS, mode, channels_last)
         events = rotation()
         return 'cpu', lambda: vox(events(), T0, T1)
 
@@ -121,17 +121,19 @@ def cases(
         out['compiled count'] = np_case('count', compiled=True)
         out['compiled count channels_last'] = np_case('count', True, compiled=True)
         out['compiled bilinear'] = np_case('bilinear', compiled=True)
-        out['Voxelizer count (reused tensor)'] = reused_case()
-        out['Voxelizer channels_last (deblur path)'] = reused_case(True)
+        out['Voxelizer count (reused tensor)'] = reused_case('count')
+        out['Voxelizer count channels_last'] = reused_case('count', True)
+        # what Deblurrer.deblur does on the CPU for the shipped models (bilinear voxels)
+        out['Voxelizer bilinear channels_last (deblur)'] = reused_case('bilinear', True)
     out |= {
         'numpy count': np_case('count'),
         'numpy count channels_last': np_case('count', True),
         'numpy bilinear': np_case('bilinear'),
     }
     if device != 'cpu':
-        out[f'torch count {device} chw (deblur path)'] = torch_case('count', device, 'chw')
+        out[f'torch count {device} chw'] = torch_case('count', device, 'chw')
         out[f'torch count {device} hwc'] = torch_case('count', device, 'hwc')
-        out[f'torch bilinear {device} chw'] = torch_case('bilinear', device, 'chw')
+        out[f'torch bilinear {device} chw (deblur)'] = torch_case('bilinear', device, 'chw')
     return out
 
 
@@ -153,13 +155,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         '--device', default='cpu', help='also time the torch scatter on this device'
     )
+    parser.add_argument(
+        '--one-pass',
+        action='store_true',
+        help='never the banded pass: the compiled cases as before it (for a paired comparison)',
+    )
+    parser.add_argument(
+        '--sizes', nargs='+', default=None, help='HxW sizes, e.g. 720x1280 (default: all three)'
+    )
     parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'voxel.json')
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.one_pass:
+        voxel._banded = lambda *_: False
+    sizes = [tuple(int(v) for v in s.split('x')) for s in args.sizes] if args.sizes else SIZES
     rows, checks = [], []
     load_before = os.getloadavg()[0]
     print(f'{"size":>9} {"events":>10} {"case":<38} {"ms":>8} {"clock":<5} {"Mev/s":>6} target')
-    for h, w in SIZES:
+    for h, w in sizes:
         for n in args.events:
             event_sets = [random_events(n, h, w, seed) for seed in range(3)]
             events = event_sets[0]
@@ -208,6 +221,7 @@ def main(argv: list[str] | None = None) -> None:
                     torch_threads=args.threads,
                     torch_device=args.device,
                     load_average_1min_before=load_before,
+                    banded_pass=not args.one_pass,
                 ),
                 bins=BINS,
                 exposure_ns=T1 - T0,

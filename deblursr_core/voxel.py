@@ -56,8 +56,24 @@ def voxelize_events(
     """
     window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
-    _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
+    compiled = voxel_cpu.AVAILABLE if compiled is None else compiled
+    if compiled and _banded(len(window), mode, channels_last, grid.size):
+        voxel_cpu.voxelize_banded_into(
+            window, t0_ns, t1_ns, width, height * width, bins, mode == 'bilinear',
+            channels_last, grid, clear=False,
+        )  # fmt: skip
+    else:
+        _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
     return _shaped(grid, height, width, 2 * bins, channels_last)
+
+
+def _banded(events: int, mode: str, channels_last: bool, cells: int) -> bool:
+    """Whether the compiled banded pass (``voxel_cpu.voxelize_banded_into``) is the faster one
+    for this window: when the window writes more than 1/32 of the cells, except in (2m, H, W)
+    order with more weights than cells (measured, docs/PERFORMANCE.md section 2: there the
+    time-sorted events already fill one time bin's planes at a time, and sorting them costs)."""
+    weights = events * (2 if mode == 'bilinear' else 1)
+    return weights * 32 > cells and (channels_last or weights <= cells)
 
 
 def _exposure_events(
@@ -148,7 +164,9 @@ class Voxelizer:
     2). A ``Voxelizer`` keeps one tensor and clears only the cells the previous window wrote (the
     compiled pass records them), or the whole buffer with one memset when that window had more
     weights than 1/32 of the cells (there the memset measured faster), so a sparse window costs
-    in proportion to its events. The tensor is bitwise ``voxelize_events``'s.
+    in proportion to its events. A dense window (more than 1/32 of the cells) goes through the
+    compiled banded pass, which zeroes the buffer band by band as it fills it. The tensor is
+    bitwise ``voxelize_events``'s.
 
     The returned array is a view of the buffer: valid until the next call. Not thread-safe (one
     caller at a time; ``Deblurrer`` keeps one per size behind a lock).
@@ -169,6 +187,7 @@ class Voxelizer:
         self._grid = np.zeros(2 * bins * height * width, dtype=np.float32)
         self._touched = np.empty(0, dtype=np.int64)
         self._dirty = 0  # slots of _touched written by the last window, or -1: clear it all
+        self._scratch = voxel_cpu.BandScratch()
 
     def __call__(self, events: NDArray, t0_ns: int, t1_ns: int) -> NDArray[np.float32]:
         """``voxelize_events(events, t0_ns, t1_ns, ...)`` in the reused buffer."""
@@ -176,6 +195,14 @@ class Voxelizer:
         window = _exposure_events(
             events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
         )
+        if self.compiled and _banded(len(window), self.mode, self.channels_last, self._grid.size):
+            self._dirty = -1  # the banded pass zeroes the buffer band by band as it fills it
+            voxel_cpu.voxelize_banded_into(
+                window, t0_ns, t1_ns, self.width, self.height * self.width, self.bins,
+                self.mode == 'bilinear', self.channels_last, self._grid, clear=True,
+                scratch=self._scratch,
+            )  # fmt: skip
+            return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
         self._clear()
         slots = len(window) * (2 if self.mode == 'bilinear' else 1)
         record = self.compiled and slots * 32 <= self._grid.size
@@ -191,7 +218,9 @@ class Voxelizer:
         return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
 
     def _clear(self) -> None:
-        if self._dirty < 0:
+        if self._dirty < 0 and self.compiled:
+            voxel_cpu.zero(self._grid)
+        elif self._dirty < 0:
             self._grid.fill(0.0)
         elif self._dirty:
             voxel_cpu.clear_cells(self._grid, self._touched[: self._dirty])

@@ -16,6 +16,17 @@ splits between floor(position) and the next bin.
 Reuse (``Voxelizer`` in ``voxel.py``): the kernel can record the flat index of every cell it
 writes (``touched``, one slot per event and weight), and ``clear_cells`` zeroes exactly those, so
 a reused tensor is cleared in time proportional to the events instead of the tensor's size.
+
+Banded pass (``voxelize_banded_into``), for dense windows: the events arrive time-sorted, so
+consecutive events land anywhere in the tensor and nearly every addition misses the caches and the
+TLB (1280 x 720 x 26 float32 is 96 MB: 1 M events cost about 23 ms of additions, against 6 ms when
+the same events hit one 3.7 MB plane). The banded pass first sorts the events by band of rows (a
+counting sort: one pass counts each band's events, a second computes every event's cell and weight
+and writes them to its band's slots), then, band by band, zeroes the band's cells and adds its
+events: a band (at most ``BAND_BYTES``, 1.5 MiB) stays in the L2 cache while it is filled, and the
+zeroing of the whole tensor, which a reused tensor needs anyway, comes with it. The sort is stable
+and a cell belongs to one band, so every cell receives its additions in the one-pass kernel's
+order: the tensor is bitwise the same.
 """
 
 from __future__ import annotations
@@ -25,9 +36,19 @@ from numpy.typing import NDArray
 
 from deblursr_core.compiled import numba
 
-__all__ = ['AVAILABLE', 'clear_cells', 'voxelize_into']
+__all__ = [
+    'AVAILABLE',
+    'BAND_BYTES',
+    'BandScratch',
+    'band_shift',
+    'clear_cells',
+    'voxelize_banded_into',
+    'voxelize_into',
+    'zero',
+]
 
 AVAILABLE = numba is not None
+BAND_BYTES = 3 << 19  # at most 1.5 MiB of cells a band in the banded pass: in a 2 MiB L2 cache
 
 
 def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, touched):
@@ -69,14 +90,91 @@ def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, 
             touched[2 * j + 1] = upper_cell
 
 
+def _banded_kernel(
+    t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, shift, starts, cells,
+    uppers, clear,
+):  # fmt: skip
+    """``_voxel_kernel``'s additions, band of ``2**shift`` rows by band (module docstring).
+    ``starts``: int64, bands + 1 slots; ``cells`` (uint32) and ``uppers`` (float32, bilinear
+    only): one slot per event, the event's lower cell and upper weight in band order. With
+    ``clear`` each band's cells are zeroed before its events are added (every band, so the whole
+    tensor), else ``grid`` must be zero already."""
+    bins = edges.size + 1
+    channels = 2 * bins
+    scale = bins / duration
+    height = plane // width
+    bands = starts.size - 1
+    step = 2 if hwc else 2 * plane
+    starts[:] = 0
+    for i in range(t.size):  # events per band, then where each band's slots start
+        starts[np.uint64(y[np.uint64(i)] >> shift) + 1] += 1
+    for band in range(bands):
+        starts[band + 1] += starts[band]
+    cursor = starts[:bands].copy()
+    b = 0  # count mode: the bin of the current event, as in _voxel_kernel
+    for i in range(t.size):
+        j = np.uint64(i)
+        offset = t[j] - t0
+        pixel = np.int64(y[j]) * width + np.int64(x[j])
+        negative = np.int64(p[j] < 0)
+        base = pixel * channels + negative if hwc else negative * plane + pixel
+        band = np.uint64(y[j] >> shift)
+        slot = np.uint64(cursor[band])
+        cursor[band] += 1
+        if not bilinear:
+            while b < bins - 1 and offset >= edges[b]:
+                b += 1
+            cells[slot] = np.uint32(base + b * step)
+            continue
+        position = min(max(np.float64(offset) * scale - 0.5, 0.0), bins - 1.0)
+        k = min(np.int64(np.floor(position)), bins - 1)
+        cells[slot] = np.uint32(base + k * step)
+        # 0 where the upper bin is the lower one (k = bins - 1): then nothing goes above
+        uppers[slot] = np.float32(position - k)
+    rows = np.int64(1) << shift
+    for band in range(bands):
+        if clear:
+            r0 = band * rows
+            r1 = min(r0 + rows, height)
+            if hwc:
+                for c in range(r0 * width * channels, r1 * width * channels):
+                    grid[np.uint64(c)] = np.float32(0.0)
+            else:
+                for channel in range(channels):
+                    first = channel * plane
+                    for c in range(first + r0 * width, first + r1 * width):
+                        grid[np.uint64(c)] = np.float32(0.0)
+        for s in range(starts[band], starts[band + 1]):
+            q = np.uint64(s)
+            cell = np.uint64(cells[q])
+            if not bilinear:
+                grid[cell] += np.float32(1.0)
+                continue
+            upper = uppers[q]
+            grid[cell] += np.float32(1.0) - upper
+            if upper != 0:  # adding +0.0 would not change the cell (cells are never -0.0)
+                grid[cell + np.uint64(step)] += upper
+
+
 def _clear(grid, touched):
     for i in range(touched.size):
         grid[np.uint64(touched[i])] = np.float32(0.0)
 
 
+def _zero(grid):
+    for i in range(grid.size):  # measured faster than numpy's fill: 8 against 13 ms for 96 MB
+        grid[np.uint64(i)] = np.float32(0.0)
+
+
 if AVAILABLE:
     _voxel_kernel = numba.njit(cache=True, nogil=True)(_voxel_kernel)
+    _banded_kernel = numba.njit(cache=True, nogil=True)(_banded_kernel)
     _clear = numba.njit(cache=True, nogil=True)(_clear)
+    _zero = numba.njit(cache=True, nogil=True)(_zero)
+
+
+def _edges(bins: int, duration: int) -> NDArray[np.int64]:
+    return -(-np.arange(1, bins, dtype=np.int64) * duration // bins)  # bin b starts at edges[b-1]
 
 
 def voxelize_into(
@@ -97,7 +195,7 @@ def voxelize_into(
     ``touched``: int64, ``len(window)`` slots (count) or twice that (bilinear), filled with the
     flat index of every cell written."""
     duration = t1_ns - t0_ns
-    edges = -(-np.arange(1, bins, dtype=np.int64) * duration // bins)  # bin b starts at edges[b-1]
+    edges = _edges(bins, duration)
     if touched is not None and touched.size != len(window) * (2 if bilinear else 1):
         raise ValueError(f'touched has {touched.size} slots for {len(window)} events')
     _voxel_kernel(
@@ -117,6 +215,79 @@ def voxelize_into(
     )
 
 
+def band_shift(width: int, channels: int) -> int:
+    """log2 of the rows per band: the most rows (a power of two) whose cells (float32, every
+    channel) fit in ``BAND_BYTES``, at least one."""
+    rows = max(1, BAND_BYTES // (4 * width * channels))
+    return rows.bit_length() - 1
+
+
+class BandScratch:
+    """The banded pass's per-event slots, kept between windows (an 8 MB allocation per
+    million events would be paid again at every call)."""
+
+    def __init__(self) -> None:
+        self.cells = np.empty(0, dtype=np.uint32)
+        self.uppers = np.empty(0, dtype=np.float32)
+
+    def slots(self, n: int, bilinear: bool) -> tuple[NDArray[np.uint32], NDArray[np.float32]]:
+        if self.cells.size < n:
+            self.cells = np.empty(max(n, 2 * self.cells.size), dtype=np.uint32)
+        if bilinear and self.uppers.size < n:
+            self.uppers = np.empty(max(n, 2 * self.uppers.size), dtype=np.float32)
+        return self.cells[:n], self.uppers[: n if bilinear else 0]
+
+
+def voxelize_banded_into(
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    width: int,
+    plane: int,
+    bins: int,
+    bilinear: bool,
+    channels_last: bool,
+    grid: NDArray[np.float32],
+    clear: bool,
+    shift: int | None = None,
+    scratch: BandScratch | None = None,
+) -> None:
+    """``voxelize_into``'s tensor by the banded pass (module docstring): bitwise the same. With
+    ``clear`` the whole ``grid`` is zeroed on the way (band by band), else it must be zero.
+    ``shift``: log2 of the rows per band (default ``band_shift``)."""
+    channels = 2 * bins
+    if grid.size >= 1 << 32:
+        raise ValueError(f'the banded pass indexes cells with uint32; {grid.size} cells')
+    height = plane // width
+    shift = band_shift(width, channels) if shift is None else shift
+    bands = -(-height // (1 << shift))
+    cells, uppers = (scratch or BandScratch()).slots(len(window), bilinear)
+    _banded_kernel(
+        window['t'],
+        window['x'],
+        window['y'],
+        window['p'],
+        np.int64(t0_ns),
+        np.int64(t1_ns - t0_ns),
+        _edges(bins, t1_ns - t0_ns),
+        np.int64(width),
+        np.int64(plane),
+        bool(bilinear),
+        bool(channels_last),
+        grid,
+        np.uint16(shift),
+        np.zeros(bands + 1, dtype=np.int64),
+        cells,
+        uppers,
+        bool(clear),
+    )
+
+
 def clear_cells(grid: NDArray[np.float32], touched: NDArray[np.int64]) -> None:
     """Set ``grid[touched] = 0`` (duplicate indices are fine)."""
     _clear(grid, touched)
+
+
+def zero(grid: NDArray[np.float32]) -> None:
+    """Set every cell of the flat ``grid`` to 0."""
+    _zero(grid)

@@ -106,12 +106,53 @@ def test_the_compiled_voxelizer_equals_the_numpy_one_bitwise(mode, channels_last
     assert compiled.sum() == pytest.approx(((events['t'] >= t0) & (events['t'] <= t1)).sum())
 
 
+@pytest.mark.skipif(not voxel_cpu.AVAILABLE, reason='numba is not installed')
 @pytest.mark.parametrize('mode', ['count', 'bilinear'])
 @pytest.mark.parametrize('channels_last', [False, True])
-def test_a_reused_voxelizer_gives_each_window_its_own_tensor(mode, channels_last) -> None:
+@pytest.mark.parametrize('shift', [0, 1, 2, 6])
+def test_the_banded_pass_equals_the_numpy_voxelizer_bitwise(mode, channels_last, shift) -> None:
+    """Bands of 1, 2, 4 rows (13 rows: a short last band) and one band for the whole image; on a
+    buffer full of garbage (``clear``) and on a zero one."""
+    t0, t1, h, w, bins = 5_000, 45_000, 13, 17, 6
+    events = _random_events(20_000, t0, t1, h, w, seed=shift)  # ~90 per pixel
+    edges = t0 + np.arange(bins + 1) * (t1 - t0) // bins
+    on_edges = make_events(edges, np.zeros_like(edges), np.ones_like(edges), np.ones_like(edges))
+    events = np.sort(np.concatenate([events, on_edges]), order='t', kind='stable')
+    window = events[(events['t'] >= t0) & (events['t'] <= t1)]
+    reference = voxelize_events(events, t0, t1, h, w, bins, mode, channels_last, compiled=False)
+    flat = reference.transpose(1, 2, 0) if channels_last else reference  # the memory order
+    for clear in (True, False):
+        grid = np.full(2 * bins * h * w, np.nan if clear else 0.0, dtype=np.float32)
+        voxel_cpu.voxelize_banded_into(
+            window, t0, t1, w, h * w, bins, mode == 'bilinear', channels_last, grid, clear, shift
+        )
+        np.testing.assert_array_equal(grid, flat.ravel())
+
+
+@pytest.mark.skipif(not voxel_cpu.AVAILABLE, reason='numba is not installed')
+def test_band_rows_fit_the_band_bytes(monkeypatch) -> None:
+    assert 1 << voxel_cpu.band_shift(1280, 26) == 8  # 133 kB a row: 8 rows in 1.5 MiB
+    assert voxel_cpu.band_shift(10**6, 26) == 0  # a row over the budget: one row a band
+    monkeypatch.setattr(voxel_cpu, 'BAND_BYTES', 4 * 31 * 14 * 2)
+    assert voxel_cpu.band_shift(31, 14) == 1
+
+
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+@pytest.mark.parametrize('channels_last', [False, True])
+@pytest.mark.parametrize('band_rows', [2, 64])
+def test_a_reused_voxelizer_gives_each_window_its_own_tensor(
+    mode, channels_last, band_rows, monkeypatch
+) -> None:
     """Windows of every size in a row, each cleared from the last: sparse clears (few events),
-    whole-buffer clears (more weights than 1/32 of the cells), empty windows."""
+    banded passes (more weights than 1/32 of the cells) and whole-buffer clears after them, empty
+    windows; the banded passes with 2-row bands and with one band."""
     t0, t1, h, w, bins = 0, 40_000, 23, 31, 7
+    monkeypatch.setattr(voxel_cpu, 'BAND_BYTES', 4 * w * 2 * bins * band_rows)
+    banded = []
+    real_banded = voxel_cpu.voxelize_banded_into
+    monkeypatch.setattr(
+        voxel_cpu, 'voxelize_banded_into', lambda *a, **k: banded.append(1) or real_banded(*a, **k)
+    )
     vox = Voxelizer(h, w, bins, mode, channels_last)
     for k, n in enumerate([40, 3000, 0, 150, 12_000, 5, 100, 0, 700]):
         events = np.sort(_random_events(n, t0, t1, h, w, seed=k), order='t', kind='stable')
@@ -119,6 +160,7 @@ def test_a_reused_voxelizer_gives_each_window_its_own_tensor(mode, channels_last
         reference = voxelize_events(events, t0, t1, h, w, bins, mode, channels_last, False)
         assert got.strides == reference.strides
         np.testing.assert_array_equal(got, reference)
+    assert len(banded) >= 2 or not voxel_cpu.AVAILABLE
 
 
 def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
