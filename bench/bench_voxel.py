@@ -124,7 +124,7 @@ def cases(
         out['Voxelizer count (reused tensor)'] = reused_case('count')
         out['Voxelizer count channels_last'] = reused_case('count', True)
         # what Deblurrer.deblur does on the CPU for the shipped models (bilinear voxels)
-        out['Voxelizer bilinear channels_last (deblur)'] = reused_case('bilinear', True)
+        out['Voxelizer bilinear channels_last'] = reused_case('bilinear', True)
     out |= {
         'numpy count': np_case('count'),
         'numpy count channels_last': np_case('count', True),

@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from deblursr_core.events import EVENT_DTYPE
-from deblursr_core.voxel_cpu import clear_cells, voxelize_into
+from deblursr_core.voxel_cpu import clear_cells, clear_step, voxelize_into
 
 H, W, B = 720, 1280, 13
 n = 1_000_000
@@ -51,14 +51,14 @@ print(
 )
 for name, g in (('4K pages', gp), ('huge pages', gh), ('4K pages', gp), ('huge pages', gh)):
     for bil in (False, True):
-        touched = np.empty(n * (2 if bil else 1), np.int64)
+        touched = np.empty(n, np.uint32)
         ts = []
         for r in range(9):
             ev = sets[r % 3]
             t = time.perf_counter()
             voxelize_into(ev, 0, 100_000_000, W, H * W, B, bil, False, g, touched)
             t1 = time.perf_counter()
-            clear_cells(g, touched)
+            clear_cells(g, touched, clear_step(H * W, bil, False))
             t2 = time.perf_counter()
             ts.append((t1 - t, t2 - t1))
         a = np.array(ts)

@@ -97,10 +97,10 @@ def _add_events(
     channels_last: bool,
     compiled: bool | None,
     grid: NDArray[np.float32],
-    touched: NDArray[np.int64] | None = None,
+    touched: NDArray[np.uint32] | None = None,
 ) -> None:
     """Add the validated events of the exposure into the flat ``grid`` (see ``voxelize_events``);
-    ``touched`` (compiled only) receives the flat index of every cell written."""
+    ``touched`` (compiled only) receives each event's (lower) cell, for ``clear_cells``."""
     plane, channels = height * width, 2 * bins
     if voxel_cpu.AVAILABLE if compiled is None else compiled:
         voxel_cpu.voxelize_into(
@@ -185,8 +185,9 @@ class Voxelizer:
         self.channels_last = channels_last
         self.compiled = voxel_cpu.AVAILABLE
         self._grid = np.zeros(2 * bins * height * width, dtype=np.float32)
-        self._touched = np.empty(0, dtype=np.int64)
+        self._touched = np.empty(0, dtype=np.uint32)
         self._dirty = 0  # slots of _touched written by the last window, or -1: clear it all
+        self._step = voxel_cpu.clear_step(height * width, mode == 'bilinear', channels_last)
         self._scratch = voxel_cpu.BandScratch()
 
     def __call__(self, events: NDArray, t0_ns: int, t1_ns: int) -> NDArray[np.float32]:
@@ -204,10 +205,11 @@ class Voxelizer:
             )  # fmt: skip
             return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
         self._clear()
-        slots = len(window) * (2 if self.mode == 'bilinear' else 1)
-        record = self.compiled and slots * 32 <= self._grid.size
+        slots = len(window)
+        weights = slots * (2 if self.mode == 'bilinear' else 1)
+        record = self.compiled and weights * 32 <= self._grid.size  # else one memset is faster
         if record and self._touched.size < slots:
-            self._touched = np.empty(max(slots, 2 * self._touched.size), dtype=np.int64)
+            self._touched = np.empty(max(slots, 2 * self._touched.size), dtype=np.uint32)
         self._dirty = -1  # until the pass has finished: an error inside it leaves the buffer dirty
         _add_events(
             window, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode,
@@ -223,7 +225,7 @@ class Voxelizer:
         elif self._dirty < 0:
             self._grid.fill(0.0)
         elif self._dirty:
-            voxel_cpu.clear_cells(self._grid, self._touched[: self._dirty])
+            voxel_cpu.clear_cells(self._grid, self._touched[: self._dirty], self._step)
         self._dirty = 0
 
 

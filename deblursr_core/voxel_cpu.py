@@ -13,9 +13,10 @@ the scatter). Bilinear mode: position =
 offset * bins / duration - 0.5 in bin-centre units, clipped to [0, bins - 1]; the event's weight
 splits between floor(position) and the next bin.
 
-Reuse (``Voxelizer`` in ``voxel.py``): the kernel can record the flat index of every cell it
-writes (``touched``, one slot per event and weight), and ``clear_cells`` zeroes exactly those, so
-a reused tensor is cleared in time proportional to the events instead of the tensor's size.
+Reuse (``Voxelizer`` in ``voxel.py``): the kernel can record the flat index of the (lower) cell
+each event writes (``touched``, one uint32 slot per event), and ``clear_cells`` zeroes those and,
+in bilinear mode, the cell one bin above each, so a reused tensor is cleared in time proportional
+to the events instead of the tensor's size.
 
 Banded pass (``voxelize_banded_into``), for dense windows: the events arrive time-sorted, so
 consecutive events land anywhere in the tensor and nearly every addition misses the caches and the
@@ -42,6 +43,7 @@ __all__ = [
     'BandScratch',
     'band_shift',
     'clear_cells',
+    'clear_step',
     'voxelize_banded_into',
     'voxelize_into',
     'zero',
@@ -52,9 +54,8 @@ BAND_BYTES = 3 << 19  # at most 1.5 MiB of cells a band in the banded pass: in a
 
 
 def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, touched):
-    """Add every event's weights to ``grid``; record the cells in ``touched`` (slot i for event i
-    in count mode, 2i and 2i + 1 for its lower and upper weight in bilinear mode) unless it is
-    None (a None argument: numba compiles those stores out)."""
+    """Add every event's weights to ``grid``; record event i's cell (its lower cell in bilinear
+    mode) in ``touched[i]`` unless it is None (a None argument: numba compiles the store out)."""
     bins = edges.size + 1
     channels = 2 * bins
     scale = bins / duration
@@ -76,7 +77,7 @@ def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, 
             cell = np.uint64(base + b * step)
             grid[cell] += np.float32(1.0)
             if touched is not None:
-                touched[j] = cell
+                touched[j] = np.uint32(cell)
             continue
         position = min(max(np.float64(offset) * scale - 0.5, 0.0), bins - 1.0)
         k = min(np.int64(np.floor(position)), bins - 1)
@@ -86,8 +87,7 @@ def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, 
         grid[lower_cell] += np.float32(1.0) - upper
         grid[upper_cell] += upper
         if touched is not None:
-            touched[2 * j] = lower_cell
-            touched[2 * j + 1] = upper_cell
+            touched[j] = np.uint32(lower_cell)
 
 
 def _banded_kernel(
@@ -156,9 +156,13 @@ def _banded_kernel(
                 grid[cell + np.uint64(step)] += upper
 
 
-def _clear(grid, touched):
+def _clear(grid, touched, step):
+    last = np.uint64(grid.size - 1)
     for i in range(touched.size):
-        grid[np.uint64(touched[i])] = np.float32(0.0)
+        cell = np.uint64(touched[i])
+        grid[cell] = np.float32(0.0)
+        if step:  # the bin above; past the end only from the last bin, where it is not needed
+            grid[min(cell + np.uint64(step), last)] = np.float32(0.0)
 
 
 def _zero(grid):
@@ -187,16 +191,16 @@ def voxelize_into(
     bilinear: bool,
     channels_last: bool,
     grid: NDArray[np.float32],
-    touched: NDArray[np.int64] | None = None,
+    touched: NDArray[np.uint32] | None = None,
 ) -> None:
     """Add the (validated, inside-the-exposure) events of ``window`` into the flat float32
     ``grid`` of 2 * bins * plane cells: (2*bins, H, W) order, or (H, W, 2*bins) with
     ``channels_last``. The events must be time-sorted (``validate_events`` checks it).
-    ``touched``: int64, ``len(window)`` slots (count) or twice that (bilinear), filled with the
-    flat index of every cell written."""
+    ``touched``: uint32, ``len(window)`` slots, filled with each event's (lower) cell, for
+    ``clear_cells``."""
     duration = t1_ns - t0_ns
     edges = _edges(bins, duration)
-    if touched is not None and touched.size != len(window) * (2 if bilinear else 1):
+    if touched is not None and touched.size != len(window):
         raise ValueError(f'touched has {touched.size} slots for {len(window)} events')
     _voxel_kernel(
         window['t'],
@@ -283,9 +287,16 @@ def voxelize_banded_into(
     )
 
 
-def clear_cells(grid: NDArray[np.float32], touched: NDArray[np.int64]) -> None:
-    """Set ``grid[touched] = 0`` (duplicate indices are fine)."""
-    _clear(grid, touched)
+def clear_step(plane: int, bilinear: bool, channels_last: bool) -> int:
+    """How far above a recorded cell its event's upper bin lies: 0 in count mode."""
+    return 0 if not bilinear else 2 if channels_last else 2 * plane
+
+
+def clear_cells(grid: NDArray[np.float32], touched: NDArray[np.uint32], step: int = 0) -> None:
+    """Set ``grid[touched] = 0`` and ``grid[touched + step] = 0`` (``clear_step``; duplicate
+    indices are fine). Clearing more than was written is harmless: a reused tensor holds the last
+    window's cells and zeros."""
+    _clear(grid, touched, np.uint64(step))
 
 
 def zero(grid: NDArray[np.float32]) -> None:
