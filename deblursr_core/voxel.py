@@ -57,7 +57,7 @@ def voxelize_events(
     window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
     compiled = voxel_cpu.AVAILABLE if compiled is None else compiled
-    if compiled and _banded(len(window), mode, channels_last, grid.size):
+    if compiled and _banded(len(window), mode, grid.size):
         voxel_cpu.voxelize_banded_into(
             window, t0_ns, t1_ns, width, height * width, bins, mode == 'bilinear',
             channels_last, grid, clear=False,
@@ -67,13 +67,16 @@ def voxelize_events(
     return _shaped(grid, height, width, 2 * bins, channels_last)
 
 
-def _banded(events: int, mode: str, channels_last: bool, cells: int) -> bool:
-    """Whether the compiled banded pass (``voxel_cpu.voxelize_banded_into``) is the faster one
-    for this window: when the window writes more than 1/32 of the cells, except in (2m, H, W)
-    order with more weights than cells (measured, docs/PERFORMANCE.md section 2: there the
-    time-sorted events already fill one time bin's planes at a time, and sorting them costs)."""
+def _banded(events: int, mode: str, cells: int) -> bool:
+    """Whether the compiled banded pass (``voxel_cpu.voxelize_banded_into``) takes this window:
+    when it writes more than 1/32 of the cells (below that, clearing the cells the last window
+    wrote is cheaper than zeroing the tensor) and no more weights than cells. Above that the one
+    pass is as fast or faster in (2m, H, W) order, where the time-sorted events fill one time
+    bin's planes at a time (260 x 346, 10 M events: 63 ms against 113 banded), and the banded
+    pass's 4-8 bytes of slots per event would outgrow the tensor itself (docs/PERFORMANCE.md,
+    section 2)."""
     weights = events * (2 if mode == 'bilinear' else 1)
-    return weights * 32 > cells and (channels_last or weights <= cells)
+    return cells < weights * 32 and weights <= cells
 
 
 def _exposure_events(
@@ -196,7 +199,7 @@ class Voxelizer:
         window = _exposure_events(
             events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
         )
-        if self.compiled and _banded(len(window), self.mode, self.channels_last, self._grid.size):
+        if self.compiled and _banded(len(window), self.mode, self._grid.size):
             self._dirty = -1  # the banded pass zeroes the buffer band by band as it fills it
             voxel_cpu.voxelize_banded_into(
                 window, t0_ns, t1_ns, self.width, self.height * self.width, self.bins,
