@@ -53,7 +53,7 @@ def _sim_config(args: argparse.Namespace, base: Any) -> Any:
         if getattr(args, arg) is not None:
             changes[field] = getattr(args, arg)
     if args.refractory_us is not None:
-        changes['refractory_ns'] = int(round(args.refractory_us * 1000))
+        changes['refractory_ns'] = round(args.refractory_us * 1000)
     return type(base).from_dict({**base.to_dict(), **changes})
 
 

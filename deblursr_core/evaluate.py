@@ -238,7 +238,7 @@ def _table(title: str, rows: list[MethodResult], learned: bool = True) -> list[s
             + '; '.join(f'{s} x {b} x {c}' for s, b, c in sorted(budgets, key=str))
             + f'. Trained on: {", ".join(machines)}.',
         ]
-    return lines + ['']
+    return [*lines, '']
 
 
 def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:

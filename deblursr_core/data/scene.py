@@ -162,7 +162,9 @@ def _random_polygon(rng: np.random.Generator, radius: float) -> tuple[tuple[floa
     k = int(rng.integers(5, 10))
     angles = np.sort(rng.uniform(0, 2 * np.pi, k))
     radii = radius * rng.uniform(0.5, 1.0, k)
-    return tuple((float(r * np.cos(a)), float(r * np.sin(a))) for r, a in zip(radii, angles))
+    return tuple(
+        (float(r * np.cos(a)), float(r * np.sin(a))) for r, a in zip(radii, angles, strict=True)
+    )
 
 
 def random_scene(

@@ -65,7 +65,7 @@ class SampleConfig:
 
     @property
     def exposure_ns(self) -> int:
-        return int(round(self.n_frames / self.gt_fps * 1e9))
+        return round(self.n_frames / self.gt_fps * 1e9)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -120,7 +120,9 @@ def make_sample(scene: Scene, cfg: SampleConfig, rng: np.random.Generator) -> di
     blurry = _quantize(mean + rng.normal(0.0, cfg.read_noise, mean.shape))
     sim = EventSimulator(cfg.height, cfg.width, cfg.sensor, rng)
     sim.reset(frames[0], int(t_int[0]))
-    events = np.concatenate([sim.step(f, int(t)) for f, t in zip(frames[1:], t_int[1:])])
+    events = np.concatenate(
+        [sim.step(f, int(t)) for f, t in zip(frames[1:], t_int[1:], strict=True)]
+    )
     events = np.ascontiguousarray(slice_window(events, t0, t1))
     gt_t = gt_times_ns(cfg)
     gt_u = (gt_t - t0) / cfg.exposure_ns

@@ -73,7 +73,7 @@ class ModelConfig:
             if value not in choices:
                 raise ConfigError(f'{name} must be one of {choices}, got {value!r}')
         positive = ('n_segments', 'poly_degree', 'bins', 'feature_dim', 'decoder_out')
-        for name in positive + ('backbone_scale', 'unet_kernel', 'kernel_size'):
+        for name in (*positive, 'backbone_scale', 'unet_kernel', 'kernel_size'):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f'{name} must be a positive integer, got {value!r}')

@@ -75,7 +75,7 @@ class UNet(nn.Module):
         )
         self.decoder = nn.ModuleList()
         skips = list(widths[:-1])[::-1]  # skip widths, deepest first
-        outs = skips + [decoder_out]
+        outs = [*skips, decoder_out]
         cin = previous
         for j, cout in enumerate(outs):
             self.decoder.append(_Up(cin, cout, kernel, up))

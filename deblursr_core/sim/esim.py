@@ -47,7 +47,7 @@ class EventSimulator:
         # min_threshold.
         self.c_pos = self._draw_thresholds(cfg.contrast_pos, n_pix)
         self.c_neg = self._draw_thresholds(cfg.contrast_neg, n_pix)
-        n_hot = int(round(cfg.hot_pixel_fraction * n_pix))
+        n_hot = round(cfg.hot_pixel_fraction * n_pix)
         self.hot_pixels = np.sort(self.rng.choice(n_pix, size=n_hot, replace=False)).astype(
             np.int64
         )
@@ -182,5 +182,5 @@ def simulate_events(
         )
     sim = EventSimulator(frames.shape[1], frames.shape[2], config, rng)
     sim.reset(frames[0], int(t_ns[0]))
-    chunks = [sim.step(frame, int(t)) for frame, t in zip(frames[1:], t_ns[1:])]
+    chunks = [sim.step(frame, int(t)) for frame, t in zip(frames[1:], t_ns[1:], strict=True)]
     return np.concatenate(chunks)

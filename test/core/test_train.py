@@ -120,7 +120,7 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_
     for (name, p), q in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         if p.is_floating_point():
             torch.testing.assert_close(p, q, atol=1e-9, rtol=0, msg=name)
-    other = tuple(kv for kv in TINY_MODEL if kv[0] != 'n_segments') + (('n_segments', 4),)
+    other = (*(kv for kv in TINY_MODEL if kv[0] != 'n_segments'), ('n_segments', 4))
     with pytest.raises(ConfigError, match=r'n_segments.*\(3, 4\)'):
         train(_cfg(split, tmp_path / 'd', init=str(source), model_overrides=other))
     # The event encoding may change (same weights, other input): the record says so.

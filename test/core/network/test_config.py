@@ -27,7 +27,7 @@ def test_unknown_keys_and_bad_values_are_errors() -> None:
     data = ModelConfig().to_dict() | {'dropout': 0.1}
     with pytest.raises(ConfigError, match=r"unknown ModelConfig keys \['dropout'\]"):
         ModelConfig.from_dict(data)
-    with pytest.raises(ConfigError, match="normalization must be one of .* got 'analytic'"):
+    with pytest.raises(ConfigError, match=r"normalization must be one of .* got 'analytic'"):
         ModelConfig(normalization='analytic')
     with pytest.raises(ConfigError, match='kernel_size must be odd, got 2'):
         ModelConfig(kernel_size=2)

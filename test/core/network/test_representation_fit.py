@@ -45,7 +45,7 @@ def _fit_psnr(cfg: ModelConfig, train, test, steps: int) -> float:
     with torch.no_grad():
         for blurry, voxel, tau, sharp in test:
             video = net(blurry, voxel, tau).clamp(0, 1)[0].numpy()
-            scores += [psnr(g, p) for g, p in zip(sharp[0].numpy(), video)]
+            scores += [psnr(g, p) for g, p in zip(sharp[0].numpy(), video, strict=True)]
     return float(np.mean(scores))
 
 
