@@ -50,9 +50,10 @@ def voxelize_events(
     Events outside the exposure are ignored; the rest must lie inside the image. With
     ``channels_last`` the (2*bins, H, W) result is a transposed view of (H, W, 2*bins) memory,
     which ``torch.from_numpy`` turns into a channels_last tensor without a copy. ``compiled``:
-    one numba pass over the events (``voxel_cpu.py``; the default where numba is installed) or
-    the numpy scatter below (the reference); both give bitwise the same tensor. ``Voxelizer``
-    writes into one reused tensor instead.
+    numba kernels (``voxel_cpu.py``; the default where numba is installed): one pass over the
+    events, or the banded pass for dense windows (``_banded``); or the numpy scatter below (the
+    reference). All give bitwise the same tensor. ``Voxelizer`` writes into one reused tensor
+    instead.
     """
     window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
