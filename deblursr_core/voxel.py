@@ -57,14 +57,7 @@ def voxelize_events(
     """
     window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
-    compiled = voxel_cpu.AVAILABLE if compiled is None else compiled
-    if compiled and _banded(len(window), mode, grid.size):
-        voxel_cpu.voxelize_banded_into(
-            window, t0_ns, t1_ns, width, height * width, bins, mode == 'bilinear',
-            channels_last, grid, clear=False,
-        )  # fmt: skip
-    else:
-        _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
+    _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
     return _shaped(grid, height, width, 2 * bins, channels_last)
 
 
@@ -102,11 +95,24 @@ def _add_events(
     compiled: bool | None,
     grid: NDArray[np.float32],
     touched: NDArray[np.uint32] | None = None,
+    clear: bool = False,
+    scratch: voxel_cpu.BandScratch | None = None,
 ) -> None:
-    """Add the validated events of the exposure into the flat ``grid`` (see ``voxelize_events``);
-    ``touched`` (compiled only) receives each event's (lower) cell, for ``clear_cells``."""
+    """Add the validated events of the exposure into the zero flat ``grid`` (see
+    ``voxelize_events``): compiled, by the banded pass where ``_banded`` says so, else by one
+    pass. ``touched`` (the one pass only) receives each event's (lower) cell, for
+    ``clear_cells``. ``clear``: the grid holds an earlier window, which the banded pass zeroes as
+    it fills the bands (the caller sets it only where ``_banded`` holds). ``scratch``: the banded
+    pass's slots, kept by a caller that calls again."""
     plane, channels = height * width, 2 * bins
-    if voxel_cpu.AVAILABLE if compiled is None else compiled:
+    compiled = voxel_cpu.AVAILABLE if compiled is None else compiled
+    if compiled and _banded(len(window), mode, grid.size):
+        voxel_cpu.voxelize_banded_into(
+            window, t0_ns, t1_ns, width, plane, bins, mode == 'bilinear', channels_last, grid,
+            clear, scratch=scratch,
+        )  # fmt: skip
+        return
+    if compiled:
         voxel_cpu.voxelize_into(
             window,
             t0_ns,
@@ -200,15 +206,9 @@ class Voxelizer:
         window = _exposure_events(
             events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
         )
-        if self.compiled and _banded(len(window), self.mode, self._grid.size):
-            self._dirty = -1  # the banded pass zeroes the buffer band by band as it fills it
-            voxel_cpu.voxelize_banded_into(
-                window, t0_ns, t1_ns, self.width, self.height * self.width, self.bins,
-                self.mode == 'bilinear', self.channels_last, self._grid, clear=True,
-                scratch=self._scratch,
-            )  # fmt: skip
-            return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
-        self._clear()
+        dense = self.compiled and _banded(len(window), self.mode, self._grid.size)
+        if not dense:  # the banded pass zeroes the buffer band by band as it fills it
+            self._clear()
         slots = len(window)
         weights = slots * (2 if self.mode == 'bilinear' else 1)
         record = self.compiled and weights * 32 <= self._grid.size  # else one memset is faster
@@ -218,7 +218,7 @@ class Voxelizer:
         _add_events(
             window, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode,
             self.channels_last, self.compiled, self._grid,
-            self._touched[:slots] if record else None,
+            self._touched[:slots] if record else None, clear=dense, scratch=self._scratch,
         )  # fmt: skip
         self._dirty = slots if record else -1
         return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)
