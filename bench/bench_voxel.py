@@ -12,7 +12,10 @@ this process's CPU time, and are checked against the numpy tensor in the same ru
 Cases: ``voxelize_events`` compiled (numba, the default) and numpy (the reference), in count, count
 channels_last and bilinear; ``Voxelizer``, the reused tensor cleared
 where the last window wrote (count, and channels_last = what ``Deblurrer.deblur`` uses on the CPU);
-and the floor: allocating a fresh tensor and writing every page of it, with no events. The calls of
+and the floor: allocating a fresh tensor and writing every page of it, with no events. The
+``Voxelizer bilinear channels_last Nthr`` case is what ``Deblurrer.deblur`` runs with ``--threads``
+torch threads: the banded pass on that many threads, timed in wall seconds (its CPU time is the
+one-thread case's or more). The calls of
 a case cycle through 3 sets of random events (seeds 0-2): with one set, a reused tensor would find
 the cells it clears and fills still in the cache, which a camera's next window does not give it
 (at 1280 x 720 with 100 k events: 1.1 ms against 3.0 ms measured). The compiled cases take the
@@ -78,10 +81,10 @@ def synced(fn: Callable[[], object], device: str) -> Callable[[], object]:
 
 
 def cases(
-    event_sets: list[NDArray], h: int, w: int, device: str
+    event_sets: list[NDArray], h: int, w: int, device: str, threads: int
 ) -> dict[str, tuple[str, Callable[[], object]]]:
-    """label -> (clock, call); clock 'cpu' (process time) or 'wall' (work on another device).
-    Each call takes the next of ``event_sets``."""
+    """label -> (clock, call); clock 'cpu' (process time) or 'wall' (work on another device, or
+    on ``threads`` CPU threads). Each call takes the next of ``event_sets``."""
 
     def rotation() -> Callable[[], NDArray]:
         sets = itertools.cycle(event_sets)
@@ -97,10 +100,12 @@ def cases(
 
         return 'cpu', call
 
-    def reused_case(mode: str, channels_last: bool = False) -> tuple[str, Callable[[], object]]:
-        vox = Voxelizer(h, w, BINS, mode, channels_last)
+    def reused_case(
+        mode: str, channels_last: bool = False, threads: int = 1
+    ) -> tuple[str, Callable[[], object]]:
+        vox = Voxelizer(h, w, BINS, mode, channels_last, threads)
         events = rotation()
-        return 'cpu', lambda: vox(events(), T0, T1)
+        return 'cpu' if threads == 1 else 'wall', lambda: vox(events(), T0, T1)
 
     def torch_case(mode: str, dev: str, layout: str) -> tuple[str, Callable[[], object]]:
         events = rotation()
@@ -125,6 +130,9 @@ def cases(
         out['Voxelizer count channels_last'] = reused_case('count', True)
         # what Deblurrer.deblur does on the CPU for the shipped models (bilinear voxels)
         out['Voxelizer bilinear channels_last'] = reused_case('bilinear', True)
+        if threads > 1:  # as Deblurrer.deblur runs it with torch's threads (the banded pass's)
+            label = f'Voxelizer bilinear channels_last {threads}thr'
+            out[label] = reused_case('bilinear', True, threads)
     out |= {
         'numpy count': np_case('count'),
         'numpy count channels_last': np_case('count', True),
@@ -151,7 +159,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--events', type=int, nargs='+', default=[100_000, 1_000_000])
     parser.add_argument('--repeat', type=int, default=5, help='best of this many runs')
-    parser.add_argument('--threads', type=int, default=2, help='torch CPU threads')
+    parser.add_argument(
+        '--threads',
+        type=int,
+        default=2,
+        help="torch CPU threads, and the banded pass's in the Voxelizer case that names them",
+    )
     parser.add_argument(
         '--device', default='cpu', help='also time the torch scatter on this device'
     )
@@ -180,7 +193,8 @@ def main(argv: list[str] | None = None) -> None:
                 checks.append(
                     dict(height=h, width=w, events=n, **check_device(events, h, w, args.device))
                 )
-            for label, (clock, fn) in cases(event_sets, h, w, args.device).items():
+            cases_here = cases(event_sets, h, w, args.device, args.threads)
+            for label, (clock, fn) in cases_here.items():
                 wall, cpu = best_time(fn, args.repeat)
                 seconds = cpu if clock == 'cpu' else wall
                 rate = n / max(seconds, 1e-9) / 1e6

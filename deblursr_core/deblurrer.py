@@ -243,6 +243,7 @@ class Deblurrer:
                 vox = self._voxelizer = Voxelizer(
                     h, w, cfg.bins, cfg.voxel_mode, channels_last=True
                 )
+            vox.threads = torch.get_num_threads()  # the network's threads; the banded pass's too
             grid = torch.from_numpy(vox(window, t0, t1).transpose(1, 2, 0))  # (H, W, 2m)
             yield grid.unsqueeze(0).permute(0, 3, 1, 2)
         finally:

@@ -44,6 +44,7 @@ def voxelize_events(
     mode: str = 'count',
     channels_last: bool = False,
     compiled: bool | None = None,
+    threads: int = 1,
 ) -> NDArray[np.float32]:
     """Voxelize the events of the closed exposure [t0, t1] into a (2*bins, H, W) float32 tensor.
 
@@ -52,13 +53,23 @@ def voxelize_events(
     which ``torch.from_numpy`` turns into a channels_last tensor without a copy. ``compiled``:
     numba kernels (``voxel_cpu.py``; the default where numba is installed): one pass over the
     events, or the banded pass for dense windows (``_banded``); or the numpy scatter below (the
-    reference). All give bitwise the same tensor. ``Voxelizer`` writes into one reused tensor
-    instead.
+    reference). All give bitwise the same tensor. ``threads``: the banded pass runs on that many
+    threads (``voxel_cpu.voxelize_banded_into``); the other paths run on one. ``Voxelizer`` writes
+    into one reused tensor instead.
     """
+    _check_threads(threads)
     window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     grid = np.zeros(2 * bins * height * width, dtype=np.float32)
-    _add_events(window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid)
+    _add_events(
+        window, t0_ns, t1_ns, height, width, bins, mode, channels_last, compiled, grid,
+        threads=threads,
+    )  # fmt: skip
     return _shaped(grid, height, width, 2 * bins, channels_last)
+
+
+def _check_threads(threads: int) -> None:
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise InputError(f'threads must be a positive integer, got {threads!r}')
 
 
 def _banded(events: int, mode: str, cells: int) -> bool:
@@ -97,19 +108,20 @@ def _add_events(
     touched: NDArray[np.uint32] | None = None,
     clear: bool = False,
     scratch: voxel_cpu.BandScratch | None = None,
+    threads: int = 1,
 ) -> None:
     """Add the validated events of the exposure into the zero flat ``grid`` (see
     ``voxelize_events``): compiled, by the banded pass where ``_banded`` says so, else by one
     pass. ``touched`` (the one pass only) receives each event's (lower) cell, for
     ``clear_cells``. ``clear``: the grid holds an earlier window, which the banded pass zeroes as
     it fills the bands (the caller sets it only where ``_banded`` holds). ``scratch``: the banded
-    pass's slots, kept by a caller that calls again."""
+    pass's slots, kept by a caller that calls again. ``threads``: the banded pass's threads."""
     plane, channels = height * width, 2 * bins
     compiled = voxel_cpu.AVAILABLE if compiled is None else compiled
     if compiled and _banded(len(window), mode, grid.size):
         voxel_cpu.voxelize_banded_into(
             window, t0_ns, t1_ns, width, plane, bins, mode == 'bilinear', channels_last, grid,
-            clear, scratch=scratch,
+            clear, scratch=scratch, threads=threads,
         )  # fmt: skip
         return
     if compiled:
@@ -176,7 +188,8 @@ class Voxelizer:
     weights than 1/32 of the cells (there the memset measured faster), so a sparse window costs
     in proportion to its events. A dense window (more than 1/32 of the cells) goes through the
     compiled banded pass, which zeroes the buffer band by band as it fills it. The tensor is
-    bitwise ``voxelize_events``'s.
+    bitwise ``voxelize_events``'s. ``threads``: the banded pass's threads (the other paths use
+    one).
 
     The returned array is a view of the buffer: valid until the next call. Not thread-safe (one
     caller at a time; ``Deblurrer`` keeps one per size behind a lock).
@@ -189,8 +202,11 @@ class Voxelizer:
         bins: int = 13,
         mode: str = 'count',
         channels_last: bool = False,
+        threads: int = 1,
     ) -> None:
         _check_args(0, 1, height, width, bins, mode)
+        _check_threads(threads)
+        self.threads = threads
         self.height, self.width, self.bins, self.mode = height, width, bins, mode
         self.channels_last = channels_last
         self.compiled = voxel_cpu.AVAILABLE
@@ -219,6 +235,7 @@ class Voxelizer:
             window, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode,
             self.channels_last, self.compiled, self._grid,
             self._touched[:slots] if record else None, clear=dense, scratch=self._scratch,
+            threads=self.threads,
         )  # fmt: skip
         self._dirty = slots if record else -1
         return _shaped(self._grid, self.height, self.width, 2 * self.bins, self.channels_last)

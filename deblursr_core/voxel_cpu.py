@@ -28,9 +28,18 @@ events: a band (at most ``BAND_BYTES``, 1.5 MiB) stays in the L2 cache while it 
 zeroing of the whole tensor, which a reused tensor needs anyway, comes with it. The sort is stable
 and a cell belongs to one band, so every cell receives its additions in the one-pass kernel's
 order: the tensor is bitwise the same.
+
+On several threads (``threads``; ``Deblurrer`` passes torch's): the events are counted and sorted
+in contiguous chunks, one a thread, chunk k's slots after chunk k - 1's within every band (the sort
+stays stable), and the threads fill interleaved bands. The kernels release the GIL and run on a
+shared thread pool.
 """
 
 from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +49,7 @@ from deblursr_core.compiled import numba
 __all__ = [
     'AVAILABLE',
     'BAND_BYTES',
+    'MIN_EVENTS_PER_THREAD',
     'BandScratch',
     'band_shift',
     'clear_cells',
@@ -51,6 +61,8 @@ __all__ = [
 
 AVAILABLE = numba is not None
 BAND_BYTES = 3 << 19  # at most 1.5 MiB of cells a band in the banded pass: in a 2 MiB L2 cache
+MIN_EVENTS_PER_THREAD = 1 << 16  # the banded pass's: below this a thread's start costs more
+#                                  than its share of the work saves
 
 
 def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, touched):
@@ -90,29 +102,26 @@ def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, 
             touched[j] = np.uint32(lower_cell)
 
 
-def _banded_kernel(
-    t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, shift, starts, cells,
-    uppers, clear,
+def _band_counts(y, lo, hi, shift, counts):
+    """``counts[band]``: events ``lo`` to ``hi`` of each band of ``2**shift`` rows."""
+    counts[:] = 0
+    for i in range(lo, hi):
+        counts[np.uint64(y[np.uint64(i)] >> shift)] += 1
+
+
+def _band_slots(
+    t, x, y, p, lo, hi, t0, duration, edges, width, plane, bilinear, hwc, shift, cursor, cells,
+    uppers,
 ):  # fmt: skip
-    """``_voxel_kernel``'s additions, band of ``2**shift`` rows by band (module docstring).
-    ``starts``: int64, bands + 1 slots; ``cells`` (uint32) and ``uppers`` (float32, bilinear
-    only): one slot per event, the event's lower cell and upper weight in band order. With
-    ``clear`` each band's cells are zeroed before its events are added (every band, so the whole
-    tensor), else ``grid`` must be zero already."""
+    """Write events ``lo`` to ``hi``'s lower cells (and upper weights, bilinear) to their bands'
+    slots: ``cursor[band]`` is the next slot of the band, advanced per event (module docstring)."""
     bins = edges.size + 1
     channels = 2 * bins
     scale = bins / duration
-    height = plane // width
-    bands = starts.size - 1
     step = 2 if hwc else 2 * plane
-    starts[:] = 0
-    for i in range(t.size):  # events per band, then where each band's slots start
-        starts[np.uint64(y[np.uint64(i)] >> shift) + 1] += 1
-    for band in range(bands):
-        starts[band + 1] += starts[band]
-    cursor = starts[:bands].copy()
-    b = 0  # count mode: the bin of the current event, as in _voxel_kernel
-    for i in range(t.size):
+    b = 0  # count mode: the bin of the current event, as in _voxel_kernel (a chunk walks up
+    #        from bin 0 to its first event's bin: at most bins - 1 steps more)
+    for i in range(lo, hi):
         j = np.uint64(i)
         offset = t[j] - t0
         pixel = np.int64(y[j]) * width + np.int64(x[j])
@@ -131,8 +140,18 @@ def _banded_kernel(
         cells[slot] = np.uint32(base + k * step)
         # 0 where the upper bin is the lower one (k = bins - 1): then nothing goes above
         uppers[slot] = np.float32(position - k)
+
+
+def _band_fill(
+    grid, first, stride, starts, cells, uppers, width, plane, channels, bilinear, hwc, shift,
+    clear,
+):  # fmt: skip
+    """Bands ``first``, ``first + stride``, ...: with ``clear`` zero each band's cells, then add
+    its slots ``starts[band]`` to ``starts[band + 1]``."""
+    height = plane // width
+    step = 2 if hwc else 2 * plane
     rows = np.int64(1) << shift
-    for band in range(bands):
+    for band in range(first, starts.size - 1, stride):
         if clear:
             r0 = band * rows
             r1 = min(r0 + rows, height)
@@ -141,8 +160,8 @@ def _banded_kernel(
                     grid[np.uint64(c)] = np.float32(0.0)
             else:
                 for channel in range(channels):
-                    first = channel * plane
-                    for c in range(first + r0 * width, first + r1 * width):
+                    offset = channel * plane
+                    for c in range(offset + r0 * width, offset + r1 * width):
                         grid[np.uint64(c)] = np.float32(0.0)
         for s in range(starts[band], starts[band + 1]):
             q = np.uint64(s)
@@ -172,7 +191,9 @@ def _zero(grid):
 
 if AVAILABLE:
     _voxel_kernel = numba.njit(cache=True, nogil=True)(_voxel_kernel)
-    _banded_kernel = numba.njit(cache=True, nogil=True)(_banded_kernel)
+    _band_counts = numba.njit(cache=True, nogil=True)(_band_counts)
+    _band_slots = numba.njit(cache=True, nogil=True)(_band_slots)
+    _band_fill = numba.njit(cache=True, nogil=True)(_band_fill)
     _clear = numba.njit(cache=True, nogil=True)(_clear)
     _zero = numba.njit(cache=True, nogil=True)(_zero)
 
@@ -255,36 +276,93 @@ def voxelize_banded_into(
     clear: bool,
     shift: int | None = None,
     scratch: BandScratch | None = None,
+    threads: int = 1,
 ) -> None:
     """``voxelize_into``'s tensor by the banded pass (module docstring): bitwise the same. With
     ``clear`` the whole ``grid`` is zeroed on the way (band by band), else it must be zero.
-    ``shift``: log2 of the rows per band (default ``band_shift``)."""
+    ``shift``: log2 of the rows per band (default ``band_shift``). ``threads``: the events are
+    counted and sorted in that many contiguous chunks, each chunk's slots after the chunk before
+    it within every band (so the sort stays stable), and the bands are filled in that many
+    interleaved sets, each on its own thread (the kernels release the GIL); windows under
+    ``MIN_EVENTS_PER_THREAD`` events a thread use fewer threads."""
     channels = 2 * bins
     if grid.size >= 1 << 32:
         raise ValueError(f'the banded pass indexes cells with uint32; {grid.size} cells')
+    if threads < 1:
+        raise ValueError(f'threads must be >= 1, got {threads}')
     height = plane // width
     shift = band_shift(width, channels) if shift is None else shift
     bands = -(-height // (1 << shift))
-    cells, uppers = (scratch or BandScratch()).slots(len(window), bilinear)
-    _banded_kernel(
-        window['t'],
-        window['x'],
-        window['y'],
-        window['p'],
-        np.int64(t0_ns),
-        np.int64(t1_ns - t0_ns),
-        _edges(bins, t1_ns - t0_ns),
-        np.int64(width),
-        np.int64(plane),
-        bool(bilinear),
-        bool(channels_last),
-        grid,
-        np.uint16(shift),
-        np.zeros(bands + 1, dtype=np.int64),
-        cells,
-        uppers,
-        bool(clear),
+    n = len(window)
+    cells, uppers = (scratch or BandScratch()).slots(n, bilinear)
+    threads = max(1, min(threads, n // MIN_EVENTS_PER_THREAD, bands))
+    cuts = [n * k // threads for k in range(threads + 1)]
+    events = (window['t'], window['x'], window['y'], window['p'])
+    shifted = np.uint16(shift)
+    # one row of counters a thread, each row on cache lines of its own (64 bytes apart at least:
+    # threads incrementing counters on one line would take it from each other at every event)
+    row = -(-bands // 8) * 8 + 8
+    counts = np.empty((threads, row), dtype=np.int64)[:, :bands]
+    _parallel(
+        [(_band_counts, (events[2], *cuts[k : k + 2], shifted, counts[k])) for k in range(threads)]
     )
+    starts = np.zeros(bands + 1, dtype=np.int64)
+    np.cumsum(counts.sum(axis=0), out=starts[1:])
+    cursors = np.empty((threads, row), dtype=np.int64)[:, :bands]
+    np.subtract(starts[:-1] + np.cumsum(counts, axis=0), counts, out=cursors)  # first slot a band
+    sizes = (np.int64(width), np.int64(plane))
+    modes = (bool(bilinear), bool(channels_last))
+    timing = (np.int64(t0_ns), np.int64(t1_ns - t0_ns), _edges(bins, t1_ns - t0_ns))
+    slots = (cells, uppers)
+    _parallel(
+        [
+            (
+                _band_slots,
+                (*events, *cuts[k : k + 2], *timing, *sizes, *modes, shifted, cursors[k], *slots),
+            )
+            for k in range(threads)
+        ]
+    )
+    fill = (starts, *slots, *sizes, np.int64(channels), *modes, shifted)
+    _parallel([(_band_fill, (grid, k, threads, *fill, bool(clear))) for k in range(threads)])
+
+
+class _Pool:
+    """One thread pool for every banded pass of the process, grown to the most workers asked."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._workers = 0
+        self._executor: ThreadPoolExecutor | None = None
+
+    def get(self, workers: int) -> ThreadPoolExecutor:
+        with self._lock:
+            if self._executor is None or self._workers < workers:
+                old, self._workers = self._executor, workers
+                self._executor = ThreadPoolExecutor(workers, thread_name_prefix='voxel')
+                if old is not None:
+                    old.shutdown(wait=False)  # its running calls finish; it takes no new ones
+            return self._executor
+
+
+_POOL = _Pool()
+
+
+def _parallel(calls: list[tuple[Callable[..., None], tuple]]) -> None:
+    """Run ``fn(*args)`` for each call, the first on this thread and the rest on the shared pool
+    (GIL-free numba kernels), and return when all have finished; an error is raised after that."""
+    fn, args = calls[0]
+    if len(calls) == 1:
+        fn(*args)
+        return
+    pool = _POOL.get(len(calls) - 1)
+    futures = [pool.submit(f, *a) for f, a in calls[1:]]
+    try:
+        fn(*args)
+    finally:
+        wait(futures)
+    for future in futures:
+        future.result()
 
 
 def clear_step(plane: int, bilinear: bool, channels_last: bool) -> int:

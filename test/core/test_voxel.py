@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -110,9 +112,14 @@ def test_the_compiled_voxelizer_equals_the_numpy_one_bitwise(mode, channels_last
 @pytest.mark.parametrize('mode', ['count', 'bilinear'])
 @pytest.mark.parametrize('channels_last', [False, True])
 @pytest.mark.parametrize('shift', [0, 1, 2, 6])
-def test_the_banded_pass_equals_the_numpy_voxelizer_bitwise(mode, channels_last, shift) -> None:
+@pytest.mark.parametrize('threads', [1, 3])
+def test_the_banded_pass_equals_the_numpy_voxelizer_bitwise(
+    mode, channels_last, shift, threads, monkeypatch
+) -> None:
     """Bands of 1, 2, 4 rows (13 rows: a short last band) and one band for the whole image; on a
-    buffer full of garbage (``clear``) and on a zero one."""
+    buffer full of garbage (``clear``) and on a zero one; on one thread and on three (uneven
+    chunks of events, interleaved bands; one band: one thread)."""
+    monkeypatch.setattr(voxel_cpu, 'MIN_EVENTS_PER_THREAD', 1)
     t0, t1, h, w, bins = 5_000, 45_000, 13, 17, 6
     events = _random_events(20_000, t0, t1, h, w, seed=shift)  # ~90 per pixel
     edges = t0 + np.arange(bins + 1) * (t1 - t0) // bins
@@ -124,8 +131,9 @@ def test_the_banded_pass_equals_the_numpy_voxelizer_bitwise(mode, channels_last,
     for clear in (True, False):
         grid = np.full(2 * bins * h * w, np.nan if clear else 0.0, dtype=np.float32)
         voxel_cpu.voxelize_banded_into(
-            window, t0, t1, w, h * w, bins, mode == 'bilinear', channels_last, grid, clear, shift
-        )
+            window, t0, t1, w, h * w, bins, mode == 'bilinear', channels_last, grid, clear, shift,
+            threads=threads,
+        )  # fmt: skip
         np.testing.assert_array_equal(grid, flat.ravel())
 
 
@@ -139,21 +147,22 @@ def test_band_rows_fit_the_band_bytes(monkeypatch) -> None:
 
 @pytest.mark.parametrize('mode', ['count', 'bilinear'])
 @pytest.mark.parametrize('channels_last', [False, True])
-@pytest.mark.parametrize('band_rows', [2, 64])
+@pytest.mark.parametrize(('band_rows', 'threads'), [(2, 1), (64, 1), (2, 2)])
 def test_a_reused_voxelizer_gives_each_window_its_own_tensor(
-    mode, channels_last, band_rows, monkeypatch
+    mode, channels_last, band_rows, threads, monkeypatch
 ) -> None:
     """Windows of every size in a row, each cleared from the last: sparse clears (few events),
     banded passes (more weights than 1/32 of the cells) and whole-buffer clears after them, empty
-    windows; the banded passes with 2-row bands and with one band."""
+    windows; the banded passes with 2-row bands and with one band, on one thread and on two."""
     t0, t1, h, w, bins = 0, 40_000, 23, 31, 7
     monkeypatch.setattr(voxel_cpu, 'BAND_BYTES', 4 * w * 2 * bins * band_rows)
+    monkeypatch.setattr(voxel_cpu, 'MIN_EVENTS_PER_THREAD', 100)
     banded = []
     real_banded = voxel_cpu.voxelize_banded_into
     monkeypatch.setattr(
         voxel_cpu, 'voxelize_banded_into', lambda *a, **k: banded.append(1) or real_banded(*a, **k)
     )
-    vox = Voxelizer(h, w, bins, mode, channels_last)
+    vox = Voxelizer(h, w, bins, mode, channels_last, threads=threads)
     for k, n in enumerate([40, 3000, 0, 150, 12_000, 5, 100, 0, 700]):
         events = np.sort(_random_events(n, t0, t1, h, w, seed=k), order='t', kind='stable')
         got = vox(events, t0, t1)
@@ -161,6 +170,29 @@ def test_a_reused_voxelizer_gives_each_window_its_own_tensor(
         assert got.strides == reference.strides
         np.testing.assert_array_equal(got, reference)
     assert len(banded) >= 2 or not voxel_cpu.AVAILABLE
+
+
+@pytest.mark.parametrize('threads', [0, -1, 1.5, True])
+def test_bad_thread_counts_are_refused(threads) -> None:
+    with pytest.raises(InputError, match='threads'):
+        Voxelizer(4, 5, threads=threads)
+    with pytest.raises(InputError, match='threads'):
+        voxelize_events(make_events([1], [0], [0], [1]), 0, 2, 4, 5, threads=threads)
+
+
+def test_a_failing_worker_call_is_raised_after_every_call_has_finished() -> None:
+    finished = []
+
+    def slow() -> None:
+        time.sleep(0.05)
+        finished.append('slow')
+
+    def failing() -> None:
+        raise RuntimeError('worker failed')
+
+    with pytest.raises(RuntimeError, match='worker failed'):
+        voxel_cpu._parallel([(slow, ()), (failing, ()), (slow, ())])
+    assert finished == ['slow', 'slow']
 
 
 def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
