@@ -61,8 +61,10 @@ __all__ = [
 
 AVAILABLE = numba is not None
 BAND_BYTES = 3 << 19  # at most 1.5 MiB of cells a band in the banded pass: in a 2 MiB L2 cache
-MIN_EVENTS_PER_THREAD = 1 << 16  # the banded pass's: below this a thread's start costs more
-#                                  than its share of the work saves
+MIN_EVENTS_PER_THREAD = 1 << 18  # the banded pass's events a thread, at least: Voxelizer,
+#   bilinear, 2 threads against 1 (medians of 7 alternating rounds, docs/PERFORMANCE.md section 2):
+#   260 x 346 with 200 k events 2.26 against 1.76 ms, with 1 M 8.2 against 9.2; 1280 x 720 with
+#   1 M 16.9 against 22.4
 
 
 def _voxel_kernel(t, x, y, p, t0, duration, edges, width, plane, bilinear, hwc, grid, touched):
