@@ -245,9 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--resume', action='store_true', help='continue exactly from OUT/state.pt')
     p.add_argument(
         '--loss',
-        choices=('l1', 'mse'),
+        choices=('l1', 'mse', 'psnr'),
         default='l1',
-        help="'l1' (the paper's) or 'mse' (PSNR's criterion, for a fine-tuning phase)",
+        help="'l1' (the paper's), 'mse', or 'psnr' (minus the mean PSNR per frame, the tables' "
+        'metric): the last two for fine-tuning phases',
     )
     p.add_argument(
         '--ema',

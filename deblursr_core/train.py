@@ -68,7 +68,8 @@ class TrainConfig:
     device: str = 'auto'  # 'auto': CUDA when present (the local rank's GPU under torchrun)
     threads: int | None = None  # torch CPU threads per process
     progress: bool = True
-    loss: str = 'l1'  # 'l1' (the paper's) or 'mse' (PSNR's own criterion: a fine-tuning phase)
+    loss: str = 'l1'  # 'l1' (the paper's), 'mse' or 'psnr' (minus the mean PSNR per frame, the
+    #                   tables' metric; psnr_loss): fine-tuning phases
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights with this
     #                   decay (e.g. 0.999) and write it as model.pt, the inference checkpoint
     init: str | None = None  # start from these weights ('fast', 'default' or a checkpoint path):
@@ -115,7 +116,19 @@ def _batch(ds: DeblurDataset, cfg: TrainConfig, rank: int, step: int) -> dict[st
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-LOSSES = {'l1': F.l1_loss, 'mse': F.mse_loss}
+PSNR_EPS = 1.0 / (12 * 255.0**2)  # an 8-bit level's quantization noise: no frame's MSE is below it
+
+
+def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Minus the mean PSNR over frames, in dB (the tables' metric: PSNR per frame, averaged, here
+    on [0, 1] floats): 10 log10 of each (batch, time) frame's MSE, averaged. Against MSE over the
+    batch it weights each frame by 1 / its MSE, so frames already close count as much per dB as
+    the rest do."""
+    mse = (pred - target).square().flatten(2).mean(-1)
+    return 10.0 * torch.log10(mse + PSNR_EPS).mean()
+
+
+LOSSES = {'l1': F.l1_loss, 'mse': F.mse_loss, 'psnr': psnr_loss}
 
 
 def _loss(

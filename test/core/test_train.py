@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -22,7 +23,16 @@ from deblursr_core.data import SampleConfig, generate_split
 from deblursr_core.data.dataset import DeblurDataset
 from deblursr_core.errors import ConfigError
 from deblursr_core.network.model import DeblurSRNet
-from deblursr_core.train import TrainConfig, _batch, _loss, lr_at, model_config_for, train
+from deblursr_core.train import (
+    PSNR_EPS,
+    TrainConfig,
+    _batch,
+    _loss,
+    lr_at,
+    model_config_for,
+    psnr_loss,
+    train,
+)
 
 TINY_DATA = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_objects=1)
 TINY_MODEL = (
@@ -88,6 +98,31 @@ def test_a_few_steps_on_the_cpu_lower_the_loss(split, tmp_path):
         loss_before = float(_loss(before, batch, cfg, 1))
         loss_after = float(_loss(after, batch, cfg, 1))
     assert loss_after < 0.85 * loss_before
+
+
+def test_the_psnr_loss_is_minus_the_mean_psnr_per_frame() -> None:
+    gen = torch.Generator().manual_seed(0)
+    target = torch.rand(3, 5, 6, 7, generator=gen, dtype=torch.float64)
+    noise = torch.randn(3, 5, 6, 7, generator=gen, dtype=torch.float64)
+    pred = target + noise * torch.logspace(-3, -1, 15, dtype=torch.float64).view(3, 5, 1, 1)
+    frames = [
+        10 * np.log10(1.0 / (np.mean((p.numpy() - t.numpy()) ** 2) + PSNR_EPS))
+        for p, t in zip(pred.flatten(0, 1), target.flatten(0, 1), strict=True)
+    ]
+    assert float(psnr_loss(pred, target)) == pytest.approx(-np.mean(frames), rel=1e-12)
+    # per frame, not the PSNR of the batch's MSE, which the worst frames set (28 dB against 39)
+    pooled = 10 * np.log10(float(((pred - target) ** 2).mean()))
+    assert float(psnr_loss(pred, target)) < pooled - 5
+    assert float(psnr_loss(target, target)) == pytest.approx(10 * np.log10(PSNR_EPS))
+
+
+def test_a_few_steps_on_the_psnr_loss_raise_the_mean_psnr(split, tmp_path) -> None:
+    cfg = _cfg(
+        split, tmp_path / 'run', steps=30, batch_size=4, crop=(24, 32), checkpoint_every=100,
+        loss='psnr',
+    )  # fmt: skip
+    losses = train(cfg)['losses']
+    assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 1.0  # dB of mean PSNR gained
 
 
 def test_resume_continues_exactly_where_it_stopped(split, tmp_path):
