@@ -37,6 +37,7 @@ shared thread pool.
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -346,8 +347,14 @@ class _Pool:
                     old.shutdown(wait=False)  # its running calls finish; it takes no new ones
             return self._executor
 
+    def forget(self) -> None:
+        """In a forked child: the parent's worker threads do not exist there; start afresh."""
+        self._lock = threading.Lock()
+        self._workers, self._executor = 0, None
+
 
 _POOL = _Pool()
+os.register_at_fork(after_in_child=_POOL.forget)
 
 
 def _parallel(calls: list[tuple[Callable[..., None], tuple]]) -> None:

@@ -205,3 +205,28 @@ def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
         vox(outside, t0, t1)
     other = np.sort(_random_events(20, t0, t1, h, w, seed=2), order='t', kind='stable')
     np.testing.assert_array_equal(vox(other, t0, t1), voxelize_events(other, t0, t1, h, w, 3))
+
+
+@pytest.mark.skipif(not voxel_cpu.AVAILABLE, reason='numba is not installed')
+def test_the_threaded_banded_pass_works_in_a_forked_child(monkeypatch) -> None:
+    """The pool's threads exist in the parent only; a child forked after they started (a
+    multiprocessing worker) must get its own, not wait forever on the parent's."""
+    import multiprocessing
+
+    monkeypatch.setattr(voxel_cpu, 'MIN_EVENTS_PER_THREAD', 1)
+    h, w, bins = 64, 64, 4
+    monkeypatch.setattr(voxel_cpu, 'BAND_BYTES', 4 * w * 2 * bins * 4)  # 4 rows a band
+    threaded = []
+    real = voxel_cpu._parallel
+    monkeypatch.setattr(voxel_cpu, '_parallel', lambda c: threaded.append(len(c)) or real(c))
+    events = np.sort(_random_events(5000, 0, 1000, h, w, seed=3), order='t', kind='stable')
+    reference = voxelize_events(events, 0, 1000, h, w, bins, 'bilinear', compiled=False)
+    np.testing.assert_array_equal(
+        voxelize_events(events, 0, 1000, h, w, bins, 'bilinear', threads=2), reference
+    )
+    assert threaded == [2, 2, 2]  # the banded pass ran on the pool: its thread runs now
+    with multiprocessing.get_context('fork').Pool(1) as pool:
+        got = pool.apply_async(
+            voxelize_events, (events, 0, 1000, h, w, bins, 'bilinear', False, None, 2)
+        ).get(timeout=30)
+    np.testing.assert_array_equal(got, reference)
