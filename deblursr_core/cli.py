@@ -134,6 +134,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         crop=(args.crop[0], args.crop[-1]),
         lr=args.lr,
+        warmup=args.warmup,
         hr_supervision=args.hr_supervision,
         checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints,
@@ -231,6 +232,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--batch-size', type=int, default=4)
     p.add_argument('--crop', type=int, nargs='+', default=[64, 64], help='H [W]')
     p.add_argument('--lr', type=float, default=1e-4)
+    p.add_argument(
+        '--warmup',
+        type=int,
+        default=0,
+        help='steps of linear lr warmup (for fine-tuning stages: a fresh Adam at full lr first '
+        'moves the weights off the minimum they start from)',
+    )
     p.add_argument(
         '--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth'
     )

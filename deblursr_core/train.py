@@ -57,6 +57,9 @@ class TrainConfig:
         0.4,
         0.8,
     )  # lr halved here: the paper's epochs 20 and 40 of 50
+    warmup: int = 0  # steps of linear lr warmup from lr / warmup: a fine-tuning stage's fresh Adam
+    #                  moves every weight by about lr a step from its first step on, off the
+    #                  minimum the stage starts from (docs/RESULTS.md)
     hr_supervision: bool = False  # super-resolution: add the L1 on high-resolution ground truth
     lr_supervision: bool = True  # the L1 on low-resolution ground truth
     checkpoint_every: int = 200
@@ -89,9 +92,11 @@ def model_config_for(cfg: TrainConfig) -> ModelConfig:
 
 
 def lr_at(cfg: TrainConfig, step: int) -> float:
-    """The paper's schedule on a budget of ``cfg.steps``: halved at each milestone fraction."""
+    """The paper's schedule on a budget of ``cfg.steps``: halved at each milestone fraction, after
+    ``cfg.warmup`` steps of linear warmup."""
     passed = sum(step >= round(m * cfg.steps) for m in cfg.milestones)
-    return cfg.lr * 0.5**passed
+    warm = min(1.0, (step + 1) / cfg.warmup) if cfg.warmup > 0 else 1.0
+    return cfg.lr * 0.5**passed * warm
 
 
 def _setup_distributed(cfg: TrainConfig) -> tuple[int, int, torch.device]:
@@ -211,6 +216,8 @@ def train(
         raise ConfigError('nothing to learn from: enable lr_supervision and/or hr_supervision')
     if cfg.loss not in LOSSES:
         raise ConfigError(f'loss must be one of {sorted(LOSSES)}, got {cfg.loss!r}')
+    if isinstance(cfg.warmup, bool) or not isinstance(cfg.warmup, int) or cfg.warmup < 0:
+        raise ConfigError(f'warmup must be a number of steps >= 0, got {cfg.warmup!r}')
     if not 0.0 <= cfg.ema < 1.0:
         raise ConfigError(f'ema must be a decay in [0, 1), got {cfg.ema}')
     if cfg.threads:

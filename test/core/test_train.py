@@ -69,6 +69,18 @@ def _cfg(split: Path, out: Path, **changes) -> TrainConfig:
     return TrainConfig(**{**base, **changes})
 
 
+def test_warmup_ramps_the_rate_linearly_then_follows_the_schedule():
+    cfg = TrainConfig(data='-', out='-', steps=50, lr=1e-4, warmup=4)
+    got = [lr_at(cfg, s) for s in (0, 1, 2, 3, 4, 19, 20, 40)]
+    assert got == pytest.approx([2.5e-5, 5e-5, 7.5e-5, 1e-4, 1e-4, 1e-4, 5e-5, 2.5e-5])
+
+
+@pytest.mark.parametrize('warmup', [-1, 2.5, True])
+def test_a_bad_warmup_is_refused(warmup, tmp_path):
+    with pytest.raises(ConfigError, match='warmup'):
+        train(TrainConfig(data=str(tmp_path), out=str(tmp_path / 'o'), warmup=warmup))
+
+
 def test_schedule_halves_the_rate_at_two_fifths_and_four_fifths_of_the_budget():
     cfg = TrainConfig(data='-', out='-', steps=50, lr=1e-4)
     assert [lr_at(cfg, s) for s in (0, 19, 20, 39, 40, 49)] == [
