@@ -289,6 +289,22 @@ def voxelize_events_torch(
         return torch.from_numpy(grid)
     window = slice_window(events, t0_ns, t1_ns)
     validate_events(window, height, width)
+    return _torch_scatter(window, t0_ns, t1_ns, height, width, bins, mode, dev, layout)
+
+
+def _torch_scatter(
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    height: int,
+    width: int,
+    bins: int,
+    mode: str,
+    dev: torch.device,
+    layout: str,
+) -> torch.Tensor:
+    """``voxelize_events_torch`` off the CPU: the validated window's events scattered with
+    ``index_add_`` on ``dev`` (runs on a CPU device too, which is how the tests check it)."""
     x = torch.from_numpy(window['x'].astype(np.int64)).to(dev)
     y = torch.from_numpy(window['y'].astype(np.int64)).to(dev)
     negative = torch.from_numpy((window['p'] < 0).astype(np.int64)).to(dev)

@@ -70,6 +70,32 @@ def test_torch_voxel_equals_numpy_voxel(mode: str) -> None:
     torch.testing.assert_close(hwc.permute(2, 0, 1), got)
 
 
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+@pytest.mark.parametrize('layout', ['chw', 'hwc'])
+def test_the_torch_scatter_that_runs_off_the_cpu_equals_the_numpy_voxel(mode, layout) -> None:
+    """``voxelize_events_torch`` on a GPU scatters with torch (on the CPU it takes the numpy
+    path): the same scatter, run here on the CPU device, against the numpy tensor; events on
+    every bin edge and at both ends of the exposure."""
+    from deblursr_core.voxel import _torch_scatter
+
+    t0, t1, h, w, bins = 1000, 41_000, 7, 9, 5
+    events = _random_events(3000, t0, t1, h, w, seed=4)
+    edges = t0 + np.arange(bins + 1) * (t1 - t0) // bins
+    on_edges = make_events(edges, np.zeros_like(edges), np.ones_like(edges), np.ones_like(edges))
+    events = np.sort(np.concatenate([events, on_edges]), order='t', kind='stable')
+    window = events[(events['t'] >= t0) & (events['t'] <= t1)]
+    expected = voxelize_events(events, t0, t1, h, w, bins, mode, compiled=False)
+    got = _torch_scatter(window, t0, t1, h, w, bins, mode, torch.device('cpu'), layout)
+    if layout == 'hwc':
+        assert got.shape == (h, w, 2 * bins)
+        got = got.permute(2, 0, 1)
+    if mode == 'count':  # integer counts: exact
+        torch.testing.assert_close(got, torch.from_numpy(expected), atol=0, rtol=0)
+    else:  # float32 sums in another order
+        torch.testing.assert_close(got, torch.from_numpy(expected), atol=1e-4, rtol=1e-6)
+    assert float(got.sum()) == pytest.approx(len(window), rel=1e-6)
+
+
 def test_voxel_rejects_bad_exposure_mode_and_events_outside_the_image() -> None:
     events = make_events([5], [10], [0], [1])
     with pytest.raises(InputError, match='must be after its start'):
