@@ -287,8 +287,7 @@ def voxelize_events_torch(
         if layout == 'hwc':
             return torch.from_numpy(grid.transpose(1, 2, 0))
         return torch.from_numpy(grid)
-    window = slice_window(events, t0_ns, t1_ns)
-    validate_events(window, height, width)
+    window = _exposure_events(events, t0_ns, t1_ns, height, width, bins, mode)
     return _torch_scatter(window, t0_ns, t1_ns, height, width, bins, mode, dev, layout)
 
 
