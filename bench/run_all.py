@@ -38,6 +38,11 @@ BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     # --threads 1 to bench_model.py by hand there)
     'model': ('bench_model.py', ['--threads', '2'], ['--threads', '2', '--repeats', '15']),
     'scaling': ('bench_scaling.py', ['--quick'], []),
+    'train': (
+        'bench_train.py',
+        ['--threads', '2', '--steps', '3', '--rounds', '2'],
+        ['--threads', '2'],
+    ),
     'node': ('bench_node.py', ['--seconds', '8'], ['--seconds', '15', '--soak']),
     'node_overload': ('bench_node_overload.py', ['--rate-mev', '2', '--seconds', '4'], []),
     # the 2-minute soak at 10x the davis346_cars recording's event rate: --full only
@@ -145,6 +150,10 @@ def rows_scaling(d: dict) -> list[Row]:
     return out
 
 
+def rows_train(d: dict) -> list[Row]:
+    return [('train', r['case'], r['median_s'], 's/step', '') for r in d.get('rows', [])]
+
+
 def rows_node(d: dict) -> list[Row]:
     out = []
     soak_file = RESULTS / 'node_soak.json'  # a separate --soak run, if one was written there
@@ -189,6 +198,7 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'voxel': ('voxel.json', rows_voxel),
     'model': ('model.json', rows_model),
     'scaling': ('scaling.json', rows_scaling),
+    'train': ('train.json', rows_train),
     'node': ('node.json', rows_node),
     'node_overload': ('node_overload.json', rows_node_overload),
     'node_soak_10x': ('node_soak_10x.json', rows_node_soak),

@@ -135,6 +135,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         crop=(args.crop[0], args.crop[-1]),
         lr=args.lr,
         warmup=args.warmup,
+        precision=args.precision,
         hr_supervision=args.hr_supervision,
         checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints,
@@ -238,6 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help='steps of linear lr warmup (for fine-tuning stages: a fresh Adam at full lr first '
         'moves the weights off the minimum they start from)',
+    )
+    p.add_argument(
+        '--precision',
+        choices=('fp32', 'bf16'),
+        default='fp32',
+        help="'bf16': the backbone and head under bfloat16 autocast (weights, optimizer and the "
+        'rendering stay float32); faster on CPUs with AMX or AVX512-BF16 and on recent GPUs',
     )
     p.add_argument(
         '--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth'

@@ -83,6 +83,13 @@ def segment_coefficients(
     L(tau) in segment i is then slope_i * tau + intercept_i + c, so rendering N timestamps costs
     O(N) per pixel instead of O(N k^2).
     """
+    if torch.is_grad_enabled() and (slopes.requires_grad or intercepts.requires_grad):
+        # Training: one product and one sum over the taps. The tap-by-tap loop below would make
+        # autograd give each of its 2k^2 selections a zero-filled gradient as large as the whole
+        # (B, n, K, H, W) input, then add them up: that zero-filling and adding was a third of a
+        # `base` training step (docs/PERFORMANCE.md, "Training on the CPU").
+        taps = neighbourhood.unsqueeze(1)  # (B, 1, K, H, W)
+        return (slopes * taps).sum(2), (intercepts * taps).sum(2)
     slope = slopes[:, :, 0] * neighbourhood[:, 0:1]
     intercept = intercepts[:, :, 0] * neighbourhood[:, 0:1]
     for tap in range(1, slopes.shape[2]):  # accumulate tap by tap: no (B, n, K, H, W) temporary
@@ -198,12 +205,14 @@ def _soft_keypoint_gradient(
     V_i = slope_i * tau + intercept_i. As s -> 0 it is the hard rendering. ``t``: (B, N, 1, 1).
     """
     video = torch.addcmul(intercept[:, :1], slope[:, :1], t)
-    d_slope = slope[:, 1:] - slope[:, :-1]
-    d_intercept = intercept[:, 1:] - intercept[:, :-1]
-    for j in range(1, keypoints.shape[1] - 1):
-        step = torch.sigmoid((t - keypoints[:, j : j + 1]) / softness)
-        jump = torch.addcmul(d_intercept[:, j - 1 : j], d_slope[:, j - 1 : j], t)
-        video = video + step * jump
+    # unbind, not slicing: autograd gathers the pieces' gradients in one stack instead of
+    # zero-filling a whole-tensor gradient for every slice
+    d_slopes = (slope[:, 1:] - slope[:, :-1]).unsqueeze(2).unbind(1)
+    d_intercepts = (intercept[:, 1:] - intercept[:, :-1]).unsqueeze(2).unbind(1)
+    interior = keypoints[:, 1:-1].unsqueeze(2).unbind(1)
+    for knot, d_slope, d_intercept in zip(interior, d_slopes, d_intercepts, strict=True):
+        step = torch.sigmoid((t - knot) / softness)
+        video = video + step * torch.addcmul(d_intercept, d_slope, t)
     return video
 
 

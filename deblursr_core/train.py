@@ -73,6 +73,7 @@ class TrainConfig:
     progress: bool = True
     loss: str = 'l1'  # 'l1' (the paper's), 'mse' or 'psnr' (minus the mean PSNR per frame, the
     #                   tables' metric; psnr_loss): fine-tuning phases
+    precision: str = 'fp32'  # 'bf16': backbone and head under bfloat16 autocast (PRECISIONS)
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights with this
     #                   decay (e.g. 0.999) and write it as model.pt, the inference checkpoint
     init: str | None = None  # start from these weights ('fast', 'default' or a checkpoint path):
@@ -134,6 +135,9 @@ def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 LOSSES = {'l1': F.l1_loss, 'mse': F.mse_loss, 'psnr': psnr_loss}
+# The autocast dtype of each --precision. bfloat16 keeps float32's range, so it needs no loss
+# scaling (float16 would); docs/PERFORMANCE.md, "Training on the CPU", has the measured speeds.
+PRECISIONS: dict[str, torch.dtype | None] = {'fp32': None, 'bf16': torch.bfloat16}
 
 
 def _loss(
@@ -218,6 +222,8 @@ def train(
         raise ConfigError(f'loss must be one of {sorted(LOSSES)}, got {cfg.loss!r}')
     if isinstance(cfg.warmup, bool) or not isinstance(cfg.warmup, int) or cfg.warmup < 0:
         raise ConfigError(f'warmup must be a number of steps >= 0, got {cfg.warmup!r}')
+    if cfg.precision not in PRECISIONS:
+        raise ConfigError(f'precision must be one of {PRECISIONS}, got {cfg.precision!r}')
     if not 0.0 <= cfg.ema < 1.0:
         raise ConfigError(f'ema must be a decay in [0, 1), got {cfg.ema}')
     if cfg.threads:
@@ -236,6 +242,7 @@ def train(
     )
     torch.manual_seed(cfg.seed)
     model = DeblurSRNet(model_cfg).to(device)
+    model.autocast_dtype = PRECISIONS[cfg.precision]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     out = Path(cfg.out)
     start_step, elapsed_before = 0, 0.0

@@ -58,7 +58,11 @@ class PixelHead(nn.Module):
         features: torch.Tensor,
         coords: torch.Tensor,
         skip: torch.Tensor | None = None,
+        planes: bool = False,
     ) -> torch.Tensor:
+        """``planes``: return (B, P, H, W) instead, the output layer computed channel-first (one
+        batched GEMM on the transposed pixel-last activations): no transposing copy of the
+        P-channel output, forward or backward, as permuting (B, H, W, P) would need."""
         x = linear_last(coords.permute(0, 2, 3, 1), self.coords)  # (1 or B, H, W, d)
         x = x + features.permute(0, 2, 3, 1)  # broadcast over the batch; a new tensor
         if skip is not None:
@@ -66,4 +70,13 @@ class PixelHead(nn.Module):
         x = x.relu_()
         for block in self.blocks:
             x = block(x)
-        return linear_last(x, self.out)
+        if not planes:
+            return linear_last(x, self.out)
+        b, h, w, d = x.shape
+        weight = self.out.weight.flatten(1)  # (P, d)
+        out = torch.baddbmm(
+            self.out.bias[:, None],
+            weight.expand(b, -1, -1),
+            x.reshape(b, h * w, d).transpose(1, 2),
+        )
+        return out.view(b, -1, h, w)

@@ -7,6 +7,7 @@ once and render many timestamps in chunks.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -99,6 +100,10 @@ class DeblurSRNet(nn.Module):
         # The authors' last 1x1 conv sees the raw input at full resolution; with a coarse backbone
         # (backbone_scale > 1) this projection gives the head the same pixel-exact view.
         self.skip = nn.Conv2d(cfg.input_channels, cfg.feature_dim, 1) if cfg.input_skip else None
+        # Mixed precision (a run-time setting, not part of the weights): None, or the dtype the
+        # backbone and head run in under torch.autocast (training: `deblursr train --precision
+        # bf16`). The representation is decoded and rendered in float32 either way.
+        self.autocast_dtype: torch.dtype | None = None
 
     @property
     def parameter_count(self) -> int:
@@ -130,10 +135,40 @@ class DeblurSRNet(nn.Module):
             raise InputError("keypoints are predicted (keypoints='auto'): do not pass them")
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
+        with self._autocast(blurry.device):
+            raw, grid_hw, keypoints = self._raw(blurry, voxel, scale, keypoints)
+        raw = raw.to(blurry.dtype)  # a no-op unless the head ran under autocast
+        if grid_hw != out_hw:
+            raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
+        if scale > 1:
+            blurry = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False)
+            blurry = blurry.clamp(0.0, 1.0)
+        if cfg.representation == 'poly':
+            return Representation(blurry=blurry, coefficients=raw)
+        return self._spike_parameters(raw, blurry, out_hw, keypoints)
+
+    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device.type, dtype=self.autocast_dtype)
+
+    def _raw(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor,
+        scale: int,
+        keypoints: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[int, int], torch.Tensor | None]:
+        """Backbone and head: the raw parameter planes (B, P, Hg, Wg) on the grid ``grid_hw``,
+        and the keypoints where a coarse-grid head has already decoded them."""
+        cfg = self.cfg
+        h, w = blurry.shape[-2:]
+        out_hw = (h * scale, w * scale)
         features, extra = self._backbone(blurry, voxel)
         grid_hw = tuple(features.shape[-2:])
         if cfg.head_grid == 'output':
-            raw = depth_to_space(self._cells(blurry, voxel, features, extra, scale), out_hw)
+            raw = self._cells(blurry, voxel, features, extra, scale, planes=True)
+            grid_hw = out_hw
         else:
             if cfg.head_grid == 'subpixel':  # parameters on the input grid, from the coarse one
                 raw = depth_to_space(self._cells(blurry, voxel, features, extra, 1), (h, w))
@@ -145,19 +180,12 @@ class DeblurSRNet(nn.Module):
                 # Keypoints on the coarse grid, then interpolated: a convex combination of
                 # monotone sequences is monotone, and the ends are re-pinned to -1 and +1.
                 n = cfg.n_segments
-                inner = keypoints_from_logits(raw[:, :n])[:, 1:-1]
+                inner = keypoints_from_logits(raw[:, :n].to(blurry.dtype))[:, 1:-1]
                 inner = F.interpolate(inner, out_hw, mode='bilinear', align_corners=False)
                 ones = torch.ones_like(inner[:, :1])
                 keypoints = torch.cat([-ones, inner, ones], 1)
                 raw = raw[:, n:]
-            if grid_hw != out_hw:
-                raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
-        if scale > 1:
-            blurry = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False)
-            blurry = blurry.clamp(0.0, 1.0)
-        if cfg.representation == 'poly':
-            return Representation(blurry=blurry, coefficients=raw)
-        return self._spike_parameters(raw, blurry, out_hw, keypoints)
+        return raw, grid_hw, keypoints
 
     @property
     def predicts_cells(self) -> bool:
@@ -205,8 +233,10 @@ class DeblurSRNet(nn.Module):
         features: torch.Tensor,
         extra: torch.Tensor | None,
         scale: int,
+        planes: bool = False,
     ) -> torch.Tensor:
-        """The 'output' or 'subpixel' head's raw parameters as (B, Hb, Wb, s, s, P) cells."""
+        """The 'output' or 'subpixel' head's raw parameters as (B, Hb, Wb, s, s, P) cells; with
+        ``planes`` (the 'output' head only) as the (B, P, H, W) planes ``predict`` decodes."""
         cfg = self.cfg
         transform = cfg.event_transform == 'log1p'
         if cfg.head_grid == 'subpixel':
@@ -225,6 +255,8 @@ class DeblurSRNet(nn.Module):
             if skip.shape[-2:] != features.shape[-2:]:
                 skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
         coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
+        if planes:
+            return self.head(features, coords, skip, planes=True)
         return self.head(features, coords, skip)[:, :, :, None, None]
 
     def _input_skip(
@@ -257,8 +289,8 @@ class DeblurSRNet(nn.Module):
         b, n, taps = raw.shape[0], cfg.n_segments, self.taps
         if cfg.keypoints == 'auto':
             if keypoints is None:  # else predict() already made them on the coarse grid
-                keypoints = keypoints_from_logits(raw[:, :n])
-                raw = raw[:, n:]
+                logits, raw = raw.split([n, raw.shape[1] - n], 1)
+                keypoints = keypoints_from_logits(logits)
         else:
             if keypoints is None:
                 raise InputError(
@@ -273,9 +305,11 @@ class DeblurSRNet(nn.Module):
             if tuple(keypoints.shape[-2:]) != out_hw:
                 keypoints = F.interpolate(keypoints, out_hw, mode='nearest')
             keypoints = keypoints.to(raw.dtype)
-        slopes = raw[:, : n * taps].reshape(b, n, taps, *out_hw)
+        # split, not slicing: autograd then joins the parts' gradients in one concatenation
+        slopes, intercepts = raw.split(n * taps, 1)
+        slopes = slopes.reshape(b, n, taps, *out_hw)
         # Residual intercepts: the raw value is the offset from the identity kernel (centre tap 1).
-        intercepts = raw[:, n * taps :].reshape(b, n, taps, *out_hw)
+        intercepts = intercepts.reshape(b, n, taps, *out_hw)
         identity = torch.zeros(taps, dtype=raw.dtype, device=raw.device)
         identity[taps // 2] = 1.0
         intercepts = intercepts + identity.view(1, 1, taps, 1, 1)

@@ -44,7 +44,8 @@ def depth_to_space(cells: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor
     ``out_hw``: a view of the same memory when s = 1, else one contiguous copy."""
     b, hb, wb, s, _, p = cells.shape
     if s == 1:
-        planes = cells[:, :, :, 0, 0].permute(0, 3, 1, 2)
+        # a reshape, not indexing [..., 0, 0, :]: its gradient is a view, not a zero-filled copy
+        planes = cells.reshape(b, hb, wb, p).permute(0, 3, 1, 2)
     else:
         planes = cells.permute(0, 5, 1, 3, 2, 4).reshape(b, p, hb * s, wb * s)
     h, w = out_hw

@@ -14,6 +14,7 @@ from deblursr_core.spiking import (
     keypoints_from_logits,
     render_spikes,
     render_spikes_reference,
+    segment_coefficients,
     segment_index,
 )
 
@@ -146,6 +147,29 @@ def test_gradients_reach_every_spiking_parameter() -> None:
     render(*inputs).square().sum().backward()
     for x in inputs:
         assert torch.all(x.grad != 0), 'every parameter gets a gradient'
+
+
+def test_training_and_inference_contract_the_taps_alike_and_match_the_reference_gradient() -> None:
+    # segment_coefficients has two forms: a tap loop when no gradient is wanted, one product and
+    # sum when one is (the loop's slices cost a zero-filled full gradient each). Both must give
+    # the same coefficients, and the gradient of the whole render the reference loop's.
+    logits, slopes, intercepts, blurry = _random_params(b=2, n=4, k=3, h=5, w=6)
+    neighbourhood = blurry_neighbourhood(blurry, 3)
+    with torch.no_grad():
+        loop = segment_coefficients(slopes, intercepts, neighbourhood)
+    grad_slopes = slopes.clone().requires_grad_()
+    product = segment_coefficients(grad_slopes, intercepts, neighbourhood)
+    for a, b in zip(loop, product, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    tau = torch.linspace(-1.0, 1.0, 9, dtype=torch.float64)
+    grads = []
+    for renderer in (render_spikes, render_spikes_reference):
+        inputs = tuple(x.clone().requires_grad_() for x in (logits, slopes, intercepts))
+        video = renderer(keypoints_from_logits(inputs[0]), inputs[1], inputs[2], blurry, tau)
+        (video * torch.linspace(0.5, 2.0, 9, dtype=torch.float64)[:, None, None]).sum().backward()
+        grads.append([x.grad for x in inputs])
+    for fast, reference in zip(*grads, strict=True):
+        torch.testing.assert_close(fast, reference, rtol=1e-10, atol=1e-12)
 
 
 def test_heuristic_keypoints_snap_to_the_nearest_event_in_each_window() -> None:

@@ -137,6 +137,24 @@ def test_a_few_steps_on_the_psnr_loss_raise_the_mean_psnr(split, tmp_path) -> No
     assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 1.0  # dB of mean PSNR gained
 
 
+def test_bf16_training_tracks_fp32_and_keeps_float32_weights(split, tmp_path) -> None:
+    common = dict(steps=30, batch_size=4, crop=(24, 32), checkpoint_every=100, loss='psnr')
+    fp32 = train(_cfg(split, tmp_path / 'fp32', **common))['losses']
+    bf16 = train(_cfg(split, tmp_path / 'bf16', precision='bf16', **common))['losses']
+    # same weights and batch at step 1: bfloat16's 8-bit mantissa moves the loss by a hair
+    assert abs(bf16[0] - fp32[0]) < 0.05
+    assert bf16 != fp32  # and autocast did run
+    assert np.mean(bf16[-5:]) < np.mean(bf16[:5]) - 1.0
+    model, _, _ = load_checkpoint(tmp_path / 'bf16' / 'model.pt')
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert model.autocast_dtype is None  # precision is the run's setting, not the checkpoint's
+
+
+def test_a_bad_precision_is_refused(split, tmp_path) -> None:
+    with pytest.raises(ConfigError, match='precision'):
+        train(_cfg(split, tmp_path / 'run', precision='fp16'))
+
+
 def test_resume_continues_exactly_where_it_stopped(split, tmp_path):
     straight = train(_cfg(split, tmp_path / 'a'))
     first = train(_cfg(split, tmp_path / 'b'), stop_after=4)

@@ -151,3 +151,27 @@ def test_keypoints_interpolated_from_the_coarse_grid_stay_monotone_and_spanning(
     assert kp.shape == (1, 6, 26, 34)
     assert torch.all(kp[:, 0] == -1) and torch.all(kp[:, -1] == 1)
     assert torch.all(kp[:, 1:] >= kp[:, :-1])
+
+
+def test_the_head_s_channel_first_planes_equal_its_pixel_last_output_and_gradients() -> None:
+    # predict() takes the per-pixel head's output as (B, P, H, W) planes computed channel-first
+    # (training: no transposing copy); the fused CPU renderer reads the pixel-last cells. Same
+    # numbers, same gradients.
+    torch.manual_seed(0)
+    cfg = ModelConfig.preset('base', **TINY)
+    net = DeblurSRNet(cfg).double()
+    _perturb_output_layer(net)
+    features = torch.randn(2, cfg.feature_dim, 5, 7, dtype=torch.float64)
+    coords = coordinate_grid((5, 7), (5, 7), 'local', features)
+    outputs, grads = [], []
+    for planes in (False, True):
+        net.zero_grad()
+        out = net.head(features, coords, planes=planes)
+        out = out if planes else out.permute(0, 3, 1, 2)
+        weight = torch.linspace(-1.0, 1.0, out.numel(), dtype=torch.float64).view_as(out)
+        (out * weight).sum().backward()
+        outputs.append(out.detach())
+        grads.append([p.grad.clone() for p in net.head.parameters()])
+    torch.testing.assert_close(outputs[0], outputs[1], rtol=1e-12, atol=1e-12)
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
