@@ -89,18 +89,26 @@ def parse_spec(spec: str) -> tuple[str, dict]:
     return name, changes
 
 
-def bench_preset(spec: str, h: int, w: int, device: torch.device, repeats: int, n_events: int):
+def bench_preset(
+    spec: str,
+    h: int,
+    w: int,
+    device: torch.device,
+    repeats: int,
+    n_events: int,
+    precision: str = 'fp32',
+):
     """``spec``: a preset (random weights: the cost does not depend on them) or 'shipped:NAME',
     the shipped checkpoint itself (``Deblurrer.load(NAME)``)."""
     if spec.startswith('shipped:'):
-        deblurrer = Deblurrer.load(spec.partition(':')[2], device=device)
+        deblurrer = Deblurrer.load(spec.partition(':')[2], device=device, precision=precision)
         cfg, net = deblurrer.cfg, deblurrer.model
     else:
         name, changes = parse_spec(spec)
         cfg = ModelConfig.preset(name, **changes)
         net = DeblurSRNet(cfg)
         _random_head(net)
-        deblurrer = Deblurrer.from_model(net, cfg, device=device)
+        deblurrer = Deblurrer.from_model(net, cfg, device=device, precision=precision)
     model = deblurrer.model
     blurry, events = _scene(h, w, n_events)
     voxel = voxelize_events(events, T0, T1, h, w, cfg.bins, cfg.voxel_mode)
@@ -221,19 +229,28 @@ def main(argv: list[str] | None = None) -> None:
         "'shipped:fast' / 'shipped:default' for the shipped checkpoints",
     )
     parser.add_argument('--events', type=int, default=50_000, help='events per exposure')
+    parser.add_argument(
+        '--precision',
+        choices=('fp32', 'bf16'),
+        default='fp32',
+        help="the network's (Deblurrer(precision=)): bf16 = bfloat16 autocast",
+    )
     parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'model.json'))
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     rows = []
     load_before = os.getloadavg()
-    print(f'device {device}, {args.threads} threads, load average {load_before[0]:.1f}')
+    print(
+        f'device {device}, {args.threads} threads, {args.precision}, '
+        f'load average {load_before[0]:.1f}'
+    )
     print(COLUMNS)
     for name in args.presets:
         for h, w in RESOLUTIONS:
             heavy = name.startswith('paper') and device.type != 'cuda'
             repeats = 2 if heavy else args.repeats
-            row = bench_preset(name, h, w, device, repeats, args.events)
+            row = bench_preset(name, h, w, device, repeats, args.events, args.precision)
             rows.append(row)
             print(_format_row(row), flush=True)
     reference = bench_reference(device, 2)
@@ -253,6 +270,7 @@ def main(argv: list[str] | None = None) -> None:
         'torch': torch.__version__,
         'machine': platform.processor() or platform.machine(),
         'events_per_exposure': args.events,
+        'precision': args.precision,
         'load_average_before_after': [load_before[0], os.getloadavg()[0]],
         'rows': rows,
         'reference_renderer': reference,

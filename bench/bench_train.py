@@ -22,7 +22,8 @@ import torch
 from common import machine_info
 
 from deblursr_core.network import DeblurSRNet, ModelConfig
-from deblursr_core.train import LOSSES, PRECISIONS
+from deblursr_core.network.model import PRECISIONS
+from deblursr_core.train import LOSSES
 
 CASES = (
     ('base', 'spike'),

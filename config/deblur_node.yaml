@@ -14,6 +14,7 @@
     scale: 1
     model: 'fast'
     device: 'cpu'
+    precision: 'fp32'
     num_threads: 0
     executor: 'events'
     window_timeout_s: 0.5

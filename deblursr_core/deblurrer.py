@@ -22,10 +22,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from deblursr_core import render_cpu
 from deblursr_core.checkpoint import load_checkpoint
-from deblursr_core.errors import InputError, ModelNotAvailableError
+from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import DeblurSRNet
+from deblursr_core.network.model import PRECISIONS, DeblurSRNet
 from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
@@ -125,11 +125,19 @@ class Deblurrer:
         cfg: ModelConfig,
         device: str | torch.device = 'cpu',
         meta: dict[str, Any] | None = None,
+        precision: str = 'fp32',
     ) -> None:
+        if precision not in PRECISIONS:
+            raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {precision!r}')
         self.device = resolve_device(device)
         self.cfg = cfg
         self.meta = dict(meta or {})
         self.model = model.to(self.device).eval()
+        # 'bf16': the backbone and head under bfloat16 autocast, the rendering in float32. Faster
+        # where the CPU has AMX / AVX512-BF16 or on a recent GPU (docs/PERFORMANCE.md), slower on
+        # other CPUs; default.pt's test PSNR moved by 0.001 dB.
+        self.precision = precision
+        self.model.autocast_dtype = PRECISIONS[precision]
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
         # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
@@ -152,9 +160,13 @@ class Deblurrer:
 
     @classmethod
     def load(
-        cls, model: str | os.PathLike[str] = 'default', device: str | torch.device = 'cpu'
+        cls,
+        model: str | os.PathLike[str] = 'default',
+        device: str | torch.device = 'cpu',
+        precision: str = 'fp32',
     ) -> Deblurrer:
-        """'default' | 'fast' (the shipped models) or the path of any checkpoint."""
+        """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
+        'fp32' or 'bf16' (the network under bfloat16 autocast)."""
         name = str(model)
         if name in SHIPPED_MODELS:
             path = MODELS_DIR / SHIPPED_MODELS[name]
@@ -167,15 +179,19 @@ class Deblurrer:
         else:
             path = Path(name)
         net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
-        return cls(net, cfg, device=device, meta=meta)
+        return cls(net, cfg, device=device, meta=meta, precision=precision)
 
     @classmethod
     def from_model(
-        cls, model: DeblurSRNet, cfg: ModelConfig, device: str | torch.device = 'cpu'
+        cls,
+        model: DeblurSRNet,
+        cfg: ModelConfig,
+        device: str | torch.device = 'cpu',
+        precision: str = 'fp32',
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
-        return cls(model, cfg, device=device)
+        return cls(model, cfg, device=device, precision=precision)
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real

@@ -34,7 +34,7 @@ from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
 from deblursr_core.data.dataset import DeblurDataset
 from deblursr_core.errors import ConfigError
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import DeblurSRNet
+from deblursr_core.network.model import PRECISIONS, DeblurSRNet
 
 __all__ = ['TrainConfig', 'lr_at', 'model_config_for', 'train']
 
@@ -135,9 +135,6 @@ def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 LOSSES = {'l1': F.l1_loss, 'mse': F.mse_loss, 'psnr': psnr_loss}
-# The autocast dtype of each --precision. bfloat16 keeps float32's range, so it needs no loss
-# scaling (float16 would); docs/PERFORMANCE.md, "Training on the CPU", has the measured speeds.
-PRECISIONS: dict[str, torch.dtype | None] = {'fp32': None, 'bf16': torch.bfloat16}
 
 
 def _loss(
@@ -223,7 +220,7 @@ def train(
     if isinstance(cfg.warmup, bool) or not isinstance(cfg.warmup, int) or cfg.warmup < 0:
         raise ConfigError(f'warmup must be a number of steps >= 0, got {cfg.warmup!r}')
     if cfg.precision not in PRECISIONS:
-        raise ConfigError(f'precision must be one of {PRECISIONS}, got {cfg.precision!r}')
+        raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {cfg.precision!r}')
     if not 0.0 <= cfg.ema < 1.0:
         raise ConfigError(f'ema must be a decay in [0, 1), got {cfg.ema}')
     if cfg.threads:

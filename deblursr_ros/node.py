@@ -91,8 +91,9 @@ class ModelLoadError(RuntimeError):
     """The model named by the ``model`` parameter could not be loaded: the node does not start."""
 
 
-def load_model(name: str, device: str) -> Model:
-    """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device``."""
+def load_model(name: str, device: str, precision: str = 'fp32') -> Model:
+    """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
+    the network's, 'fp32' or 'bf16'; EDI has no network)."""
     try:
         if name == 'edi':
             from deblursr_core import EDI
@@ -100,7 +101,7 @@ def load_model(name: str, device: str) -> Model:
             return EDI()  # numpy: runs on the CPU whatever the device
         from deblursr_core import Deblurrer
 
-        deblurrer = Deblurrer.load(model=name, device=device)
+        deblurrer = Deblurrer.load(model=name, device=device, precision=precision)
         deblurrer.warm_up()  # compile before the first frame, not on it
         return deblurrer
     except Exception as error:  # any failure to load is fatal at start, with its reason
@@ -120,7 +121,7 @@ class DeblurNode(Node):
             import torch
 
             torch.set_num_threads(p.num_threads)
-        self.model = model if model is not None else load_model(p.model, p.device)
+        self.model = model if model is not None else load_model(p.model, p.device, p.precision)
         self.windower = Windower(p.window_config())
         self.decoder = EventDecoder()
         decoder_warm_up()  # compile the decoders before the first packet, not on it
@@ -487,6 +488,7 @@ class DeblurNode(Node):
         inference_values: dict[str, object] = {
             'model': p.model,
             'device': p.device,
+            'precision': p.precision,
             'latency_p50_ms': lat50 * 1e3,
             'latency_p99_ms': lat99 * 1e3,
             'inference_p50_ms': inf50 * 1e3,

@@ -147,6 +147,12 @@ class NodeParams:
         'path',
     )
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
+    precision: str = _p(
+        'fp32',
+        "'bf16': the network under bfloat16 autocast, rendering in float32 (faster on CPUs with "
+        'AMX / AVX512-BF16 and on recent GPUs, slower on other CPUs)',
+        choices=('fp32', 'bf16'),
+    )
     num_threads: int = _p(
         0, 'torch intra-op threads for inference (0 = torch default)', low=0, high=256
     )

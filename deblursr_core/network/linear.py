@@ -50,6 +50,8 @@ def matmul_last(
         _FUSED
         and x_last.device.type == 'cpu'
         and x_last.dtype == torch.float32
+        and (add is None or add.dtype == torch.float32)
+        and not torch.is_autocast_enabled('cpu')  # the fused op knows no autocast: F.linear does
         and not (torch.is_grad_enabled() and (weight.requires_grad or x_last.requires_grad))
     )
     if fused:

@@ -24,7 +24,12 @@ from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
 from deblursr_core.spiking import keypoints_from_logits, render_spikes
 
-__all__ = ['DeblurSRNet', 'Representation', 'coordinate_grid']
+__all__ = ['PRECISIONS', 'DeblurSRNet', 'Representation', 'coordinate_grid']
+
+# The autocast dtype of each precision (`deblursr train --precision`, `Deblurrer(precision=)`).
+# bfloat16 keeps float32's range, so training needs no loss scaling (float16 would);
+# docs/PERFORMANCE.md, "Training on the CPU", has the measured speeds.
+PRECISIONS: dict[str, torch.dtype | None] = {'fp32': None, 'bf16': torch.bfloat16}
 
 
 @dataclass
@@ -202,8 +207,10 @@ class DeblurSRNet(nn.Module):
                 f"predict_cells needs head_grid 'output' or 'subpixel', not {self.cfg.head_grid!r}"
             )
         self._check_inputs(blurry, voxel, 1)
-        features, extra = self._backbone(blurry, voxel)
-        return self._cells(blurry, voxel, features, extra, 1)
+        with self._autocast(blurry.device):
+            features, extra = self._backbone(blurry, voxel)
+            cells = self._cells(blurry, voxel, features, extra, 1)
+        return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
     def _backbone(
         self, blurry: torch.Tensor, voxel: torch.Tensor

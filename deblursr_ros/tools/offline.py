@@ -195,12 +195,12 @@ def choose_topics(
     return BagTopics(events, frames, exposure, truth)
 
 
-def load_model(name: str, device: str = 'cpu') -> Any:
+def load_model(name: str, device: str = 'cpu', precision: str = 'fp32') -> Any:
     """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a
     path."""
     from deblursr_ros.node import load_model as node_load_model
 
-    return node_load_model(name, device)
+    return node_load_model(name, device, precision)
 
 
 def psnr(estimate: NDArray[np.floating], truth: NDArray[np.floating]) -> float:
@@ -277,7 +277,7 @@ class OfflineRun:
 
         self.params = params
         self.topics = topics
-        self.model = load_model(params.model, params.device)
+        self.model = load_model(params.model, params.device, params.precision)
         self.windower = Windower(params.window_config())
         self.decoder = EventDecoder()
         self.exposure_ns = params.exposure_us * 1000
@@ -446,6 +446,12 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument(
         '--device', default=None, help='torch device: cpu, cuda, cuda:N (node default)'
     )
+    parser.add_argument(
+        '--precision',
+        default=None,
+        choices=('fp32', 'bf16'),
+        help='the network under bfloat16 autocast or not (node default: fp32)',
+    )
     parser.add_argument('--frames-per-exposure', type=int, default=None)
     parser.add_argument(
         '--exposure-us',
@@ -478,6 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in (
                 'model',
                 'device',
+                'precision',
                 'frames_per_exposure',
                 'exposure_us',
                 'stamp_position',

@@ -7,7 +7,7 @@ import torch
 import deblursr_core.deblurrer as deblurrer_module
 from deblursr_core import EDI, EVENT_DTYPE, Deblurrer
 from deblursr_core.checkpoint import save_checkpoint
-from deblursr_core.errors import EventError, InputError, ModelNotAvailableError
+from deblursr_core.errors import ConfigError, EventError, InputError, ModelNotAvailableError
 from deblursr_core.events import make_events
 from deblursr_core.network import DeblurSRNet, ModelConfig
 
@@ -159,3 +159,27 @@ def test_consecutive_deblurs_reuse_the_event_tensor_without_leaking_a_window(
     deblurrer.deblur(scene.blurry[:20, :24], scene.events[:0], scene.exposure, ts)
     got = deblurrer.deblur(scene.blurry, scene.events[::2], scene.exposure, ts)
     np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize('fused', [True, False])
+def test_bf16_precision_runs_the_network_under_autocast_and_stays_close_to_fp32(
+    scene, fused
+) -> None:
+    # The shipped default on the same inputs: fp32 and bf16 (both renderers: the fused CPU one
+    # reads predict_cells, the torch one predict).
+    frames = {}
+    for precision in ('fp32', 'bf16'):
+        d = Deblurrer.load('default', precision=precision)
+        d.fused_render = fused
+        ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+        frames[precision] = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+        assert frames[precision].dtype == np.float32
+    diff = np.abs(frames['bf16'] - frames['fp32'])
+    assert diff.max() > 0  # bfloat16 did run
+    # an 8-bit level is 3.9e-3; single pixels move more where a keypoint moves past a timestamp
+    assert diff.mean() < 2e-3 and diff.max() < 0.2
+
+
+def test_a_bad_precision_is_a_clear_error() -> None:
+    with pytest.raises(ConfigError, match="precision must be one of \\['bf16', 'fp32'\\]"):
+        Deblurrer.load('fast', precision='fp16')

@@ -181,3 +181,18 @@ def test_a_bag_corrupt_in_the_middle_ends_deblur_bag_with_a_clear_error(
         f'deblur_bag: error: {corrupt}: the bag looks truncated or corrupt'
         in capsys.readouterr().err
     )
+
+
+def test_the_precision_parameter_reaches_the_model(
+    synthetic_bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    # deblur_bag --precision bf16: the node's loader gives the Deblurrer that precision, and the
+    # frames come out (bfloat16 network, float32 rendering)
+    assert offline.load_model(str(checkpoint), 'cpu', 'bf16').precision == 'bf16'
+    assert offline.load_model(str(checkpoint)).precision == 'fp32'
+    argv = [str(synthetic_bag), '--out', str(tmp_path), '--model', str(checkpoint)]
+    assert offline.main([*argv, '--precision', 'bf16', '--no-progress']) == 0
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert metrics['sharp_frames'] > 0
+    with pytest.raises(SystemExit):
+        offline.main([*argv, '--precision', 'fp16'])
