@@ -151,7 +151,7 @@ def rows_scaling(d: dict) -> list[Row]:
 
 
 def rows_train(d: dict) -> list[Row]:
-    return [('train', r['case'], r['median_s'], 's/step', '') for r in d.get('rows', [])]
+    return [('train', r['case'], r['median_s'] * 1e3, 'ms/step', '') for r in d.get('rows', [])]
 
 
 def rows_node(d: dict) -> list[Row]:
