@@ -30,6 +30,7 @@ from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
 __all__ = [
+    'ENSEMBLES',
     'MODELS_DIR',
     'SHIPPED_MODELS',
     'Deblurrer',
@@ -116,6 +117,9 @@ def check_timestamps(timestamps: ArrayLike, t0: int, t1: int) -> NDArray[np.int6
     return ts
 
 
+ENSEMBLES = ('none', 'flips')
+
+
 class Deblurrer:
     """A trained DeblurSR network behind the public ``deblur`` call."""
 
@@ -126,7 +130,10 @@ class Deblurrer:
         device: str | torch.device = 'cpu',
         meta: dict[str, Any] | None = None,
         precision: str = 'fp32',
+        ensemble: str = 'none',
     ) -> None:
+        if ensemble not in ENSEMBLES:
+            raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
         if precision not in PRECISIONS:
             raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {precision!r}')
         self.device = resolve_device(device)
@@ -137,6 +144,10 @@ class Deblurrer:
         # where the CPU has AMX / AVX512-BF16 or on a recent GPU (docs/PERFORMANCE.md), slower on
         # other CPUs; default.pt's test PSNR moved by 0.001 dB.
         self.precision = precision
+        # 'flips': the geometric self-ensemble, the mean over the four mirror images of the input
+        # (each output mirrored back): 4x the network and rendering, +0.1 dB on the test split
+        # (docs/RESULTS.md). 'none': one pass.
+        self.ensemble = ensemble
         self.model.autocast_dtype = PRECISIONS[precision]
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -164,9 +175,11 @@ class Deblurrer:
         model: str | os.PathLike[str] = 'default',
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
+        ensemble: str = 'none',
     ) -> Deblurrer:
         """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
-        'fp32' or 'bf16' (the network under bfloat16 autocast)."""
+        'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
+        (the mean over the input's four mirror images, 4x the compute)."""
         name = str(model)
         if name in SHIPPED_MODELS:
             path = MODELS_DIR / SHIPPED_MODELS[name]
@@ -179,7 +192,7 @@ class Deblurrer:
         else:
             path = Path(name)
         net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
-        return cls(net, cfg, device=device, meta=meta, precision=precision)
+        return cls(net, cfg, device=device, meta=meta, precision=precision, ensemble=ensemble)
 
     @classmethod
     def from_model(
@@ -188,10 +201,11 @@ class Deblurrer:
         cfg: ModelConfig,
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
+        ensemble: str = 'none',
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
-        return cls(model, cfg, device=device, precision=precision)
+        return cls(model, cfg, device=device, precision=precision, ensemble=ensemble)
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real
@@ -274,15 +288,42 @@ class Deblurrer:
         scale: int,
         voxel_t: torch.Tensor,
     ) -> NDArray[np.float32]:
-        """``deblur`` from the event tensor on: the network, then the renderer."""
+        """``deblur`` from the event tensor on: the network, then the renderer; with the flip
+        self-ensemble, the mean of the four passes on the mirrored inputs, each mirrored back."""
         cfg = self.cfg
         (t0, t1), (h, w) = exposure, frame.shape
-        blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
         keypoints = None
         if cfg.representation == 'spike' and cfg.keypoints == 'heuristic':
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
         tau_np = normalized_time(ts, t0, t1).astype(np.float32)
+        if self.ensemble == 'none':
+            return self._single_pass(frame, voxel_t, keypoints, tau_np, scale)
+        total = None
+        # The event tensor is per pixel, so mirroring it is mirroring the events' coordinates.
+        for dims in ((), (-1,), (-2,), (-2, -1)):  # the last axes: W, H, both (any layout)
+            out = self._single_pass(
+                np.ascontiguousarray(np.flip(frame, dims)) if dims else frame,
+                voxel_t.flip(dims) if dims else voxel_t,
+                keypoints.flip(dims) if dims and keypoints is not None else keypoints,
+                tau_np,
+                scale,
+            )
+            out = np.flip(out, dims) if dims else out
+            total = out.copy() if total is None else np.add(total, out, out=total)
+        return np.multiply(total, 0.25, out=total)
+
+    def _single_pass(
+        self,
+        frame: NDArray[np.float32],
+        voxel_t: torch.Tensor,
+        keypoints: torch.Tensor | None,
+        tau_np: NDArray[np.float32],
+        scale: int,
+    ) -> NDArray[np.float32]:
+        cfg = self.cfg
+        h, w = frame.shape
+        blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
         fused = self.fused_render
         if fused == 'auto':
             fused = cfg.kernel_size > 1 or torch.get_num_threads() == 1
@@ -300,10 +341,12 @@ class Deblurrer:
         rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
         tau = torch.from_numpy(tau_np).to(self.device)
         chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
-        if ts.size <= chunk:  # the usual single pass: the rendered tensor's memory is the result
+        if (
+            tau_np.size <= chunk
+        ):  # the usual single pass: the rendered tensor's memory is the result
             return self.model.render(rep, tau)[0].clamp_(0.0, 1.0).cpu().numpy()
-        out = np.empty((ts.size, h * scale, w * scale), dtype=np.float32)
-        for start in range(0, ts.size, chunk):  # chunks bound memory
+        out = np.empty((tau_np.size, h * scale, w * scale), dtype=np.float32)
+        for start in range(0, tau_np.size, chunk):  # chunks bound memory
             frames = self.model.render(rep, tau[start : start + chunk])[0]
             out[start : start + chunk] = frames.clamp_(0.0, 1.0).cpu().numpy()
         return out

@@ -67,6 +67,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help='Table 1 rows (DeblurSR and the polynomial head), same budget',
     )
     p.add_argument(
+        '--model-flips',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help="Table 1 rows run with the flip self-ensemble (Deblurrer ensemble='flips': the mean "
+        'over the four mirror images of the input, 4x the compute)',
+    )
+    p.add_argument(
         '--ablation',
         type=_labelled,
         action='append',
@@ -260,6 +269,10 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         if c is None:
             figure_preds['EDI'] = preds
     models = {label: Deblurrer.load(path, device=device) for label, path in args.model}
+    models.update(
+        (label, Deblurrer.load(path, device=device, ensemble='flips'))
+        for label, path in args.model_flips
+    )
     for label, deblurrer in models.items():
         res, preds = evaluate_method(label, model_predictor(deblurrer), samples)
         res.budget = _budget(deblurrer)

@@ -1,6 +1,8 @@
 """Measure a flip self-ensemble: each checkpoint's PSNR / SSIM on a test split, plain and averaged over
 the four flips of its input (blurry frame and event coordinates flipped, the output flipped back).
-The figures are in docs/RESULTS.md ("What limits the models"); the ensemble is not used by the library.
+The figures are in docs/RESULTS.md ("What limits the models"). The library's own ensemble,
+`Deblurrer(ensemble='flips')`, mirrors the event tensor instead of the events; this tool, which mirrors
+the events and deblurs each mirror image, is its independent check (test/tools/test_flip_ensemble.py).
 
     tools/run.sh .venv/bin/python tools/flip_ensemble.py --data data/synth/test CKPT [CKPT ...]
 """

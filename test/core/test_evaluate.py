@@ -135,3 +135,24 @@ def test_a_fine_tuned_checkpoint_reports_every_stage_of_its_training() -> None:
     assert [s['steps'] for s in stages] == [10000, 3000]
     assert training_stages({'steps': 5}) == [{'steps': 5}]
     assert training_stages({}) == []
+
+
+def test_a_flip_ensemble_row_is_the_mean_over_the_four_mirror_images(setup, tmp_path):
+    from deblursr_core.deblurrer import Deblurrer
+    from deblursr_core.evaluate import evaluate_method, model_predictor
+
+    _root, test, _sr_test, ckpts = setup
+    md = tmp_path / 'flips.md'
+    argv = ['evaluate', '--data', str(test), '--model', f'plain={ckpts["spike"]}']
+    argv += ['--model-flips', f'flips={ckpts["spike"]}', '--out', str(md), '--device', 'cpu']
+    assert cli_main(argv) == 0
+    rows = {
+        r['label']: r for r in json.loads(md.with_suffix('.json').read_text())['tables']['table1']
+    }
+    samples = load_samples(test)
+    direct, _ = evaluate_method(
+        'x', model_predictor(Deblurrer.load(ckpts['spike'], ensemble='flips')), samples,
+        progress=False,
+    )  # fmt: skip
+    assert rows['flips']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
+    assert rows['flips']['psnr'] != rows['plain']['psnr']

@@ -76,3 +76,28 @@ def test_the_flip_average_is_flip_equivariant_and_differs_from_one_pass() -> Non
     exposure = tuple(int(v) for v in sample['exposure_ns'])
     plain = deblurrer.deblur(blurry, sample['events'], exposure, sample['gt_t_ns'])
     assert np.abs(plain - mean).max() > 1e-3
+
+
+def test_the_library_s_flip_ensemble_equals_the_tool_s_which_mirrors_the_events() -> None:
+    # Deblurrer(ensemble='flips') mirrors the event tensor; the tool mirrors the events and the
+    # frame and deblurs each: the same frames, on both renderers.
+    rng = np.random.default_rng(3)
+    sample = _sample(rng)
+    torch.manual_seed(0)
+    cfg = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+    net = DeblurSRNet(cfg)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, 0.05)
+    plain = Deblurrer.from_model(net, cfg)
+    flips = Deblurrer.from_model(net, cfg, ensemble='flips')
+    blurry = sample['blurry'].astype(np.float32) / 255.0
+    exposure = tuple(int(v) for v in sample['exposure_ns'])
+    for fused in (True, False):
+        plain.fused_render = flips.fused_render = fused
+        expected = _tool().flipped_mean(plain, sample)
+        got = flips.deblur(blurry, sample['events'], exposure, sample['gt_t_ns'])
+        np.testing.assert_allclose(got, expected, atol=2e-6)
+        assert (
+            np.abs(got - plain.deblur(blurry, sample['events'], exposure, sample['gt_t_ns'])).max()
+            > 1e-3
+        )
