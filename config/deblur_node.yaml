@@ -14,6 +14,7 @@
     scale: 1
     model: 'fast'
     device: 'cpu'
+    frame_noise: -1.0
     precision: 'fp32'
     num_threads: 0
     executor: 'events'

@@ -10,6 +10,7 @@ blurry frame + its events into sharp frames at any timestamps of the closed expo
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import threading
 from collections.abc import Iterator
@@ -24,6 +25,7 @@ from deblursr_core import render_cpu
 from deblursr_core.checkpoint import load_checkpoint
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
+from deblursr_core.frame_noise import check_frame_noise, denoise_frame
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import PRECISIONS, DeblurSRNet
 from deblursr_core.spiking import heuristic_keypoints
@@ -131,6 +133,7 @@ class Deblurrer:
         meta: dict[str, Any] | None = None,
         precision: str = 'fp32',
         ensemble: str = 'none',
+        frame_noise: float | None = None,
     ) -> None:
         if ensemble not in ENSEMBLES:
             raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
@@ -148,6 +151,13 @@ class Deblurrer:
         # (each output mirrored back): 4x the network and rendering, +0.1 dB on the test split
         # (docs/RESULTS.md). 'none': one pass.
         self.ensemble = ensemble
+        # The blurry frame's read-noise std (frame units): the renderer's integral normalization
+        # targets the frame after a bilateral filter for that noise (frame_noise.py), so the
+        # noise is not copied into every sharp frame. None: the checkpoint's record (the read
+        # noise of the frames it was trained on; 0 where it has none), 0: off (the paper's).
+        self.frame_noise = check_frame_noise(
+            self.meta.get('frame_noise', 0.0) if frame_noise is None else frame_noise
+        )
         self.model.autocast_dtype = PRECISIONS[precision]
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -176,10 +186,12 @@ class Deblurrer:
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
         ensemble: str = 'none',
+        frame_noise: float | None = None,
     ) -> Deblurrer:
         """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
-        (the mean over the input's four mirror images, 4x the compute)."""
+        (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
+        blurry frame's read-noise std for the normalization target (None: the checkpoint's)."""
         name = str(model)
         if name in SHIPPED_MODELS:
             path = MODELS_DIR / SHIPPED_MODELS[name]
@@ -192,7 +204,15 @@ class Deblurrer:
         else:
             path = Path(name)
         net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
-        return cls(net, cfg, device=device, meta=meta, precision=precision, ensemble=ensemble)
+        return cls(
+            net,
+            cfg,
+            device=device,
+            meta=meta,
+            precision=precision,
+            ensemble=ensemble,
+            frame_noise=frame_noise,
+        )
 
     @classmethod
     def from_model(
@@ -202,10 +222,18 @@ class Deblurrer:
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
         ensemble: str = 'none',
+        frame_noise: float = 0.0,
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
-        return cls(model, cfg, device=device, precision=precision, ensemble=ensemble)
+        return cls(
+            model,
+            cfg,
+            device=device,
+            precision=precision,
+            ensemble=ensemble,
+            frame_noise=frame_noise,
+        )
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real
@@ -324,6 +352,7 @@ class Deblurrer:
         cfg = self.cfg
         h, w = frame.shape
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
+        target = denoise_frame(frame, self.frame_noise)  # the normalization's; the net sees frame
         fused = self.fused_render
         if fused == 'auto':
             fused = cfg.kernel_size > 1 or torch.get_num_threads() == 1
@@ -331,7 +360,7 @@ class Deblurrer:
             cells = self.model.predict_cells(blurry_t, voxel_t)[0].numpy()
             return render_cpu.render_cells(
                 cells,
-                frame,
+                target,
                 tau_np,
                 cfg.n_segments,
                 cfg.kernel_size,
@@ -339,6 +368,9 @@ class Deblurrer:
                 threads=torch.get_num_threads(),
             )
         rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
+        if target is not frame:
+            target_t = torch.from_numpy(target)[None, None].to(self.device)
+            rep = dataclasses.replace(rep, blurry=self.model.output_frame(target_t, scale))
         tau = torch.from_numpy(tau_np).to(self.device)
         chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
         if (

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from deblursr_core.data.shards import list_shards, read_meta, read_shard
 from deblursr_core.deblurrer import Deblurrer
 from deblursr_core.edi import EDI
+from deblursr_core.frame_noise import denoise_frame
 from deblursr_core.metrics import frame_metrics
 
 __all__ = ['MethodResult', 'add_arguments', 'evaluate_method', 'load_samples', 'run_evaluation']
@@ -98,6 +99,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         '--true-c', type=float, default=None, help='also report EDI given this (true) threshold'
     )
+    p.add_argument(
+        '--frame-noise',
+        type=float,
+        default=None,
+        help="the blurry frames' read-noise std for every model row's normalization target "
+        "(Deblurrer frame_noise; default: each checkpoint's record), and an extra Table 1 row: "
+        'EDI on the same denoised frame',
+    )
     p.add_argument('--limit', type=int, default=None, help='evaluate only the first N samples')
     p.add_argument('--device', default='auto')
     p.add_argument('--out', default='docs/RESULTS.md', help='markdown tables')
@@ -133,11 +142,14 @@ def _bicubic(frames: NDArray[np.float32], scale: int) -> NDArray[np.float32]:
     return up[:, 0].clamp(0.0, 1.0).numpy()
 
 
-def edi_predictor(c: float | None) -> Predictor:
+def edi_predictor(c: float | None, frame_noise: float = 0.0) -> Predictor:
+    """EDI; with ``frame_noise`` > 0 on the blurry frame after the same bilateral filter the
+    learned models' normalization targets (frame_noise.denoise_frame)."""
     edi = EDI(c=c)
 
     def predict(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
         blurry, events, exposure, ts = _inputs(sample)
+        blurry = denoise_frame(blurry, frame_noise)
         return _bicubic(edi.deblur(blurry, events, exposure, ts), scale)
 
     return predict
@@ -268,9 +280,15 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         table1.append(res)
         if c is None:
             figure_preds['EDI'] = preds
-    models = {label: Deblurrer.load(path, device=device) for label, path in args.model}
+    noise = args.frame_noise
+    if noise:
+        label = f'EDI (automatic c), frame denoised for read noise {noise}'
+        table1.append(evaluate_method(label, edi_predictor(None, noise), samples)[0])
+    models = {
+        label: Deblurrer.load(path, device=device, frame_noise=noise) for label, path in args.model
+    }
     models.update(
-        (label, Deblurrer.load(path, device=device, ensemble='flips'))
+        (label, Deblurrer.load(path, device=device, ensemble='flips', frame_noise=noise))
         for label, path in args.model_flips
     )
     for label, deblurrer in models.items():

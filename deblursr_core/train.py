@@ -32,7 +32,8 @@ from tqdm import tqdm
 
 from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
 from deblursr_core.data.dataset import DeblurDataset
-from deblursr_core.errors import ConfigError
+from deblursr_core.data.shards import read_meta
+from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import PRECISIONS, DeblurSRNet
 
@@ -381,6 +382,15 @@ def _machine(device: torch.device) -> str:
     return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
+def _frame_noise(split: str) -> float:
+    """The read-noise std of a split's blurry frames (synthetic splits record it; 0 if not)."""
+    try:
+        noise = read_meta(split).get('sample_config', {}).get('read_noise', 0.0)
+    except InputError:
+        return 0.0
+    return float(noise) if isinstance(noise, (int, float)) else 0.0
+
+
 def _save(
     out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None, init_meta=None
 ) -> None:
@@ -404,6 +414,8 @@ def _save(
         train_config=cfg.to_dict(),
         command=command or ' '.join(sys.argv),
         machine=_machine(next(model.parameters()).device),
+        # the training frames' read noise: Deblurrer then keeps it out of the sharp frames
+        frame_noise=_frame_noise(cfg.data),
         **({'init_from': init_meta} if init_meta else {}),
     )
     if cfg.keep_checkpoints:

@@ -91,9 +91,12 @@ class ModelLoadError(RuntimeError):
     """The model named by the ``model`` parameter could not be loaded: the node does not start."""
 
 
-def load_model(name: str, device: str, precision: str = 'fp32') -> Model:
+def load_model(
+    name: str, device: str, precision: str = 'fp32', frame_noise: float = -1.0
+) -> Model:
     """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
-    the network's, 'fp32' or 'bf16'; EDI has no network)."""
+    the network's, 'fp32' or 'bf16'; ``frame_noise``: the frames' read noise for the
+    normalization target, < 0 = the checkpoint's record; EDI has neither)."""
     try:
         if name == 'edi':
             from deblursr_core import EDI
@@ -101,7 +104,12 @@ def load_model(name: str, device: str, precision: str = 'fp32') -> Model:
             return EDI()  # numpy: runs on the CPU whatever the device
         from deblursr_core import Deblurrer
 
-        deblurrer = Deblurrer.load(model=name, device=device, precision=precision)
+        deblurrer = Deblurrer.load(
+            model=name,
+            device=device,
+            precision=precision,
+            frame_noise=None if frame_noise < 0 else frame_noise,
+        )
         deblurrer.warm_up()  # compile before the first frame, not on it
         return deblurrer
     except Exception as error:  # any failure to load is fatal at start, with its reason
@@ -121,7 +129,11 @@ class DeblurNode(Node):
             import torch
 
             torch.set_num_threads(p.num_threads)
-        self.model = model if model is not None else load_model(p.model, p.device, p.precision)
+        self.model = (
+            model
+            if model is not None
+            else load_model(p.model, p.device, p.precision, p.frame_noise)
+        )
         self.windower = Windower(p.window_config())
         self.decoder = EventDecoder()
         decoder_warm_up()  # compile the decoders before the first packet, not on it

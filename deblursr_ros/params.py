@@ -147,6 +147,15 @@ class NodeParams:
         'path',
     )
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
+    frame_noise: float = _p(
+        -1.0,
+        "read-noise std of the camera's frames (0-1 units): the integral normalization targets "
+        'the frame after a bilateral filter for it, so the noise is not copied into every sharp '
+        "frame; -1 = the model's record (the shipped models: 0.01, their training data's), "
+        "0 = off (the paper's)",
+        low=-1.0,
+        high=0.99,
+    )
     precision: str = _p(
         'fp32',
         "'bf16': the network under bfloat16 autocast, rendering in float32 (faster on CPUs with "

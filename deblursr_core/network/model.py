@@ -145,12 +145,19 @@ class DeblurSRNet(nn.Module):
         raw = raw.to(blurry.dtype)  # a no-op unless the head ran under autocast
         if grid_hw != out_hw:
             raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
-        if scale > 1:
-            blurry = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False)
-            blurry = blurry.clamp(0.0, 1.0)
+        blurry = self.output_frame(blurry, scale)
         if cfg.representation == 'poly':
             return Representation(blurry=blurry, coefficients=raw)
         return self._spike_parameters(raw, blurry, out_hw, keypoints)
+
+    @staticmethod
+    def output_frame(blurry: torch.Tensor, scale: int) -> torch.Tensor:
+        """The blurry frame on the output grid, as the representation holds it: bicubic and
+        clipped to [0, 1] when super-resolving, else itself."""
+        if scale == 1:
+            return blurry
+        out_hw = (blurry.shape[-2] * scale, blurry.shape[-1] * scale)
+        return F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0.0, 1.0)
 
     def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
         if self.autocast_dtype is None:

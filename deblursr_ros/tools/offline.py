@@ -195,12 +195,14 @@ def choose_topics(
     return BagTopics(events, frames, exposure, truth)
 
 
-def load_model(name: str, device: str = 'cpu', precision: str = 'fp32') -> Any:
+def load_model(
+    name: str, device: str = 'cpu', precision: str = 'fp32', frame_noise: float = -1.0
+) -> Any:
     """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a
     path."""
     from deblursr_ros.node import load_model as node_load_model
 
-    return node_load_model(name, device, precision)
+    return node_load_model(name, device, precision, frame_noise)
 
 
 def psnr(estimate: NDArray[np.floating], truth: NDArray[np.floating]) -> float:
@@ -277,7 +279,7 @@ class OfflineRun:
 
         self.params = params
         self.topics = topics
-        self.model = load_model(params.model, params.device, params.precision)
+        self.model = load_model(params.model, params.device, params.precision, params.frame_noise)
         self.windower = Windower(params.window_config())
         self.decoder = EventDecoder()
         self.exposure_ns = params.exposure_us * 1000
@@ -452,6 +454,13 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
         choices=('fp32', 'bf16'),
         help='the network under bfloat16 autocast or not (node default: fp32)',
     )
+    parser.add_argument(
+        '--frame-noise',
+        type=float,
+        default=None,
+        help="the frames' read-noise std for the normalization target (node default: -1, the "
+        "model's record; 0 = off)",
+    )
     parser.add_argument('--frames-per-exposure', type=int, default=None)
     parser.add_argument(
         '--exposure-us',
@@ -485,6 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 'model',
                 'device',
                 'precision',
+                'frame_noise',
                 'frames_per_exposure',
                 'exposure_us',
                 'stamp_position',

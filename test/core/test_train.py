@@ -339,3 +339,12 @@ def test_ddp_with_gloo_and_two_processes_equals_one_process_averaging_both_ranks
         model.state_dict().items(), ddp_model.state_dict().values(), strict=True
     ):
         assert torch.allclose(p, q, atol=1e-5), name
+
+
+def test_the_checkpoint_records_the_training_frames_read_noise(split, tmp_path) -> None:
+    from deblursr_core.data.shards import read_meta
+
+    train(_cfg(split, tmp_path / 'run', steps=1, checkpoint_every=100))
+    _, _, meta = load_checkpoint(tmp_path / 'run' / 'model.pt')
+    expected = read_meta(split)['sample_config']['read_noise']
+    assert expected > 0 and meta['frame_noise'] == expected

@@ -190,6 +190,9 @@ def test_the_precision_parameter_reaches_the_model(
     # frames come out (bfloat16 network, float32 rendering)
     assert offline.load_model(str(checkpoint), 'cpu', 'bf16').precision == 'bf16'
     assert offline.load_model(str(checkpoint)).precision == 'fp32'
+    # frame_noise: < 0 is the checkpoint's record (none here: 0), else the value given
+    assert offline.load_model(str(checkpoint)).frame_noise == 0.0
+    assert offline.load_model(str(checkpoint), 'cpu', 'fp32', 0.02).frame_noise == 0.02
     argv = [str(synthetic_bag), '--out', str(tmp_path), '--model', str(checkpoint)]
     assert offline.main([*argv, '--precision', 'bf16', '--no-progress']) == 0
     metrics = json.loads((tmp_path / 'metrics.json').read_text())

@@ -1,0 +1,71 @@
+"""The normalization target: the blurry frame after a bilateral filter for its read noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deblursr_core import EVENT_DTYPE, Deblurrer
+from deblursr_core.errors import InputError
+from deblursr_core.frame_noise import denoise_frame
+from deblursr_core.network import DeblurSRNet, ModelConfig
+
+TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+
+
+def _step_edge(noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    clean = np.full((40, 48), 0.3, np.float32)
+    clean[:, 24:] = 0.7
+    rng = np.random.default_rng(seed)
+    return clean, (clean + rng.normal(0.0, noise, clean.shape)).astype(np.float32)
+
+
+def test_the_filter_takes_out_most_of_the_read_noise_and_keeps_a_hard_edge() -> None:
+    clean, noisy = _step_edge(0.01)
+    out = denoise_frame(noisy, 0.01)
+    assert out.dtype == np.float32 and out.shape == noisy.shape
+    before = np.sqrt(np.mean((noisy - clean) ** 2))
+    after = np.sqrt(np.mean((out - clean) ** 2))
+    assert after < 0.5 * before  # the noise's std more than halved...
+    assert np.abs(out[:, 22] - 0.3).max() < 0.05 and np.abs(out[:, 25] - 0.7).max() < 0.05
+    assert denoise_frame(noisy, 0.0) is noisy  # ...and 0 is off
+
+
+@pytest.mark.parametrize('noise', [-0.01, 1.5, float('nan'), '0.01', True])
+def test_a_bad_noise_level_is_named(noise) -> None:
+    with pytest.raises(InputError, match='frame_noise'):
+        denoise_frame(np.zeros((4, 4), np.float32), noise)
+    with pytest.raises(InputError, match='frame_noise'):
+        Deblurrer.from_model(DeblurSRNet(TINY), TINY, frame_noise=noise)
+
+
+@pytest.mark.parametrize('fused', [True, False])
+def test_the_sharp_frames_exposure_mean_is_the_denoised_frame(fused) -> None:
+    # Exact IN: the mean over the exposure of each pixel's signal is the normalization target.
+    # With frame_noise it is the filtered frame, not the noisy one; the network input is unchanged.
+    torch.manual_seed(0)
+    net = DeblurSRNet(TINY)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, 0.02)
+    _, noisy = _step_edge(0.02, seed=1)
+    events = np.zeros(0, EVENT_DTYPE)
+    ts = np.linspace(0, 1_000_000, 401).astype(np.int64)  # a dense grid: the mean ~ the integral
+    means = {}
+    for noise in (0.0, 0.02):
+        d = Deblurrer.from_model(net, TINY, frame_noise=noise)
+        d.fused_render = fused
+        means[noise] = d.deblur(noisy, events, (0, 1_000_000), ts).mean(0)
+    np.testing.assert_allclose(means[0.0], noisy, atol=5e-3)
+    np.testing.assert_allclose(means[0.02], denoise_frame(noisy, 0.02), atol=5e-3)
+    assert np.abs(means[0.02] - noisy).mean() > 0.01
+
+
+def test_a_checkpoint_s_recorded_noise_is_the_default_and_an_argument_overrides_it(tmp_path):
+    from deblursr_core.checkpoint import save_checkpoint
+
+    path = save_checkpoint(tmp_path / 'm.pt', DeblurSRNet(TINY), TINY, frame_noise=0.01)
+    assert Deblurrer.load(path).frame_noise == 0.01
+    assert Deblurrer.load(path, frame_noise=0.0).frame_noise == 0.0
+    bare = save_checkpoint(tmp_path / 'bare.pt', DeblurSRNet(TINY), TINY)
+    assert Deblurrer.load(bare).frame_noise == 0.0  # older checkpoints: the paper's target
