@@ -27,7 +27,7 @@ from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import PRECISIONS, DeblurSRNet
+from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
@@ -137,8 +137,6 @@ class Deblurrer:
     ) -> None:
         if ensemble not in ENSEMBLES:
             raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
-        if precision not in PRECISIONS:
-            raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {precision!r}')
         self.device = resolve_device(device)
         self.cfg = cfg
         self.meta = dict(meta or {})
@@ -146,6 +144,7 @@ class Deblurrer:
         # 'bf16': the backbone and head under bfloat16 autocast, the rendering in float32. Faster
         # where the CPU has AMX / AVX512-BF16 or on a recent GPU (docs/PERFORMANCE.md), slower on
         # other CPUs; default.pt's test PSNR moved by 0.001 dB.
+        self.model.autocast_dtype = autocast_dtype_for(precision)
         self.precision = precision
         # 'flips': the geometric self-ensemble, the mean over the four mirror images of the input
         # (each output mirrored back): 4x the network and rendering, +0.1 dB on the test split
@@ -158,7 +157,6 @@ class Deblurrer:
         self.frame_noise = check_frame_noise(
             self.meta.get('frame_noise', 0.0) if frame_noise is None else frame_noise
         )
-        self.model.autocast_dtype = PRECISIONS[precision]
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
         # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
@@ -325,13 +323,16 @@ class Deblurrer:
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
         tau_np = normalized_time(ts, t0, t1).astype(np.float32)
+        target = denoise_frame(frame, self.frame_noise)  # the normalization's; the net sees frame
         if self.ensemble == 'none':
-            return self._single_pass(frame, voxel_t, keypoints, tau_np, scale)
+            return self._single_pass(frame, target, voxel_t, keypoints, tau_np, scale)
         total = None
         # The event tensor is per pixel, so mirroring it is mirroring the events' coordinates.
         for dims in ((), (-1,), (-2,), (-2, -1)):  # the last axes: W, H, both (any layout)
+            mirrored = np.ascontiguousarray(np.flip(frame, dims)) if dims else frame
             out = self._single_pass(
-                np.ascontiguousarray(np.flip(frame, dims)) if dims else frame,
+                mirrored,
+                mirrored if target is frame else np.ascontiguousarray(np.flip(target, dims)),
                 voxel_t.flip(dims) if dims else voxel_t,
                 keypoints.flip(dims) if dims and keypoints is not None else keypoints,
                 tau_np,
@@ -344,15 +345,16 @@ class Deblurrer:
     def _single_pass(
         self,
         frame: NDArray[np.float32],
+        target: NDArray[np.float32],
         voxel_t: torch.Tensor,
         keypoints: torch.Tensor | None,
         tau_np: NDArray[np.float32],
         scale: int,
     ) -> NDArray[np.float32]:
+        """One pass: the network on ``frame``, the renderer normalizing to ``target``."""
         cfg = self.cfg
         h, w = frame.shape
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
-        target = denoise_frame(frame, self.frame_noise)  # the normalization's; the net sees frame
         fused = self.fused_render
         if fused == 'auto':
             fused = cfg.kernel_size > 1 or torch.get_num_threads() == 1
@@ -373,9 +375,8 @@ class Deblurrer:
             rep = dataclasses.replace(rep, blurry=self.model.output_frame(target_t, scale))
         tau = torch.from_numpy(tau_np).to(self.device)
         chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
-        if (
-            tau_np.size <= chunk
-        ):  # the usual single pass: the rendered tensor's memory is the result
+        # the usual single pass: the rendered tensor's memory is the result
+        if tau_np.size <= chunk:
             return self.model.render(rep, tau)[0].clamp_(0.0, 1.0).cpu().numpy()
         out = np.empty((tau_np.size, h * scale, w * scale), dtype=np.float32)
         for start in range(0, tau_np.size, chunk):  # chunks bound memory

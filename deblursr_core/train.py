@@ -35,7 +35,7 @@ from deblursr_core.data.dataset import DeblurDataset
 from deblursr_core.data.shards import read_meta
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import PRECISIONS, DeblurSRNet
+from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
 
 __all__ = ['TrainConfig', 'lr_at', 'model_config_for', 'train']
 
@@ -220,8 +220,7 @@ def train(
         raise ConfigError(f'loss must be one of {sorted(LOSSES)}, got {cfg.loss!r}')
     if isinstance(cfg.warmup, bool) or not isinstance(cfg.warmup, int) or cfg.warmup < 0:
         raise ConfigError(f'warmup must be a number of steps >= 0, got {cfg.warmup!r}')
-    if cfg.precision not in PRECISIONS:
-        raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {cfg.precision!r}')
+    autocast_dtype = autocast_dtype_for(cfg.precision)
     if not 0.0 <= cfg.ema < 1.0:
         raise ConfigError(f'ema must be a decay in [0, 1), got {cfg.ema}')
     if cfg.threads:
@@ -240,7 +239,7 @@ def train(
     )
     torch.manual_seed(cfg.seed)
     model = DeblurSRNet(model_cfg).to(device)
-    model.autocast_dtype = PRECISIONS[cfg.precision]
+    model.autocast_dtype = autocast_dtype
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     out = Path(cfg.out)
     start_step, elapsed_before = 0, 0.0
@@ -248,6 +247,11 @@ def train(
     # fine-tuned model's card can state its whole training.
     # On --resume the state's weights then replace these; the record stays.
     init_meta = _init_weights(cfg.init, model, model_cfg) if cfg.init else None
+    # Written into every model.pt: the training frames' read noise (Deblurrer then keeps it out
+    # of the sharp frames) and, for a fine-tune, the record of what it started from.
+    record: dict[str, Any] = {'frame_noise': _frame_noise(cfg.data)}
+    if init_meta:
+        record['init_from'] = init_meta
     # The weights' moving average (torch's own AveragedModel), updated after every step.
     ema = (
         AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)
@@ -336,7 +340,7 @@ def train(
                 elapsed_before + time.monotonic() - t_start,
                 command,
                 ema,
-                init_meta,
+                record,
             )
     bar.close()
     elapsed = elapsed_before + time.monotonic() - t_start
@@ -344,7 +348,7 @@ def train(
     checksum = float(sum(p.detach().double().sum() for p in model.parameters()))
     summary: dict[str, Any] = {'rank': rank, 'world_size': world, 'weights_checksum': checksum}
     if is_main:
-        _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema, init_meta)
+        _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema, record)
         log_file.close()
         summary.update(
             {
@@ -391,9 +395,7 @@ def _frame_noise(split: str) -> float:
     return float(noise) if isinstance(noise, (int, float)) else 0.0
 
 
-def _save(
-    out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None, init_meta=None
-) -> None:
+def _save(out, model, opt, model_cfg, cfg, step, elapsed, command, ema=None, record=None) -> None:
     state = {
         'model': model.state_dict(),
         'optimizer': opt.state_dict(),
@@ -414,9 +416,7 @@ def _save(
         train_config=cfg.to_dict(),
         command=command or ' '.join(sys.argv),
         machine=_machine(next(model.parameters()).device),
-        # the training frames' read noise: Deblurrer then keeps it out of the sharp frames
-        frame_noise=_frame_noise(cfg.data),
-        **({'init_from': init_meta} if init_meta else {}),
+        **(record or {}),
     )
     if cfg.keep_checkpoints:
         shutil.copyfile(out / MODEL_NAME, out / f'model_step{step}.pt')

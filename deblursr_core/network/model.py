@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from deblursr_core.errors import InputError
+from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.features import integral_features
 from deblursr_core.network.head import PixelHead
@@ -24,12 +24,19 @@ from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
 from deblursr_core.spiking import keypoints_from_logits, render_spikes
 
-__all__ = ['PRECISIONS', 'DeblurSRNet', 'Representation', 'coordinate_grid']
+__all__ = ['PRECISIONS', 'DeblurSRNet', 'Representation', 'autocast_dtype_for', 'coordinate_grid']
 
 # The autocast dtype of each precision (`deblursr train --precision`, `Deblurrer(precision=)`).
 # bfloat16 keeps float32's range, so training needs no loss scaling (float16 would);
 # docs/PERFORMANCE.md, "Training on the CPU", has the measured speeds.
 PRECISIONS: dict[str, torch.dtype | None] = {'fp32': None, 'bf16': torch.bfloat16}
+
+
+def autocast_dtype_for(precision: str) -> torch.dtype | None:
+    """The autocast dtype of a precision name, or a ConfigError naming the choices."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f'precision must be one of {sorted(PRECISIONS)}, got {precision!r}')
+    return PRECISIONS[precision]
 
 
 @dataclass
