@@ -91,10 +91,25 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         read_noise=args.read_noise,
         sensor=_sim_config(args, REALISTIC_SENSOR),
     )
+    randomize = None
+    if args.randomize:
+        from deblursr_core.data.randomize import Randomization
+
+        randomize = Randomization()
+    from deblursr_core.grid import parse_size
+
+    sizes = tuple(parse_size(text) for text in args.sizes)
     for split, n in (('train', args.train), ('test', args.test)):
         if n > 0:
             path = generate_split(
-                Path(args.out) / split, split, n, cfg, seed=args.seed, shard_size=args.shard_size
+                Path(args.out) / split,
+                split,
+                n,
+                cfg,
+                seed=args.seed,
+                shard_size=args.shard_size,
+                randomize=randomize,
+                sizes=sizes,
             )
             print(f'{split}: {n} samples -> {path}')
     return 0
@@ -200,6 +215,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--read-noise', type=float, default=0.01)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--shard-size', type=int, default=64)
+    p.add_argument(
+        '--randomize',
+        action='store_true',
+        help="draw every sample's sensor (ON/OFF thresholds, mismatch, noise, refractory, leak), "
+        'read noise, brightness, exposure time, motion and scene (photographs and procedural '
+        'dead-leaves images) at random (deblursr_core/data/randomize.py); the sensor options '
+        'below are then ignored',
+    )
+    p.add_argument(
+        '--sizes',
+        nargs='+',
+        default=[],
+        metavar='HxW',
+        help='frame sizes of the shards in turn (one size per shard), e.g. 96x128 128x176; '
+        'default: --height x --width',
+    )
     p.add_argument(
         '--from-hqf',
         nargs='+',

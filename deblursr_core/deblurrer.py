@@ -23,12 +23,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from deblursr_core import render_cpu
 from deblursr_core.checkpoint import load_checkpoint
+from deblursr_core.contrast import ThresholdSpec, check_thresholds, scale_event_tensor
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
+from deblursr_core.threshold import estimate_contrast_threshold
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
 __all__ = [
@@ -133,7 +135,8 @@ class Deblurrer:
         meta: dict[str, Any] | None = None,
         precision: str = 'fp32',
         ensemble: str = 'none',
-        frame_noise: float | None = None,
+        frame_noise: float | str | None = None,
+        contrast_threshold: ThresholdSpec = None,
     ) -> None:
         if ensemble not in ENSEMBLES:
             raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
@@ -157,6 +160,11 @@ class Deblurrer:
         self.frame_noise = check_frame_noise(
             self.meta.get('frame_noise', 0.0) if frame_noise is None else frame_noise
         )
+        # The sensor's (ON, OFF) contrast thresholds, for a model that takes them
+        # (cfg.threshold_reference > 0, contrast.py): a calibrated pair, or None to estimate c
+        # from each frame and its events. ``last_threshold`` says what the last deblur used.
+        self.contrast_threshold = check_thresholds(contrast_threshold)
+        self.last_threshold: dict[str, Any] | None = None
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
         # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
@@ -184,12 +192,15 @@ class Deblurrer:
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
         ensemble: str = 'none',
-        frame_noise: float | None = None,
+        frame_noise: float | str | None = None,
+        contrast_threshold: ThresholdSpec = None,
     ) -> Deblurrer:
         """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
-        blurry frame's read-noise std for the normalization target (None: the checkpoint's)."""
+        blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
+        frame; None: the checkpoint's record); ``contrast_threshold`` the sensor's contrast
+        threshold, one for both polarities or (on, off), None: estimated per frame."""
         name = str(model)
         if name in SHIPPED_MODELS:
             path = MODELS_DIR / SHIPPED_MODELS[name]
@@ -210,6 +221,7 @@ class Deblurrer:
             precision=precision,
             ensemble=ensemble,
             frame_noise=frame_noise,
+            contrast_threshold=contrast_threshold,
         )
 
     @classmethod
@@ -220,7 +232,8 @@ class Deblurrer:
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',
         ensemble: str = 'none',
-        frame_noise: float = 0.0,
+        frame_noise: float | str = 0.0,
+        contrast_threshold: ThresholdSpec = None,
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
@@ -231,7 +244,31 @@ class Deblurrer:
             precision=precision,
             ensemble=ensemble,
             frame_noise=frame_noise,
+            contrast_threshold=contrast_threshold,
         )
+
+    @property
+    def takes_threshold(self) -> bool:
+        """Whether the network's input depends on the sensor's contrast threshold."""
+        return self.cfg.threshold_reference > 0
+
+    def thresholds_for(
+        self,
+        frame: NDArray[np.float32],
+        window: NDArray,
+        exposure: tuple[int, int],
+        contrast_threshold: ThresholdSpec = None,
+    ) -> dict[str, Any]:
+        """The (ON, OFF) thresholds a deblur of this window uses and where they come from:
+        ``contrast_threshold`` (this call), else the Deblurrer's, else an estimate from the frame
+        and events. {'on', 'off', 'source': 'given' | 'estimated' | 'unused'}."""
+        if not self.takes_threshold:
+            return {'on': None, 'off': None, 'source': 'unused'}
+        given = check_thresholds(contrast_threshold) or self.contrast_threshold
+        if given is not None:
+            return {'on': given[0], 'off': given[1], 'source': 'given'}
+        c = estimate_contrast_threshold(frame, window, *exposure)
+        return {'on': c, 'off': c, 'source': 'estimated'}
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real
@@ -259,9 +296,12 @@ class Deblurrer:
         exposure: tuple[int, int],
         timestamps: ArrayLike,
         scale: int = 1,
+        contrast_threshold: ThresholdSpec = None,
     ) -> NDArray[np.float32]:
         """Sharp frames (N, H*scale, W*scale) float32 in [0, 1] at ``timestamps`` (int64 ns in the
-        closed exposure); events outside the exposure are ignored."""
+        closed exposure); events outside the exposure are ignored. ``contrast_threshold``: this
+        window's (ON, OFF) thresholds or one for both (None: the Deblurrer's, else estimated);
+        ``last_threshold`` records what was used."""
         frame, window, (t0, t1) = self.prepare(blurry, events, exposure)
         ts = check_timestamps(timestamps, t0, t1)
         if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
@@ -270,7 +310,13 @@ class Deblurrer:
         h, w = frame.shape
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
+        used = self.thresholds_for(frame, window, (t0, t1), contrast_threshold)
+        self.last_threshold = used
         with self._event_tensor(window, t0, t1, h, w) as voxel_t:
+            if used['source'] != 'unused':
+                scale_event_tensor(
+                    voxel_t, (used['on'], used['off']), self.cfg.threshold_reference
+                )
             return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t)
 
     @contextlib.contextmanager

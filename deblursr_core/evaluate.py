@@ -29,6 +29,7 @@ from tqdm import tqdm
 from deblursr_core.data.shards import list_shards, read_meta, read_shard
 from deblursr_core.deblurrer import Deblurrer
 from deblursr_core.edi import EDI
+from deblursr_core.errors import InputError
 from deblursr_core.frame_noise import denoise_frame
 from deblursr_core.metrics import frame_metrics
 
@@ -58,7 +59,9 @@ def _labelled(text: str) -> tuple[str, str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--data', required=True, help='test split directory')
+    from deblursr_core.grid import add_grid_arguments
+
+    p.add_argument('--data', default=None, help='test split directory (all but --grid)')
     p.add_argument(
         '--model',
         type=_labelled,
@@ -114,6 +117,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--figure', default=None, help='PNG figure (default: --out with .png)')
     p.add_argument('--title', default='Results')
     p.add_argument('--note', action='append', default=[], help='a line added under the title')
+    add_grid_arguments(p)
 
 
 def load_samples(split_dir: str | Path, limit: int | None = None) -> list[dict[str, Any]]:
@@ -161,17 +165,27 @@ def blurry_predictor(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
     return _bicubic(np.repeat(blurry[None], len(ts), axis=0), scale)
 
 
-def model_predictor(deblurrer: Deblurrer) -> Predictor:
+def model_predictor(deblurrer: Deblurrer, true_c: bool = False) -> Predictor:
     """DeblurSR renders at the output resolution itself; the polynomial head has no
-    super-resolution
-    of its own (as E-CIR), so its frames are upsampled bicubically."""
+    super-resolution of its own (as E-CIR), so its frames are upsampled bicubically.
+    ``true_c``: the model is given each sample's true (ON, OFF) thresholds (a calibrated
+    sensor) instead of estimating them."""
     native_sr = deblurrer.cfg.representation == 'spike'
 
     def predict(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
         blurry, events, exposure, ts = _inputs(sample)
+        given = None
+        if true_c:
+            if 'contrast' not in sample:
+                raise InputError("true_c: this split does not record its samples' thresholds")
+            given = tuple(float(c) for c in sample['contrast'])
         if native_sr:
-            return deblurrer.deblur(blurry, events, exposure, ts, scale=scale)
-        return _bicubic(deblurrer.deblur(blurry, events, exposure, ts), scale)
+            return deblurrer.deblur(
+                blurry, events, exposure, ts, scale=scale, contrast_threshold=given
+            )
+        return _bicubic(
+            deblurrer.deblur(blurry, events, exposure, ts, contrast_threshold=given), scale
+        )
 
     return predict
 
@@ -263,6 +277,12 @@ def _table(title: str, rows: list[MethodResult], learned: bool = True) -> list[s
 
 
 def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
+    if args.grid:
+        from deblursr_core.grid import run_grid
+
+        return run_grid(args)
+    if not args.data:
+        raise InputError('evaluate needs --data (a test split) or --grid')
     device = _device(args.device)
     samples = load_samples(args.data, args.limit)
     meta = read_meta(args.data)

@@ -11,6 +11,9 @@ read noise").
 (bilateral) filter set by the frame's noise level. The network still sees the frame as recorded.
 The filter's settings were chosen on the training split (never the test split): a 5-pixel
 window, a range sigma of 3 noise sigmas and a spatial sigma of 1 pixel.
+
+The noise level need not be known: ``'auto'`` estimates it from the frame itself
+(``estimate_frame_noise``, Immerkaer's estimator), so no per-camera number is needed.
 """
 
 from __future__ import annotations
@@ -22,18 +25,23 @@ from numpy.typing import NDArray
 
 from deblursr_core.errors import InputError
 
-__all__ = ['BILATERAL_DIAMETER', 'RANGE_SIGMAS', 'SPATIAL_SIGMA_PX', 'check_frame_noise',
-           'denoise_frame']  # fmt: skip
+__all__ = ['AUTO', 'BILATERAL_DIAMETER', 'RANGE_SIGMAS', 'SPATIAL_SIGMA_PX', 'check_frame_noise',
+           'denoise_frame', 'estimate_frame_noise']  # fmt: skip
+
+AUTO = 'auto'  # estimate the read noise from each frame
 
 BILATERAL_DIAMETER = 5  # pixels
 RANGE_SIGMAS = 3.0  # the filter's range sigma, in units of the frame's noise sigma
 SPATIAL_SIGMA_PX = 1.0
 
 
-def check_frame_noise(noise: object) -> float:
-    """A read-noise std in [0, 1) (frame units; 0 = off), or an InputError naming the value."""
+def check_frame_noise(noise: object) -> float | str:
+    """A read-noise std in [0, 1) (frame units; 0 = off) or 'auto' (estimated per frame), or an
+    InputError naming the value."""
+    if noise == AUTO:
+        return AUTO
     if isinstance(noise, bool) or not isinstance(noise, (int, float)):
-        raise InputError(f'frame_noise must be a number in [0, 1), got {noise!r}')
+        raise InputError(f"frame_noise must be 'auto' or a number in [0, 1), got {noise!r}")
     if not (math.isfinite(noise) and 0.0 <= noise < 1.0):
         raise InputError(
             f'frame_noise must be the blurry frame read-noise std in [0, 1) (frame units, '
@@ -42,10 +50,48 @@ def check_frame_noise(noise: object) -> float:
     return float(noise)
 
 
-def denoise_frame(frame: NDArray[np.float32], noise: float) -> NDArray[np.float32]:
+# Immerkaer's mask: the difference of two Laplacians, blind to any linear or quadratic image
+# (J. Immerkaer, "Fast noise variance estimation", CVIU 64(2), 1996).
+_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], dtype=np.float32)
+_IMMERKAER_EDGE_QUANTILE = 0.9  # responses above this quantile are image edges, not noise
+
+
+def estimate_frame_noise(frame: NDArray[np.float32]) -> float:
+    """The std of additive white noise in ``frame`` (H, W) in [0, 1], from the frame alone.
+
+    Immerkaer (1996): sigma = sqrt(pi / 2) / 6 * mean |frame * N| over the interior, N the
+    mask above (its response to white noise of std s has mean absolute value 6 s sqrt(2 / pi)).
+    Edges also respond to N, so the mean runs over the pixels below the 90th percentile of the
+    response, with the mean of a half-normal truncated there corrected for (/ 0.8237);
+    8-bit quantization adds its own 1/sqrt(12) of a level, which is subtracted in quadrature.
+    """
+    frame = np.asarray(frame, dtype=np.float32)
+    if frame.ndim != 2 or min(frame.shape) < 3:
+        raise InputError(
+            f'estimate_frame_noise needs an (H, W) frame of at least 3x3, got {frame.shape}'
+        )
+    f = frame
+    response = np.abs(
+        f[:-2, :-2] - 2 * f[:-2, 1:-1] + f[:-2, 2:]
+        - 2 * f[1:-1, :-2] + 4 * f[1:-1, 1:-1] - 2 * f[1:-1, 2:]
+        + f[2:, :-2] - 2 * f[2:, 1:-1] + f[2:, 2:]
+    ).ravel()  # fmt: skip
+    cut = np.quantile(response, _IMMERKAER_EDGE_QUANTILE)
+    kept = response[response <= cut]
+    # E|X| of a half-normal truncated at its 90th percentile over E|X| untruncated:
+    # 2 (phi(0) - phi(1.645)) / 0.9 / sqrt(2 / pi) = 0.8237
+    mean_abs = float(kept.mean()) / 0.8237 if kept.size else 0.0
+    sigma = np.sqrt(np.pi / 2.0) / 6.0 * mean_abs
+    quantization = 1.0 / (255.0 * np.sqrt(12.0))
+    return float(np.sqrt(max(sigma * sigma - quantization * quantization, 0.0)))
+
+
+def denoise_frame(frame: NDArray[np.float32], noise: float | str) -> NDArray[np.float32]:
     """``frame`` (H, W) float32 in [0, 1] after a bilateral filter for read noise of std
-    ``noise`` (frame units); ``noise`` = 0 returns ``frame`` itself."""
+    ``noise`` (frame units; 'auto': estimated from the frame); 0 returns ``frame`` itself."""
     noise = check_frame_noise(noise)
+    if noise == AUTO:
+        noise = estimate_frame_noise(frame)
     if noise == 0.0:
         return frame
     import cv2  # opencv-python-headless: a requirement; imported only when used

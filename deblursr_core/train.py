@@ -155,7 +155,7 @@ def _loss(
 
 # ModelConfig fields a fine-tune (--init) may change: they change what the network is given or how
 # its training gradient flows, not the shapes of its weights (e.g. count -> bilinear event voxels).
-INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness')
+INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness', 'threshold_reference')
 
 
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
@@ -236,6 +236,8 @@ def train(
         augment=True,
         hr=cfg.hr_supervision,
         heuristic_segments=heuristic,
+        threshold_reference=model_cfg.threshold_reference,
+        threshold_jitter=model_cfg.threshold_reference > 0,
     )
     torch.manual_seed(cfg.seed)
     model = DeblurSRNet(model_cfg).to(device)
@@ -386,12 +388,16 @@ def _machine(device: torch.device) -> str:
     return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
-def _frame_noise(split: str) -> float:
-    """The read-noise std of a split's blurry frames (synthetic splits record it; 0 if not)."""
+def _frame_noise(split: str) -> float | str:
+    """The read-noise std of a split's blurry frames (synthetic splits record it; 0 if not), or
+    'auto' where it differs per sample (a randomized split): estimated per frame in use."""
     try:
-        noise = read_meta(split).get('sample_config', {}).get('read_noise', 0.0)
+        meta = read_meta(split)
     except InputError:
         return 0.0
+    if meta.get('randomization'):
+        return 'auto'
+    noise = meta.get('sample_config', {}).get('read_noise', 0.0)
     return float(noise) if isinstance(noise, (int, float)) else 0.0
 
 

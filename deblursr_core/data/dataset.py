@@ -11,7 +11,8 @@ import torch
 from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
-from deblursr_core.data.shards import list_shards, read_shard
+from deblursr_core.contrast import scale_event_tensor
+from deblursr_core.data.shards import list_shards, read_meta, read_shard
 from deblursr_core.errors import InputError
 from deblursr_core.voxel import voxelize_events
 
@@ -65,6 +66,8 @@ class DeblurDataset(Dataset):
         hr: bool = False,
         heuristic_segments: int | None = None,
         limit: int | None = None,
+        threshold_reference: float = 0.0,
+        threshold_jitter: bool = False,
     ) -> None:
         self.samples: list[dict[str, Any]] = []
         for shard in list_shards(split_dir):
@@ -86,6 +89,8 @@ class DeblurDataset(Dataset):
             )
         self.bins, self.voxel_mode, self.crop, self.augment = bins, voxel_mode, crop, augment
         self.hr, self.heuristic_segments = hr, heuristic_segments
+        self.threshold_reference, self.threshold_jitter = threshold_reference, threshold_jitter
+        self.default_contrast = _split_contrast(split_dir)
         self.rng = np.random.default_rng(0)
 
     def __len__(self) -> int:
@@ -124,13 +129,22 @@ class DeblurDataset(Dataset):
             events = flip_events(events, height, width, flip_h, flip_v)
         t0, t1 = (int(v) for v in s['exposure_ns'])
         tau = 2.0 * (s['gt_t_ns'].astype(np.float64) - t0) / (t1 - t0) - 1.0
+        contrast = np.asarray(s.get('contrast', self.default_contrast), dtype=np.float64)
+        voxel = torch.from_numpy(
+            voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)
+        )
+        thresholds = contrast.copy()
+        if self.threshold_jitter:
+            thresholds = _jitter_thresholds(thresholds, rng)
+        if self.threshold_reference > 0:
+            scale_event_tensor(voxel, tuple(thresholds), self.threshold_reference)
         item = {
             'blurry': _flip(blurry[None], flip_h, flip_v),
             'sharp': _flip(sharp, flip_h, flip_v),
-            'voxel': torch.from_numpy(
-                voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)
-            ),
+            'voxel': voxel,
             'tau': torch.from_numpy(tau.astype(np.float32)),
+            'thresholds': torch.from_numpy(thresholds.astype(np.float32)),
+            'contrast': torch.from_numpy(contrast.astype(np.float32)),
         }
         if self.hr:
             scale = self.hr_scale
@@ -149,6 +163,36 @@ class DeblurDataset(Dataset):
         """The stored sample (uint8 frames, events, times), for baselines that take events
         directly."""
         return self.samples[index]
+
+
+AUTO_SHARE = 0.5  # share of training items that see one threshold for both polarities
+AUTO_JITTER = 0.12  # log-std of the error of an automatic estimate (about 15 % seen on EDI's)
+CALIBRATED_JITTER = 0.03  # log-std of a calibrated sensor's threshold error
+
+
+def _jitter_thresholds(contrast: NDArray[np.float64], rng: np.random.Generator) -> NDArray:
+    """The thresholds the network is told in training: like an automatic estimate (one c for
+    both polarities, off by ~12 %) or like a calibration (each polarity, off by ~3 %), so the
+    model is trained on the errors it meets in use."""
+    if rng.random() < AUTO_SHARE:
+        common = float(np.sqrt(contrast[0] * contrast[1]))
+        return np.full(2, common * np.exp(rng.normal(0.0, AUTO_JITTER)))
+    return contrast * np.exp(rng.normal(0.0, CALIBRATED_JITTER, 2))
+
+
+def _split_contrast(split_dir: str | Path) -> tuple[float, float]:
+    """The (ON, OFF) thresholds of a split whose samples do not record their own (older splits,
+    converted recordings): its meta.json's sensor, else the simulator's default."""
+    from deblursr_core.sim.config import DEFAULT_CONTRAST_THRESHOLD
+
+    try:
+        sensor = read_meta(split_dir).get('sample_config', {}).get('sensor', {})
+    except InputError:
+        sensor = {}
+    return (
+        float(sensor.get('contrast_pos', DEFAULT_CONTRAST_THRESHOLD)),
+        float(sensor.get('contrast_neg', DEFAULT_CONTRAST_THRESHOLD)),
+    )
 
 
 def _flip(array: NDArray[np.float32], horizontal: bool, vertical: bool) -> torch.Tensor:

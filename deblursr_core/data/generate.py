@@ -4,12 +4,14 @@ train/test separated by source image, written as shards with a progress bar."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from deblursr_core.data.randomize import Randomization, draw_sample
 from deblursr_core.data.scene import random_scene
 from deblursr_core.data.shards import write_meta, write_shard
 from deblursr_core.data.sources import SPLITS, sources_for_split
@@ -18,16 +20,25 @@ from deblursr_core.errors import InputError
 
 __all__ = ['generate_sample', 'generate_split']
 
-_SPLIT_SALT = {'train': 0, 'test': 1}
+_SPLIT_SALT = {'train': 0, 'test': 1, 'eval': 2}
 
 
-def generate_sample(split: str, index: int, seed: int, cfg: SampleConfig) -> dict[str, Any]:
+def generate_sample(
+    split: str,
+    index: int,
+    seed: int,
+    cfg: SampleConfig,
+    randomize: Randomization | None = None,
+) -> dict[str, Any]:
     """Sample ``index`` of ``split``: its own RNG stream, so shards can be made in any order or in
-    parallel."""
+    parallel. With ``randomize`` the sensor, exposure, motion and scene sources are drawn per
+    sample (data/randomize.py); ``cfg`` gives the rest (size, frames, rates)."""
     sources = sources_for_split(split)
     rng = np.random.default_rng([seed, _SPLIT_SALT[split], index])
     background = sources[index % len(sources)].name  # every source in turn
     names = tuple(s.name for s in sources)
+    if randomize is not None:
+        cfg, background, names = draw_sample(rng, cfg, randomize, names)
     scene = random_scene(
         rng,
         cfg.height,
@@ -52,8 +63,13 @@ def generate_split(
     seed: int = 0,
     shard_size: int = 64,
     progress: bool = True,
+    randomize: Randomization | None = None,
+    sizes: tuple[tuple[int, int], ...] = (),
 ) -> Path:
-    """Write ``n_samples`` of ``split`` into ``out_dir/shard_XXXXX.npz`` plus ``meta.json``."""
+    """Write ``n_samples`` of ``split`` into ``out_dir/shard_XXXXX.npz`` plus ``meta.json``.
+
+    ``randomize``: draw each sample's sensor, exposure, motion and sources (data/randomize.py).
+    ``sizes``: (height, width) of the shards in turn (a shard holds one size); () = cfg's."""
     if split not in SPLITS:
         raise InputError(f'split must be one of {SPLITS}, got {split!r}')
     if n_samples < 1 or shard_size < 1:
@@ -67,9 +83,13 @@ def generate_split(
     bar = tqdm(total=n_samples, desc=f'{split} samples', disable=not progress, unit='sample')
     n_events = 0
     for shard_index, start in enumerate(range(0, n_samples, shard_size)):
+        shard_cfg = cfg
+        if sizes:
+            height, width = sizes[shard_index % len(sizes)]
+            shard_cfg = dataclasses.replace(cfg, height=int(height), width=int(width))
         samples = []
         for i in range(start, min(start + shard_size, n_samples)):
-            samples.append(generate_sample(split, i, seed, cfg))
+            samples.append(generate_sample(split, i, seed, shard_cfg, randomize))
             n_events += len(samples[-1]['events'])
             bar.update(1)
         write_shard(out / f'shard_{shard_index:05d}.npz', samples)
@@ -84,6 +104,8 @@ def generate_split(
             'shard_size': shard_size,
             'n_events': int(n_events),
             'sample_config': cfg.to_dict(),
+            'randomization': randomize.to_dict() if randomize is not None else None,
+            'sizes': [list(size) for size in sizes],
             'sources': [
                 {
                     'name': s.name,

@@ -17,7 +17,10 @@ from deblursr_core.events import EVENT_DTYPE
 
 __all__ = ['list_shards', 'read_meta', 'read_shard', 'write_meta', 'write_shard']
 
-_FRAME_KEYS = ('blurry', 'sharp', 'sharp_hr', 'gt_t_ns', 'exposure_ns', 'seed')
+# contrast (2,): the sensor's (ON, OFF) thresholds; read_noise: the blurry frame's noise std
+_FRAME_KEYS = (
+    'blurry', 'sharp', 'sharp_hr', 'gt_t_ns', 'exposure_ns', 'seed', 'contrast', 'read_noise',
+)  # fmt: skip
 META_NAME = 'meta.json'
 
 

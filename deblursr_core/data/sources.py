@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_core.data.procedural import dead_leaves, is_procedural, procedural_seed
 from deblursr_core.errors import InputError
 
 __all__ = ['SOURCES', 'SPLITS', 'SourceImage', 'load_source', 'sources_for_split']
@@ -42,19 +43,82 @@ SOURCES: tuple[SourceImage, ...] = (
     ),
     SourceImage('retina.jpg', 'train', 'Wikimedia Commons fundus photograph', 'CC0 1.0'),
     SourceImage('text.png', 'train', 'Wikipedia File:Corner.png', 'public domain'),
+    SourceImage('horse.png', 'train', 'openclipart "horse" by Andreas Preuss (marauder)', 'CC0'),
+    SourceImage('cell.png', 'train', 'Allen Institute for Cell Science, qpformat', 'CC0'),
+    SourceImage(
+        'ihc.png',
+        'train',
+        'Center for Microscopy And Molecular Imaging (CMMI)',
+        'no known copyright restrictions',
+    ),
+    SourceImage('microaneurysms.png', 'train', 'HRF Image Database, Andreas Maier', 'CC0'),
     SourceImage('coffee.png', 'test', 'photograph by Rachel Michetti', 'CC0'),
     SourceImage(
         'rocket.jpg', 'test', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'
     ),
     SourceImage('brick.png', 'test', 'CC0Textures Bricks25, perspective-corrected', 'CC0'),
+    # The robustness grid (evaluate --grid): matplotlib's sample data, never trained on, and the
+    # test split's photographs.
+    SourceImage(
+        'mpl:grace_hopper.jpg',
+        'eval',
+        'matplotlib sample data: US Navy portrait of Grace Hopper',
+        'public domain (US Navy)',
+    ),
+    SourceImage(
+        'mpl:jacksboro_fault_dem.npz',
+        'eval',
+        'matplotlib sample data: USGS elevation model of the Jacksboro fault, hill-shaded',
+        'public domain (USGS)',
+    ),
+    SourceImage('coffee.png', 'eval', 'photograph by Rachel Michetti', 'CC0'),
+    SourceImage(
+        'rocket.jpg', 'eval', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'
+    ),
+    SourceImage('brick.png', 'eval', 'CC0Textures Bricks25, perspective-corrected', 'CC0'),
 )
-SPLITS = ('train', 'test')
+SPLITS = ('train', 'test', 'eval')
+MATPLOTLIB_PREFIX = 'mpl:'  # a file of matplotlib's sample data (mpl-data/sample_data)
 
 
 def sources_for_split(split: str) -> tuple[SourceImage, ...]:
     if split not in SPLITS:
         raise InputError(f'split must be one of {SPLITS}, got {split!r}')
     return tuple(s for s in SOURCES if s.split == split)
+
+
+def _matplotlib_sample(name: str) -> NDArray[np.float32]:
+    """A matplotlib sample-data image as grey [0, 1]; an elevation model is hill-shaded (light
+    from the north-west), which gives it the edges and texture a photograph has."""
+    import matplotlib.cbook
+
+    try:
+        path = Path(matplotlib.cbook.get_sample_data(name, asfileobj=False))
+    except (OSError, ValueError) as error:
+        raise InputError(
+            f'matplotlib sample data {name!r} not found: is matplotlib installed?'
+        ) from error
+    if path.suffix == '.npz':
+        with np.load(path) as z:
+            elevation = z['elevation'].astype(np.float64)
+        gy, gx = np.gradient(elevation)
+        shade = (-gx - gy) / np.sqrt(2.0)
+        low, high = np.percentile(shade, [1, 99])
+        return np.clip((shade - low) / max(high - low, 1e-9), 0.0, 1.0).astype(np.float32)
+    import skimage.io
+
+    image = np.asarray(skimage.io.imread(path)).astype(np.float32) / 255.0
+    if image.ndim == 3:
+        image = _luma(image)
+    return image
+
+
+def _luma(rgb: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Rec. 601 luma, elementwise (no BLAS kernel, whose choice differs between CPUs)."""
+    return (
+        np.float32(0.299) * rgb[..., 0] + np.float32(0.587) * rgb[..., 1]
+        + np.float32(0.114) * rgb[..., 2]
+    ).astype(np.float32)  # fmt: skip
 
 
 def _skimage_data_dir() -> Path:
@@ -65,7 +129,17 @@ def _skimage_data_dir() -> Path:
 
 @cache
 def load_source(name: str) -> NDArray[np.float32]:
-    """The image as grey (H, W) float32 in [0, 1] (Rec. 601 luma of RGB; alpha dropped)."""
+    """The image as grey (H, W) float32 in [0, 1] (Rec. 601 luma of RGB; alpha dropped).
+
+    ``deadleaves:<seed>`` names a procedural image (data/procedural.py) instead of a file."""
+    if is_procedural(name):
+        image = dead_leaves(procedural_seed(name))
+        image.setflags(write=False)
+        return image
+    if name.startswith(MATPLOTLIB_PREFIX):
+        image = _matplotlib_sample(name[len(MATPLOTLIB_PREFIX) :])
+        image.setflags(write=False)
+        return image
     import skimage.io
 
     path = _skimage_data_dir() / name

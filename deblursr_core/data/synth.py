@@ -46,6 +46,9 @@ class SampleConfig:
     read_noise: float = (
         0.01  # std of Gaussian read noise on the blurry frame, before 8-bit quantization
     )
+    intensity_gain: float = 1.0  # the scene's brightness on the sensor: < 1 a dark exposure
+    #                              (more read noise and noise events per signal), > 1 a bright
+    #                              one (highlights clip at 1, as a saturated pixel does)
     hr_scale: int = 1  # > 1 also renders high-resolution ground truth (super-resolution split)
     max_objects: int = 3
     camera_speed: tuple[float, float] = (4.0, 24.0)  # px per exposure
@@ -56,6 +59,10 @@ class SampleConfig:
     def __post_init__(self) -> None:
         if self.height < 8 or self.width < 8:
             raise ConfigError(f'sample size must be at least 8x8, got {self.height}x{self.width}')
+        if not (np.isfinite(self.intensity_gain) and self.intensity_gain > 0):
+            raise ConfigError(f'intensity_gain must be > 0, got {self.intensity_gain!r}')
+        if not (np.isfinite(self.read_noise) and self.read_noise >= 0):
+            raise ConfigError(f'read_noise must be >= 0, got {self.read_noise!r}')
         if self.internal_rate < 1 or self.n_frames < 2 or self.hr_scale < 1:
             raise ConfigError(
                 'need internal_rate >= 1, n_frames >= 2, hr_scale >= 1; '
@@ -104,15 +111,22 @@ def make_sample(scene: Scene, cfg: SampleConfig, rng: np.random.Generator) -> di
     """Render, blur and simulate one exposure. Returns uint8 frames and EVENT_DTYPE events.
 
     Keys: blurry (H, W), sharp (N, H, W), sharp_hr (N, sH, sW) when hr_scale > 1, gt_t_ns (N,),
-    exposure_ns (2,) = (t0, t1), events (inside [t0, t1]).
+    exposure_ns (2,) = (t0, t1), events (inside [t0, t1]), contrast (2,) = the sensor's mean
+    (ON, OFF) thresholds, read_noise () = the blurry frame's noise std.
     """
+    gain = cfg.intensity_gain
+
+    def render(u: float, factor: int = 1) -> NDArray[np.float32]:
+        frame = scene.render(u, factor=factor)
+        return frame if gain == 1.0 else np.minimum(frame * np.float32(gain), np.float32(1.0))
+
     n_int = cfg.n_frames * cfg.internal_rate
     n_warm = int(np.ceil(cfg.warmup * n_int))
     j = np.arange(-n_warm, n_int + 1)
     u = j / n_int  # exposure-normalized time of each internal frame, 0 .. 1 inclusive
     t0, t1 = cfg.t0_ns, cfg.t0_ns + cfg.exposure_ns
     t_int = t0 + np.rint(u * cfg.exposure_ns).astype(np.int64)
-    frames = np.stack([scene.render(float(x)) for x in u])  # (n_warm + n_int + 1, H, W)
+    frames = np.stack([render(float(x)) for x in u])  # (n_warm + n_int + 1, H, W)
     # Blurry frame: the exposure mean (trapezoidal rule over the internal frames), read noise, 8
     # bits.
     inside = frames[n_warm:]
@@ -128,13 +142,15 @@ def make_sample(scene: Scene, cfg: SampleConfig, rng: np.random.Generator) -> di
     gt_u = (gt_t - t0) / cfg.exposure_ns
     out = {
         'blurry': blurry,
-        'sharp': _quantize(np.stack([scene.render(float(x)) for x in gt_u])),
+        'sharp': _quantize(np.stack([render(float(x)) for x in gt_u])),
         'gt_t_ns': gt_t,
         'exposure_ns': np.array([t0, t1], dtype=np.int64),
         'events': events,
+        'contrast': np.array([cfg.sensor.contrast_pos, cfg.sensor.contrast_neg], np.float32),
+        'read_noise': np.float32(cfg.read_noise),
     }
     if cfg.hr_scale > 1:
         out['sharp_hr'] = _quantize(
-            np.stack([scene.render(float(x), factor=cfg.hr_scale) for x in gt_u])
+            np.stack([render(float(x), factor=cfg.hr_scale) for x in gt_u])
         )
     return out

@@ -64,6 +64,10 @@ class ModelConfig:
     input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
     #                           event channels) to the upsampled features before the head: with a
     #                           coarse backbone, per-pixel parameters still see pixel-exact events
+    threshold_reference: float = 0.0  # > 0: the network sees each polarity's counts times
+    #                    c / threshold_reference, c the sensor's (ON, OFF) contrast threshold
+    #                    (contrast.py): log-intensity change, correct on any sensor; 0 = raw
+    #                    counts (the paper's: right for one sensor only)
     coords: str = 'local'  # coordinate embedding input: 'local' sub-pixel offset from the nearest
     #                        backbone pixel (size-agnostic) or 'global' [-1, 1] image position
 
@@ -88,6 +92,17 @@ class ModelConfig:
         if isinstance(softness, bool) or not isinstance(softness, (int, float)) or softness < 0:
             raise ConfigError(f'keypoint_softness must be a number >= 0, got {softness!r}')
         object.__setattr__(self, 'keypoint_softness', float(softness))
+        reference = self.threshold_reference
+        if (
+            isinstance(reference, bool)
+            or not isinstance(reference, (int, float))
+            or not (reference == 0 or 0 < reference < 5)
+        ):
+            raise ConfigError(
+                f'threshold_reference must be 0 (raw counts) or a contrast threshold in (0, 5), '
+                f'got {reference!r}'
+            )
+        object.__setattr__(self, 'threshold_reference', float(reference))
         thresholds = tuple(self.integral_thresholds)
         if any(
             isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 < c < 5

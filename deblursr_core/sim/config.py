@@ -32,6 +32,8 @@ class SimConfig:
     noise_rate_hz: float = 0.0  # background-activity events per pixel per second (random polarity)
     hot_pixel_fraction: float = 0.0  # share of pixels that fire at hot_pixel_rate_hz
     hot_pixel_rate_hz: float = 100.0  # rate of each hot pixel (events per second)
+    leak_rate_hz: float = 0.0  # leak events per pixel per second: ON only (the DAVIS pixel's
+    #                            reset switch leaks charge toward an ON crossing)
 
     def __post_init__(self) -> None:
         for name in ('contrast_pos', 'contrast_neg', 'min_threshold', 'eps'):
@@ -40,7 +42,10 @@ class SimConfig:
                 raise ConfigError(
                     f'SimConfig.{name} must be > 0, got {value!r}: pass a positive float'
                 )
-        for name in ('threshold_sigma', 'noise_rate_hz', 'hot_pixel_rate_hz', 'refractory_ns'):
+        for name in (
+            'threshold_sigma', 'noise_rate_hz', 'hot_pixel_rate_hz', 'refractory_ns',
+            'leak_rate_hz',
+        ):  # fmt: skip
             value = getattr(self, name)
             if value < 0:
                 raise ConfigError(

@@ -100,6 +100,7 @@ class EventSimulator:
             t_ns,
             self.config.noise_rate_hz,
             self.config.hot_pixel_rate_hz,
+            self.config.leak_rate_hz,
         )
         pix = np.concatenate([pix, noise_pix])
         t = np.concatenate([t, noise_t])

@@ -19,9 +19,10 @@ def sample_noise_events(
     t1_ns: int,
     rate_hz: float,
     hot_rate_hz: float,
+    leak_rate_hz: float = 0.0,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int8]]:
     """Poisson noise in ``(t0, t1]``: ``rate_hz`` on every pixel plus ``hot_rate_hz`` on the hot
-    ones.
+    ones, and ON-only leak events at ``leak_rate_hz`` on every pixel.
 
     Polarity is +1 or -1 with equal probability; times are uniform. Returns (pixel, t_ns, p),
     unsorted.
@@ -41,6 +42,13 @@ def sample_noise_events(
     # Uniform in (t0, t1]: integer offsets 1..(t1 - t0).
     t = t0_ns + rng.integers(1, t1_ns - t0_ns + 1, size=n, dtype=np.int64)
     p = np.where(rng.random(n) < 0.5, 1, -1).astype(np.int8)
+    if leak_rate_hz > 0:  # drawn after the others: a sensor without leak keeps its stream
+        n_leak = rng.poisson(leak_rate_hz * dt_s * n_pix)
+        pix = np.concatenate([pix, rng.integers(0, n_pix, size=n_leak, dtype=np.int64)])
+        t = np.concatenate(
+            [t, t0_ns + rng.integers(1, t1_ns - t0_ns + 1, size=n_leak, dtype=np.int64)]
+        )
+        p = np.concatenate([p, np.ones(n_leak, np.int8)])
     return pix, t, p
 
 

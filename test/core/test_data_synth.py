@@ -24,8 +24,9 @@ TINY = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_object
 def test_train_and_test_splits_use_disjoint_source_images():
     train = {s.name for s in sources_for_split('train')}
     test = {s.name for s in sources_for_split('test')}
-    assert train and test and not train & test
-    assert train | test == {s.name for s in SOURCES}
+    held_out = {s.name for s in sources_for_split('eval')}  # the robustness grid's
+    assert train and test and not train & test and not train & held_out
+    assert train | test | held_out == {s.name for s in SOURCES}
     assert all(s.licence for s in SOURCES)
 
 
@@ -154,7 +155,7 @@ def test_flipped_item_is_the_mirror_of_the_unflipped_one(tmp_path):
 
 
 def test_bad_requests_are_named(tmp_path):
-    with pytest.raises(InputError, match=r"split must be one of \('train', 'test'\), got 'val'"):
+    with pytest.raises(InputError, match=r"split must be one of \('train', 'test', 'eval'\), got 'val'"):
         sources_for_split('val')
     with pytest.raises(ConfigError, match=r'sample size must be at least 8x8, got 4x32'):
         SampleConfig(height=4, width=32)

@@ -8,7 +8,7 @@ import torch
 
 from deblursr_core import EVENT_DTYPE, Deblurrer
 from deblursr_core.errors import InputError
-from deblursr_core.frame_noise import denoise_frame
+from deblursr_core.frame_noise import check_frame_noise, denoise_frame, estimate_frame_noise
 from deblursr_core.network import DeblurSRNet, ModelConfig
 
 TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
@@ -69,3 +69,25 @@ def test_a_checkpoint_s_recorded_noise_is_the_default_and_an_argument_overrides_
     assert Deblurrer.load(path, frame_noise=0.0).frame_noise == 0.0
     bare = save_checkpoint(tmp_path / 'bare.pt', DeblurSRNet(TINY), TINY)
     assert Deblurrer.load(bare).frame_noise == 0.0  # older checkpoints: the paper's target
+
+
+@pytest.mark.parametrize('noise', [0.003, 0.01, 0.02, 0.03])
+def test_the_read_noise_is_estimated_from_the_frame_alone(noise) -> None:
+    """Immerkaer's estimator on an 8-bit frame with edges and shading: within 20 %."""
+    rng = np.random.default_rng(1)
+    yy, xx = np.mgrid[0:96, 0:128].astype(np.float32)
+    clean = 0.3 + 0.3 * (xx / 128) + 0.2 * ((yy // 24 + xx // 32) % 2)  # ramps and edges
+    noisy = np.clip(np.rint((clean + rng.normal(0, noise, clean.shape)) * 255), 0, 255) / 255
+    estimate = estimate_frame_noise(noisy.astype(np.float32))
+    assert estimate == pytest.approx(noise, rel=0.2)
+
+
+def test_auto_filters_with_the_estimated_noise() -> None:
+    clean, noisy = _step_edge(0.02)
+    assert check_frame_noise('auto') == 'auto'
+    auto = denoise_frame(noisy, 'auto')
+    fixed = denoise_frame(noisy, estimate_frame_noise(noisy))
+    np.testing.assert_array_equal(auto, fixed)
+    assert np.sqrt(np.mean((auto - clean) ** 2)) < 0.6 * 0.02
+    with pytest.raises(InputError, match="'auto' or a number"):
+        check_frame_noise('automatic')

@@ -224,3 +224,17 @@ def test_simulate_cli_writes_the_events_of_a_frame_file(tmp_path):
     )
     assert len(events) > 0
     assert np.array_equal(events, expected)
+
+
+def test_leak_events_are_on_events_at_the_leak_rate() -> None:
+    from deblursr_core.sim import EventSimulator, SimConfig
+
+    cfg = SimConfig(leak_rate_hz=5.0)
+    sim = EventSimulator(50, 60, cfg, np.random.default_rng(0))
+    frame = np.full((50, 60), 0.5)
+    sim.reset(frame, 0)
+    events = np.concatenate([sim.step(frame, k * 100_000_000) for k in range(1, 11)])  # 1 s
+    assert events.size and np.all(events['p'] == 1)  # a static scene: leak only, all ON
+    assert events.size == pytest.approx(5.0 * 50 * 60, rel=0.1)
+    with pytest.raises(Exception, match='leak_rate_hz must be >= 0'):
+        SimConfig(leak_rate_hz=-1.0)

@@ -1,0 +1,95 @@
+"""The contrast threshold as a model input: the event tensor in units of log intensity.
+
+An event is a step of the log intensity by the pixel's contrast threshold c (ON: +c_on, OFF:
+-c_off), so the same motion gives a sensor with c = 0.1 2.7 times the events of one with c = 0.27.
+A network that sees raw counts has to assume one c; with ``ModelConfig.threshold_reference`` = r
+> 0 it sees each polarity's counts times c / r instead: the log-intensity change divided by r,
+the same tensor on any sensor (up to the quantization of the steps). r is the threshold of the
+data the network was first trained on, so at c = r the tensor is the raw counts and weights
+trained on counts start from where they were.
+
+Where c comes from: a calibrated sensor's (ON, OFF) thresholds, or by default an estimate from
+the frame and its events (``threshold.estimate_contrast_threshold``, EDI's criterion).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Union
+
+import torch
+
+from deblursr_core.errors import InputError
+
+__all__ = ['Thresholds', 'check_thresholds', 'scale_event_tensor']
+
+# (ON, OFF) contrast thresholds in natural-log units of intensity
+Thresholds = tuple[float, float]
+ThresholdSpec = Union[None, float, Sequence[float]]  # noqa: UP007 (a runtime alias)
+
+
+def _check_one(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f'{name} must be a number (log-intensity units), got {value!r}')
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(
+            f'{name} must be a positive finite contrast threshold (log-intensity units, e.g. '
+            f'0.1-0.5), got {value!r}'
+        )
+    return float(value)
+
+
+def check_thresholds(spec: ThresholdSpec, name: str = 'contrast_threshold') -> Thresholds | None:
+    """None (estimate per window), one threshold for both polarities, or (ON, OFF).
+
+    Returns (c_on, c_off) or None; anything else is an InputError naming the value."""
+    if spec is None:
+        return None
+    if isinstance(spec, (bool, str, bytes)):
+        raise InputError(
+            f'{name} must be a number (log-intensity units) or (on, off), got {spec!r}'
+        )
+    if isinstance(spec, (int, float)):
+        c = _check_one(name, spec)
+        return (c, c)
+    try:
+        values = list(spec)  # type: ignore[arg-type]
+    except TypeError as error:
+        raise InputError(
+            f'{name} must be None (automatic), a number or (on, off), got {spec!r}'
+        ) from error
+    if len(values) == 1:
+        c = _check_one(name, values[0])
+        return (c, c)
+    if len(values) != 2:
+        raise InputError(f'{name} must be one threshold or two (on, off), got {len(values)}')
+    return (_check_one(f'{name} (on)', values[0]), _check_one(f'{name} (off)', values[1]))
+
+
+def scale_event_tensor(
+    voxel: torch.Tensor, thresholds: torch.Tensor | Thresholds, reference: float
+) -> torch.Tensor:
+    """``voxel`` (B, 2m, H, W) or (2m, H, W) with channels [bin0+, bin0-, bin1+, ...], scaled in
+    place: ON channels by c_on / reference, OFF channels by c_off / reference. ``thresholds``:
+    (c_on, c_off) for all, or a (B, 2) tensor, one pair per sample. Returns ``voxel``."""
+    if not reference > 0:
+        raise InputError(f'threshold reference must be > 0, got {reference!r}')
+    if isinstance(thresholds, torch.Tensor) and thresholds.dim() == 2:
+        if voxel.dim() != 4 or thresholds.shape != (voxel.shape[0], 2):
+            raise InputError(
+                f'thresholds must be (B, 2) for a (B, 2m, H, W) tensor, got '
+                f'{tuple(thresholds.shape)} and {tuple(voxel.shape)}'
+            )
+        factors = (thresholds / reference).to(voxel.dtype)
+        voxel[:, 0::2].mul_(factors[:, 0].view(-1, 1, 1, 1))
+        voxel[:, 1::2].mul_(factors[:, 1].view(-1, 1, 1, 1))
+        return voxel
+    c_on, c_off = (float(v) for v in thresholds)
+    if voxel.dim() == 4:
+        voxel[:, 0::2].mul_(c_on / reference)
+        voxel[:, 1::2].mul_(c_off / reference)
+    else:
+        voxel[0::2].mul_(c_on / reference)
+        voxel[1::2].mul_(c_off / reference)
+    return voxel

@@ -1,0 +1,113 @@
+"""The contrast threshold as a model input: checks, the event-tensor scaling, the Deblurrer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deblursr_core import Deblurrer
+from deblursr_core.contrast import check_thresholds, scale_event_tensor
+from deblursr_core.errors import ConfigError, InputError
+from deblursr_core.network import DeblurSRNet, ModelConfig
+
+REFERENCE = 0.27
+TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+
+
+@pytest.mark.parametrize(
+    ('spec', 'expected'),
+    [(None, None), (0.2, (0.2, 0.2)), ((0.2, 0.3), (0.2, 0.3)), ([0.25], (0.25, 0.25))],
+)
+def test_a_threshold_is_none_one_number_or_an_on_off_pair(spec, expected) -> None:
+    assert check_thresholds(spec) == expected
+
+
+@pytest.mark.parametrize(
+    ('spec', 'message'),
+    [
+        (0.0, 'positive finite'),
+        (-0.1, 'positive finite'),
+        (float('nan'), 'positive finite'),
+        (float('inf'), 'positive finite'),
+        (True, 'must be a number'),
+        ('0.2', 'must be a number'),
+        ((0.2, 0.3, 0.4), 'one threshold or two'),
+        ((0.2, -1.0), r'\(off\) must be a positive'),
+    ],
+)
+def test_a_bad_threshold_is_named(spec, message) -> None:
+    with pytest.raises(InputError, match=message):
+        check_thresholds(spec)
+
+
+def test_on_channels_scale_by_c_on_and_off_channels_by_c_off() -> None:
+    voxel = torch.ones(4, 3, 5)  # bins = 2: [bin0+, bin0-, bin1+, bin1-]
+    scale_event_tensor(voxel, (0.54, 0.135), REFERENCE)
+    np.testing.assert_allclose(voxel[0::2].numpy(), 2.0, rtol=1e-6)
+    np.testing.assert_allclose(voxel[1::2].numpy(), 0.5, rtol=1e-6)
+
+
+def test_a_batch_scales_each_sample_by_its_own_pair() -> None:
+    voxel = torch.ones(2, 4, 3, 5)
+    scale_event_tensor(voxel, torch.tensor([[0.27, 0.54], [0.135, 0.27]]), REFERENCE)
+    np.testing.assert_allclose(voxel[0, 0::2].numpy(), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(voxel[0, 1::2].numpy(), 2.0, rtol=1e-6)
+    np.testing.assert_allclose(voxel[1, 0::2].numpy(), 0.5, rtol=1e-6)
+    with pytest.raises(InputError, match=r'thresholds must be \(B, 2\)'):
+        scale_event_tensor(voxel, torch.ones(3, 2), REFERENCE)
+
+
+def test_the_reference_is_checked_by_the_model_config() -> None:
+    with pytest.raises(ConfigError, match='threshold_reference'):
+        ModelConfig(threshold_reference=-0.1)
+    assert ModelConfig(threshold_reference=0.27).threshold_reference == 0.27
+
+
+def _threshold_model() -> tuple[DeblurSRNet, ModelConfig]:
+    cfg = TINY.replace(threshold_reference=REFERENCE, event_transform='none')
+    net = DeblurSRNet(cfg)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0, 0.05)
+    return net, cfg
+
+
+def test_twice_the_threshold_reads_like_twice_the_events(scene) -> None:
+    """c / reference multiplies the event tensor: the events told to be steps of 2c render as
+    the same events repeated twice told to be steps of c."""
+    net, cfg = _threshold_model()
+    d = Deblurrer.from_model(net, cfg)
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    doubled = np.sort(np.concatenate([scene.events, scene.events]), order='t', kind='stable')
+    once = d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.4)
+    twice = d.deblur(scene.blurry, doubled, scene.exposure, ts, contrast_threshold=0.2)
+    np.testing.assert_allclose(once, twice, atol=2e-5)
+    different = d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.2)
+    assert np.abs(different - once).max() > 1e-3  # the threshold does reach the network
+
+
+def test_the_last_threshold_says_where_it_came_from(scene) -> None:
+    net, cfg = _threshold_model()
+    ts = np.array(scene.exposure, dtype=np.int64)
+    d = Deblurrer.from_model(net, cfg, contrast_threshold=(0.2, 0.3))
+    d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert d.last_threshold == {'on': 0.2, 'off': 0.3, 'source': 'given'}
+    d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.25)
+    assert d.last_threshold == {'on': 0.25, 'off': 0.25, 'source': 'given'}
+    auto = Deblurrer.from_model(net, cfg)
+    auto.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert auto.last_threshold['source'] == 'estimated'
+    assert auto.last_threshold['on'] == pytest.approx(scene.c, rel=0.25)  # the scene's true c
+    raw = Deblurrer.from_model(DeblurSRNet(TINY), TINY)
+    raw.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.2)
+    assert raw.last_threshold['source'] == 'unused'  # a model on raw counts ignores it
+
+
+def test_a_bad_threshold_from_the_caller_is_an_input_error(scene) -> None:
+    net, cfg = _threshold_model()
+    d = Deblurrer.from_model(net, cfg)
+    ts = np.array(scene.exposure, dtype=np.int64)
+    with pytest.raises(InputError, match='contrast_threshold must be a positive'):
+        d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.0)
+    with pytest.raises(InputError, match='contrast_threshold must be a positive'):
+        Deblurrer.from_model(net, cfg, contrast_threshold=float('nan'))

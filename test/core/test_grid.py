@@ -1,0 +1,59 @@
+"""The robustness grid: held-out conditions, their cached data, and the table it prints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deblursr_core.cli import main
+from deblursr_core.data.shards import read_meta, read_shard
+from deblursr_core.errors import InputError
+from deblursr_core.grid import CONDITIONS, grid_split, parse_size
+
+
+def test_the_grid_covers_the_conditions_real_sensors_differ_in() -> None:
+    names = {c.name for c in CONDITIONS}
+    assert {'c0.10', 'c0.15', 'c0.20', 'c0.35', 'c0.50', 'on_off', 'mismatch', 'large_motion',
+            'noisy', 'refractory_hot'} <= names  # fmt: skip
+    on_off = next(c for c in CONDITIONS if c.name == 'on_off').sample_config().sensor
+    assert on_off.contrast_pos != on_off.contrast_neg
+    motion = next(c for c in CONDITIONS if c.name == 'large_motion').sample_config()
+    assert motion.camera_speed[0] >= 40 and motion.object_speed[1] >= 100
+
+
+def test_a_condition_s_split_is_generated_once_and_then_reused(tmp_path) -> None:
+    condition = next(c for c in CONDITIONS if c.name == 'c0.10')
+    split = grid_split(tmp_path, condition, 2, sizes=((20, 24), (24, 28)))
+    samples = [s for shard in sorted(split.glob('shard_*.npz')) for s in read_shard(shard)]
+    assert [s['blurry'].shape for s in samples] == [(20, 24), (24, 28)]
+    np.testing.assert_allclose(samples[0]['contrast'], [0.10, 0.10], rtol=1e-6)
+    assert read_meta(split)['sources'][0]['name'].startswith('mpl:')
+    stamp = (split / 'shard_00000.npz').stat().st_mtime_ns
+    assert grid_split(tmp_path, condition, 2, sizes=((20, 24), (24, 28))) == split
+    assert (split / 'shard_00000.npz').stat().st_mtime_ns == stamp  # reused, not rewritten
+
+
+def test_sizes_are_parsed_and_bad_ones_named() -> None:
+    assert parse_size('180x240') == (180, 240)
+    with pytest.raises(InputError, match='HEIGHTxWIDTH'):
+        parse_size('180-240')
+
+
+def test_evaluate_grid_prints_one_row_per_condition_and_method(tmp_path, capsys) -> None:
+    out = tmp_path / 'GRID.md'
+    code = main([
+        'evaluate', '--grid', '--grid-conditions', 'c0.10', 'on_off', '--grid-samples', '1',
+        '--grid-sizes', '24x32', '--grid-dir', str(tmp_path / 'grid'), '--model',
+        'fast=fast', '--out', str(out), '--title', 'Grid',
+    ])  # fmt: skip
+    assert code == 0
+    text = out.read_text()
+    assert '| threshold 0.10 |' in text and '| ON 0.15 != OFF 0.30 |' in text
+    rows = json.loads(out.with_suffix('.json').read_text())['grid']
+    methods = set(rows[0]['results'])
+    assert {'blurry', 'EDI (true c)', 'EDI (auto c)', 'fast'} <= methods
+    for row in rows:
+        for scores in row['results'].values():
+            assert np.isfinite(scores['psnr']) and 0 <= scores['ssim'] <= 1
