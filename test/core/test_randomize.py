@@ -65,9 +65,9 @@ def test_every_draw_stays_inside_its_ranges_and_on_differs_from_off() -> None:
 
 
 def test_bad_ranges_are_named() -> None:
-    with pytest.raises(ConfigError, match='Randomization.contrast'):
+    with pytest.raises(ConfigError, match=r'Randomization\.contrast'):
         Randomization(contrast=(0.0, 0.5))
-    with pytest.raises(ConfigError, match='Randomization.noise_hz'):
+    with pytest.raises(ConfigError, match=r'Randomization\.noise_hz'):
         Randomization(noise_hz=(5.0, 1.0))
     with pytest.raises(ConfigError, match='unknown Randomization keys'):
         Randomization.from_dict({'thresholds': (0.1, 0.2)})
