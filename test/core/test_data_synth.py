@@ -155,7 +155,9 @@ def test_flipped_item_is_the_mirror_of_the_unflipped_one(tmp_path):
 
 
 def test_bad_requests_are_named(tmp_path):
-    with pytest.raises(InputError, match=r"split must be one of \('train', 'test', 'eval'\), got 'val'"):
+    with pytest.raises(
+        InputError, match=r"split must be one of \('train', 'test', 'eval'\), got 'val'"
+    ):
         sources_for_split('val')
     with pytest.raises(ConfigError, match=r'sample size must be at least 8x8, got 4x32'):
         SampleConfig(height=4, width=32)
