@@ -65,7 +65,7 @@ def test_the_reference_is_checked_by_the_model_config() -> None:
 
 
 def _threshold_model() -> tuple[DeblurSRNet, ModelConfig]:
-    cfg = TINY.replace(threshold_reference=REFERENCE, event_transform='none')
+    cfg = TINY.replace(threshold_reference=REFERENCE)
     net = DeblurSRNet(cfg)
     with torch.no_grad():
         net.head.out.weight.normal_(0, 0.05)
