@@ -22,7 +22,7 @@ import torch
 
 from deblursr_core.errors import InputError
 
-__all__ = ['Thresholds', 'check_thresholds', 'scale_event_tensor']
+__all__ = ['ThresholdTracker', 'Thresholds', 'check_thresholds', 'scale_event_tensor']
 
 # (ON, OFF) contrast thresholds in natural-log units of intensity
 Thresholds = tuple[float, float]
@@ -93,3 +93,41 @@ def scale_event_tensor(
         voxel[0::2].mul_(c_on / reference)
         voxel[1::2].mul_(c_off / reference)
     return voxel
+
+
+MIN_EVENTS_FOR_AN_ESTIMATE = 200  # fewer events than this: too little motion to tell c
+
+
+class ThresholdTracker:
+    """The automatic threshold smoothed over consecutive windows (a live camera's c does not
+    change from frame to frame, its per-window estimate does).
+
+    An exponential average of log c: ``value = exp(smoothing * log(previous) + (1 - smoothing) *
+    log(estimate))``; ``smoothing`` 0 = each window's own estimate. A window with fewer than
+    ``min_events`` events does not move it (with little motion every c explains the frame)."""
+
+    def __init__(self, smoothing: float = 0.0, min_events: int = MIN_EVENTS_FOR_AN_ESTIMATE):
+        if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)):
+            raise InputError(f'threshold smoothing must be a number in [0, 1), got {smoothing!r}')
+        if not 0.0 <= smoothing < 1.0:
+            raise InputError(f'threshold smoothing must be in [0, 1), got {smoothing!r}')
+        self.smoothing = float(smoothing)
+        self.min_events = int(min_events)
+        self.value: float | None = None
+        self.updates = 0
+
+    def update(self, estimate: float, n_events: int) -> float:
+        """Fold in one window's estimate; returns the threshold to use for that window."""
+        estimate = _check_one('threshold estimate', estimate)
+        if self.value is None:
+            self.value = estimate
+        elif n_events >= self.min_events:
+            a = self.smoothing
+            self.value = float(math.exp(a * math.log(self.value) + (1 - a) * math.log(estimate)))
+        if n_events >= self.min_events:
+            self.updates += 1
+        return self.value
+
+    def reset(self) -> None:
+        """Forget the history (a new recording, a restarted driver, another camera)."""
+        self.value, self.updates = None, 0

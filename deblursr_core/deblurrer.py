@@ -23,7 +23,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from deblursr_core import render_cpu
 from deblursr_core.checkpoint import load_checkpoint
-from deblursr_core.contrast import ThresholdSpec, check_thresholds, scale_event_tensor
+from deblursr_core.contrast import (
+    ThresholdSpec,
+    ThresholdTracker,
+    check_thresholds,
+    scale_event_tensor,
+)
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame
@@ -137,6 +142,7 @@ class Deblurrer:
         ensemble: str = 'none',
         frame_noise: float | str | None = None,
         contrast_threshold: ThresholdSpec = None,
+        threshold_smoothing: float = 0.0,
     ) -> None:
         if ensemble not in ENSEMBLES:
             raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
@@ -165,6 +171,9 @@ class Deblurrer:
         # from each frame and its events. ``last_threshold`` says what the last deblur used.
         self.contrast_threshold = check_thresholds(contrast_threshold)
         self.last_threshold: dict[str, Any] | None = None
+        # The automatic estimate, smoothed over consecutive windows (0: per window; the node
+        # smooths, a batch of unrelated frames should not).
+        self.threshold_tracker = ThresholdTracker(threshold_smoothing)
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
         # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
@@ -194,13 +203,15 @@ class Deblurrer:
         ensemble: str = 'none',
         frame_noise: float | str | None = None,
         contrast_threshold: ThresholdSpec = None,
+        threshold_smoothing: float = 0.0,
     ) -> Deblurrer:
         """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
         blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
         frame; None: the checkpoint's record); ``contrast_threshold`` the sensor's contrast
-        threshold, one for both polarities or (on, off), None: estimated per frame."""
+        threshold, one for both polarities or (on, off), None: estimated per frame and, with
+        ``threshold_smoothing`` in (0, 1), smoothed over consecutive frames."""
         name = str(model)
         if name in SHIPPED_MODELS:
             path = MODELS_DIR / SHIPPED_MODELS[name]
@@ -222,6 +233,7 @@ class Deblurrer:
             ensemble=ensemble,
             frame_noise=frame_noise,
             contrast_threshold=contrast_threshold,
+            threshold_smoothing=threshold_smoothing,
         )
 
     @classmethod
@@ -234,6 +246,7 @@ class Deblurrer:
         ensemble: str = 'none',
         frame_noise: float | str = 0.0,
         contrast_threshold: ThresholdSpec = None,
+        threshold_smoothing: float = 0.0,
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
@@ -245,6 +258,7 @@ class Deblurrer:
             ensemble=ensemble,
             frame_noise=frame_noise,
             contrast_threshold=contrast_threshold,
+            threshold_smoothing=threshold_smoothing,
         )
 
     @property
@@ -261,14 +275,16 @@ class Deblurrer:
     ) -> dict[str, Any]:
         """The (ON, OFF) thresholds a deblur of this window uses and where they come from:
         ``contrast_threshold`` (this call), else the Deblurrer's, else an estimate from the frame
-        and events. {'on', 'off', 'source': 'given' | 'estimated' | 'unused'}."""
+        and events (smoothed by ``threshold_tracker``). {'on', 'off', 'source': 'given' |
+        'estimated' | 'unused'}, and for an estimate 'estimate', this window's own."""
         if not self.takes_threshold:
             return {'on': None, 'off': None, 'source': 'unused'}
         given = check_thresholds(contrast_threshold) or self.contrast_threshold
         if given is not None:
             return {'on': given[0], 'off': given[1], 'source': 'given'}
-        c = estimate_contrast_threshold(frame, window, *exposure)
-        return {'on': c, 'off': c, 'source': 'estimated'}
+        estimate = estimate_contrast_threshold(frame, window, *exposure)
+        c = self.threshold_tracker.update(estimate, int(window.size))
+        return {'on': c, 'off': c, 'source': 'estimated', 'estimate': estimate}
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from deblursr_core import Deblurrer
-from deblursr_core.contrast import check_thresholds, scale_event_tensor
+from deblursr_core.contrast import ThresholdTracker, check_thresholds, scale_event_tensor
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network import DeblurSRNet, ModelConfig
 
@@ -111,3 +111,28 @@ def test_a_bad_threshold_from_the_caller_is_an_input_error(scene) -> None:
         d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.0)
     with pytest.raises(InputError, match='contrast_threshold must be a positive'):
         Deblurrer.from_model(net, cfg, contrast_threshold=float('nan'))
+
+
+def test_the_tracker_smooths_log_c_and_ignores_windows_without_motion() -> None:
+    tracker = ThresholdTracker(smoothing=0.5, min_events=10)
+    assert tracker.update(0.2, n_events=100) == pytest.approx(0.2)
+    assert tracker.update(0.8, n_events=100) == pytest.approx(0.4)  # geometric halfway
+    assert tracker.update(5.0, n_events=3) == pytest.approx(0.4)  # too few events: unchanged
+    tracker.reset()
+    assert tracker.value is None and tracker.update(0.3, 100) == pytest.approx(0.3)
+    assert ThresholdTracker(0.0).update(0.3, 1) == pytest.approx(0.3)
+    for bad in (1.0, -0.1, True):
+        with pytest.raises(InputError, match='threshold smoothing'):
+            ThresholdTracker(bad)
+
+
+def test_a_deblurrer_smooths_its_estimates_over_windows(scene) -> None:
+    net, cfg = _threshold_model()
+    ts = np.array(scene.exposure, dtype=np.int64)
+    d = Deblurrer.from_model(net, cfg, threshold_smoothing=0.9)
+    d.threshold_tracker.update(0.1, 10_000)  # a history far from the scene's c
+    d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    used = d.last_threshold
+    assert used['source'] == 'estimated'
+    assert used['estimate'] == pytest.approx(scene.c, rel=0.25)
+    assert 0.1 < used['on'] < used['estimate']  # pulled toward the history
