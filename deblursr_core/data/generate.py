@@ -33,7 +33,7 @@ def generate_sample(
     """Sample ``index`` of ``split``: its own RNG stream, so shards can be made in any order or in
     parallel. With ``randomize`` the sensor, exposure, motion and scene sources are drawn per
     sample (data/randomize.py); ``cfg`` gives the rest (size, frames, rates)."""
-    sources = sources_for_split(split)
+    sources = sources_for_split(split, randomized=randomize is not None)
     rng = np.random.default_rng([seed, _SPLIT_SALT[split], index])
     background = sources[index % len(sources)].name  # every source in turn
     names = tuple(s.name for s in sources)
@@ -94,7 +94,7 @@ def generate_split(
             bar.update(1)
         write_shard(out / f'shard_{shard_index:05d}.npz', samples)
     bar.close()
-    sources = sources_for_split(split)
+    sources = sources_for_split(split, randomized=randomize is not None)
     write_meta(
         out,
         {

@@ -22,6 +22,8 @@ class SourceImage:
     split: str  # 'train' or 'test'
     origin: str  # who made it / where skimage took it from
     licence: str
+    randomized_only: bool = False  # used by randomized splits only, so that the plain split's
+    #                                samples stay as they were made before it was added
 
 
 SOURCES: tuple[SourceImage, ...] = (
@@ -43,15 +45,34 @@ SOURCES: tuple[SourceImage, ...] = (
     ),
     SourceImage('retina.jpg', 'train', 'Wikimedia Commons fundus photograph', 'CC0 1.0'),
     SourceImage('text.png', 'train', 'Wikipedia File:Corner.png', 'public domain'),
-    SourceImage('horse.png', 'train', 'openclipart "horse" by Andreas Preuss (marauder)', 'CC0'),
-    SourceImage('cell.png', 'train', 'Allen Institute for Cell Science, qpformat', 'CC0'),
+    SourceImage(
+        'horse.png',
+        'train',
+        'openclipart "horse" by Andreas Preuss (marauder)',
+        'CC0',
+        randomized_only=True,
+    ),
+    SourceImage(
+        'cell.png',
+        'train',
+        'Allen Institute for Cell Science, qpformat',
+        'CC0',
+        randomized_only=True,
+    ),
     SourceImage(
         'ihc.png',
         'train',
         'Center for Microscopy And Molecular Imaging (CMMI)',
         'no known copyright restrictions',
+        randomized_only=True,
     ),
-    SourceImage('microaneurysms.png', 'train', 'HRF Image Database, Andreas Maier', 'CC0'),
+    SourceImage(
+        'microaneurysms.png',
+        'train',
+        'HRF Image Database, Andreas Maier',
+        'CC0',
+        randomized_only=True,
+    ),
     SourceImage('coffee.png', 'test', 'photograph by Rachel Michetti', 'CC0'),
     SourceImage(
         'rocket.jpg', 'test', 'SpaceX photograph (Flickr spacexphotos)', 'public domain (SpaceX)'
@@ -81,10 +102,11 @@ SPLITS = ('train', 'test', 'eval')
 MATPLOTLIB_PREFIX = 'mpl:'  # a file of matplotlib's sample data (mpl-data/sample_data)
 
 
-def sources_for_split(split: str) -> tuple[SourceImage, ...]:
+def sources_for_split(split: str, randomized: bool = False) -> tuple[SourceImage, ...]:
+    """The split's source images; ``randomized`` includes those only randomized splits use."""
     if split not in SPLITS:
         raise InputError(f'split must be one of {SPLITS}, got {split!r}')
-    return tuple(s for s in SOURCES if s.split == split)
+    return tuple(s for s in SOURCES if s.split == split and (randomized or not s.randomized_only))
 
 
 def _matplotlib_sample(name: str) -> NDArray[np.float32]:

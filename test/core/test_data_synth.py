@@ -22,7 +22,7 @@ TINY = SampleConfig(height=24, width=32, n_frames=4, internal_rate=3, max_object
 
 
 def test_train_and_test_splits_use_disjoint_source_images():
-    train = {s.name for s in sources_for_split('train')}
+    train = {s.name for s in sources_for_split('train', randomized=True)}
     test = {s.name for s in sources_for_split('test')}
     held_out = {s.name for s in sources_for_split('eval')}  # the robustness grid's
     assert train and test and not train & test and not train & held_out
@@ -168,3 +168,10 @@ def test_bad_requests_are_named(tmp_path):
         DeblurDataset(split, crop=(30, 30))
     with pytest.raises(InputError, match=r'has no high-resolution ground truth'):
         DeblurDataset(split, hr=True)
+
+
+def test_the_plain_train_split_keeps_its_nine_photographs() -> None:
+    """Photographs added for randomized splits do not change what the plain split makes."""
+    plain = {s.name for s in sources_for_split('train')}
+    randomized = {s.name for s in sources_for_split('train', randomized=True)}
+    assert len(plain) == 9 and plain < randomized

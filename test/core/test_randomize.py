@@ -34,7 +34,7 @@ def test_procedural_sources_load_by_name_and_bad_names_are_named() -> None:
 
 
 def test_the_evaluation_images_are_not_in_any_training_split() -> None:
-    train = {s.name for s in sources_for_split('train')}
+    train = {s.name for s in sources_for_split('train', randomized=True)}
     held_out = {s.name for s in sources_for_split('eval')}
     assert held_out and not train & held_out
     assert any(name.startswith('mpl:') for name in held_out)
