@@ -41,12 +41,14 @@ BASE_SAMPLE = SampleConfig(
     width=240,
     n_frames=N_FRAMES,
     gt_fps=N_FRAMES / EXPOSURE_S,
+    internal_rate=6,
     read_noise=0.01,
     camera_speed=(8.0, 30.0),
     object_speed=(10.0, 40.0),
     sensor=BASE_SENSOR,
 )
-SIZES = ((180, 240), (180, 240), (260, 346))  # shards in turn: two DAVIS240 for one DAVIS346
+# shards in turn, one sample each by default: three DAVIS240 frames for one DAVIS346 frame
+SIZES = ((180, 240), (180, 240), (180, 240), (260, 346))
 
 
 @dataclass(frozen=True)
@@ -143,7 +145,7 @@ def add_grid_arguments(p: argparse.ArgumentParser) -> None:
         metavar='NAME',
         help=f'conditions to run (default: all: {", ".join(c.name for c in CONDITIONS)})',
     )
-    p.add_argument('--grid-samples', type=int, default=6, help='samples per condition')
+    p.add_argument('--grid-samples', type=int, default=4, help='samples per condition')
     p.add_argument('--grid-dir', default='data/grid', help='where the grid data is generated')
     p.add_argument('--grid-seed', type=int, default=0)
     p.add_argument(
