@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from deblursr_core.data.real import samples_from_stream
 from deblursr_core.data.shards import write_meta, write_shard
+from deblursr_core.data.sources import rgb_to_luma
 from deblursr_core.errors import InputError
 from deblursr_core.events import make_events
 
@@ -66,7 +67,7 @@ def read_hqf(
                 raise InputError(f'{path}: images/{name} has no timestamp attribute')
             image = np.asarray(ds[()], dtype=np.float32)
             if image.ndim == 3:
-                image = image[..., :3] @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+                image = rgb_to_luma(image)
             frames.append(
                 image / (255.0 if ds.dtype == np.uint8 else max(float(image.max()), 1.0))
             )

@@ -12,7 +12,15 @@ from numpy.typing import NDArray
 
 from deblursr_core.errors import InputError
 
-__all__ = ['SOURCES', 'SPLITS', 'SourceImage', 'load_source', 'sources_for_split']
+__all__ = [
+    'LUMA_WEIGHTS',
+    'SOURCES',
+    'SPLITS',
+    'SourceImage',
+    'load_source',
+    'rgb_to_luma',
+    'sources_for_split',
+]
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,20 @@ SOURCES: tuple[SourceImage, ...] = (
     SourceImage('brick.png', 'test', 'CC0Textures Bricks25, perspective-corrected', 'CC0'),
 )
 SPLITS = ('train', 'test')
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)  # R, G, B (ITU-R BT.601, as OpenCV's RGB2GRAY)
+
+
+def rgb_to_luma(rgb: NDArray[np.floating]) -> NDArray[np.float32]:
+    """(..., 3 or 4) RGB(A) -> (...) float32 BT.601 luma, alpha dropped.
+
+    Written as separate float32 multiplies and adds, each rounded by IEEE rules, so every CPU
+    gives the same bits. A matrix product (``rgb @ weights``) goes through the BLAS, whose kernel
+    is picked at run time per CPU and may fuse the multiply-adds: the last bit then depends on
+    the machine, and so would every synthetic sample and bag made from these images.
+    """
+    rgb = np.asarray(rgb, dtype=np.float32)
+    r, g, b = (np.float32(w) for w in LUMA_WEIGHTS)
+    return r * rgb[..., 0] + g * rgb[..., 1] + b * rgb[..., 2]
 
 
 def sources_for_split(split: str) -> tuple[SourceImage, ...]:
@@ -73,6 +95,6 @@ def load_source(name: str) -> NDArray[np.float32]:
         raise InputError(f'source image {name!r} not found at {path}: is scikit-image installed?')
     image = np.asarray(skimage.io.imread(path)).astype(np.float32) / 255.0
     if image.ndim == 3:
-        image = image[..., :3] @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        image = rgb_to_luma(image)
     image.setflags(write=False)
     return image

@@ -158,9 +158,61 @@ def test_the_event_only_bag_decodes_to_the_upstream_counts() -> None:
     assert (len(events), int((events['p'] > 0).sum())) == (571_266, 211_043)
 
 
+# What a regenerated synthetic bag may differ by from the committed one. The scene is rendered
+# with OpenCV (warps, resizes, blurs), whose float kernels are chosen at run time for the CPU
+# (SSE, AVX2, AVX-512, with or without fused multiply-adds), so another machine can round a
+# pixel's last bit the other way: frames then move by an LSB of mono16, and an event whose
+# log-intensity crossing sits within that rounding of a threshold moves or vanishes. Everything
+# that does not pass through a float kernel (topics, counts, record times, stamps, exposures) must
+# be equal.
+MAX_PIXEL_LSB = 2  # mono16 steps, per pixel
+MAX_PIXELS_CHANGED = 0.01  # share of all frame pixels
+MAX_EVENTS_CHANGED = 0.01  # share of the committed events with no identical (t, x, y, p) twin
+
+
+def _content(bag: Path) -> tuple[list, dict[str, list], np.ndarray]:
+    """(every message's (topic, type, record time, stamp)), topic -> decoded payloads, events."""
+    index: list = []
+    payloads: dict[str, list] = {}
+    decoder = EventDecoder()
+    events = []
+    with open_bag(bag) as reader:
+        for topic, msgtype, t_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, msgtype)
+            header = getattr(msg, 'header', None)
+            index.append((topic, msgtype, t_ns, _stamp(msg) if header else None))
+            if msgtype == 'event_camera_msgs/msg/EventPacket':
+                events.append(decoder.decode(msg))
+            elif msgtype == 'sensor_msgs/msg/Image':
+                pixels = np.frombuffer(bytes(msg.data), '<u2').reshape(msg.height, msg.width)
+                payloads.setdefault(topic, []).append((msg.encoding, pixels.astype(np.int64)))
+            else:
+                payloads.setdefault(topic, []).append(msg.data)
+    return index, payloads, np.concatenate(events)
+
+
+def _event_tuples(events: np.ndarray) -> set[tuple[int, int, int, int]]:
+    columns = np.stack([events[k].astype(np.int64) for k in ('t', 'x', 'y', 'p')], axis=1)
+    return set(map(tuple, columns.tolist()))
+
+
 def test_the_committed_synthetic_bag_is_what_synth_to_bag_writes(tmp_path: Path) -> None:
     write_synthetic_bag(tmp_path / 'bag', SynthConfig())
-    with open_bag(tmp_path / 'bag') as fresh, open_bag(BAGS / 'synthetic') as committed:
-        assert [(t, m, ts, bytes(r)) for t, m, ts, r in fresh.messages()] == [
-            (t, m, ts, bytes(r)) for t, m, ts, r in committed.messages()
-        ]
+    fresh_index, fresh, fresh_events = _content(tmp_path / 'bag')
+    committed_index, committed, committed_events = _content(BAGS / 'synthetic')
+    assert fresh_index == committed_index
+    assert fresh['/event_camera/exposure'] == committed['/event_camera/exposure']
+    changed = total = 0
+    for topic in ('/event_camera/image_raw', '/event_camera/ground_truth/image_raw'):
+        for (encoding, a), (committed_encoding, b) in zip(
+            fresh[topic], committed[topic], strict=True
+        ):
+            assert encoding == committed_encoding == 'mono16'
+            assert np.abs(a - b).max() <= MAX_PIXEL_LSB, topic
+            changed += int((a != b).sum())
+            total += a.size
+    assert changed <= MAX_PIXELS_CHANGED * total, f'{changed} of {total} pixels changed'
+    n = len(committed_events)
+    assert abs(len(fresh_events) - n) <= MAX_EVENTS_CHANGED * n
+    missing = len(_event_tuples(committed_events) - _event_tuples(fresh_events))
+    assert missing <= MAX_EVENTS_CHANGED * n, f'{missing} of {n} events moved'
