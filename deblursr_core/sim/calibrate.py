@@ -1,15 +1,11 @@
 """Contrast-threshold calibration on a real recording with frames and events (DAVIS APS + DVS).
 
 Between two consecutive APS frames a pixel's log intensity changes by ``dL``; in the ideal sensor
-model
-its signed event count ``n`` in the same interval satisfies ``|n| C <= |dL| < (|n| + 1) C`` (the
-reference
-level sits anywhere below the next crossing). With the residual uniform in [0, C), ``|dL| ~ (|n| +
-1/2) C``, so
-``C = median(|dL| / (|n| + 1/2))`` over the pixels that fired is a robust, unbiased estimate (the
-plain
-``|dL| / |n|`` overestimates C by up to 1/(2|n|)). The frames' exposure midpoints bound the
-interval.
+model its signed event count ``n`` in the same interval satisfies ``|n| C <= |dL| < (|n| + 1) C``
+(the reference level sits anywhere below the next crossing). With the residual uniform in [0, C),
+``|dL| ~ (|n| + 1/2) C``, so ``C = median(|dL| / (|n| + 1/2))`` over the pixels that fired is a
+robust, unbiased estimate (the plain ``|dL| / |n|`` overestimates C by up to 1/(2|n|)). The
+frames' exposure midpoints bound the interval.
 """
 
 from __future__ import annotations
@@ -44,8 +40,7 @@ def estimate_contrast_threshold(
     (t, x, y, p).
 
     Pixels count when their signed event count has at least ``min_count`` events, its sign agrees
-    with
-    the sign of ``dL`` and ``|dL| >= min_log_change`` (below that the APS noise dominates).
+    with the sign of ``dL`` and ``|dL| >= min_log_change`` (below that the APS noise dominates).
     """
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 3 or len(frames) < 2 or len(frame_t_ns) != len(frames):
@@ -81,27 +76,15 @@ def estimate_contrast_threshold(
 def read_aedat4_frames_events(
     path: str | Path,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.void]]:
-    """Frames (F, H, W) in [0, 1], their mid-exposure times (ns) and the events (t ns, x, y, p
-    +-1)."""
-    import aedat
+    """Frames (F, H, W) in [0, 1], their mid-exposure times (ns) and the events (EVENT_DTYPE) of
+    an AEDAT4 recording (deblursr_core.data.aedat.read_aedat), as estimate_contrast_threshold
+    takes them."""
+    from deblursr_core.data.aedat import read_aedat
 
-    from deblursr_core.events import EVENT_DTYPE
-
-    frames, frame_t, chunks = [], [], []
-    for packet in aedat.Decoder(str(path)):
-        if 'frame' in packet:
-            f = packet['frame']
-            frames.append(np.asarray(f['pixels'], dtype=np.float64) / 255.0)
-            frame_t.append(
-                (int(f['exposure_begin_t']) + int(f['exposure_end_t'])) * 500
-            )  # us/2 -> ns
-        elif 'events' in packet:
-            raw = packet['events']
-            ev = np.empty(len(raw), dtype=EVENT_DTYPE)
-            ev['t'] = raw['t'].astype(np.int64) * 1000
-            ev['x'], ev['y'] = raw['x'], raw['y']
-            ev['p'] = np.where(raw['on'], 1, -1)
-            chunks.append(ev)
-    events = np.concatenate(chunks) if chunks else np.zeros(0, dtype=EVENT_DTYPE)
-    events = events[np.argsort(events['t'], kind='stable')]
-    return np.stack(frames), np.asarray(frame_t, dtype=np.int64), events
+    recording = read_aedat(path)
+    if not recording.frames:
+        raise InputError(f'{path} has no APS frames: the calibration needs frames and events')
+    frames = np.stack([f.pixels for f in recording.frames]).astype(np.float64)
+    full_scale = 255.0 if recording.frames[0].pixels.dtype == np.uint8 else 65535.0
+    mid_ns = np.array([f.mid_exposure_ns for f in recording.frames], dtype=np.int64)
+    return frames / full_scale, mid_ns, recording.events

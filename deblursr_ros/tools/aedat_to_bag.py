@@ -20,85 +20,19 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['AedatRecording', 'convert_aedat', 'main', 'read_aedat', 'write_event_packets']
+__all__ = ['convert_aedat', 'main', 'write_event_packets']
 
 EVENTS_TOPIC = '/event_camera/events'
 FRAME_TOPIC = '/event_camera/image_raw'
 EXPOSURE_TOPIC = '/event_camera/exposure'
 FRAME_ID = 'camera'
 ENCODINGS = ('libcaer_cmp', 'mono')
-
-
-@dataclass(frozen=True)
-class AedatFrame:
-    exposure_begin_ns: int
-    exposure_end_ns: int
-    readout_end_ns: int
-    pixels: NDArray[np.uint8] | NDArray[np.uint16]  # (H, W)
-
-
-@dataclass(frozen=True)
-class AedatRecording:
-    height: int
-    width: int
-    events: NDArray[np.void]  # EVENT_DTYPE, sorted
-    frames: list[AedatFrame]
-
-
-def read_aedat(path: str | Path) -> AedatRecording:
-    """Events and APS frames of an AEDAT4 file (times in ns of the sensor's microsecond clock)."""
-    import aedat
-
-    from deblursr_core.events import EVENT_DTYPE
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f'no AEDAT4 file at {path}: pass the path of a .aedat4 recording')
-    try:
-        decoder = aedat.Decoder(str(path))
-        streams = decoder.id_to_stream()
-        chunks, frames = [], []
-        for packet in decoder:
-            if 'events' in packet:
-                chunks.append(packet['events'])
-            elif 'frame' in packet:
-                f = packet['frame']
-                frames.append(
-                    AedatFrame(
-                        int(f['exposure_begin_t']) * 1000,
-                        int(f['exposure_end_t']) * 1000,
-                        int(f['end_t']) * 1000,
-                        np.asarray(f['pixels']),
-                    )
-                )
-    except (OSError, RuntimeError) as error:  # the aedat package raises these on a broken file
-        raise ValueError(
-            f'cannot decode {path} as AEDAT4 ({error}): is the file complete?'
-        ) from None
-    sizes = [
-        (s['height'], s['width']) for s in streams.values() if s['type'] in ('events', 'frame')
-    ]
-    if not sizes:
-        raise ValueError(f'{path} has no event or frame stream: expected a DAVIS recording')
-    height, width = sizes[0]
-    raw = (
-        np.concatenate(chunks)
-        if chunks
-        else np.empty(0, [('t', '<u8'), ('x', '<u2'), ('y', '<u2'), ('on', '?')])
-    )
-    events = np.empty(len(raw), EVENT_DTYPE)
-    events['t'] = raw['t'].astype(np.int64) * 1000
-    events['x'], events['y'] = raw['x'], raw['y']
-    events['p'] = np.where(raw['on'], 1, -1)
-    events = events[np.argsort(events['t'], kind='stable')]
-    return AedatRecording(int(height), int(width), events, frames)
 
 
 def _encode(events: NDArray[np.void], encoding: str) -> tuple[int, bytes]:
@@ -167,16 +101,15 @@ def convert_aedat(
     storage: str = 'mcap',
 ) -> dict[str, int]:
     """AEDAT4 -> rosbag2; returns the message count per topic."""
+    from deblursr_core.data.aedat import read_aedat
+    from deblursr_ros.bagio import BagWriter
     from deblursr_ros.images import ImageFields
-    from deblursr_ros.tools.offline import BagWriter
 
     recording = read_aedat(source)
     with BagWriter(output, storage=storage) as bag:
         others = []
         for frame in recording.frames:
             pixels = frame.pixels
-            if pixels.ndim == 3:
-                pixels = pixels[..., 0]
             # libcaer_driver publishes mono16; 8-bit APS values scale by 257 so v / 255 is kept
             # exactly.
             mono16 = (
@@ -191,7 +124,7 @@ def convert_aedat(
                 step=mono16.shape[1] * 2,
                 data=mono16.tobytes(),
             )
-            stamp = (frame.exposure_begin_ns + frame.exposure_end_ns) // 2
+            stamp = frame.mid_exposure_ns
             exposure_us = round((frame.exposure_end_ns - frame.exposure_begin_ns) / 1000)
             others.append(
                 (

@@ -165,3 +165,18 @@ def test_bad_requests_are_named(tmp_path):
         DeblurDataset(split, crop=(30, 30))
     with pytest.raises(InputError, match=r'has no high-resolution ground truth'):
         DeblurDataset(split, hr=True)
+
+
+def test_luma_is_rounded_the_same_as_one_float32_operation_at_a_time() -> None:
+    # The vectorized luma must give the bits of IEEE float32 multiplies and adds done one by one
+    # (no fused multiply-add, no BLAS): those are the same on every CPU.
+    from deblursr_core.data.sources import LUMA_WEIGHTS, rgb_to_luma
+
+    rgba = np.random.default_rng(0).random((7, 9, 4)).astype(np.float32)
+    luma = rgb_to_luma(rgba)
+    wr, wg, wb = (np.float32(w) for w in LUMA_WEIGHTS)
+    for (y, x), value in np.ndenumerate(luma):
+        r, g, b = (np.float32(v) for v in rgba[y, x, :3])
+        expected = np.float32(np.float32(wr * r) + np.float32(wg * g)) + np.float32(wb * b)
+        assert value.tobytes() == np.float32(expected).tobytes()
+    assert luma.dtype == np.float32 and luma.shape == (7, 9)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from deblursr_core.data.aedat import read_aedat
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders import EventDecoder
 from deblursr_ros.images import image_to_luminance
@@ -54,7 +55,7 @@ needs_aedat = pytest.mark.skipif(
 def test_davis_recording_keeps_every_event_frame_and_exposure(
     tmp_path: Path, encoding: str
 ) -> None:
-    recording = aedat_to_bag.read_aedat(AEDAT)
+    recording = read_aedat(AEDAT)
     assert aedat_to_bag.main([str(AEDAT), str(tmp_path / 'bag'), '--encoding', encoding]) == 0
     bag = _read(tmp_path / 'bag')
     events = bag['events'][0]
