@@ -1,6 +1,6 @@
-"""Decoder throughput: the real recordings (../shared/data/real, messages deserialized first, so
-only decoding is timed) and large synthetic packets. Prints a table, writes
-bench/results/decoders.json.
+"""Decoder throughput: the real recordings (the folder DEBLURSR_REAL_DATA names, docs/DATA.md;
+messages deserialized first, so only decoding is timed) and large synthetic packets. Prints a
+table, writes bench/results/decoders.json.
 
     tools/run.sh .venv/bin/python bench/bench_decoders.py [--events 2000000] [--repeat 5]
 """
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -28,7 +29,8 @@ from deblursr_ros.decoders.encode import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-REAL = ROOT / '..' / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
+REAL = Path(os.environ.get('DEBLURSR_REAL_DATA') or ROOT.parent / 'shared' / 'data' / 'real')
+REAL = REAL / 'ros_event_camera_py'
 # evt3 and libcaer_cmp: the numba state machine (the default) and the numpy reference
 STATEFUL = ('evt3', 'libcaer_cmp')  # the encodings with a compiled decoder
 STATEFUL_DECODERS = ('numba', 'numpy') if jit.AVAILABLE else ('numpy',)

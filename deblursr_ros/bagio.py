@@ -1,6 +1,6 @@
-"""Reading bags with rosbags, for tools that replay or decode them: rosbag2 sqlite3, rosbag2 MCAP
-and ROS 1 .bag, all as ROS 2 CDR bytes (ROS 1 messages are converted, so they can be published
-as they are).
+"""Reading and writing bags with rosbags, without ROS: rosbag2 sqlite3, rosbag2 MCAP and ROS 1
+.bag are read as ROS 2 CDR bytes (ROS 1 messages are converted, so they can be published as they
+are); ``BagWriter`` writes rosbag2 (MCAP or sqlite3) with the event message types registered.
 
 It copes with bags that rosbags alone does not open, like test_events_2 (an empty
 ``storage_identifier`` in metadata.yaml and an embedded IDL schema rosbags cannot parse): the
@@ -11,6 +11,9 @@ the ``mcap`` package, sqlite3 ones with the standard library.
         bag.topics()  # {'/event_camera/events': 'event_camera_msgs/msg/EventPacket'}
         for topic, msgtype, t_ns, raw in bag.messages():
             msg = bag.deserialize(raw, msgtype)
+
+    with BagWriter(path) as bag:
+        bag.write('/event_camera/exposure', 'std_msgs/msg/Int32', t_ns, bag.int32(5000))
 """
 
 from __future__ import annotations
@@ -21,12 +24,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from deblursr_ros.closing import Closing
 from deblursr_ros.msgdefs import typestore as event_typestore
 
-__all__ = ['BagError', 'BagReader', 'TopicInfo', 'open_bag']
+__all__ = ['BagError', 'BagReader', 'BagWriter', 'TopicInfo', 'open_bag']
 
 _IDL_SEPARATOR = '=' * 80 + '\n'
 
@@ -108,6 +113,99 @@ def open_bag(path: str | Path) -> BagReader:
         f'{path} holds no single kind of bag file (found {sorted(suffixes) or "none"}): expected '
         '.mcap or .db3 files (rosbag2) or a .bag file (ROS 1)'
     )
+
+
+class BagWriter(Closing):
+    """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per
+    topic on first use. Messages are rosbags message objects or already serialized CDR bytes."""
+
+    def __init__(self, path: str | Path, storage: str = 'mcap', typestore: Any = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise ValueError(f'bag storage must be one of {sorted(plugins)}, got {storage!r}')
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(
+                f'{self.path} exists: rosbag2 writes a new folder; remove it or choose another '
+                'output path'
+            )
+        self.typestore = typestore if typestore is not None else event_typestore()
+        self.counts: dict[str, int] = {}
+        self._connections: dict[str, Any] = {}
+        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        self._writer.open()
+
+    def write(self, topic: str, msgtype: str, t_ns: int, message: Any) -> None:
+        """Write `message` (a message object or CDR bytes) on `topic` with record time `t_ns`."""
+        connection = self._connections.get(topic)
+        if connection is None:
+            connection = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self._connections[topic] = connection
+            self.counts[topic] = 0
+        elif connection.msgtype != msgtype:
+            raise ValueError(
+                f'topic {topic} carries {connection.msgtype}, not {msgtype}: write each type to '
+                'its own topic'
+            )
+        if isinstance(message, (bytes, bytearray, memoryview)):
+            data = bytes(message)
+        else:
+            data = self.typestore.serialize_cdr(message, msgtype)
+        self._writer.write(connection, int(t_ns), data)
+        self.counts[topic] += 1
+
+    # Message builders (rosbags message classes of this typestore).
+    def header(self, stamp_ns: int, frame_id: str) -> Any:
+        types = self.typestore.types
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        return types['std_msgs/msg/Header'](
+            stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), frame_id=frame_id
+        )
+
+    def image(self, stamp_ns: int, frame_id: str, fields: Any) -> Any:
+        """sensor_msgs/Image from deblursr_ros.images.ImageFields (or anything with its
+        attributes)."""
+        return self.typestore.types['sensor_msgs/msg/Image'](
+            header=self.header(stamp_ns, frame_id),
+            height=int(fields.height),
+            width=int(fields.width),
+            encoding=str(fields.encoding),
+            is_bigendian=int(fields.is_bigendian),
+            step=int(fields.step),
+            data=np.frombuffer(bytes(fields.data), np.uint8),
+        )
+
+    def int32(self, value: int) -> Any:
+        return self.typestore.types['std_msgs/msg/Int32'](data=int(value))
+
+    def event_packet(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        height: int,
+        width: int,
+        seq: int,
+        time_base: int,
+        encoding: str,
+        payload: NDArray[np.uint8] | bytes,
+    ) -> Any:
+        return self.typestore.types['event_camera_msgs/msg/EventPacket'](
+            header=self.header(stamp_ns, frame_id),
+            height=int(height),
+            width=int(width),
+            seq=int(seq),
+            time_base=int(time_base),
+            encoding=encoding,
+            is_bigendian=False,
+            events=np.frombuffer(bytes(payload), np.uint8),
+        )
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
 
 def _rosbag2_files(folder: Path) -> list[Path]:

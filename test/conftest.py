@@ -17,15 +17,17 @@ from typing import Any
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-REAL_DATA = (REPO / '..' / 'shared' / 'data' / 'real').resolve()
 VENV = pathlib.Path(sys.prefix)
 
 
 @pytest.fixture
 def real_data() -> pathlib.Path:
-    """../shared/data/real (skips where the recordings are not on this machine)."""
+    """The real recordings' folder (recordings.py: DEBLURSR_REAL_DATA); skips where it is
+    missing, saying how to set the variable."""
+    from recordings import REAL_DATA, skip_reason
+
     if not REAL_DATA.is_dir():
-        pytest.skip(f'the real recordings are not at {REAL_DATA}')
+        pytest.skip(skip_reason(REAL_DATA))
     return REAL_DATA
 
 

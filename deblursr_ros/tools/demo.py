@@ -292,7 +292,8 @@ def write_outputs(
     truth where the bag has it); returns a summary with the PSNR against the bag's ground truth."""
     import numpy as np
 
-    from deblursr_ros.bagio import open_bag
+    from deblursr_core.metrics import psnr
+    from deblursr_ros.bagio import BagWriter, open_bag
     from deblursr_ros.decoders import EventDecoder
     from deblursr_ros.images import image_to_luminance
     from deblursr_ros.params import NodeParams
@@ -302,7 +303,7 @@ def write_outputs(
         render_events,
         write_contact_sheet,
     )
-    from deblursr_ros.tools.offline import IMAGE, BagWriter, psnr
+    from deblursr_ros.tools.offline import IMAGE
     from deblursr_ros.tools.video import write_video
     from deblursr_ros.window import exposure_window
 
@@ -353,8 +354,8 @@ def write_outputs(
         refs = [truth.get(int(stamps[i])) for i in inside]
         for image, ref in zip(images, refs, strict=True):
             if ref is not None and ref.shape == image.shape:
-                scores_sharp.append(psnr(image, ref))
-                scores_blurry.append(psnr(blurry, ref))
+                scores_sharp.append(psnr(ref, image))
+                scores_blurry.append(psnr(ref, blurry))
         window = all_events[(all_events['t'] >= t0) & (all_events['t'] <= t1)]
         gt = np.stack(refs) if all(r is not None for r in refs) else None
         rows.append(

@@ -4,9 +4,6 @@ It reads a bag with frames and events, feeds them through the node's own window 
 (deblursr_ros.window) and model (deblursr_core), and writes a rosbag2 (MCAP) with the sharp image
 topic, an MP4 video and a PNG contact sheet (input frame, event image, sharp frames, and ground
 truth where the bag has it).
-
-This module also holds the bag writer the converters use (aedat_to_bag, synth_to_bag): one
-typestore with the event message types registered, message builders, and lazily added connections.
 """
 
 from __future__ import annotations
@@ -23,19 +20,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_ros.closing import Closing
+from deblursr_core.metrics import psnr
 
 __all__ = [
     'BagTopics',
-    'BagWriter',
     'GroundTruthScore',
     'OfflineResult',
     'OfflineRun',
     'choose_topics',
     'load_model',
     'main',
-    'make_typestore',
-    'psnr',
     'run_offline',
 ]
 
@@ -43,107 +37,6 @@ IMAGE = 'sensor_msgs/msg/Image'
 EVENT_TYPES = ('event_camera_msgs/msg/EventPacket', 'dvs_msgs/msg/EventArray')
 EXPOSURE_TYPE = 'std_msgs/msg/Int32'
 SHARP_TOPIC = '/deblur_node/sharp/image_raw'
-
-
-def make_typestore() -> Any:
-    """A rosbags typestore for ROS 2 Jazzy with the event message types (EventPacket, dvs_msgs)
-    registered."""
-    from deblursr_ros.msgdefs import typestore
-
-    return typestore()
-
-
-class BagWriter(Closing):
-    """Writes a rosbag2 (MCAP by default, or sqlite3) message by message; connections are added per
-    topic on first use. Messages are rosbags message objects or already serialized CDR bytes."""
-
-    def __init__(self, path: str | Path, storage: str = 'mcap', typestore: Any = None) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
-        if storage not in plugins:
-            raise ValueError(f'bag storage must be one of {sorted(plugins)}, got {storage!r}')
-        self.path = Path(path)
-        if self.path.exists():
-            raise FileExistsError(
-                f'{self.path} exists: rosbag2 writes a new folder; remove it or choose another '
-                'output path'
-            )
-        self.typestore = typestore if typestore is not None else make_typestore()
-        self.counts: dict[str, int] = {}
-        self._connections: dict[str, Any] = {}
-        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
-        self._writer.open()
-
-    def write(self, topic: str, msgtype: str, t_ns: int, message: Any) -> None:
-        """Write `message` (a message object or CDR bytes) on `topic` with record time `t_ns`."""
-        connection = self._connections.get(topic)
-        if connection is None:
-            connection = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
-            self._connections[topic] = connection
-            self.counts[topic] = 0
-        elif connection.msgtype != msgtype:
-            raise ValueError(
-                f'topic {topic} carries {connection.msgtype}, not {msgtype}: write each type to '
-                'its own topic'
-            )
-        if isinstance(message, (bytes, bytearray, memoryview)):
-            data = bytes(message)
-        else:
-            data = self.typestore.serialize_cdr(message, msgtype)
-        self._writer.write(connection, int(t_ns), data)
-        self.counts[topic] += 1
-
-    # Message builders (rosbags message classes of this typestore).
-    def header(self, stamp_ns: int, frame_id: str) -> Any:
-        types = self.typestore.types
-        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        return types['std_msgs/msg/Header'](
-            stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), frame_id=frame_id
-        )
-
-    def image(self, stamp_ns: int, frame_id: str, fields: Any) -> Any:
-        """sensor_msgs/Image from deblursr_ros.images.ImageFields (or anything with its
-        attributes)."""
-        return self.typestore.types['sensor_msgs/msg/Image'](
-            header=self.header(stamp_ns, frame_id),
-            height=int(fields.height),
-            width=int(fields.width),
-            encoding=str(fields.encoding),
-            is_bigendian=int(fields.is_bigendian),
-            step=int(fields.step),
-            data=np.frombuffer(bytes(fields.data), np.uint8),
-        )
-
-    def int32(self, value: int) -> Any:
-        return self.typestore.types['std_msgs/msg/Int32'](data=int(value))
-
-    def event_packet(
-        self,
-        stamp_ns: int,
-        frame_id: str,
-        height: int,
-        width: int,
-        seq: int,
-        time_base: int,
-        encoding: str,
-        payload: NDArray[np.uint8] | bytes,
-    ) -> Any:
-        return self.typestore.types['event_camera_msgs/msg/EventPacket'](
-            header=self.header(stamp_ns, frame_id),
-            height=int(height),
-            width=int(width),
-            seq=int(seq),
-            time_base=int(time_base),
-            encoding=encoding,
-            is_bigendian=False,
-            events=np.frombuffer(bytes(payload), np.uint8),
-        )
-
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
 
 
 @dataclass(frozen=True)
@@ -205,12 +98,6 @@ def load_model(
     return node_load_model(name, device, precision, frame_noise)
 
 
-def psnr(estimate: NDArray[np.floating], truth: NDArray[np.floating]) -> float:
-    """Peak signal-to-noise ratio in dB of images in [0, 1]."""
-    mse = float(np.mean((np.asarray(estimate, np.float64) - np.asarray(truth, np.float64)) ** 2))
-    return float('inf') if mse == 0 else 10.0 * np.log10(1.0 / mse)
-
-
 @dataclass
 class OfflineResult:
     frames_in: int = 0
@@ -231,7 +118,8 @@ def _stamp_ns(msg: Any) -> int:
 
 
 class GroundTruthScore:
-    """PSNR of each sharp frame, and of its blurry input, against the ground truth at its stamp.
+    """PSNR of each sharp frame, and of its blurry input, against the ground truth at its stamp
+    (deblursr_core.metrics.psnr: the evaluation tables' protocol, on uint8 frames).
 
     A bag may record a window's ground truth after the window is ready, so windows wait here until
     the truth of all their stamps has come (or the bag has ended)."""
@@ -256,8 +144,8 @@ class GroundTruthScore:
             for image, t in zip(sharp, stamps, strict=True):
                 reference = self.truth.get(t)
                 if reference is not None and reference.shape == image.shape:
-                    self.sharp_db.append(psnr(image, reference))
-                    self.blurry_db.append(psnr(window.frame.image, reference))
+                    self.sharp_db.append(psnr(reference, image))
+                    self.blurry_db.append(psnr(reference, window.frame.image))
         self._waiting = waiting
 
     def references(self, window: Any) -> NDArray[np.float32] | None:
@@ -383,7 +271,7 @@ def run_offline(
 
     from tqdm import tqdm
 
-    from deblursr_ros.bagio import open_bag
+    from deblursr_ros.bagio import BagWriter, open_bag
     from deblursr_ros.params import NodeParams
     from deblursr_ros.tools.contact_sheet import pick_evenly, write_contact_sheet
     from deblursr_ros.tools.video import VideoWriter

@@ -150,9 +150,9 @@ def write_synthetic_bag(
     path: str | Path, config: SynthConfig, storage: str = 'mcap'
 ) -> dict[str, int]:
     """Simulates a recording and writes it as a rosbag2; returns the message count per topic."""
+    from deblursr_ros.bagio import BagWriter
     from deblursr_ros.images import luminance_to_fields
     from deblursr_ros.tools.aedat_to_bag import write_event_packets
-    from deblursr_ros.tools.offline import BagWriter
 
     recording = simulate_recording(config)
     with BagWriter(path, storage=storage) as bag:

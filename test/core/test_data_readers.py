@@ -88,7 +88,9 @@ def test_dataset_cli_converts_hqf_files_into_shards(tmp_path):
 def test_the_aedat_reader_names_a_missing_or_broken_file(tmp_path):
     from deblursr_core.data.aedat import read_aedat
 
-    with pytest.raises(FileNotFoundError, match='no AEDAT4 file at .*: pass the path of a .aedat4'):
+    with pytest.raises(
+        FileNotFoundError, match=r'no AEDAT4 file at .*: pass the path of a \.aedat4'
+    ):
         read_aedat(tmp_path / 'none.aedat4')
     (tmp_path / 'bad.aedat4').write_bytes(b'not an aedat4 file')
     with pytest.raises(InputError, match=r'cannot decode .*bad.aedat4 as AEDAT4 .*is the file'):

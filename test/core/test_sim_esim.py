@@ -4,12 +4,11 @@ noise at the rate set, the refractory rule, and agreement with a slow per-pixel 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from recordings import needs, real
 
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.events import EVENT_DTYPE, validate_events
@@ -21,10 +20,7 @@ from deblursr_core.sim import (
 )
 from deblursr_core.sim.noise import apply_refractory
 
-REAL_AEDAT = (
-    Path(__file__).resolve().parents[3]
-    / 'shared/data/real/davis346_aedat4/davis346_cars_sample.aedat4'
-)
+REAL_AEDAT = real('davis346_aedat4', 'davis346_cars_sample.aedat4')
 
 
 def _ramp_video(n_frames: int = 40, height: int = 12, width: int = 16, seed: int = 0):
@@ -186,9 +182,7 @@ def test_invalid_configuration_and_input_are_named():
         sim.reset(np.zeros((3, 4)), 0)
 
 
-@pytest.mark.skipif(
-    not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine'
-)
+@needs(REAL_AEDAT)
 def test_default_threshold_is_what_the_real_davis346_recording_gives():
     from deblursr_core.sim import DEFAULT_CONTRAST_THRESHOLD, read_aedat4_frames_events
 

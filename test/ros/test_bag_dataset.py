@@ -2,25 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import pytest
+from recordings import needs, real
 
 from deblursr_core.data import read_shard
 from deblursr_core.sim import read_aedat4_frames_events
 from deblursr_ros.bag_dataset import convert_bag, main
 from deblursr_ros.tools.aedat_to_bag import convert_aedat
 
-REAL_AEDAT = (
-    Path(__file__).resolve().parents[3]
-    / 'shared/data/real/davis346_aedat4/davis346_cars_sample.aedat4'
-)
+REAL_AEDAT = real('davis346_aedat4', 'davis346_cars_sample.aedat4')
 
 
-@pytest.mark.skipif(
-    not REAL_AEDAT.exists(), reason='the shared real recording is not on this machine'
-)
+@needs(REAL_AEDAT)
 def test_bag_with_frames_and_events_becomes_blocks_with_its_events(tmp_path):
     convert_aedat(REAL_AEDAT, tmp_path / 'bag')
     out = convert_bag(tmp_path / 'bag', tmp_path / 'real', n_frames=2)

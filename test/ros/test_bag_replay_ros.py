@@ -17,6 +17,7 @@ pytest.importorskip('event_camera_msgs.msg')
 
 from event_camera_msgs.msg import EventPacket
 from rclpy.serialization import deserialize_message
+from recordings import real, skip_reason
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 
@@ -32,7 +33,7 @@ def _isolated_graph(ros_env: dict[str, str]) -> None:
 
 
 REPO = Path(__file__).resolve().parents[2]
-REAL = REPO.parent / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
+REAL = real('ros_event_camera_py')
 EVENTS_2 = REPO / 'bags' / 'test_events_2'  # MCAP, empty storage id, schema rosbags cannot parse
 SYNTHETIC = REPO / 'bags' / 'synthetic'
 REPLAY = executable('bag_replay', 'deblursr_ros.tools.bag_replay')
@@ -75,7 +76,7 @@ def _wait_for(condition, timeout_s: float) -> bool:
 )
 def test_replay_publishes_the_recorded_bytes_of_every_bag_format_in_order(bag: Path) -> None:
     if not bag.exists():
-        pytest.skip(f'{bag} is not on this machine')
+        pytest.skip(skip_reason(bag))
     expected = [raw for _t, _s, raw in _recorded(bag)]
     with Recorder({'/replayed/events': EventPacket}) as recorder:
         done = _replay(

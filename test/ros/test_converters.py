@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from recordings import needs, real
 
 from deblursr_core.data.aedat import read_aedat
 from deblursr_ros.bagio import open_bag
@@ -17,9 +18,7 @@ from deblursr_ros.tools.synth_to_bag import SynthConfig, simulate_recording, wri
 from deblursr_ros.window import render_timestamps
 
 REPO = Path(__file__).resolve().parents[2]
-AEDAT = (
-    REPO.parent / 'shared' / 'data' / 'real' / 'davis346_aedat4' / 'davis346_cars_sample.aedat4'
-)
+AEDAT = real('davis346_aedat4', 'davis346_cars_sample.aedat4')
 BAGS = REPO / 'bags'
 
 
@@ -45,9 +44,7 @@ def _read(bag: Path) -> dict[str, list]:
     return out
 
 
-needs_aedat = pytest.mark.skipif(
-    not AEDAT.exists(), reason='the DAVIS346 recording is not on this machine'
-)
+needs_aedat = needs(AEDAT)
 
 
 @needs_aedat
@@ -59,7 +56,7 @@ def test_davis_recording_keeps_every_event_frame_and_exposure(
     assert aedat_to_bag.main([str(AEDAT), str(tmp_path / 'bag'), '--encoding', encoding]) == 0
     bag = _read(tmp_path / 'bag')
     events = bag['events'][0]
-    assert len(events) == 6676  # the count in shared/data/real/README.md
+    assert len(events) == 6676  # the count the recording's source documents
     for name in ('t', 'x', 'y', 'p'):
         np.testing.assert_array_equal(events[name], recording.events[name])
     frames = bag['/event_camera/image_raw']

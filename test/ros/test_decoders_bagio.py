@@ -6,15 +6,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from recordings import needs, real
 
 from deblursr_ros.bagio import BagError, open_bag
 from deblursr_ros.msgdefs import typestore
 
-REAL = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'real'
-PY = REAL / 'ros_event_camera_py'
-needs_real = pytest.mark.skipif(
-    not PY.is_dir(), reason=f'real recordings not found at {REAL} (../shared/data/real)'
-)
+PY = real('ros_event_camera_py')
+needs_real = needs(PY)
 EVENTS = {'/event_camera/events': 'event_camera_msgs/msg/EventPacket'}
 
 
@@ -93,3 +91,26 @@ def test_a_bag_written_by_rosbags_reads_back(tmp_path, storage) -> None:
         got = bag.deserialize(raw, msgtype)
     assert (topic, t_ns, got.seq, got.time_base, got.encoding) == ('/ev', 42, 7, 123, 'mono')
     assert got.events.tolist() == list(range(16))
+
+
+def test_the_bag_writer_writes_what_the_reader_reads_and_names_its_errors(tmp_path: Path) -> None:
+    from deblursr_ros.bagio import BagWriter
+
+    with BagWriter(tmp_path / 'bag') as bag:
+        bag.write('/exposure', 'std_msgs/msg/Int32', 5, bag.int32(7))
+        bag.write(
+            '/exposure',
+            'std_msgs/msg/Int32',
+            9,
+            bag.typestore.serialize_cdr(bag.int32(8), 'std_msgs/msg/Int32'),
+        )
+        with pytest.raises(ValueError, match='topic /exposure carries std_msgs/msg/Int32, not'):
+            bag.write('/exposure', 'std_msgs/msg/String', 10, b'')
+        assert bag.counts == {'/exposure': 2}
+    with open_bag(tmp_path / 'bag') as reader:
+        got = [(t, reader.deserialize(raw, m).data) for _topic, m, t, raw in reader.messages()]
+    assert got == [(5, 7), (9, 8)]
+    with pytest.raises(FileExistsError, match='exists: rosbag2 writes a new folder'):
+        BagWriter(tmp_path / 'bag')
+    with pytest.raises(ValueError, match=r"bag storage must be one of \['mcap', 'sqlite3'\]"):
+        BagWriter(tmp_path / 'other', storage='zip')

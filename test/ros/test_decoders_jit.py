@@ -9,10 +9,10 @@ import dataclasses
 import itertools
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from recordings import needs, real
 
 from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
@@ -21,9 +21,7 @@ from deblursr_ros.decoders.evt3 import Evt3Stream
 from deblursr_ros.decoders.libcaer_cmp import LibcaerCmpState, LibcaerCmpStream
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
-REAL = (
-    Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'real' / 'ros_event_camera_py'
-)
+REAL = real('ros_event_camera_py')
 W, H = 346, 260
 
 
@@ -132,7 +130,7 @@ def test_a_bad_word_leaves_the_compiled_stream_as_it_was() -> None:
     assert stream.state == before
 
 
-@pytest.mark.skipif(not REAL.is_dir(), reason='the real recordings are not here')
+@needs(REAL)
 @pytest.mark.parametrize('name', ['test_events_1', 'test_events_2'])
 def test_the_real_recordings_decode_identically_compiled_and_numpy(name: str) -> None:
     with open_bag(REAL / name) as bag:

@@ -3,10 +3,9 @@ of our built event_camera_msgs / dvs_msgs) give the same events."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from recordings import needs, real
 
 from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
@@ -16,11 +15,10 @@ pytestmark = pytest.mark.ros
 serialization = pytest.importorskip('rclpy.serialization', reason='rclpy is not installed')
 event_msgs = pytest.importorskip('event_camera_msgs.msg', reason='event_camera_msgs not built')
 dvs_msgs = pytest.importorskip('dvs_msgs.msg', reason='dvs_msgs not built')
-REAL = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'real'
-PY = REAL / 'ros_event_camera_py'
+PY = real('ros_event_camera_py')
 
 
-@pytest.mark.skipif(not PY.is_dir(), reason=f'real recordings not found at {REAL}')
+@needs(PY)
 @pytest.mark.parametrize('name', ['test_events_1', 'test_events_2'])
 def test_rclpy_event_packets_from_bag_bytes_decode_like_rosbags_ones(name) -> None:
     ours, theirs = EventDecoder(), EventDecoder()

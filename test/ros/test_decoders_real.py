@@ -1,4 +1,4 @@
-"""The decoders on real recordings (../shared/data/real): the upstream decoders' exact event
+"""The decoders on real recordings (DEBLURSR_REAL_DATA, test/recordings.py): the upstream decoders' exact event
 counts, and the libcaer_cmp time unit settled on the DAVIS346 recording. Read through bagio, so
 these also check every bag kind: rosbag2 sqlite3, ROS 1 .bag, and the broken MCAP."""
 
@@ -8,15 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from recordings import needs, real
 
 from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
 
-REAL = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'real'
-PY = REAL / 'ros_event_camera_py'
-pytestmark = pytest.mark.skipif(
-    not PY.is_dir(), reason=f'real recordings not found at {REAL} (../shared/data/real)'
-)
+PY = real('ros_event_camera_py')
+pytestmark = needs(PY)
 
 
 def decode_bag(path: Path) -> tuple[np.ndarray, EventDecoder, list]:

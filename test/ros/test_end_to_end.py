@@ -14,10 +14,10 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('event_camera_msgs.msg')
 
+from deblursr_core.metrics import psnr
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.images import image_to_luminance
 from deblursr_ros.tools.demo import run_pipeline, write_outputs
-from deblursr_ros.tools.offline import psnr
 from deblursr_ros.window import exposure_window, render_timestamps
 
 pytestmark = pytest.mark.ros
@@ -66,8 +66,8 @@ def test_replayed_bag_comes_back_sharp_with_every_frame_and_stamp(ros_env, tmp_p
     for frame in frames:
         t0, t1 = exposure_window(_stamp(frame), exposure_ns, 'mid')
         blurry.update({int(t): image_to_luminance(frame) for t in render_timestamps(t0, t1, N)})
-    sharp_db = np.mean([psnr(image_to_luminance(m), truth[_stamp(m)]) for m in sharp])
-    blurry_db = np.mean([psnr(blurry[_stamp(m)], truth[_stamp(m)]) for m in sharp])
+    sharp_db = np.mean([psnr(truth[_stamp(m)], image_to_luminance(m)) for m in sharp])
+    blurry_db = np.mean([psnr(truth[_stamp(m)], blurry[_stamp(m)]) for m in sharp])
     assert sharp_db > blurry_db, (
         f'sharp {sharp_db:.2f} dB vs blurry {blurry_db:.2f} dB ({_model()})'
     )

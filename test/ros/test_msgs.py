@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+from recordings import real, skip_reason
 
 from deblursr_ros.msgdefs import MSG_DEFINITIONS, register_types, typestore
 
@@ -34,9 +35,9 @@ def test_event_packet_hash_equals_upstream_jazzy() -> None:
 
 
 def test_the_real_bag_records_the_same_event_packet_hash() -> None:
-    meta = ROOT / '..' / 'shared' / 'data' / 'real' / 'ros_event_camera_py' / 'test_events_1'
+    meta = real('ros_event_camera_py', 'test_events_1')
     if not meta.is_dir():
-        pytest.skip(f'real recordings not found at {meta}')
+        pytest.skip(skip_reason(meta))
     assert EVENT_PACKET_HASH in (meta / 'metadata.yaml').read_text()
 
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from deblursr_core import Deblurrer, DeblurSRNet, ModelConfig, save_checkpoint
+from deblursr_core.metrics import psnr
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders import EventDecoder
 from deblursr_ros.images import image_to_luminance, luminance_to_fields
@@ -108,11 +109,10 @@ def test_psnr_compares_each_sharp_frame_with_the_truth_at_its_stamp(
     }
     frames = [image_to_luminance(m) for _t, m in source['/event_camera/image_raw']]
     sharp = _messages(tmp_path / 'sharp.mcap')[SHARP_TOPIC]
-    scores = [offline.psnr(image_to_luminance(m), truth[_stamp(m)]) for _t, m in sharp]
-    blurry = [offline.psnr(frames[i // N], truth[_stamp(m)]) for i, (_t, m) in enumerate(sharp)]
+    scores = [psnr(truth[_stamp(m)], image_to_luminance(m)) for _t, m in sharp]
+    blurry = [psnr(truth[_stamp(m)], frames[i // N]) for i, (_t, m) in enumerate(sharp)]
     assert result.psnr_sharp_db == pytest.approx(np.mean(scores), abs=1e-6)
     assert result.psnr_blurry_db == pytest.approx(np.mean(blurry), abs=1e-6)
-    assert offline.psnr(np.zeros((2, 2)), np.full((2, 2), 0.1)) == pytest.approx(20.0)
 
 
 def test_topics_are_found_by_type_and_name() -> None:
