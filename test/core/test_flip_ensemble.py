@@ -1,26 +1,46 @@
-"""tools/flip_ensemble.py: the four-flip average is exactly flip-equivariant (so every flip of the input
-and of the output is undone the right way), and it is not just the plain output."""
+"""The flip self-ensemble (``Deblurrer(ensemble='flips')``, ``deblursr evaluate --model-flips``)
+against a slow reference that mirrors the events and the frame and deblurs each mirror image: the
+reference is exactly flip-equivariant (every flip of the input and of the output is undone the
+right way) and not just the plain output, and the library's ensemble, which mirrors the event
+tensor instead, gives the same frames."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from deblursr_core.deblurrer import Deblurrer
 from deblursr_core.events import EVENT_DTYPE
 from deblursr_core.network import DeblurSRNet, ModelConfig
 
-TOOL = Path(__file__).resolve().parents[2] / 'tools' / 'flip_ensemble.py'
 
-
-def _tool():
-    spec = importlib.util.spec_from_file_location('flip_ensemble', TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def flipped_mean(deblurrer: Deblurrer, sample: dict[str, Any]) -> NDArray[np.float32]:
+    """The reference: the mean over the four mirror images of the input, each deblurred with its
+    events mirrored and its output mirrored back."""
+    blurry = sample['blurry'].astype(np.float32) / 255.0
+    exposure = tuple(int(v) for v in sample['exposure_ns'])
+    events, ts = sample['events'], sample['gt_t_ns'].astype(np.int64)
+    height, width = blurry.shape
+    total = None
+    for flip_y in (False, True):
+        for flip_x in (False, True):
+            ev, frame = events.copy(), blurry
+            if flip_x:
+                ev['x'] = width - 1 - ev['x']
+                frame = frame[:, ::-1]
+            if flip_y:
+                ev['y'] = height - 1 - ev['y']
+                frame = frame[::-1]
+            out = deblurrer.deblur(np.ascontiguousarray(frame), ev, exposure, ts)
+            if flip_x:
+                out = out[:, :, ::-1]
+            if flip_y:
+                out = out[:, ::-1]
+            total = out if total is None else total + out
+    return total / 4.0
 
 
 def _sample(rng: np.random.Generator, height: int = 24, width: int = 32) -> dict:
@@ -53,7 +73,6 @@ def _flipped(sample: dict, axis: str) -> dict:
 
 
 def test_the_flip_average_is_flip_equivariant_and_differs_from_one_pass() -> None:
-    tool = _tool()
     torch.manual_seed(0)
     cfg = ModelConfig.preset('fast').replace(
         unet_widths=(8, 16), feature_dim=16, decoder_out=8, n_segments=3, unet_norm='none'
@@ -66,11 +85,11 @@ def test_the_flip_average_is_flip_equivariant_and_differs_from_one_pass() -> Non
             param.add_(0.2 * torch.randn_like(param))
     deblurrer = Deblurrer(net, cfg)
     sample = _sample(np.random.default_rng(0))
-    mean = tool.flipped_mean(deblurrer, sample)
+    mean = flipped_mean(deblurrer, sample)
     assert mean.shape == (5, 24, 32)
     for axis, flip in (('x', lambda v: v[:, :, ::-1]), ('y', lambda v: v[:, ::-1])):
         np.testing.assert_allclose(
-            tool.flipped_mean(deblurrer, _flipped(sample, axis)), flip(mean), atol=1e-5
+            flipped_mean(deblurrer, _flipped(sample, axis)), flip(mean), atol=1e-5
         )
     blurry = sample['blurry'].astype(np.float32) / 255.0
     exposure = tuple(int(v) for v in sample['exposure_ns'])
@@ -78,9 +97,9 @@ def test_the_flip_average_is_flip_equivariant_and_differs_from_one_pass() -> Non
     assert np.abs(plain - mean).max() > 1e-3
 
 
-def test_the_library_s_flip_ensemble_equals_the_tool_s_which_mirrors_the_events() -> None:
-    # Deblurrer(ensemble='flips') mirrors the event tensor; the tool mirrors the events and the
-    # frame and deblurs each: the same frames, on both renderers.
+def test_the_library_s_flip_ensemble_equals_the_reference_which_mirrors_the_events() -> None:
+    # Deblurrer(ensemble='flips') mirrors the event tensor; the reference mirrors the events and
+    # the frame and deblurs each: the same frames, on both renderers.
     rng = np.random.default_rng(3)
     sample = _sample(rng)
     torch.manual_seed(0)
@@ -94,7 +113,7 @@ def test_the_library_s_flip_ensemble_equals_the_tool_s_which_mirrors_the_events(
     exposure = tuple(int(v) for v in sample['exposure_ns'])
     for fused in (True, False):
         plain.fused_render = flips.fused_render = fused
-        expected = _tool().flipped_mean(plain, sample)
+        expected = flipped_mean(plain, sample)
         got = flips.deblur(blurry, sample['events'], exposure, sample['gt_t_ns'])
         np.testing.assert_allclose(got, expected, atol=2e-6)
         assert (
