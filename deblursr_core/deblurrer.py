@@ -168,7 +168,6 @@ class Deblurrer:
             and render_cpu.AVAILABLE
             and cfg.representation == 'spike'
             and cfg.keypoints == 'auto'
-            and self.model.predicts_cells
         )
         self.fused_render: bool | str = 'auto' if capable else False
         # On the CPU the event tensor is written into one reused buffer (voxel.Voxelizer: at

@@ -17,13 +17,18 @@ __all__ = ['PRESETS', 'ModelConfig']
 _CHOICES = {
     'representation': ('spike', 'poly'),
     'voxel_mode': ('count', 'bilinear'),
-    'event_transform': ('log1p', 'none'),
     'unet_norm': ('batch', 'none'),
     'unet_up': ('transpose', 'resize'),
     'keypoints': ('auto', 'heuristic'),
     'normalization': ('exact', 'discrete', 'none'),
-    'head_grid': ('output', 'backbone', 'subpixel'),
-    'coords': ('local', 'global'),
+    'head_grid': ('output', 'subpixel'),
+}
+# Switches that were measured and lost, and are gone: the one value every checkpoint that still
+# loads has. A config that sets another value names the design it asked for.
+_RETIRED: dict[str, Any] = {
+    'event_transform': 'log1p',  # 'none' fed raw counts (hot pixels dominate the input)
+    'integral_thresholds': (),  # EDI latent frames as extra input channels: -0.04 dB on `fast`
+    'coords': 'local',  # 'global' image positions: the coordinate embedding is size-agnostic
 }
 
 
@@ -37,7 +42,6 @@ class ModelConfig:
     poly_degree: int = 10  # degree of the polynomial head (poly)
     bins: int = 13  # m: event time bins; the network sees 2m event channels
     voxel_mode: str = 'count'  # 'count' (the paper's) or 'bilinear' in time
-    event_transform: str = 'log1p'  # counts -> log(1 + counts): tames hot pixels; 'none' = raw
     feature_dim: int = 256  # d: per-pixel embedding size
     unet_widths: tuple[int, ...] = (64, 128, 256, 512)  # encoder widths, one stride-2 level each
     unet_kernel: int = 5  # encoder/decoder convolution size (the authors' 5x5)
@@ -53,19 +57,13 @@ class ModelConfig:
     #                                  0 = the authors' (keypoints learn through c alone)
     backbone_scale: int = 1  # the backbone runs on a grid this many times coarser than the input
     head_grid: str = 'output'  # 'output': features upsampled, head per output pixel (the paper's
-    #                            super-resolution); 'backbone': head on the backbone grid, its
-    #                            parameters upsampled; 'subpixel': head on the backbone grid, each
+    #                            super-resolution); 'subpixel': head on the backbone grid, each
     #                            pixel predicting its s x s input pixels from its features and
     #                            their full-resolution input (network/subpixel.py; for real time)
     head_hidden: int = 0  # hidden width of the 'subpixel' head (0: feature_dim)
-    integral_thresholds: tuple[float, ...] = ()  # contrast thresholds c for which the EDI latent
-    #                           frames at the m bins are extra input channels (network/features.py);
-    #                           () = the paper's input (blurry frame + counts only)
     input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
     #                           event channels) to the upsampled features before the head: with a
     #                           coarse backbone, per-pixel parameters still see pixel-exact events
-    coords: str = 'local'  # coordinate embedding input: 'local' sub-pixel offset from the nearest
-    #                        backbone pixel (size-agnostic) or 'global' [-1, 1] image position
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
@@ -88,15 +86,6 @@ class ModelConfig:
         if isinstance(softness, bool) or not isinstance(softness, (int, float)) or softness < 0:
             raise ConfigError(f'keypoint_softness must be a number >= 0, got {softness!r}')
         object.__setattr__(self, 'keypoint_softness', float(softness))
-        thresholds = tuple(self.integral_thresholds)
-        if any(
-            isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 < c < 5
-            for c in thresholds
-        ):
-            raise ConfigError(
-                f'integral_thresholds must be contrast thresholds in (0, 5), got {self.integral_thresholds!r}'
-            )
-        object.__setattr__(self, 'integral_thresholds', tuple(float(c) for c in thresholds))
         widths = tuple(self.unet_widths)
         if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
             raise ConfigError(f'unet_widths must be positive integers, got {self.unet_widths!r}')
@@ -123,8 +112,8 @@ class ModelConfig:
 
     @property
     def input_channels(self) -> int:
-        """Blurry frame + 2m counts + m EDI latent frames per integral threshold."""
-        return 1 + self.event_channels + self.bins * len(self.integral_thresholds)
+        """The blurry frame and the 2m event channels."""
+        return 1 + self.event_channels
 
     @property
     def unet_levels(self) -> int:
@@ -134,22 +123,31 @@ class ModelConfig:
         """Plain types only (tuples become lists): safe for torch.load(weights_only=True)."""
         out = dataclasses.asdict(self)
         out['unet_widths'] = list(self.unet_widths)
-        out['integral_thresholds'] = list(self.integral_thresholds)
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """The config of a dict (a checkpoint's). A retired switch at its one remaining value is
+        dropped (older checkpoints record it); at any other value it is an error."""
+        values = dict(data)
+        for key, kept in _RETIRED.items():
+            if key not in values:
+                continue
+            value = values.pop(key)
+            if (tuple(value) if isinstance(value, list) else value) != kept:
+                raise ConfigError(
+                    f'ModelConfig.{key}={value!r} is a design this version no longer has (it '
+                    f'was measured and lost); only {kept!r} loads: retrain without it'
+                )
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(
                 f'unknown ModelConfig keys {unknown}: the checkpoint or file was written by '
                 f'another version; known keys are {sorted(known)}'
             )
-        values = dict(data)
-        for key in ('unet_widths', 'integral_thresholds'):
-            if key in values:
-                values[key] = tuple(values[key])
+        if 'unet_widths' in values:
+            values['unet_widths'] = tuple(values['unet_widths'])
         return cls(**values)
 
     def replace(self, **changes: Any) -> ModelConfig:

@@ -16,7 +16,6 @@ from torch import nn
 
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.features import integral_features
 from deblursr_core.network.head import PixelHead
 from deblursr_core.network.linear import matmul_last
 from deblursr_core.network.subpixel import SubpixelHead, depth_to_space
@@ -51,21 +50,17 @@ class Representation:
 
 
 def coordinate_grid(
-    out_hw: tuple[int, int], grid_hw: tuple[int, int], mode: str, like: torch.Tensor
+    out_hw: tuple[int, int], grid_hw: tuple[int, int], like: torch.Tensor
 ) -> torch.Tensor:
-    """(1, 2, Ho, Wo) coordinates (y, x) of the output pixel centres.
-
-    'global': position in the image on [-1, 1] (the authors'). 'local': offset from the nearest
-    pixel centre of the ``grid_hw`` feature grid, in units of half a feature pixel ([-1, 1]); it
+    """(1, 2, Ho, Wo) coordinates (y, x) of the output pixel centres: the offset from the nearest
+    pixel centre of the ``grid_hw`` feature grid, in units of half a feature pixel ([-1, 1]). It
     is zero when the grids coincide and tells the head where between features a super-resolved
-    pixel lies, whatever the image size.
+    pixel lies, whatever the image size (the authors' absolute [-1, 1] image position ties the
+    head to one image size).
     """
     axes = []
     for size_out, size_grid in zip(out_hw, grid_hw, strict=True):
         index = torch.arange(size_out, device=like.device, dtype=torch.int64)
-        if mode == 'global':
-            axes.append((2 * index + 1).double() / size_out - 1.0)
-            continue
         # Feature-grid position of the output centre, times 2*size_out to stay in integers:
         # (i + 1/2) * size_grid / size_out - 1/2. Exact zeros when the grids coincide.
         twice = 2 * size_out
@@ -179,92 +174,60 @@ class DeblurSRNet(nn.Module):
         keypoints: torch.Tensor | None,
     ) -> tuple[torch.Tensor, tuple[int, int], torch.Tensor | None]:
         """Backbone and head: the raw parameter planes (B, P, Hg, Wg) on the grid ``grid_hw``,
-        and the keypoints where a coarse-grid head has already decoded them."""
+        and the keypoints where the sub-pixel head's grid is coarser than the output and they
+        have been decoded already."""
         cfg = self.cfg
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
-        features, extra = self._backbone(blurry, voxel)
-        grid_hw = tuple(features.shape[-2:])
+        features = self._backbone(blurry, voxel)
         if cfg.head_grid == 'output':
-            raw = self._cells(blurry, voxel, features, extra, scale, planes=True)
-            grid_hw = out_hw
-        else:
-            if cfg.head_grid == 'subpixel':  # parameters on the input grid, from the coarse one
-                raw = depth_to_space(self._cells(blurry, voxel, features, extra, 1), (h, w))
-                grid_hw = (h, w)
-            else:
-                coords = coordinate_grid(grid_hw, grid_hw, cfg.coords, features)
-                raw = self.head(features, coords).permute(0, 3, 1, 2)
-            if cfg.representation == 'spike' and cfg.keypoints == 'auto' and grid_hw != out_hw:
-                # Keypoints on the coarse grid, then interpolated: a convex combination of
-                # monotone sequences is monotone, and the ends are re-pinned to -1 and +1.
-                n = cfg.n_segments
-                inner = keypoints_from_logits(raw[:, :n].to(blurry.dtype))[:, 1:-1]
-                inner = F.interpolate(inner, out_hw, mode='bilinear', align_corners=False)
-                ones = torch.ones_like(inner[:, :1])
-                keypoints = torch.cat([-ones, inner, ones], 1)
-                raw = raw[:, n:]
-        return raw, grid_hw, keypoints
-
-    @property
-    def predicts_cells(self) -> bool:
-        """Whether ``predict_cells`` applies: a head that runs per output pixel or sub-pixel."""
-        return self.cfg.head_grid in ('output', 'subpixel')
+            return self._cells(blurry, voxel, features, scale, planes=True), out_hw, keypoints
+        # 'subpixel': parameters on the input grid, from the coarse one
+        raw = depth_to_space(self._cells(blurry, voxel, features, 1), (h, w))
+        if cfg.representation == 'spike' and cfg.keypoints == 'auto' and scale > 1:
+            # Keypoints on the input grid, then interpolated: a convex combination of monotone
+            # sequences is monotone, and the ends are re-pinned to -1 and +1.
+            n = cfg.n_segments
+            inner = keypoints_from_logits(raw[:, :n].to(blurry.dtype))[:, 1:-1]
+            inner = F.interpolate(inner, out_hw, mode='bilinear', align_corners=False)
+            ones = torch.ones_like(inner[:, :1])
+            keypoints = torch.cat([-ones, inner, ones], 1)
+            raw = raw[:, n:]
+        return raw, (h, w), keypoints
 
     def predict_cells(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
         """The raw head output for the input grid (scale 1) before any decoding, as
         (B, Hb, Wb, s, s, P) cells, each output pixel's P parameters contiguous (s = 1 unless
         head_grid='subpixel'): the input of the fused CPU renderer (render_cpu.py), which decodes
         and renders them in one pass. ``predict`` = these cells decoded into planes."""
-        if not self.predicts_cells:
-            raise InputError(
-                f"predict_cells needs head_grid 'output' or 'subpixel', not {self.cfg.head_grid!r}"
-            )
         self._check_inputs(blurry, voxel, 1)
         with self._autocast(blurry.device):
-            features, extra = self._backbone(blurry, voxel)
-            cells = self._cells(blurry, voxel, features, extra, 1)
+            features = self._backbone(blurry, voxel)
+            cells = self._cells(blurry, voxel, features, 1)
         return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
-    def _backbone(
-        self, blurry: torch.Tensor, voxel: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Backbone features (B, d, Hb, Wb) and the extra input channels (or None)."""
+    def _backbone(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+        """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)]: the log tames hot
+        pixels."""
         cfg = self.cfg
-        extra = (
-            integral_features(blurry, voxel, cfg.integral_thresholds)
-            if cfg.integral_thresholds
-            else None
-        )
-        small_blurry, events, small_extra = blurry, voxel, extra
-        if cfg.backbone_scale > 1:  # pool first: the concatenation and transform see fewer pixels
-            small_blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
-            events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
-            if extra is not None:
-                small_extra = F.avg_pool2d(extra, cfg.backbone_scale, ceil_mode=True)
-        if cfg.event_transform == 'log1p':
-            events = torch.log1p(events.clamp_min(0))
-        parts = [small_blurry, events] + ([small_extra] if extra is not None else [])
-        return self.backbone(torch.cat(parts, 1)), extra
+        if cfg.backbone_scale > 1:  # pool first: the concatenation and the log see fewer pixels
+            blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
+            voxel = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
+        events = torch.log1p(voxel.clamp_min(0))
+        return self.backbone(torch.cat([blurry, events], 1))
 
     def _cells(
         self,
         blurry: torch.Tensor,
         voxel: torch.Tensor,
         features: torch.Tensor,
-        extra: torch.Tensor | None,
         scale: int,
         planes: bool = False,
     ) -> torch.Tensor:
-        """The 'output' or 'subpixel' head's raw parameters as (B, Hb, Wb, s, s, P) cells; with
-        ``planes`` (the 'output' head only) as the (B, P, H, W) planes ``predict`` decodes."""
-        cfg = self.cfg
-        transform = cfg.event_transform == 'log1p'
-        if cfg.head_grid == 'subpixel':
-            groups = [(blurry, 'replicate', False), (voxel, 'constant', transform)]
-            if extra is not None:
-                groups.append((extra, 'replicate', False))
-            return self.head(features, groups)
+        """The head's raw parameters as (B, Hb, Wb, s, s, P) cells; with ``planes`` (the
+        'output' head only) as the (B, P, H, W) planes ``predict`` decodes."""
+        if self.cfg.head_grid == 'subpixel':
+            return self.head(features, [(blurry, 'replicate', False), (voxel, 'constant', True)])
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
         grid_hw = tuple(features.shape[-2:])
@@ -272,31 +235,22 @@ class DeblurSRNet(nn.Module):
             features = F.interpolate(features, out_hw, mode='bilinear', align_corners=False)
         skip = None
         if self.skip is not None:
-            skip = self._input_skip(blurry, voxel, extra, transform)  # (B, d, H, W)
+            skip = self._input_skip(blurry, voxel)  # (B, d, H, W)
             if skip.shape[-2:] != features.shape[-2:]:
                 skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
-        coords = coordinate_grid(out_hw, grid_hw, cfg.coords, features)
+        coords = coordinate_grid(out_hw, grid_hw, features)
         if planes:
             return self.head(features, coords, skip, planes=True)
         return self.head(features, coords, skip)[:, :, :, None, None]
 
-    def _input_skip(
-        self,
-        blurry: torch.Tensor,
-        voxel: torch.Tensor,
-        extra: torch.Tensor | None,
-        transform: bool,
-    ) -> torch.Tensor:
-        """The 1x1 projection of the full-resolution input [blurry, events, extra], without
-        concatenating it: the weight is split by input group and each group is one pixel-last
-        GEMM (the blurry frame, one channel, is a broadcast multiply-add)."""
-        weight = self.skip.weight.flatten(1)  # (d, C_in): blurry | 2m events | extra
-        m2 = self.cfg.event_channels
-        events = voxel.clamp_min(0).log1p_() if transform else voxel
-        out = matmul_last(events.permute(0, 2, 3, 1), weight[:, 1 : 1 + m2], self.skip.bias)
+    def _input_skip(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+        """The 1x1 projection of the full-resolution input [blurry, log(1 + counts)], without
+        concatenating it: the weight is split by input group, the events are one pixel-last GEMM
+        and the blurry frame (one channel) a broadcast multiply-add."""
+        weight = self.skip.weight.flatten(1)  # (d, C_in): blurry | 2m events
+        events = voxel.clamp_min(0).log1p_()
+        out = matmul_last(events.permute(0, 2, 3, 1), weight[:, 1:], self.skip.bias)
         out.addcmul_(blurry.permute(0, 2, 3, 1), weight[:, 0])
-        if extra is not None:
-            out += F.linear(extra.permute(0, 2, 3, 1), weight[:, 1 + m2 :])
         return out.permute(0, 3, 1, 2)
 
     def _spike_parameters(

@@ -123,7 +123,7 @@ def test_empty_timestamps_and_empty_events_are_fine(deblurrer, scene) -> None:
     [
         {'keypoints': 'heuristic'},
         {'representation': 'poly', 'poly_degree': 4},
-        {'backbone_scale': 2, 'head_grid': 'backbone', 'kernel_size': 1},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1},
         {'voxel_mode': 'bilinear'},
     ],
 )

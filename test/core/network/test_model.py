@@ -4,7 +4,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deblursr_core.errors import InputError
+from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network import DeblurSRNet, ModelConfig, coordinate_grid
 from deblursr_core.voxel import voxelize_events
 
@@ -47,8 +47,9 @@ def test_paper_preset_runs_on_an_odd_size() -> None:
         {},
         {'kernel_size': 1},
         {'normalization': 'none'},
-        {'backbone_scale': 2, 'head_grid': 'backbone'},
-        {'backbone_scale': 2, 'head_grid': 'output', 'coords': 'global'},
+        {'backbone_scale': 2, 'head_grid': 'output'},
+        {'backbone_scale': 2, 'head_grid': 'output', 'input_skip': True},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1},
         {'representation': 'poly', 'poly_degree': 6},
     ],
 )
@@ -60,10 +61,8 @@ def test_gradients_reach_every_network_parameter(changes) -> None:
     loss = (net(blurry, voxel, tau) - torch.rand(2, 5, 19, 23)).abs().mean()
     loss.backward()
     cfg = net.cfg
-    # 'local' offsets are all zero when the head runs on its feature grid: no coordinate signal.
-    coords_vanish = cfg.coords == 'local' and (
-        cfg.head_grid == 'backbone' or cfg.backbone_scale == 1
-    )
+    # The offsets are all zero when the head runs on its feature grid: no coordinate signal.
+    coords_vanish = cfg.head_grid == 'output' and cfg.backbone_scale == 1
     for name, parameter in net.named_parameters():
         assert parameter.grad is not None, name
         if name == 'head.coords.weight' and coords_vanish:
@@ -108,15 +107,11 @@ def test_super_resolution_predicts_distinct_parameters_between_pixels() -> None:
     assert not torch.allclose(slopes[0::2, 0::2], slopes[1::2, 1::2])
 
 
-def test_local_coordinates_are_sub_pixel_offsets_and_vanish_on_the_feature_grid() -> None:
+def test_coordinates_are_sub_pixel_offsets_and_vanish_on_the_feature_grid() -> None:
     like = torch.zeros(1)
-    assert coordinate_grid((5, 7), (5, 7), 'local', like).abs().max() == 0
-    fine = coordinate_grid((4, 4), (2, 2), 'local', like)
+    assert coordinate_grid((5, 7), (5, 7), like).abs().max() == 0
+    fine = coordinate_grid((4, 4), (2, 2), like)
     torch.testing.assert_close(fine[0, 1, 0], torch.tensor([-0.5, 0.5, -0.5, 0.5]))
-    torch.testing.assert_close(
-        coordinate_grid((1, 4), (1, 4), 'global', like)[0, 1, 0],
-        torch.tensor([-0.75, -0.25, 0.25, 0.75]),
-    )
 
 
 def test_heuristic_keypoints_are_required_and_used(scene) -> None:
@@ -141,8 +136,8 @@ def test_bad_input_shapes_are_named() -> None:
         net(blurry[0], voxel, torch.zeros(1))
 
 
-def test_keypoints_interpolated_from_the_coarse_grid_stay_monotone_and_spanning() -> None:
-    cfg = ModelConfig(**TINY, backbone_scale=2, head_grid='backbone', n_segments=5)
+def test_keypoints_interpolated_from_the_input_grid_stay_monotone_and_spanning() -> None:
+    cfg = ModelConfig(**TINY, backbone_scale=2, head_grid='subpixel', n_segments=5)
     net = DeblurSRNet(cfg).eval()
     _perturb_output_layer(net, 2.0)
     with torch.no_grad():
@@ -162,7 +157,7 @@ def test_the_head_s_channel_first_planes_equal_its_pixel_last_output_and_gradien
     net = DeblurSRNet(cfg).double()
     _perturb_output_layer(net)
     features = torch.randn(2, cfg.feature_dim, 5, 7, dtype=torch.float64)
-    coords = coordinate_grid((5, 7), (5, 7), 'local', features)
+    coords = coordinate_grid((5, 7), (5, 7), features)
     outputs, grads = [], []
     for planes in (False, True):
         net.zero_grad()
@@ -175,3 +170,61 @@ def test_the_head_s_channel_first_planes_equal_its_pixel_last_output_and_gradien
     torch.testing.assert_close(outputs[0], outputs[1], rtol=1e-12, atol=1e-12)
     for a, b in zip(*grads, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_a_model_with_the_input_skip_starts_as_the_identity_on_any_size() -> None:
+    cfg = ModelConfig.preset('fast', head_grid='output', input_skip=True)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    model = DeblurSRNet(cfg).eval()
+    blurry = torch.rand(1, 1, 37, 51)
+    voxel = torch.poisson(torch.rand(1, 26, 37, 51))
+    with torch.no_grad():
+        frames = model(blurry, voxel, torch.linspace(-1, 1, 5))
+    torch.testing.assert_close(frames, blurry.expand(-1, 5, -1, -1))
+
+
+@pytest.mark.parametrize(
+    'changes',
+    [{}, {'head_grid': 'output', 'input_skip': True}],
+    ids=['subpixel head', 'full-resolution input skip'],
+)
+def test_a_coarse_backbone_still_sees_every_pixel_of_its_input(changes: dict) -> None:
+    cfg = ModelConfig.preset('fast', **changes)
+    model = DeblurSRNet(cfg).eval()  # BatchNorm statistics need more than one value per channel
+    for parameter in model.head.out.parameters():
+        torch.nn.init.normal_(parameter, std=0.1)
+    blurry = torch.rand(1, 1, 16, 16)
+    voxel = torch.zeros(1, 26, 16, 16, requires_grad=True)
+    frames = model(blurry, voxel, torch.tensor([0.5]))
+    frames[0, 0, 5, 5].backward()
+    # The output pixel depends on its own events at full resolution, not only through pooling.
+    grad = voxel.grad.abs().sum(1)[0]
+    assert grad[5, 5] > grad[4, 4] > 0
+
+
+def test_the_input_skip_needs_the_head_per_output_pixel() -> None:
+    with pytest.raises(ConfigError, match="input_skip=True needs head_grid='output'"):
+        ModelConfig.preset('fast', input_skip=True)
+
+
+@pytest.mark.parametrize('name', ['default', 'fast'])
+def test_the_shipped_checkpoints_load_and_use_no_retired_switch(name: str) -> None:
+    from deblursr_core.checkpoint import load_checkpoint
+    from deblursr_core.deblurrer import MODELS_DIR
+
+    stored = torch.load(MODELS_DIR / f'{name}.pt', weights_only=True)['config']
+    _, cfg, _ = load_checkpoint(MODELS_DIR / f'{name}.pt')
+    assert {k: v for k, v in stored.items() if k in cfg.to_dict()} == cfg.to_dict()
+
+
+@pytest.mark.parametrize(
+    ('key', 'value'),
+    [('coords', 'global'), ('event_transform', 'none'), ('integral_thresholds', [0.2])],
+)
+def test_a_retired_switch_loads_at_its_kept_value_and_is_refused_at_another(key, value) -> None:
+    kept = {'coords': 'local', 'event_transform': 'log1p', 'integral_thresholds': []}[key]
+    assert ModelConfig.from_dict({key: kept}) == ModelConfig()
+    with pytest.raises(ConfigError, match=rf'ModelConfig.{key}=.* no longer has .*retrain'):
+        ModelConfig.from_dict({key: value})
+    with pytest.raises(ConfigError, match=r"head_grid must be one of \('output', 'subpixel'\)"):
+        ModelConfig(head_grid='backbone')
