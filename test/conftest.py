@@ -1,6 +1,6 @@
-"""Fixtures shared by the whole suite: DDS kept on this machine with a per-test domain, a private
-rclpy Context per test, child processes that are always stopped, and the paths of the real
-recordings.
+"""Fixtures shared by the whole suite: the Hypothesis profile, DDS kept on this machine with a
+per-test domain, a private rclpy Context per test, child processes that are always stopped, and the
+folder of the real recordings.
 """
 
 from __future__ import annotations
@@ -15,6 +15,15 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# No per-example deadline: the first example of a property compiles numba kernels (about a second
+# on a cold cache), and a loaded machine stretches every example; a test's wall time is not what
+# these properties check. Tests that set their own settings() keep theirs.
+settings.register_profile(
+    'deblursr', deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True
+)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'deblursr'))
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 VENV = pathlib.Path(sys.prefix)

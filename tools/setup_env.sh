@@ -9,7 +9,7 @@ V="$ROOT/.venv"
 PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null || PY=python3
 STAMP="$V/.deblursr_setup_stamp"
-HASH=$(cat "$ROOT"/requirements*.txt "$ROOT"/tools/setup_env.sh "$ROOT"/tools/build_msgs.sh \
+HASH=$(cat "$ROOT"/requirements*.txt "$ROOT"/constraints.txt "$ROOT"/tools/setup_env.sh "$ROOT"/tools/build_msgs.sh \
             "$ROOT"/setup.py "$ROOT"/setup.cfg "$ROOT"/package.xml \
             $(find "$ROOT/msgs" "$ROOT/launch" "$ROOT/config" "$ROOT/resource" -type f 2>/dev/null | sort) | sha256sum | cut -d' ' -f1)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
@@ -18,10 +18,11 @@ fi
 echo "[setup] creating/updating $V"
 [ -x "$V/bin/python" ] || "$PY" -m venv "$V"
 "$V/bin/python" -m pip install -q --upgrade pip wheel 'setuptools<80'
-"$V/bin/python" -m pip install -q -r "$ROOT/requirements.txt"
+# constraints.txt: the versions the tests were run with, so a fresh machine computes the same.
+"$V/bin/python" -m pip install -q -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
 # Event message packages: use the system's (a sourced ROS 2 Jazzy install) where it has them.
 if ! "$V/bin/python" -c 'import event_camera_msgs.msg, dvs_msgs.msg' 2>/dev/null; then
-  "$V/bin/python" -m pip install -q -r "$ROOT/requirements-msgbuild.txt"
+  "$V/bin/python" -m pip install -q -r "$ROOT/requirements-msgbuild.txt" -c "$ROOT/constraints.txt"
   bash "$ROOT/tools/build_msgs.sh" "$V"
 fi
 # This package, in the ament layout that `ros2 run deblursr_ros ...` expects.

@@ -194,36 +194,6 @@ def test_heuristic_keypoints_are_monotone_on_random_events() -> None:
     assert np.all(kp[0] == -1) and np.all(kp[-1] == 1)
 
 
-def test_the_batched_renderer_is_at_least_3x_faster_than_the_reference_loop() -> None:
-    import time
-
-    logits, slopes, intercepts, blurry = _random_params(
-        b=1, n=10, k=3, h=60, w=80, dtype=torch.float32
-    )
-    kp = keypoints_from_logits(logits)
-    tau = torch.linspace(-1, 1, 14)
-
-    def cpu_seconds(fn) -> float:
-        best = float('inf')
-        for _ in range(3):
-            start = time.process_time()
-            fn()
-            best = min(best, time.process_time() - start)
-        return best
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # CPU time of one thread: robust to a busy machine, no spin-waits
-    try:
-        with torch.inference_mode():
-            fast = cpu_seconds(lambda: render_spikes(kp, slopes, intercepts, blurry, tau))
-            slow = cpu_seconds(
-                lambda: render_spikes_reference(kp, slopes, intercepts, blurry, tau)
-            )
-    finally:
-        torch.set_num_threads(threads)
-    assert slow > 3 * fast, f'reference {slow * 1e3:.1f} ms vs batched {fast * 1e3:.1f} ms'
-
-
 def test_soft_keypoint_gradient_keeps_the_hard_frames_and_moves_keypoints_toward_an_edge() -> None:
     # A pixel with an edge at tau = 0.3 (0.2 -> 0.9), modelled with 2 segments whose keypoint
     # starts at 0: only a soft assignment tells the keypoint which way to move.

@@ -281,9 +281,11 @@ def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_laten
     dropped = harness.node.counts()[1]['overload']
     assert dropped >= frames // 2
     assert harness.node.windows_processed >= 2
-    # With one window queued and one in the model, no frame waits much longer than two inferences.
-    _, p99 = harness.node.latency_s.percentiles([50, 99])
-    assert p99 < 3 * delay + 0.5
+    # With one window queued and one in the model, no frame waits much longer than two
+    # inferences: measured against the node's own inference times, so a load stretches both.
+    (longest,) = harness.node.latency_s.percentiles([100])
+    (slowest,) = harness.node.inference_s.percentiles([100])
+    assert slowest >= delay and longest < 3 * slowest, (longest, slowest)
     # What came out last is the newest window's, and right.
     harness.wait_for(
         lambda: len(harness.received()) == harness.node.frames_published, 10, 'the last frame'

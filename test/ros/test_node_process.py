@@ -1,7 +1,8 @@
 """deblur_node as its own process (the installed executable), fed by a publisher in this test: the
 known answer of a checkpoint, the real recording test_events_2 (events only), a clean stop on
-SIGTERM/SIGINT within 2 s with no stale shared memory, and a clear non-zero exit when the model
-cannot be loaded.
+SIGTERM/SIGINT with no stale shared memory, also in the middle of an inference (that is, without
+waiting for the windows queued behind it), and a clear non-zero exit when the model cannot be
+loaded. How fast the node stops is a benchmark figure (bench/bench_node_overload.py), not a test's.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from fastdds_shm import left_behind, mapped_segments, segments_now
 
 from deblursr_core.events import EVENT_DTYPE
 
@@ -30,21 +32,6 @@ def node_argv(**params: object) -> list[str]:
     for name, value in params.items():
         argv += ['-p', f'{name}:={value}']
     return argv
-
-
-def fastdds_segments() -> set[str]:
-    return {str(p) for p in pathlib.Path('/dev/shm').glob('fastrtps_*')}
-
-
-def shm_segments_of(pid: int) -> set[str]:
-    """The Fast DDS shared-memory files a process has mapped (its own and those of the peers it
-    writes to).
-    """
-    try:
-        maps = pathlib.Path(f'/proc/{pid}/maps').read_text()
-    except OSError:
-        return set()
-    return {line.split()[-1] for line in maps.splitlines() if '/dev/shm/fastrtps_' in line}
 
 
 class Peer:
@@ -127,11 +114,13 @@ class Peer:
         self.node.destroy_node()
 
 
-def stop_and_time(child, sig: int) -> float:
-    start = time.monotonic()
+# Only a guard against a hang: a node that does not stop at all fails here, whatever the load.
+STOP_GUARD_S = 60
+
+
+def stop(child, sig: int) -> None:
     child.send_signal(sig)
-    child.wait(10)
-    return time.monotonic() - start
+    child.wait(STOP_GUARD_S)
 
 
 def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_on_sigterm(
@@ -152,7 +141,7 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
     cfg = ModelConfig.preset('fast')
     checkpoint = save_checkpoint(tmp_path / 'tiny.pt', DeblurSRNet(cfg), cfg)
     peer = Peer(ros_context)
-    before = fastdds_segments()  # ours and anyone else's: not the child's
+    before = segments_now()  # ours and anyone else's: not the child's
     child = processes.start(
         node_argv(
             model=checkpoint,
@@ -182,7 +171,7 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
             packet.events = encode_mono(chunk, int(chunk['t'][0]))
             peer.events_pub.publish(packet)
         peer.wait_for(lambda: len(peer.images) == 3, 30, 'three sharp frames', child)
-        segments = shm_segments_of(child.pid)
+        own = mapped_segments(child.pid) - before
 
         t0, t1 = exposure_window(stamp, 5_000_000, 'mid')
         stamps = render_timestamps(t0, t1, 3)
@@ -200,22 +189,12 @@ def test_the_node_process_publishes_what_the_checkpoint_gives_and_stops_cleanly_
                 np.frombuffer(bytes(msg.data), '<f4').reshape(H, W), frame, atol=1e-6, rtol=0
             )
         assert child.poll() is None
-        elapsed = stop_and_time(child, signal.SIGTERM)
+        stop(child, signal.SIGTERM)
     finally:
         peer.close()
     assert child.returncode == 0, child.stdout.read()
-    assert elapsed < 2.0
-    # The node's own segments are gone, and so are the liveness locks (_el) of the ports it
-    # listened on.
-    # A port segment file itself stays while a sender (this test process) still holds it open; Fast
-    # DDS
-    # treats a port without its _el lock as free, and the last sender removes it.
-    own = segments - before
-    data = {s for s in own if 'port' not in s}
-    assert data, f'the node had no shared-memory segment of its own: {own}'
-    assert {s for s in data if pathlib.Path(s).exists()} == set()
-    locks = {s + '_el' for s in own if 'port' in s}
-    assert {s for s in locks if pathlib.Path(s).exists()} == set()
+    assert {s for s in own if 'port' not in s}, f'no shared-memory segment of its own: {own}'
+    assert left_behind(own) == set()
 
 
 def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_nothing_comes_out(
@@ -266,12 +245,11 @@ def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_n
         values = peer.diag_values()
         assert values['windows_processed'] == '0' and values['sensor'] == '346x260'
         assert peer.images == [] and child.poll() is None
-        elapsed = stop_and_time(child, signal.SIGINT)
+        stop(child, signal.SIGINT)
     finally:
         peer.close()
     output = child.stdout.read()
     assert child.returncode == 0, output
-    assert elapsed < 2.0
     assert '[events_without_frames]' in output
 
 
@@ -310,7 +288,7 @@ def test_a_parameter_without_its_p_flag_stops_the_node_with_a_clear_message(proc
     assert '-p name:=value' in output and 'Traceback' not in output
 
 
-def test_sigterm_during_a_long_inference_still_stops_the_node_within_2_s(
+def test_sigterm_during_inference_stops_the_node_without_draining_its_queue(
     ros_context, processes
 ) -> None:
     from event_camera_msgs.msg import EventPacket
@@ -319,37 +297,55 @@ def test_sigterm_during_a_long_inference_still_stops_the_node_within_2_s(
     from deblursr_ros.decoders.encode import encode_mono
     from deblursr_ros.ros_msgs import ns_to_time
 
-    width, height, n = 346, 260, 50_000
+    # WINDOWS frames are queued at once (the queue holds them all); each is an EDI deblur of
+    # 346 x 260 x FRAMES sharp frames. The signal goes out as soon as the first window's frames
+    # have come: the worker is then inside the second inference, with the rest queued. A node
+    # that waited for its work would publish all WINDOWS x FRAMES frames; these are counts, so a
+    # fast or a loaded machine only changes how long the test takes.
+    width, height, n, windows, frames = 346, 260, 20_000, 6, 100
     child = processes.start(
-        node_argv(model='edi', frames_per_exposure=200, diagnostics_period_s=0.1)
+        node_argv(
+            model='edi',
+            frames_per_exposure=frames,
+            max_queued_windows=windows,
+            max_pending_frames=windows,
+            window_timeout_s=60.0,
+            diagnostics_period_s=0.1,
+        )
     )
     peer = Peer(ros_context)
     try:
         peer.wait_for(peer.matched, 30, 'the node to subscribe', child)
         time.sleep(0.3)
         rng = np.random.default_rng(0)
-        stamp = 9_000 * MS
+        period = 10 * MS  # exposures of 5 ms (the node's default), 10 ms apart
+        first = 9_000 * MS
+        stamps = first + period * np.arange(windows)
         events = np.empty(n, EVENT_DTYPE)
-        events['t'] = np.sort(rng.integers(stamp - 4 * MS, stamp + 4 * MS, n))
+        events['t'] = np.sort(rng.integers(first - 4 * MS, stamps[-1] + 6 * MS, n))
         events['x'], events['y'] = rng.integers(0, width, n), rng.integers(0, height, n)
         events['p'] = 1
-        image = Image(height=height, width=width, encoding='mono8', step=width)
-        image.header.stamp = ns_to_time(stamp)
-        image.data = rng.integers(0, 256, (height, width), dtype=np.uint8).tobytes()
-        peer.image_pub.publish(image)
+        for stamp in stamps:
+            image = Image(height=height, width=width, encoding='mono8', step=width)
+            image.header.stamp = ns_to_time(int(stamp))
+            image.data = rng.integers(0, 256, (height, width), dtype=np.uint8).tobytes()
+            peer.image_pub.publish(image)
+        peer.wait_for(
+            lambda: peer.diag_values().get('frames_accepted') == str(windows),
+            30,
+            'every frame',
+            child,
+        )
         packet = EventPacket(
             width=width, height=height, encoding='mono', time_base=int(events['t'][0])
         )
         packet.events = encode_mono(events, int(events['t'][0]))
-        peer.events_pub.publish(packet)
-        # The window is complete and queued: EDI on 346x260 x 200 frames takes seconds.
-        peer.wait_for(
-            lambda: peer.diag_values().get('events_total') == str(n), 10, 'the events', child
-        )
-        time.sleep(0.2)
-        assert peer.images == [], 'the inference finished before the signal: nothing tested'
-        elapsed = stop_and_time(child, signal.SIGTERM)
+        peer.events_pub.publish(packet)  # its last event closes every window
+        peer.wait_for(lambda: len(peer.images) >= frames, 120, 'the first window', child)
+        stop(child, signal.SIGTERM)
     finally:
         peer.close()
     assert child.returncode == 0, child.stdout.read()
-    assert elapsed < 2.0
+    with peer.lock:
+        published = len(peer.images)
+    assert frames <= published < windows * frames, published

@@ -296,13 +296,13 @@ def test_a_full_queue_drops_its_oldest_item() -> None:
 def test_closing_the_queue_wakes_a_waiting_consumer() -> None:
     queue: DropOldestQueue[int] = DropOldestQueue(1)
     got: list[object] = []
-    worker = threading.Thread(target=lambda: got.append(queue.get(timeout=10)))
+    # No timeout on the get: only close() can end the wait (the join's 60 s guard a hang).
+    worker = threading.Thread(target=lambda: got.append(queue.get(timeout=None)), daemon=True)
     worker.start()
     time.sleep(0.05)
-    start = time.monotonic()
     queue.close()
-    worker.join(2)
-    assert got == [None] and time.monotonic() - start < 1
+    worker.join(60)
+    assert not worker.is_alive() and got == [None]
 
 
 def test_rolling_percentiles_and_rates() -> None:
