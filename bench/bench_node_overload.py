@@ -1,4 +1,4 @@
-"""deblur_node under overload (issue #7 point 3): an event flood plus frames faster than the model.
+"""deblur_node under overload: an event flood plus frames faster than the model.
 
 Starts the installed deblur_node as a child process and feeds it, paced in wall time,
 ``--rate-mev`` M events/s (mono packets of ``--packet-ms`` each) and ``--frame-hz`` 346x260 frames

@@ -4,7 +4,7 @@ events per exposure. Prints a table, writes bench/results/voxel.json.
     tools/run.sh .venv/bin/python bench/bench_voxel.py [--events 100000 1000000] [--repeat 5]
     tools/run.sh .venv/bin/python bench/bench_voxel.py --device cuda   # + the torch scatter there
 
-Target (issue #6): at least 50 M events/s. CPU cases are timed in CPU seconds of this process
+Target: at least 50 M events/s. CPU cases are timed in CPU seconds of this process
 (robust to the other jobs of a shared machine), best of ``--repeat``; wall times are in the JSON.
 Cases on another ``--device`` are timed in wall seconds (with a synchronize), as their work is not
 this process's CPU time, and are checked against the numpy tensor in the same run.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One short GPU check (issue #6 point 6, a few minutes): the model bench (bench/bench_model.py: every
+# One short GPU check (a few minutes): the model bench (bench/bench_model.py: every
 # preset, 180x240 and 260x346, network + render N=14/120 + the full deblur call, and the fast renderer
 # against the reference loop) with device=cuda, plus the voxelizer and decoders it feeds on.
 #

@@ -5,7 +5,7 @@
     tools/run.sh .venv/bin/python bench/run_all.py --only decoders voxel
 
 Each script writes its own JSON in bench/results/; this one reads them back, prints the headline
-figures against the targets of issue #6 and writes bench/results/summary.json (with the machine
+figures against their targets and writes bench/results/summary.json (with the machine
 and the load average before and after). A script that fails is reported and the others still run.
 With ``--only`` / ``--skip`` the summary keeps the rows of the areas not run this time.
 """

@@ -3,7 +3,7 @@
 Integral normalization (the paper's IN, ``spiking.integral_constant``) makes the exposure mean of
 every pixel's rendered signal equal the blurry frame, and the polynomial head does the same by
 construction. So the frame's read noise is in every rendered frame, and no network can take it
-out: measured on the test split with the session-8 checkpoint, normalizing to the noise-free
+out: measured on the test split with a `base` checkpoint, normalizing to the noise-free
 exposure mean instead would lift it from 31.83 to 32.70 dB (docs/RESULTS.md, "The blurry frame's
 read noise").
 

@@ -1,6 +1,6 @@
 """PSNR, SSIM and the paper's "MSE" column, per frame, on the paper's uint8 protocol.
 
-The protocol (PAPER_NOTES): frames in [0, 1] are clipped and converted to uint8 by x * 255
+The protocol (the authors' evaluation code): frames in [0, 1] are clipped and converted to uint8 by x * 255
 truncated; PSNR and SSIM use data range 255 and SSIM scikit-image's defaults (7 x 7 uniform window,
 K1 = 0.01, K2 = 0.03, sample covariance, the window-radius border excluded from the mean); "MSE"
 is the normalized RMSE ||gt - pred|| / ||gt||. Our own implementation; the tests check it

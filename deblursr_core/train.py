@@ -207,8 +207,7 @@ def train(
     """Run (or resume) training; returns the summary also written to ``out/summary.json``.
 
     ``stop_after`` ends the run (with a checkpoint) at that step of the ``cfg.steps`` schedule, to
-    split
-    a budget over several sessions; ``resume`` continues from ``out/state.pt`` exactly.
+    split a budget over several runs; ``resume`` continues from ``out/state.pt`` exactly.
     """
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise ConfigError(

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds the wire-compatible event_camera_msgs and dvs_msgs from msgs/ into the venv prefix $1 with rosidl from
-# PyPI wheels (see ../shared/notes/ROS2_ON_THIS_MACHINE.md). The wheels' CMake exports hard-code the wheel build
+# PyPI wheels (docs/ARCHITECTURE.md, "Environment"). The wheels' CMake exports hard-code the wheel build
 # machine's Python and numpy include paths: rewrite them to this interpreter's first.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"

@@ -10,7 +10,7 @@ from deblursr_core.errors import ConfigError
 
 __all__ = ['DEFAULT_CONTRAST_THRESHOLD', 'SimConfig']
 
-# Calibrated on the real DAVIS346 recording in shared/data/real (see docs/DATA.md and
+# Calibrated on the real DAVIS346 recording (docs/DATA.md, "Real recordings", and
 # deblursr_core/sim/calibrate.py): median over pixels of |delta log I| / |signed event count|
 # between consecutive APS frames.
 DEFAULT_CONTRAST_THRESHOLD = 0.27

@@ -1,5 +1,5 @@
-"""Prophesee EVT 3.0, vectorized: 16-bit words, type in bits 12-15 (see the EVT 3.0 format spec
-and ../shared/notes/EVENT_FORMATS.md).
+"""Prophesee EVT 3.0, vectorized: 16-bit words, type in bits 12-15 (see the EVT 3.0 format spec,
+docs.prophesee.ai "EVT 3.0 Format").
 
 The stream is stateful across packets (metavision_driver leaves time_base = 0): the current y,
 the vector base x and polarity, and the 24-bit microsecond clock with its wrap count all carry

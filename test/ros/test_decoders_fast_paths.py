@@ -1,4 +1,4 @@
-"""The decoders' fast paths (issue #6) give the plain reference's results: packets that span many
+"""The decoders' fast paths give the plain reference's results: packets that span many
 chunks, chunks with and without vector / trigger words, out-of-sensor and unsorted events."""
 
 from __future__ import annotations

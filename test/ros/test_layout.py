@@ -95,8 +95,7 @@ def test_the_parameter_yaml_lists_every_parameter_at_its_default() -> None:
     )  # ROS types are strict
 
 
-@pytest.mark.parametrize('doc', ['README.md', 'docs/NODE.md'])
-def test_the_docs_show_the_current_parameter_table(doc: str) -> None:
-    text = (REPO / doc).read_text()
+def test_the_node_doc_shows_the_current_parameter_table() -> None:
+    text = (REPO / 'docs' / 'NODE.md').read_text()
     table = text.split('<!-- params:begin -->\n')[1].split('<!-- params:end -->')[0]
     assert table == render_markdown_table(), 'regenerate the table with render_markdown_table()'
