@@ -158,8 +158,9 @@ def test_the_event_only_bag_decodes_to_the_upstream_counts() -> None:
 
 # What a regenerated synthetic bag may differ by from the committed one. The scene is rendered
 # with OpenCV (warps, resizes, blurs), whose float kernels are chosen at run time for the CPU
-# (SSE, AVX2, AVX-512, with or without fused multiply-adds), so another machine can round a
-# pixel's last bit the other way: frames then move by an LSB of mono16, and an event whose
+# (SSE, AVX2, AVX-512, with or without fused multiply-adds), and the simulator takes numpy's
+# vectorized log, dispatched the same way; so another machine can round a pixel's last bit the
+# other way: frames then move by an LSB of mono16, and an event whose
 # log-intensity crossing sits within that rounding of a threshold moves or vanishes. Everything
 # that does not pass through a float kernel (topics, counts, record times, stamps, exposures) must
 # be equal.
