@@ -1,6 +1,6 @@
-"""Fixtures shared by the whole suite: DDS kept on this machine with a per-test domain, a private
-rclpy Context per test, child processes that are always stopped, and the paths of the real
-recordings.
+"""Fixtures shared by the whole suite: the Hypothesis profile, DDS kept on this machine with a
+per-test domain, a private rclpy Context per test, child processes that are always stopped, and the
+folder of the real recordings.
 """
 
 from __future__ import annotations
@@ -15,17 +15,28 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# No per-example deadline: the first example of a property compiles numba kernels (about a second
+# on a cold cache), and a loaded machine stretches every example; a test's wall time is not what
+# these properties check. Tests that set their own settings() keep theirs.
+settings.register_profile(
+    'deblursr', deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True
+)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'deblursr'))
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-REAL_DATA = (REPO / '..' / 'shared' / 'data' / 'real').resolve()
 VENV = pathlib.Path(sys.prefix)
 
 
 @pytest.fixture
 def real_data() -> pathlib.Path:
-    """../shared/data/real (skips where the recordings are not on this machine)."""
+    """The real recordings' folder (recordings.py: DEBLURSR_REAL_DATA); skips where it is
+    missing, saying how to set the variable."""
+    from recordings import REAL_DATA, skip_reason
+
     if not REAL_DATA.is_dir():
-        pytest.skip(f'the real recordings are not at {REAL_DATA}')
+        pytest.skip(skip_reason(REAL_DATA))
     return REAL_DATA
 
 

@@ -13,7 +13,15 @@ from numpy.typing import NDArray
 from deblursr_core.data.procedural import dead_leaves, is_procedural, procedural_seed
 from deblursr_core.errors import InputError
 
-__all__ = ['SOURCES', 'SPLITS', 'SourceImage', 'load_source', 'sources_for_split']
+__all__ = [
+    'LUMA_WEIGHTS',
+    'SOURCES',
+    'SPLITS',
+    'SourceImage',
+    'load_source',
+    'rgb_to_luma',
+    'sources_for_split',
+]
 
 
 @dataclass(frozen=True)
@@ -100,6 +108,20 @@ SOURCES: tuple[SourceImage, ...] = (
 )
 SPLITS = ('train', 'test', 'eval')
 MATPLOTLIB_PREFIX = 'mpl:'  # a file of matplotlib's sample data (mpl-data/sample_data)
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)  # R, G, B (ITU-R BT.601, as OpenCV's RGB2GRAY)
+
+
+def rgb_to_luma(rgb: NDArray[np.floating]) -> NDArray[np.float32]:
+    """(..., 3 or 4) RGB(A) -> (...) float32 BT.601 luma, alpha dropped.
+
+    Written as separate float32 multiplies and adds, each rounded by IEEE rules, so every CPU
+    gives the same bits. A matrix product (``rgb @ weights``) goes through the BLAS, whose kernel
+    is picked at run time per CPU and may fuse the multiply-adds: the last bit then depends on
+    the machine, and so would every synthetic sample and bag made from these images.
+    """
+    rgb = np.asarray(rgb, dtype=np.float32)
+    r, g, b = (np.float32(w) for w in LUMA_WEIGHTS)
+    return r * rgb[..., 0] + g * rgb[..., 1] + b * rgb[..., 2]
 
 
 def sources_for_split(split: str, randomized: bool = False) -> tuple[SourceImage, ...]:
@@ -131,16 +153,8 @@ def _matplotlib_sample(name: str) -> NDArray[np.float32]:
 
     image = np.asarray(skimage.io.imread(path)).astype(np.float32) / 255.0
     if image.ndim == 3:
-        image = _luma(image)
+        image = rgb_to_luma(image)
     return image
-
-
-def _luma(rgb: NDArray[np.float32]) -> NDArray[np.float32]:
-    """Rec. 601 luma, elementwise (no BLAS kernel, whose choice differs between CPUs)."""
-    return (
-        np.float32(0.299) * rgb[..., 0] + np.float32(0.587) * rgb[..., 1]
-        + np.float32(0.114) * rgb[..., 2]
-    ).astype(np.float32)  # fmt: skip
 
 
 def _skimage_data_dir() -> Path:
@@ -169,6 +183,6 @@ def load_source(name: str) -> NDArray[np.float32]:
         raise InputError(f'source image {name!r} not found at {path}: is scikit-image installed?')
     image = np.asarray(skimage.io.imread(path)).astype(np.float32) / 255.0
     if image.ndim == 3:
-        image = image[..., :3] @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        image = rgb_to_luma(image)
     image.setflags(write=False)
     return image
