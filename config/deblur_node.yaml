@@ -5,9 +5,15 @@
     event_msg_type: 'event_packet'
     event_qos: 'best_effort'
     event_queue_depth: 1000
+    event_clock: 'auto'
+    image_qos: 'reliable'
+    image_queue_depth: 10
     stamp_position: 'mid'
     exposure_source: 'auto'
     exposure_us: 5000
+    trigger_channel: -1
+    trigger_exposure_start: 'rising'
+    event_to_frame_homography: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     frames_per_exposure: 14
     output_rate_hz: 0.0
     output_encoding: 'mono8'

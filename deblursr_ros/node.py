@@ -1,13 +1,14 @@
 """deblur_node: sharp, high-rate frames from a live event camera (``ros2 run deblursr_ros
 deblur_node``).
 
-Thin rclpy shell over plain modules: ``EventDecoder`` (decoders), ``Windower`` (window.py), image
-conversions (images.py) and the model (deblursr_core). Callbacks only decode, buffer and hand ready
-windows to a bounded ``DropOldestQueue``; one worker thread runs the model and publishes, so
-subscriptions never stall and a slow model drops the oldest windows (counted) instead of building
-latency. Bad input never raises out of a callback: it is logged (throttled per kind), counted on
-/diagnostics, and only the affected window is lost. See docs/NODE.md for topics, parameters, QoS,
-diagnostics and the failure table.
+Thin rclpy shell over plain modules: ``InputPipeline`` (pipeline.py: decoders, the event clock,
+trigger exposures, the ``Windower``), image conversions (images.py), the diagnostics
+(diagnostics.py) and the model (model_loading.py, deblursr_core). Callbacks only decode, buffer
+and hand ready windows to a bounded ``DropOldestQueue``; one worker thread maps the events into
+the frame grid, runs the model and publishes, so subscriptions never stall and a slow model
+drops the oldest windows (counted) instead of building latency. Bad input never raises out of a
+callback: it is logged (throttled per kind), counted on /diagnostics, and only the affected
+window is lost. See docs/NODE.md for topics, parameters, QoS, diagnostics and the failure table.
 """
 
 from __future__ import annotations
@@ -19,43 +20,36 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Int32
 
-from deblursr_ros.decoders import EventDecoder, UnknownEncodingError
 from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
+from deblursr_ros.diagnostics import DiagnosticsSnapshot, build_statuses
 from deblursr_ros.images import ImageError, image_to_luminance, luminance_to_fields
-from deblursr_ros.params import NodeParams, ParamError, param_specs
+from deblursr_ros.model_loading import Model, ModelLoadError, load_model
+from deblursr_ros.params import NodeParams, ParamError, param_specs, unknown_parameters_message
+from deblursr_ros.pipeline import InputPipeline, header_stamp_ns
 from deblursr_ros.ros_msgs import (
-    StatusEntry,
     make_diagnostics,
     make_image,
     ns_to_time,
     parameter_descriptor,
     scale_camera_info,
-    time_to_ns,
 )
 from deblursr_ros.spinning import spin_until_shutdown
-from deblursr_ros.window import (
-    DropOldestQueue,
-    PendingFrame,
-    RateMeter,
-    Report,
-    RollingStats,
-    Window,
-    Windower,
-    exposure_window,
-)
+from deblursr_ros.window import DropOldestQueue, RateMeter, Report, RollingStats, Window
 
 __all__ = ['DeblurNode', 'ModelLoadError', 'load_model', 'main']
 
@@ -81,43 +75,30 @@ def _guarded(callback: Callable[..., None]) -> Callable[..., None]:
     return run
 
 
-class Model(Protocol):
-    def deblur(
-        self, blurry: Any, events: Any, exposure: tuple[int, int], timestamps: Any, scale: int = 1
-    ) -> Any: ...
+def _reliability(name: str) -> ReliabilityPolicy:
+    return ReliabilityPolicy.RELIABLE if name == 'reliable' else ReliabilityPolicy.BEST_EFFORT
 
 
-class ModelLoadError(RuntimeError):
-    """The model named by the ``model`` parameter could not be loaded: the node does not start."""
+def _event_message_type(kind: str) -> type:
+    """The rclpy class subscribed on ~/events for ``event_msg_type``."""
+    if kind == 'dvs':
+        from dvs_msgs.msg import EventArray
 
+        return EventArray
+    if kind == 'event_array':
+        try:
+            from event_array_msgs.msg import EventArray
+        except ImportError as error:
+            raise ParamError(
+                f'event_msg_type event_array needs the event_array_msgs package ({error}): '
+                'build it (tools/build_msgs.sh), or replay legacy bags with bag_replay, which '
+                'publishes them as event_camera_msgs/EventPacket (the same fields) where '
+                'event_array_msgs is missing'
+            ) from None
+        return EventArray
+    from event_camera_msgs.msg import EventPacket
 
-def load_model(
-    name: str, device: str, precision: str = 'fp32', frame_noise: float = -1.0
-) -> Model:
-    """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
-    the network's, 'fp32' or 'bf16'; ``frame_noise``: the frames' read noise for the
-    normalization target, < 0 = the checkpoint's record; EDI has neither)."""
-    try:
-        if name == 'edi':
-            from deblursr_core import EDI
-
-            return EDI()  # numpy: runs on the CPU whatever the device
-        from deblursr_core import Deblurrer
-
-        deblurrer = Deblurrer.load(
-            model=name,
-            device=device,
-            precision=precision,
-            frame_noise=None if frame_noise < 0 else frame_noise,
-        )
-        deblurrer.warm_up()  # compile before the first frame, not on it
-        return deblurrer
-    except Exception as error:  # any failure to load is fatal at start, with its reason
-        raise ModelLoadError(
-            f'cannot load model {name!r} on device {device!r}: {error} '
-            "(set the parameter model to 'fast', 'default', 'edi' or the path of a checkpoint, "
-            "and device to 'cpu' where there is no GPU)"
-        ) from error
+    return EventPacket
 
 
 class DeblurNode(Node):
@@ -134,15 +115,12 @@ class DeblurNode(Node):
             if model is not None
             else load_model(p.model, p.device, p.precision, p.frame_noise)
         )
-        self.windower = Windower(p.window_config())
-        self.decoder = EventDecoder()
+        self.inputs = InputPipeline(p)
         decoder_warm_up()  # compile the decoders before the first packet, not on it
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
-        self.sensor_size: tuple[int, int] | None = None  # (H, W) from the event packets
         self.camera_info: CameraInfo | None = None
-        self.exposure_topic_us: int | None = None
-        # Counters shared with the worker thread (under _lock); the Windower has its own, touched
-        # only by the callbacks of _inputs (mutually exclusive).
+        # Counters shared with the worker thread (under _lock); the pipeline has its own,
+        # touched only by the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
         self.faults: collections.Counter[str] = collections.Counter()
         self.dropped: collections.Counter[str] = collections.Counter()
@@ -152,47 +130,51 @@ class DeblurNode(Node):
         self._suppressed: collections.Counter[str] = collections.Counter()
         self._seen_at_last_diag: dict[str, int] = {}
         now = time.monotonic()
+        self._started_s = now
         self._rates = {k: RateMeter(now) for k in ('events', 'event_packets', 'frames')}
         self._last_input = {'events': float('-inf'), 'frames': float('-inf')}
-        self._last_packet_stamp_ns: int | None = None
-        self._last_seq: int | None = None
         self.latency_s = RollingStats()  # frame arrival -> last sharp frame published
         self.inference_s = RollingStats()
+        self.frames_lost_in_transport = 0  # reported by the middleware (best effort)
 
         self._inputs = MutuallyExclusiveCallbackGroup()
-        reliability = (
-            ReliabilityPolicy.RELIABLE
-            if p.event_qos == 'reliable'
-            else ReliabilityPolicy.BEST_EFFORT
-        )
         event_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=p.event_queue_depth,
-            reliability=reliability,
+            reliability=_reliability(p.event_qos),
             durability=DurabilityPolicy.VOLATILE,
         )
-        frame_qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT
+        image_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=p.image_queue_depth,
+            reliability=_reliability(p.image_qos),
+            durability=DurabilityPolicy.VOLATILE,
         )
-        if p.event_msg_type == 'dvs':
-            from dvs_msgs.msg import EventArray as EventMsg
-        else:
-            from event_camera_msgs.msg import EventPacket as EventMsg
         self.create_subscription(
-            EventMsg, '~/events', self._on_events, event_qos, callback_group=self._inputs
+            _event_message_type(p.event_msg_type),
+            '~/events',
+            self._on_events,
+            event_qos,
+            callback_group=self._inputs,
+            event_callbacks=self._qos_events('~/events', 'event_qos', p.event_qos),
         )
         # ~/exposure before ~/image_raw: an exposure published with a frame is taken first.
         self.create_subscription(
             Int32, '~/exposure', self._on_exposure, 10, callback_group=self._inputs
         )
         self.create_subscription(
-            Image, '~/image_raw', self._on_image, frame_qos, callback_group=self._inputs
+            Image,
+            '~/image_raw',
+            self._on_image,
+            image_qos,
+            callback_group=self._inputs,
+            event_callbacks=self._qos_events('~/image_raw', 'image_qos', p.image_qos),
         )
         self.create_subscription(
             CameraInfo,
             '~/camera_info',
             self._on_camera_info,
-            frame_qos,
+            QoSProfile(depth=10, reliability=_reliability(p.image_qos)),
             callback_group=self._inputs,
         )
         # Deep enough for two exposures' worth of frames published at once.
@@ -212,71 +194,87 @@ class DeblurNode(Node):
         self._worker = threading.Thread(target=self._work, name='deblur_worker', daemon=True)
         self._worker.start()
         self.get_logger().info(
-            f'deblurring ~/events ({p.event_msg_type}, {p.event_qos}) + ~/image_raw with model '
-            f'{p.model!r} on {p.device}: {p.frames_per_exposure} frames per exposure'
+            f'deblurring ~/events ({p.event_msg_type}, {p.event_qos}) + ~/image_raw '
+            f'({p.image_qos}) with model {p.model!r} on {p.device}: '
+            f'{p.frames_per_exposure} frames per exposure'
             + (f', {p.output_rate_hz} Hz grid' if p.output_rate_hz > 0 else '')
-            + f', scale {p.scale}, {p.output_encoding}'
+            + f', scale {p.scale}, {p.output_encoding}, event_clock {p.event_clock}, '
+            f'exposure_source {p.exposure_source}'
+            + ('' if self.inputs.mapper.is_identity else ', events mapped into the frame grid')
         )
+
+    # Shortcuts into the pipeline, for tests and tools that watch the window logic.
+    @property
+    def windower(self) -> Any:
+        return self.inputs.windower
+
+    @property
+    def decoder(self) -> Any:
+        return self.inputs.decoder
 
     # -- parameters -------------------------------------------------------------------------------
     def _declare_parameters(self) -> NodeParams:
+        """Declare every parameter; an integer given for a double is taken as one (ROS types are
+        strict: `-p output_rate_hz:=500` would be refused), and an override that names no
+        parameter stops the node, naming the closest one (rclpy would ignore it silently)."""
+        overrides = self._parameter_overrides
         values = {}
         for spec in param_specs():
-            param = self.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
+            default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+            given = overrides.get(spec.name)
+            ignore = False
+            if given is not None and spec.is_double:
+                if given.type_ == Parameter.Type.INTEGER:
+                    default, ignore = float(given.value), True
+                elif given.type_ == Parameter.Type.INTEGER_ARRAY:
+                    default, ignore = [float(v) for v in given.value], True
+            param = self.declare_parameter(
+                spec.name, default, parameter_descriptor(spec), ignore_override=ignore
+            )
             values[spec.name] = param.value
+        unknown = sorted(set(overrides) - set(self._parameters))
+        if unknown:
+            raise ParamError(unknown_parameters_message(unknown, {s.name for s in param_specs()}))
         return NodeParams.from_mapping(values)
+
+    def _qos_events(self, topic: str, parameter: str, value: str) -> SubscriptionEventCallbacks:
+        """Warnings for a publisher whose QoS never matches ours, and counts of samples the
+        middleware reports lost (best effort)."""
+        other = 'best_effort' if value == 'reliable' else 'reliable'
+
+        def incompatible(_info: Any) -> None:
+            self._note(
+                'incompatible_qos',
+                f'a publisher on {topic} offers a QoS that {parameter}:={value} cannot match (a '
+                f'best-effort publisher never reaches a reliable subscription): set '
+                f'{parameter}:={other}',
+            )
+
+        def lost(info: Any) -> None:
+            count = int(getattr(info, 'total_count_change', 1) or 1)
+            with self._lock:
+                self.frames_lost_in_transport += count if topic == '~/image_raw' else 0
+            self._note(
+                f'lost_in_transport_{topic[2:]}',
+                f'the middleware lost {count} samples on {topic} before the node got them '
+                '(best effort over a busy link or queue: raise the queue depth or use reliable)',
+                count=count,
+            )
+
+        return SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=lost)
 
     # -- callbacks (group _inputs: never concurrent with each other) ------------------------------
     @_guarded
     def _on_events(self, msg: Any) -> None:
         now = time.monotonic()
         self._rates['event_packets'].add()
-        stamp_ns = time_to_ns(msg.header.stamp)
-        last = self._last_packet_stamp_ns
-        if last is not None and stamp_ns < last - self.windower.config.time_jump_ns:
-            # A looped bag: reset the decoder before it reads the packet with the old stream's
-            # state (evt3 would count a clock wrap). The buffer is reset by the Windower once the
-            # decoded times jump back too, and not here: a frame of the new loop may already wait.
-            self.decoder.reset()
-            self._note(
-                'decoder_reset',
-                f'event packet stamps jumped backwards by {(last - stamp_ns) / 1e9:.3f} s (a '
-                'looped bag or a restarted driver): reset the event decoder',
-            )
-        self._last_packet_stamp_ns = stamp_ns
-        self._check_sequence(getattr(msg, 'seq', None))
-        try:
-            events = self.decoder.decode(msg)
-        except ValueError as error:
-            kind = (
-                'unknown_encoding'
-                if isinstance(error, UnknownEncodingError)
-                else 'bad_event_packet'
-            )
-            self._note(kind, f'dropped an event packet: {error}')
-            return
-        if int(msg.width) > 0 and int(msg.height) > 0:
-            self.sensor_size = (int(msg.height), int(msg.width))
-        self._rates['events'].add(len(events))
-        if len(events):
+        events_before = self.inputs.windower.events_in
+        self._handle(self.inputs.on_events(msg, now))
+        added = self.inputs.windower.events_in - events_before
+        self._rates['events'].add(added)
+        if added:
             self._last_input['events'] = now
-        self._handle(self.windower.add_events(events, now))
         self._dispatch(now)
-
-    def _check_sequence(self, seq: int | None) -> None:
-        """EventPacket.seq counts packets: a gap means the subscription queue or the network lost
-        some.
-        """
-        if seq is None:
-            return
-        last, self._last_seq = self._last_seq, int(seq)
-        if last is not None and seq > last + 1:
-            self._note(
-                'lost_packets',
-                f'{seq - last - 1} event packets lost before seq {seq} (queue too '
-                'shallow or the node too slow: see event_queue_depth)',
-                count=seq - last - 1,
-            )
 
     @_guarded
     def _on_image(self, msg: Image) -> None:
@@ -288,10 +286,7 @@ class DeblurNode(Node):
         except ImageError as error:
             self._note('bad_image', f'dropped a frame: {error}', dropped=True)
             return
-        stamp_ns = time_to_ns(msg.header.stamp)
-        t0, t1 = exposure_window(stamp_ns, self._exposure_ns(), self.params.stamp_position)
-        frame = PendingFrame(image, t0, t1, stamp_ns, msg.header.frame_id, now)
-        self._handle(self.windower.add_frame(frame, now))
+        self._handle(self.inputs.on_frame(image, header_stamp_ns(msg), msg.header.frame_id, now))
         self._dispatch(now)
 
     @_guarded
@@ -300,49 +295,17 @@ class DeblurNode(Node):
 
     @_guarded
     def _on_exposure(self, msg: Int32) -> None:
-        if msg.data <= 0:
-            self._note(
-                'bad_exposure', f'ignored exposure {msg.data} us on ~/exposure: expected > 0'
-            )
-            return
-        self.exposure_topic_us = int(msg.data)
+        self._handle(self.inputs.on_exposure(int(msg.data)))
 
     @_guarded
     def _on_tick(self) -> None:
-        now = time.monotonic()
-        ready, reports = self.windower.pop_ready(now)
-        self._handle(reports)
-        self._enqueue(ready)
+        self._dispatch(time.monotonic())
 
     # -- windows ----------------------------------------------------------------------------------
-    def _exposure_ns(self) -> int:
-        source = self.params.exposure_source
-        if source != 'param' and self.exposure_topic_us is not None:
-            return self.exposure_topic_us * 1000
-        if source == 'topic':
-            self._note(
-                'exposure_missing',
-                'no message on ~/exposure yet: using exposure_us = '
-                f'{self.params.exposure_us} us for this frame',
-            )
-        return self.params.exposure_us * 1000
-
     def _dispatch(self, now: float) -> None:
-        ready, reports = self.windower.pop_ready(now)
+        ready, reports = self.inputs.poll(now)
         self._handle(reports)
-        self._enqueue(ready)
-
-    def _enqueue(self, windows: list[Window]) -> None:
-        for window in windows:
-            shape = window.frame.image.shape
-            if self.sensor_size is not None and shape != self.sensor_size:
-                self._note(
-                    'frame_size_mismatch',
-                    f'skipped a frame of {shape[1]}x{shape[0]} pixels: the events '
-                    f'come from a {self.sensor_size[1]}x{self.sensor_size[0]} sensor',
-                    dropped=True,
-                )
-                continue
+        for window in ready:
             old = self.queue.put(window)
             if old is not None:
                 self._note(
@@ -372,9 +335,10 @@ class DeblurNode(Node):
         p, frame = self.params, window.frame
         start = time.monotonic()
         try:
+            events = self.inputs.prepare(window)
             sharp = self.model.deblur(
                 frame.image,
-                window.events,
+                events,
                 exposure=(frame.t0_ns, frame.t1_ns),
                 timestamps=window.timestamps_ns,
                 scale=p.scale,
@@ -389,7 +353,7 @@ class DeblurNode(Node):
         self.inference_s.add(time.monotonic() - start)
         info = self.camera_info
         scaled = scale_camera_info(info, p.scale, 0, frame.frame_id) if info is not None else None
-        for stamp_ns, image in zip(window.timestamps_ns.tolist(), sharp, strict=True):
+        for stamp_ns, image in zip(window.output_stamps_ns.tolist(), sharp, strict=True):
             msg = make_image(
                 luminance_to_fields(image, p.output_encoding), stamp_ns, frame.frame_id
             )
@@ -407,7 +371,7 @@ class DeblurNode(Node):
 
     # -- faults, logs, diagnostics ----------------------------------------------------------------
     def _handle(self, reports: list[Report]) -> None:
-        for report in reports:  # the Windower counted them already
+        for report in reports:  # the pipeline counted them already
             self._log(report.kind, report.message)
 
     def _note(self, kind: str, message: str, dropped: bool = False, count: int = 1) -> None:
@@ -427,104 +391,81 @@ class DeblurNode(Node):
         self.get_logger().warning(f'[{kind}] {message}{more}')
 
     def counts(self) -> tuple[dict[str, int], dict[str, int]]:
-        """(faults, dropped windows) by kind: the node's and the Windower's together."""
+        """(faults, dropped windows) by kind: the node's, the pipeline's and the Windower's."""
+        inputs = self.inputs
         with self._lock:
-            faults = collections.Counter(self.faults) + self.windower.faults
-            dropped = collections.Counter(self.dropped) + self.windower.dropped
+            faults = collections.Counter(self.faults) + inputs.faults + inputs.windower.faults
+            dropped = collections.Counter(self.dropped) + inputs.dropped + inputs.windower.dropped
         return dict(faults), dict(dropped)
+
+    def snapshot(self, now: float) -> DiagnosticsSnapshot:
+        """The state /diagnostics reports (diagnostics.build_statuses turns it into statuses)."""
+        faults, dropped = self.counts()
+        inputs, p = self.inputs, self.params
+        with self._lock:
+            processed, published = self.windows_processed, self.frames_published
+            lost_in_transport = self.frames_lost_in_transport
+        return DiagnosticsSnapshot(
+            now_s=now,
+            started_s=self._started_s,
+            silence_s=_SILENCE_S + p.diagnostics_period_s,
+            last_events_s=self._last_input['events'],
+            last_frames_s=self._last_input['frames'],
+            rates={k: meter.rate(now) for k, meter in self._rates.items()},
+            faults=faults,
+            dropped=dropped,
+            seen_before=self._seen_at_last_diag,
+            events_total=inputs.windower.events_in,
+            frames_received=inputs.frames_received,
+            frames_accepted=inputs.windower.frames_in,
+            frames_lost=inputs.frames_lost + lost_in_transport,
+            sensor=inputs.sensor_size,
+            exposure_us=inputs.exposure_us(),
+            events_out_of_sensor=inputs.decoder.counters.out_of_bounds,
+            events_outside_frame=inputs.events_outside_frame,
+            events_unsampled=inputs.events_unsampled,
+            clock_mode=p.event_clock,
+            clock_chosen=inputs.clock.chosen,
+            clock_offset_ns=inputs.clock.offset_ns,
+            header_minus_event_ns=inputs.clock.delay_ns,
+            frames_minus_events_ns=inputs.windower.last_clock_gap_ns,
+            windows_processed=processed,
+            frames_published=published,
+            pending_frames=inputs.waiting_frames,
+            buffered_events=len(inputs.windower.buffer),
+            latency_s=tuple(self.latency_s.percentiles([50, 99])),
+            inference_s=tuple(self.inference_s.percentiles([50, 99])),
+            queue_depth=len(self.queue),
+            queue_max=p.max_queued_windows,
+            model=p.model,
+            device=p.device,
+            precision=p.precision,
+        )
 
     @_guarded
     def _on_diagnostics(self) -> None:
-        now = time.monotonic()
-        faults, dropped = self.counts()
-        rates = {k: meter.rate(now) for k, meter in self._rates.items()}
-        silence = _SILENCE_S + self.params.diagnostics_period_s
-        quiet = []
-        events_recent = now - self._last_input['events'] < silence
-        frames_recent = now - self._last_input['frames'] < silence
-        if events_recent and not frames_recent:
-            quiet.append('events without frames')
+        snapshot = self.snapshot(time.monotonic())
+        entries, self._seen_at_last_diag = build_statuses(snapshot)
+        silence = entries[0].message
+        if 'events without frames' in silence:
             self._note(
                 'events_without_frames',
-                'events arrive but no frame on ~/image_raw: no window can '
-                "form (is the camera's frame output (aps_enabled) on, and ~/image_raw remapped?)",
+                'events arrive but no frame on ~/image_raw: no window can form. A DAVIS: is '
+                'its frame output (aps_enabled) on, and ~/image_raw remapped? An events-only '
+                'camera (Prophesee): pair it with a frame camera on ~/image_raw '
+                '(event_to_frame_homography, event_clock, exposure_source trigger; docs/NODE.md)',
             )
-        if frames_recent and not events_recent:
-            quiet.append('frames without events')
+        elif 'frames without events' in silence:
             self._note(
                 'frames_without_events',
                 'frames arrive but no events on ~/events: check the remapping and event_qos',
             )
-        new = sorted(
-            k
-            for k, n in {
-                **{f'fault {k}': v for k, v in faults.items()},
-                **{f'dropped {k}': v for k, v in dropped.items()},
-            }.items()
-            if n > self._seen_at_last_diag.get(k, 0)
-        )
-        self._seen_at_last_diag = {
-            **{f'fault {k}': v for k, v in faults.items()},
-            **{f'dropped {k}': v for k, v in dropped.items()},
-        }
-        lat50, lat99 = self.latency_s.percentiles([50, 99])
-        inf50, inf99 = self.inference_s.percentiles([50, 99])
-        p = self.params
-        input_values: dict[str, object] = {
-            'events_per_s': rates['events'],
-            'event_packets_per_s': rates['event_packets'],
-            'frames_per_s': rates['frames'],
-            'events_total': self.windower.events_in,
-            'frames_accepted': self.windower.frames_in,
-            'sensor': f'{self.sensor_size[1]}x{self.sensor_size[0]}'
-            if self.sensor_size
-            else 'unknown',
-            'exposure_us': (
-                self.exposure_topic_us
-                if p.exposure_source != 'param' and self.exposure_topic_us
-                else p.exposure_us
-            ),
-            'events_out_of_sensor': self.decoder.counters.out_of_bounds,
-            **{f'fault_{k}': v for k, v in sorted(faults.items())},
-        }
-        with self._lock:
-            processed, published = self.windows_processed, self.frames_published
-        window_values: dict[str, object] = {
-            'windows_processed': processed,
-            'frames_published': published,
-            'windows_dropped': sum(dropped.values()),
-            **{f'dropped_{k}': v for k, v in sorted(dropped.items())},
-            'pending_frames': len(self.windower.pending),
-            'buffered_events': len(self.windower.buffer),
-        }
-        inference_values: dict[str, object] = {
-            'model': p.model,
-            'device': p.device,
-            'precision': p.precision,
-            'latency_p50_ms': lat50 * 1e3,
-            'latency_p99_ms': lat99 * 1e3,
-            'inference_p50_ms': inf50 * 1e3,
-            'inference_p99_ms': inf99 * 1e3,
-            'queue_depth': len(self.queue),
-            'queue_max': p.max_queued_windows,
-        }
-        input_problems = quiet + [k for k in new if k.startswith('fault')]
-        window_problems = [k for k in new if k.startswith('dropped')]
-        entries = [
-            StatusEntry(
-                'deblur_node: input',
-                'warn' if input_problems else 'ok',
-                '; '.join(input_problems) or 'ok',
-                input_values,
-            ),
-            StatusEntry(
-                'deblur_node: windows',
-                'warn' if window_problems else 'ok',
-                '; '.join(window_problems) or 'ok',
-                window_values,
-            ),
-            StatusEntry('deblur_node: inference', 'ok', 'ok', inference_values),
-        ]
+        elif 'no input' in silence:
+            self._log(
+                'no_input',
+                'nothing arrived on ~/events or ~/image_raw yet: check the remappings '
+                '(-r ~/events:=..., -r ~/image_raw:=...), event_qos and image_qos',
+            )
         self.diag_pub.publish(
             make_diagnostics(entries, self.get_clock().now().to_msg(), 'deblur_node')
         )

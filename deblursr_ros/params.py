@@ -9,6 +9,8 @@ lists the same defaults; tests keep the three in step. Plain Python: no rclpy im
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -16,7 +18,14 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from deblursr_ros.window import WindowConfig
 
-__all__ = ['NodeParams', 'ParamError', 'ParamSpec', 'param_specs', 'render_markdown_table']
+__all__ = [
+    'NodeParams',
+    'ParamError',
+    'ParamSpec',
+    'param_specs',
+    'render_markdown_table',
+    'unknown_parameters_message',
+]
 
 
 class ParamError(ValueError):
@@ -36,7 +45,18 @@ class ParamSpec:
 
     @property
     def type_name(self) -> str:
+        if isinstance(self.default, tuple):
+            return f'double[{len(self.default)}]'
         return {bool: 'bool', int: 'int', float: 'double', str: 'string'}[type(self.default)]
+
+    @property
+    def is_array(self) -> bool:
+        return isinstance(self.default, tuple)
+
+    @property
+    def is_double(self) -> bool:
+        """A double or an array of doubles (where an integer given is taken as a double)."""
+        return isinstance(self.default, (float, tuple))
 
     @property
     def constraint(self) -> str:
@@ -48,6 +68,8 @@ class ParamSpec:
 
     def check(self, value: Any) -> Any:
         """The value, coerced to the default's type (int -> float allowed), or ParamError."""
+        if isinstance(self.default, tuple):
+            return self._check_array(value)
         expected = type(self.default)
         if expected is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -66,6 +88,23 @@ class ParamSpec:
                 f'{value!r}'
             )
         return value
+
+    def _check_array(self, value: Any) -> tuple[float, ...]:
+        """A sequence of ``len(default)`` finite numbers (integers accepted) -> tuple of floats."""
+        n = len(self.default)
+        iterable = hasattr(value, '__iter__') and not isinstance(value, (str, bytes))
+        items = list(value) if iterable else None
+        if (
+            items is None
+            or len(items) != n
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items)
+            or not all(math.isfinite(v) for v in items)
+        ):
+            raise ParamError(
+                f'parameter {self.name!r} must be {n} finite numbers, got {value!r} '
+                f'(e.g. -p {self.name}:="[{", ".join(repr(float(v)) for v in self.default)}]")'
+            )
+        return tuple(float(v) for v in items)
 
 
 def _num(x: float | None) -> str:
@@ -91,8 +130,9 @@ class NodeParams:
     # Inputs
     event_msg_type: str = _p(
         'event_packet',
-        'type on ~/events: event_camera_msgs/EventPacket or dvs_msgs/EventArray',
-        choices=('event_packet', 'dvs'),
+        'type on ~/events: event_camera_msgs/EventPacket, the legacy event_array_msgs/EventArray '
+        '(the same fields: older drivers and bags) or dvs_msgs/EventArray',
+        choices=('event_packet', 'event_array', 'dvs'),
     )
     event_qos: str = _p(
         'best_effort',
@@ -104,6 +144,28 @@ class NodeParams:
     event_queue_depth: int = _p(
         1000, 'history depth of the ~/events subscription (packets)', low=1, high=100000
     )
+    event_clock: str = _p(
+        'auto',
+        'the clock of frames, ~/exposure and outputs: sensor = the decoded event times '
+        '(libcaer_driver, rpg_dvs_ros: frames share the sensor clock); header = the event '
+        "packets' header clock (metavision_driver decodes to sensor time since the sensor "
+        'started, while a frame camera beside it stamps in ROS time), estimated per stream '
+        "from the header stamps; auto = sensor where the first packet's header stamp and event "
+        'time agree within 1 s, else header',
+        choices=('auto', 'sensor', 'header'),
+    )
+    image_qos: str = _p(
+        'reliable',
+        'reliability of the ~/image_raw and ~/camera_info subscriptions: reliable (camera '
+        'drivers and image_transport publish reliable; a best-effort subscriber loses large '
+        'frames: 1280x720 at 20 Hz kept 219 of 400) or best_effort (for a best-effort '
+        'publisher, which a reliable subscription never matches; the node warns when that '
+        'happens)',
+        choices=('reliable', 'best_effort'),
+    )
+    image_queue_depth: int = _p(
+        10, 'history depth of the ~/image_raw subscription (frames)', low=1, high=1000
+    )
     stamp_position: str = _p(
         'mid',
         'what the frame stamp marks in the exposure (the DAVIS drivers stamp mid-exposure)',
@@ -111,16 +173,38 @@ class NodeParams:
     )
     exposure_source: str = _p(
         'auto',
-        'exposure length: auto = the latest ~/exposure value once one arrived, else exposure_us; '
+        'exposure window: auto = the latest ~/exposure value once one arrived, else exposure_us; '
         'param = always exposure_us; topic = ~/exposure, warning (and using exposure_us) while '
-        'none arrived',
-        choices=('auto', 'param', 'topic'),
+        'none arrived; trigger = the trigger pulse (evt3 EXT_TRIGGER edges of trigger_channel) '
+        'nearest to the frame stamp at stamp_position: the exposure of a frame camera wired to '
+        "the event camera's trigger input",
+        choices=('auto', 'param', 'topic', 'trigger'),
     )
     exposure_us: int = _p(
         5000,
         'fixed exposure length in microseconds (libcaer_driver aps_exposure default)',
         low=1,
         high=10_000_000,
+    )
+    trigger_channel: int = _p(
+        -1,
+        'with exposure_source trigger: the trigger channel id of the exposure signal (evt3 '
+        'EXT_TRIGGER id); -1 = edges of any channel',
+        low=-1,
+        high=15,
+    )
+    trigger_exposure_start: str = _p(
+        'rising',
+        'with exposure_source trigger: the edge that opens the exposure (the other one closes '
+        'it): rising for an active-high exposure signal, falling for active-low',
+        choices=('rising', 'falling'),
+    )
+    event_to_frame_homography: tuple[float, ...] = _p(
+        (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        'the 3x3 homography (row-major) from event pixel (x, y, 1) to frame pixel coordinates: '
+        'events are resampled into the frame grid (other resolutions allowed, events outside '
+        "the frame dropped and counted) and the output has the frame camera's size and "
+        'frame_id; identity = co-located pixels (DAVIS)',
     )
     # Output
     frames_per_exposure: int = _p(
@@ -205,8 +289,9 @@ class NodeParams:
     )
     time_jump_s: float = _p(
         1.0,
-        'a step in sensor time larger than this is a time jump (backwards: reset, as for a looped '
-        'bag)',
+        'a step forwards in event or frame time larger than this is reported as a time jump; '
+        'any step backwards (beyond 20 ms of packet reordering) resets the buffers, however short '
+        'the recording: a looped bag or a restarted driver',
         low=0.001,
         high=3600.0,
     )
@@ -221,6 +306,12 @@ class NodeParams:
     def __post_init__(self) -> None:
         for spec in param_specs():
             object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
+        from deblursr_ros.homography import HomographyError, check_homography
+
+        try:
+            check_homography(self.event_to_frame_homography)
+        except HomographyError as error:
+            raise ParamError(f'parameter event_to_frame_homography: {error}') from None
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> NodeParams:
@@ -230,10 +321,7 @@ class NodeParams:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
-            raise ParamError(
-                f'unknown parameter(s) {", ".join(unknown)}: expected some of '
-                f'{", ".join(sorted(names))}'
-            )
+            raise ParamError(unknown_parameters_message(unknown, names))
         return cls(**dict(values))
 
     def window_config(self) -> WindowConfig:
@@ -249,6 +337,20 @@ class NodeParams:
             timeout_s=self.window_timeout_s,
             time_jump_ns=round(self.time_jump_s * 1e9),
         )
+
+
+def unknown_parameters_message(unknown: list[str], names: set[str]) -> str:
+    """'unknown parameter 'modle' (did you mean 'model'?) ...': each unknown name with the
+    closest valid one."""
+    parts = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, sorted(names), n=1, cutoff=0.5)
+        parts.append(f'{name!r}' + (f' (did you mean {close[0]!r}?)' if close else ''))
+    plural = 's' if len(unknown) > 1 else ''
+    return (
+        f'unknown parameter{plural} {", ".join(parts)}: a misspelled parameter would be ignored, '
+        f'so the node does not start; its parameters are {", ".join(sorted(names))}'
+    )
 
 
 def param_specs() -> tuple[ParamSpec, ...]:
@@ -270,9 +372,13 @@ def render_markdown_table() -> str:
     """The parameter table of docs/NODE.md (and the README)."""
     lines = ['| parameter | type | default | allowed | description |', '|---|---|---|---|---|']
     for spec in param_specs():
-        default = (
-            f'`{spec.default}`' if not isinstance(spec.default, str) else f"`'{spec.default}'`"
-        )
+        if isinstance(spec.default, str):
+            default = f"`'{spec.default}'`"
+        elif isinstance(spec.default, tuple):
+            default = '`[' + ', '.join(_num(v) for v in spec.default) + ']`'
+        else:
+            default = f'`{spec.default}`'
+
         lines.append(
             f'| `{spec.name}` | {spec.type_name} | {default} | {spec.constraint} | '
             f'{spec.description} |'

@@ -7,14 +7,15 @@ by element (about 1000x slower, see ../shared/notes/ROS2_ON_THIS_MACHINE.md).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+import math
+from collections.abc import Iterable
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import CameraInfo, Image
 
+from deblursr_ros.diagnostics import StatusEntry
 from deblursr_ros.images import ImageFields
 from deblursr_ros.params import ParamSpec
 
@@ -104,14 +105,6 @@ def scale_camera_info(info: CameraInfo, scale: int, stamp_ns: int, frame_id: str
     return out
 
 
-@dataclass(frozen=True)
-class StatusEntry:
-    name: str
-    level: str  # ok | warn | error
-    message: str
-    values: Mapping[str, object] = field(default_factory=dict)
-
-
 def make_diagnostics(
     entries: Iterable[StatusEntry], stamp: Time, hardware_id: str
 ) -> DiagnosticArray:
@@ -130,7 +123,9 @@ def make_diagnostics(
 
 
 def _fmt(value: object) -> str:
-    return f'{value:.3f}' if isinstance(value, float) else str(value)
+    if isinstance(value, float):
+        return f'{value:.3f}' if math.isfinite(value) else 'n/a'  # never 'nan' on the wire
+    return str(value)
 
 
 def parameter_descriptor(spec: ParamSpec) -> ParameterDescriptor:

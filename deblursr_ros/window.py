@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from deblursr_core.events import time_index
 
 __all__ = [
+    'REORDER_NS',
     'STAMP_POSITIONS',
     'DropOldestQueue',
     'EventBuffer',
@@ -45,6 +46,10 @@ STAMP_POSITIONS: tuple[str, ...] = ('mid', 'start', 'end')
 _SMALL_CHUNK = 65536  # packets smaller than this are merged, so the buffer holds few chunks
 _MERGE_RUN = 16  # ... once this many small ones are in a row
 _RECENT_SIGNATURES = 64  # duplicate packets are recognised among this many recent ones
+# Packets of one publisher arrive in order (DDS keeps a writer's order); evt3 times may step back
+# a few ms where the sensor's TIME_HIGH jitters. Anything further back is a new stream.
+REORDER_NS = 20_000_000
+_EVENTS_RECENT_S = 2.0  # events that came within this wall time count as flowing
 
 T = TypeVar('T')
 
@@ -268,6 +273,7 @@ class PendingFrame:
     stamp_ns: int
     frame_id: str = ''
     arrival_s: float = 0.0  # monotonic wall time it arrived
+    offset_ns: int = 0  # event clock -> the frame's own clock (output stamps are in it)
 
 
 @dataclass(frozen=True)
@@ -276,9 +282,14 @@ class Window:
 
     frame: PendingFrame
     events: np.ndarray  # EVENT_DTYPE, sorted, t0 <= t <= t1
-    timestamps_ns: NDArray[np.int64]
+    timestamps_ns: NDArray[np.int64]  # render instants, event clock
     timed_out: bool
     ready_s: float
+
+    @property
+    def output_stamps_ns(self) -> NDArray[np.int64]:
+        """The render instants in the frame's clock: the stamps of the sharp frames."""
+        return self.timestamps_ns + np.int64(self.frame.offset_ns)
 
 
 class Report(NamedTuple):
@@ -299,7 +310,10 @@ class WindowConfig:
     max_duration_ns: int = 2_000_000_000
     max_pending: int = 8  # frames waiting for their events
     timeout_s: float = 0.5  # wall time a frame waits for events past its end
-    time_jump_ns: int = 1_000_000_000  # a step in sensor time larger than this is a jump
+    time_jump_ns: int = 1_000_000_000  # a step forwards larger than this is reported
+    # A step backwards larger than this resets the stream (a looped bag, a restarted driver);
+    # smaller ones are packets out of order, merged in time order.
+    reorder_ns: int = REORDER_NS
 
 
 @dataclass
@@ -323,35 +337,43 @@ class Windower:
         self._signatures: collections.deque[tuple[int, int, int, int]] = collections.deque()
         self._last_frame_t1: int | None = None
         self._last_taken_t1: int | None = None
+        self._last_events_s = float('-inf')
+        self.last_clock_gap_ns: int | None = None
 
     # -- inputs -----------------------------------------------------------------------------------
-    def add_events(self, events: np.ndarray, now_s: float) -> list[Report]:
-        """Buffer a decoded packet (any order); returns the faults it revealed."""
+    def add_events(
+        self, events: np.ndarray, now_s: float, restarted: bool = False
+    ) -> list[Report]:
+        """Buffer a decoded packet (any order); returns the faults it revealed. ``restarted``:
+        the packet's stream is known to have started again (its sequence number or header stamp
+        went back), so any step back in time resets, not only one beyond ``reorder_ns``."""
         reports: list[Report] = []
         if len(events) == 0:
             return reports
         t = events['t']
         t_min, t_max = int(t.min()), int(t.max())
+        newest = self.buffer.newest_ns
+        back = 0 if restarted else self.config.reorder_ns
+        # Before the duplicate check: a short looped bag repeats its first packets exactly.
+        if newest is not None and t_min < newest - back:
+            reports += self.reset(
+                'time_jump_backward',
+                f'event time jumped backwards by {(newest - t_min) / 1e9:.3f} s (a looped bag or '
+                'a restarted camera): cleared the buffer and the waiting frames',
+            )
+            newest = None
         signature = (len(events), t_min, t_max, zlib.crc32(np.ascontiguousarray(events).data))
         if signature in self._signatures:
             return [
+                *reports,
                 self._fault(
                     'duplicate_events',
                     f'dropped a duplicate packet of {len(events)} events '
                     f'at t={t_min} ns (the same packet was received twice)',
-                )
+                ),
             ]
         self._remember(signature)
-        newest = self.buffer.newest_ns
-        jump = self.config.time_jump_ns
-        if newest is not None and t_min < newest - jump:
-            reports += self.reset(
-                'time_jump_backward',
-                f'event time jumped backwards by {(newest - t_min) / 1e9:.3f} s (a looped bag or '
-                'a '
-                'restarted camera): cleared the buffer and the waiting frames',
-            )
-        elif newest is not None and t_min > newest + jump:
+        if newest is not None and t_min > newest + self.config.time_jump_ns:
             reports.append(
                 self._fault(
                     'time_jump_forward',
@@ -367,6 +389,7 @@ class Windower:
                 )
             )
         self.events_in += len(events)
+        self._last_events_s = now_s
         self.buffer.add(events)
         # Collect what is ready before the bounds can discard events of a ready window.
         self._collect(now_s, reports)
@@ -376,8 +399,8 @@ class Windower:
         """Queue a frame; returns the faults (a refused frame is a dropped window)."""
         self.frames_in += 1
         reports: list[Report] = []
-        jump = self.config.time_jump_ns
-        if self._last_frame_t1 is not None and frame.t1_ns < self._last_frame_t1 - jump:
+        back = self.config.reorder_ns
+        if self._last_frame_t1 is not None and frame.t1_ns < self._last_frame_t1 - back:
             reports += self.reset(
                 'time_jump_backward',
                 f'frame time jumped backwards by {(self._last_frame_t1 - frame.t1_ns) / 1e9:.3f} '
@@ -393,6 +416,9 @@ class Windower:
                     'duplicate_frame', f'dropped a duplicate frame stamped {frame.stamp_ns} ns'
                 ),
             ]
+        mismatch = self._clock_gap(frame, now_s)
+        if mismatch is not None:
+            return [*reports, mismatch]
         complete = self.buffer.complete_from_ns
         if complete is not None and frame.t0_ns < complete:
             newest = self.buffer.newest_ns or 0
@@ -445,6 +471,29 @@ class Windower:
         return [self._fault(kind, message + (f' ({lost} windows dropped)' if lost else ''))]
 
     # -- internals --------------------------------------------------------------------------------
+    def _clock_gap(self, frame: PendingFrame, now_s: float) -> Report | None:
+        """A dropped-window report when the frame lies far outside the flowing event stream:
+        further than the buffer holds and than a time jump (frames and events in different
+        clocks). ``last_clock_gap_ns`` keeps the gap (frame - events) for diagnostics."""
+        newest = self.buffer.newest_ns
+        if newest is None or now_s - self._last_events_s > _EVENTS_RECENT_S:
+            return None  # no events flowing: the frame waits and times out (no_events)
+        limit = max(self.config.max_duration_ns, self.config.time_jump_ns)
+        if frame.t0_ns > newest + limit:
+            gap = frame.t0_ns - newest
+            where = 'ahead of'
+        elif frame.t1_ns < newest - limit:
+            gap = frame.t1_ns - newest
+            where = 'behind'
+        else:
+            return None
+        self.last_clock_gap_ns = gap
+        return self._drop(
+            'clock_mismatch',
+            f'frames are {abs(gap) / 1e9:.4g} s {where} the events (frame exposure '
+            f'[{frame.t0_ns}, {frame.t1_ns}] ns, newest event {newest} ns): different clocks?',
+        )
+
     def _collect(self, now_s: float, reports: list[Report]) -> None:
         newest = self.buffer.newest_ns
         waiting = []
@@ -483,7 +532,9 @@ class Windower:
                 )
             )
         if self.clock is not None:
-            stamps = self.clock.timestamps(frame.t0_ns, frame.t1_ns)
+            # The grid is on the output clock (the frame's), the windows on the event clock.
+            offset = frame.offset_ns
+            stamps = self.clock.timestamps(frame.t0_ns + offset, frame.t1_ns + offset) - offset
             if len(stamps) == 0:
                 return  # no output instant falls in this exposure: nothing to render, nothing lost
         else:

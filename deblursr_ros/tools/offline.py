@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_ros.closing import Closing
+from deblursr_ros.model_loading import load_model
 
 __all__ = [
     'BagTopics',
@@ -193,16 +194,6 @@ def choose_topics(
         (t for t, m in topics.items() if m == EXPOSURE_TYPE and 'exposure' in t), None
     )
     return BagTopics(events, frames, exposure, truth)
-
-
-def load_model(
-    name: str, device: str = 'cpu', precision: str = 'fp32', frame_noise: float = -1.0
-) -> Any:
-    """The node's own model loader (deblursr_ros.node.load_model): 'edi', 'fast', 'default' or a
-    path."""
-    from deblursr_ros.node import load_model as node_load_model
-
-    return node_load_model(name, device, precision, frame_noise)
 
 
 def psnr(estimate: NDArray[np.floating], truth: NDArray[np.floating]) -> float:

@@ -89,10 +89,13 @@ def test_the_launch_file_parses_and_starts_deblur_node_with_its_topics_remapped(
 
 def test_the_parameter_yaml_lists_every_parameter_at_its_default() -> None:
     loaded = yaml.safe_load(PARAMS_YAML.read_text())['/**']['ros__parameters']
-    assert loaded == {spec.name: spec.default for spec in param_specs()}
-    assert all(
-        type(loaded[s.name]) is type(s.default) for s in param_specs()
-    )  # ROS types are strict
+    # arrays (the homography) are tuples in NodeParams, YAML lists in the file
+    defaults = {s.name: list(s.default) if s.is_array else s.default for s in param_specs()}
+    assert loaded == defaults
+    for spec in param_specs():  # ROS types are strict: 1.0, not 1, for a double
+        values = loaded[spec.name] if spec.is_array else [loaded[spec.name]]
+        expected = float if spec.is_array else type(spec.default)
+        assert all(type(v) is expected for v in values), spec.name
 
 
 @pytest.mark.parametrize('doc', ['README.md', 'docs/NODE.md'])

@@ -366,7 +366,7 @@ def test_the_exposure_topic_sets_the_window_and_the_stamp_may_mark_its_start(nod
         model=EDI(),
     )
     harness.exposure_pub.publish(Int32(data=2000))  # us
-    harness.wait_for(lambda: harness.node.exposure_topic_us == 2000, 10, 'the exposure')
+    harness.wait_for(lambda: harness.node.inputs.exposure_topic_us == 2000, 10, 'the exposure')
     pixels, events = scene(T_BASE, seed=2)
     harness.publish_frame(pixels, T_BASE)
     for chunk in np.array_split(events, 3):

@@ -61,11 +61,27 @@ def test_a_value_of_the_wrong_type_is_refused_but_an_int_for_a_double_is_fine() 
     assert NodeParams(output_rate_hz=200).output_rate_hz == 200.0
 
 
-def test_an_unknown_parameter_name_is_an_error() -> None:
+def test_an_unknown_parameter_name_is_an_error_naming_the_closest_one() -> None:
     with pytest.raises(
-        ParamError, match=r'unknown parameter\(s\) frames_per_exposre: expected some of'
+        ParamError,
+        match=r"unknown parameter 'frames_per_exposre' \(did you mean 'frames_per_exposure'\?\)",
     ):
         NodeParams.from_mapping({'frames_per_exposre': 3})
+    with pytest.raises(
+        ParamError, match=r"unknown parameters 'modle' \(did you mean 'model'\?\), 'zzz':"
+    ):
+        NodeParams.from_mapping({'modle': 'default', 'zzz': 1})
+
+
+def test_the_homography_takes_nine_numbers_integers_included_and_must_be_invertible() -> None:
+    p = NodeParams(event_to_frame_homography=[2, 0, 10, 0, 2, 5, 0, 0, 1])
+    assert p.event_to_frame_homography == (2.0, 0.0, 10.0, 0.0, 2.0, 5.0, 0.0, 0.0, 1.0)
+    with pytest.raises(ParamError, match=r"'event_to_frame_homography' must be 9 finite numbers"):
+        NodeParams(event_to_frame_homography=[1.0, 0.0, 0.0])
+    with pytest.raises(ParamError, match='event_to_frame_homography: .* is singular'):
+        NodeParams(event_to_frame_homography=[1, 2, 3, 2, 4, 6, 0, 0, 1])
+    with pytest.raises(ParamError, match='must be 9 finite numbers'):
+        NodeParams(event_to_frame_homography=[1.0, 0, 0, 0, float('nan'), 0, 0, 0, 1])
 
 
 def test_the_table_has_a_row_per_parameter() -> None:

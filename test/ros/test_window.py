@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from deblursr_core.events import EVENT_DTYPE
 from deblursr_ros.window import (
+    REORDER_NS,
     DropOldestQueue,
     EventBuffer,
     FixedRateClock,
@@ -191,7 +192,7 @@ def test_frames_without_any_events_time_out_and_are_dropped_with_a_hint() -> Non
 
 
 def test_time_jumping_backwards_resets_the_stream_and_drops_the_waiting_windows() -> None:
-    windower = Windower(WindowConfig(time_jump_ns=1000, timeout_s=60))
+    windower = Windower(WindowConfig(time_jump_ns=1000, reorder_ns=1000, timeout_s=60))
     windower.add_events(make_events(range(5000, 6000, 10)), now_s=0.0)
     windower.add_frame(make_frame(5900, 6500), now_s=0.0)
     reports = windower.add_events(make_events([10, 20, 30]), now_s=0.0)  # the bag looped
@@ -205,11 +206,73 @@ def test_time_jumping_backwards_resets_the_stream_and_drops_the_waiting_windows(
 
 
 def test_a_frame_jumping_backwards_also_resets_the_stream() -> None:
-    windower = Windower(WindowConfig(time_jump_ns=1000, timeout_s=60))
+    windower = Windower(WindowConfig(time_jump_ns=1000, reorder_ns=1000, timeout_s=60))
     windower.add_frame(make_frame(5000, 5100), now_s=0.0)
     reports = windower.add_frame(make_frame(0, 100), now_s=0.0)
     assert [r.kind for r in reports] == ['time_jump_backward']
     assert [f.t0_ns for f in windower.pending] == [0]
+
+
+def test_a_short_loop_resets_however_much_shorter_than_time_jump_it_is() -> None:
+    # a 0.3 s bag played again: its events step back 0.3 s, far less than time_jump (1 s)
+    windower = Windower(WindowConfig(timeout_s=60))
+    first = make_events(np.arange(0, 300 * MS, MS))
+    windower.add_events(first, now_s=0.0)
+    windower.add_frame(make_frame(250 * MS, 260 * MS), now_s=0.0)
+    windower.pop_ready(0.0)
+    windower.add_frame(make_frame(290 * MS, 299 * MS), now_s=0.0)  # waits: the bag ends
+    reports = windower.add_events(first[:100].copy(), now_s=0.0)  # the same first packet again
+    assert [r.kind for r in reports] == ['time_jump_backward']  # not taken for a duplicate
+    assert windower.dropped['time_jump'] == 1 and len(windower.buffer) == 100
+
+
+def test_a_step_back_within_the_reordering_tolerance_is_merged_not_reset() -> None:
+    windower = Windower(WindowConfig(timeout_s=60))
+    windower.add_frame(make_frame(0, 30 * MS), now_s=0.0)
+    windower.add_events(make_events([10 * MS, 25 * MS]), now_s=0.0)
+    reports = windower.add_events(make_events([5 * MS + REORDER_NS // 2]), now_s=0.0)
+    assert reports == [] and len(windower.buffer) == 3 and len(windower.pending) == 1
+
+
+def test_a_restarted_stream_resets_on_any_step_back() -> None:
+    windower = Windower(WindowConfig(timeout_s=60))
+    windower.add_events(make_events([10 * MS, 25 * MS]), now_s=0.0)
+    reports = windower.add_events(make_events([24 * MS]), now_s=0.0, restarted=True)
+    assert [r.kind for r in reports] == ['time_jump_backward']
+    assert windower.buffer.slice(0, 100 * MS)['t'].tolist() == [24 * MS]
+
+
+@pytest.mark.parametrize('where', ['ahead of', 'behind'])
+def test_a_frame_in_another_clock_than_the_flowing_events_is_dropped_with_the_gap(where) -> None:
+    windower = Windower(WindowConfig(timeout_s=60))
+    windower.add_events(make_events(np.arange(14 * 10**9, 14 * 10**9 + 50 * MS, MS)), now_s=0.0)
+    stamp = 1_665_782_665 * 10**9 if where == 'ahead of' else 10 * MS
+    reports = windower.add_frame(make_frame(stamp, stamp + 5 * MS), now_s=0.1)
+    assert [r.kind for r in reports] == ['clock_mismatch'] and reports[0].dropped
+    assert f'frames are 1.666e+09 s {where}' in reports[0].message or where == 'behind'
+    assert 'different clocks?' in reports[0].message and windower.pending == []
+    gap = windower.last_clock_gap_ns
+    assert (gap > 10**18) if where == 'ahead of' else (-15 * 10**9 < gap < -13 * 10**9)
+
+
+def test_a_frame_ahead_of_events_that_stopped_waits_for_them_instead() -> None:
+    windower = Windower(WindowConfig(timeout_s=60))
+    windower.add_events(make_events([MS, 2 * MS]), now_s=0.0)
+    reports = windower.add_frame(make_frame(100 * 10**9, 100 * 10**9 + MS), now_s=30.0)
+    assert reports == [] and len(windower.pending) == 1
+
+
+def test_outputs_are_stamped_in_the_frame_clock_and_a_fixed_grid_lies_on_it() -> None:
+    offset = 1_700_000_000 * 10**9 + 123_456
+    windower = Windower(WindowConfig(timeout_s=60, output_rate_hz=1000.0))
+    windower.add_events(make_events(np.arange(0, 20 * MS, MS // 2)), now_s=0.0)
+    frame = PendingFrame(np.zeros((6, 8), np.float32), 2 * MS, 7 * MS, 4 * MS, 'cam', 0.0, offset)
+    windower.add_frame(frame, now_s=0.0)
+    (window,), _ = windower.pop_ready(0.0)
+    stamps = window.output_stamps_ns
+    assert np.all(stamps % MS == 0) and len(stamps) == 5  # the 1 kHz grid of the frame clock
+    assert np.all((window.timestamps_ns >= 2 * MS) & (window.timestamps_ns <= 7 * MS))
+    np.testing.assert_array_equal(stamps - offset, window.timestamps_ns)
 
 
 def test_time_jumping_forwards_is_reported_and_closes_the_waiting_window() -> None:
