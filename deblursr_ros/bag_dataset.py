@@ -25,15 +25,12 @@ from deblursr_core.events import EVENT_DTYPE
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders import EventDecoder
 from deblursr_ros.images import image_to_luminance
+from deblursr_ros.msgdefs import EVENT_MESSAGE_TYPES
 
 __all__ = ['EVENT_TYPES', 'IMAGE_TYPE', 'convert_bag', 'main', 'read_bag_stream']
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
-EVENT_TYPES = (
-    'event_camera_msgs/msg/EventPacket',
-    'dvs_msgs/msg/EventArray',
-    'event_array_msgs/msg/EventArray',
-)
+EVENT_TYPES = EVENT_MESSAGE_TYPES
 
 
 def _pick(topics: dict[str, str], wanted: str | None, types: tuple[str, ...], what: str) -> str:

@@ -2,8 +2,10 @@
 
 They are wire-compatible with upstream ROS 2 Jazzy: event_camera_msgs/msg/EventPacket
 (ros-event-camera) and dvs_msgs/msg/Event, EventArray (the ROS 2 port of uzh-rpg/rpg_dvs_ros);
-their RIHS01 type hashes equal upstream's (pinned in test/ros/test_msgs.py). The same texts are in
-msgs/*/msg/*.msg, from which rosidl builds the rclpy packages where the system has none.
+their RIHS01 type hashes equal upstream's (pinned in test/ros/test_msgs.py). The legacy
+event_array_msgs/msg/EventArray (the package event_camera_msgs was renamed from; older drivers
+and bags) has EventPacket's fields under its old name. The same texts are in msgs/*/msg/*.msg,
+from which rosidl builds the rclpy packages where the system has none.
 """
 
 from __future__ import annotations
@@ -13,7 +15,10 @@ from typing import Any
 __all__ = [
     'DVS_EVENT_ARRAY_MSG',
     'DVS_EVENT_MSG',
+    'EVENT_ARRAY_MSG',
+    'EVENT_MESSAGE_TYPES',
     'EVENT_PACKET_MSG',
+    'LEGACY_EVENT_ARRAY',
     'MSG_DEFINITIONS',
     'register_types',
     'typestore',
@@ -29,6 +34,10 @@ string encoding       # "evt3", "libcaer_cmp", "libcaer", "mono"
 bool is_bigendian     # byte order of the events buffer
 uint8[] events        # encoded events
 """
+
+# ros-event-camera's msg_ros2/EventArray.msg: EventPacket's fields, the legacy type name
+EVENT_ARRAY_MSG = EVENT_PACKET_MSG
+LEGACY_EVENT_ARRAY = 'event_array_msgs/msg/EventArray'
 
 DVS_EVENT_MSG = """\
 uint16 x
@@ -47,9 +56,18 @@ Event[] events
 # type name -> .msg text, in dependency order
 MSG_DEFINITIONS = {
     'event_camera_msgs/msg/EventPacket': EVENT_PACKET_MSG,
+    LEGACY_EVENT_ARRAY: EVENT_ARRAY_MSG,
     'dvs_msgs/msg/Event': DVS_EVENT_MSG,
     'dvs_msgs/msg/EventArray': DVS_EVENT_ARRAY_MSG,
 }
+
+
+# every event message type the decoders read, by ROS 2 type name
+EVENT_MESSAGE_TYPES: tuple[str, ...] = (
+    'event_camera_msgs/msg/EventPacket',
+    LEGACY_EVENT_ARRAY,
+    'dvs_msgs/msg/EventArray',
+)
 
 
 def register_types(store: Any) -> Any:

@@ -19,10 +19,14 @@ echo "[setup] creating/updating $V"
 [ -x "$V/bin/python" ] || "$PY" -m venv "$V"
 "$V/bin/python" -m pip install -q --upgrade pip wheel 'setuptools<80'
 "$V/bin/python" -m pip install -q -r "$ROOT/requirements.txt"
-# Event message packages: use the system's (a sourced ROS 2 Jazzy install) where it has them.
-if ! "$V/bin/python" -c 'import event_camera_msgs.msg, dvs_msgs.msg' 2>/dev/null; then
+# Event message packages: use the system's (a sourced ROS 2 Jazzy install) where it has them, build the others.
+MISSING=()
+for P in event_camera_msgs dvs_msgs event_array_msgs; do
+  "$V/bin/python" -c "import $P.msg" 2>/dev/null || MISSING+=("$P")
+done
+if [ ${#MISSING[@]} -gt 0 ]; then
   "$V/bin/python" -m pip install -q -r "$ROOT/requirements-msgbuild.txt"
-  bash "$ROOT/tools/build_msgs.sh" "$V"
+  bash "$ROOT/tools/build_msgs.sh" "$V" "${MISSING[@]}"
 fi
 # This package, in the ament layout that `ros2 run deblursr_ros ...` expects.
 bash "$ROOT/tools/install_package.sh" "$V"

@@ -68,13 +68,17 @@ def _interleave(groups: list[tuple[NDArray[np.bool_], NDArray]]) -> bytes:
     return out.tobytes()
 
 
-def encode_evt3(events: NDArray) -> bytes:
-    """evt3 words: per event [TIME_HIGH] [TIME_LOW] [ADDR_Y] ADDR_X, each only when it changed.
+def encode_evt3(events: NDArray, triggers: NDArray | None = None) -> bytes:
+    """evt3 words: per event [TIME_HIGH] [TIME_LOW] [ADDR_Y] ADDR_X, each only when it changed;
+    per trigger edge (TRIGGER_DTYPE: t, id, edge) [TIME_HIGH] [TIME_LOW] EXT_TRIGGER, after the
+    events of its microsecond.
 
     t must be whole microseconds, and steps between events below ``EVT3_MAX_STEP_US``. A fresh
     decoder gives the times back exactly when the first event is before 2^24 us (16.7 s);
     later clocks come back shifted by a multiple of 2^24 us (evt3 sends no absolute time).
     """
+    if triggers is not None and triggers.size:
+        return _encode_evt3_with_triggers(events, triggers)
     t_us = _offsets_us(events, 0, 'evt3')
     _check_coords(events, 'evt3', 2048, 2048)
     if t_us.size > 1 and int(np.diff(t_us).max()) >= EVT3_MAX_STEP_US:
@@ -92,6 +96,49 @@ def encode_evt3(events: NDArray) -> bytes:
             (_changed(t_us), (0x6000 | (t_us & 0xFFF)).astype(np.uint16)),
             (_changed(y), y),  # ADDR_Y = type 0
             (np.ones(x.size, dtype=bool), 0x2000 | (on << 11) | x),
+        ]
+    )
+
+
+def _encode_evt3_with_triggers(events: NDArray, triggers: NDArray) -> bytes:
+    t_events = _offsets_us(events, 0, 'evt3')
+    _check_coords(events, 'evt3', 2048, 2048)
+    t_triggers = triggers['t'].astype(np.int64)
+    if np.any(t_triggers % 1000) or np.any(t_triggers < 0) or np.any(np.diff(t_triggers) < 0):
+        raise EncodeError(
+            'evt3 trigger edges need sorted, non-negative times in whole microseconds'
+        )
+    if np.any(triggers['id'] > 15):
+        raise EncodeError(f'evt3 trigger ids are 0-15, found {int(triggers["id"].max())}')
+    t_all = np.concatenate([t_events, t_triggers // 1000])
+    is_trigger = np.concatenate([np.zeros(events.size, bool), np.ones(triggers.size, bool)])
+    order = np.argsort(t_all, kind='stable')  # events first within a microsecond
+    t_us, is_trigger = t_all[order], is_trigger[order]
+    if t_us.size > 1 and int(np.diff(t_us).max()) >= EVT3_MAX_STEP_US:
+        raise EncodeError(
+            f'evt3 cannot carry a time step of {int(np.diff(t_us).max())} us '
+            f'(at most {EVT3_MAX_STEP_US - 1}): split the events into streams or fill the gap'
+        )
+    n = t_us.size
+    x, y, on = (np.zeros(n, np.uint16) for _ in range(3))
+    event_at = np.flatnonzero(~is_trigger)  # positions of the events, in event order
+    x[event_at] = events['x']
+    y[event_at] = events['y']
+    on[event_at] = events['p'] > 0
+    new_y = np.zeros(n, bool)
+    new_y[event_at] = _changed(events['y'].astype(np.uint16))
+    trigger_word = np.zeros(n, np.uint16)
+    trigger_word[is_trigger] = (
+        0xA000 | (triggers['id'].astype(np.uint16) << 8) | (triggers['edge'] & 1)
+    )
+    high = t_us >> 12
+    return _interleave(
+        [
+            (_changed(high), (0x8000 | (high & 0xFFF)).astype(np.uint16)),
+            (_changed(t_us), (0x6000 | (t_us & 0xFFF)).astype(np.uint16)),
+            (new_y, y),  # ADDR_Y = type 0
+            (~is_trigger, 0x2000 | (on << 11) | x),
+            (is_trigger, trigger_word),
         ]
     )
 

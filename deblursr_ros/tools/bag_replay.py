@@ -32,12 +32,15 @@ __all__ = [
     'ReplayStats',
     'main',
     'parse_remap',
+    'publish_classes',
     'read_bag',
     'replay',
 ]
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 CLOCK_TOPIC = '/clock'
+LEGACY_EVENT_ARRAY = 'event_array_msgs/msg/EventArray'
+EVENT_PACKET = 'event_camera_msgs/msg/EventPacket'
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,7 @@ class ReplayOptions:
         5.0  # before the first message: wait until the frames are subscribed
     )
     qos_depth: int = 1000
+    as_event_packet: bool = False  # publish legacy event_array_msgs/EventArray as EventPacket
 
 
 @dataclass
@@ -160,9 +164,31 @@ def message_class(msgtype: str) -> type:
         raise ValueError(
             f'the bag has messages of type {msgtype}, which this ROS environment lacks ({error}): '
             'install or build the message package (tools/setup_env.sh builds '
-            'event_camera_msgs and '
-            'dvs_msgs), or leave the topic out with --topics'
+            'event_camera_msgs, dvs_msgs and event_array_msgs), or leave the topic out with '
+            '--topics'
         ) from None
+
+
+def publish_classes(
+    topics: dict[str, str], as_event_packet: bool, log: Callable[[str], None] = print
+) -> dict[str, type]:
+    """The rclpy class each topic is published with. The legacy event_array_msgs/EventArray has
+    EventPacket's fields, so its recorded bytes are valid EventPackets: it goes out as
+    event_camera_msgs/EventPacket when asked (``as_event_packet``) or where event_array_msgs is
+    not installed, which deblur_node reads with its default event_msg_type."""
+    classes = {}
+    for topic, msgtype in topics.items():
+        if msgtype == LEGACY_EVENT_ARRAY and not as_event_packet:
+            try:
+                classes[topic] = message_class(msgtype)
+                continue
+            except ValueError:
+                log(
+                    f'{topic}: {msgtype} is not installed here: publishing it as {EVENT_PACKET} '
+                    '(the same fields)'
+                )
+        classes[topic] = message_class(EVENT_PACKET if msgtype == LEGACY_EVENT_ARRAY else msgtype)
+    return classes
 
 
 def replay(
@@ -299,6 +325,12 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument(
         '--qos-depth', type=int, default=1000, help='publisher queue depth (default 1000)'
     )
+    parser.add_argument(
+        '--as-event-packet',
+        action='store_true',
+        help='publish legacy event_array_msgs/EventArray topics as event_camera_msgs/EventPacket '
+        '(the same fields; done anyway where event_array_msgs is not installed)',
+    )
     args = parser.parse_args(ours)
     args.ros_args = ros_args
     return args
@@ -320,6 +352,7 @@ def _options(args: argparse.Namespace) -> ReplayOptions:
         step_timeout_s=args.step_timeout,
         wait_for_subscribers_s=args.wait_for_subscribers,
         qos_depth=args.qos_depth,
+        as_event_packet=args.as_event_packet,
     )
 
 
@@ -473,7 +506,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             topics = {t: m for t, m in topics.items() if t in options.topics}
         frame_topic = pick_frame_topic(topics, options.step_frame_topic) if options.step else None
-        classes = {t: message_class(m) for t, m in topics.items()}
+        classes = publish_classes(
+            topics,
+            options.as_event_packet,
+            lambda text: print(f'bag_replay: {text}', file=sys.stderr, flush=True),
+        )
     except Exception as error:  # noqa: BLE001 - every failure to open the bag ends here
         return _fail(f'cannot replay {args.bag}: {describe_error(error)}')
     return _run_ros(args, options, topics, classes, first_pass, frame_topic, stop)

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from deblursr_ros.closing import Closing
 from deblursr_ros.model_loading import load_model
+from deblursr_ros.msgdefs import EVENT_MESSAGE_TYPES
 
 __all__ = [
     'BagTopics',
@@ -36,14 +37,24 @@ __all__ = [
     'load_model',
     'main',
     'make_typestore',
+    'parse_param',
     'psnr',
     'run_offline',
 ]
 
 IMAGE = 'sensor_msgs/msg/Image'
-EVENT_TYPES = ('event_camera_msgs/msg/EventPacket', 'dvs_msgs/msg/EventArray')
+EVENT_TYPES = EVENT_MESSAGE_TYPES
 EXPOSURE_TYPE = 'std_msgs/msg/Int32'
 SHARP_TOPIC = '/deblur_node/sharp/image_raw'
+NO_FRAMES = (
+    'this recording has no frames: deblurring turns each blurry frame into sharp ones with the '
+    "events of its exposure, and the bag's topics {topics} hold no sensor_msgs/Image. An "
+    'events-only camera (Prophesee, or a DAVIS with aps_enabled off) needs a frame camera beside '
+    'it: record both (a hybrid rig), then run with -p event_to_frame_homography:=[...] (the '
+    'frame camera at another resolution), -p event_clock:=header where its frames are stamped '
+    'in ROS time and -p exposure_source:=trigger where it is wired to the trigger input '
+    '(docs/NODE.md, "Hybrid rigs")'
+)
 
 
 def make_typestore() -> Any:
@@ -185,11 +196,12 @@ def choose_topics(
     events = events or only(
         'event', [t for t, m in topics.items() if m in EVENT_TYPES], '--events-topic'
     )
-    frames = frames or only(
-        'frame',
-        [t for t, m in topics.items() if m == IMAGE and t != truth and 'ground_truth' not in t],
-        '--frames-topic',
-    )
+    candidates = [
+        t for t, m in topics.items() if m == IMAGE and t != truth and 'ground_truth' not in t
+    ]
+    if frames is None and not candidates:
+        raise ValueError(NO_FRAMES.format(topics=sorted(topics)))
+    frames = frames or only('frame', candidates, '--frames-topic')
     exposure = exposure or next(
         (t for t, m in topics.items() if m == EXPOSURE_TYPE and 'exposure' in t), None
     )
@@ -224,14 +236,40 @@ def _stamp_ns(msg: Any) -> int:
 class GroundTruthScore:
     """PSNR of each sharp frame, and of its blurry input, against the ground truth at its stamp.
 
-    A bag may record a window's ground truth after the window is ready, so windows wait here until
-    the truth of all their stamps has come (or the bag has ended)."""
+    The truth of a stamp is the truth frame stamped within ``tolerance_ns`` of it (the nearest):
+    a node whose event clock is estimated (event_clock header) stamps its outputs that much off
+    the recording's exact instants. A bag may record a window's ground truth after the window is
+    ready, so windows wait here until the truth of all their stamps has come (or the bag has
+    ended)."""
 
-    def __init__(self) -> None:
+    def __init__(self, tolerance_ns: int = 500_000) -> None:
         self.truth: dict[int, NDArray[np.float32]] = {}
+        self.tolerance_ns = int(tolerance_ns)
         self.sharp_db: list[float] = []
         self.blurry_db: list[float] = []
         self._waiting: list[tuple[Any, NDArray[np.float32]]] = []
+        self._stamps: list[int] = []  # sorted keys of truth
+
+    def add_truth(self, stamp_ns: int, image: NDArray[np.float32]) -> None:
+        import bisect
+
+        if stamp_ns not in self.truth:
+            bisect.insort(self._stamps, int(stamp_ns))
+        self.truth[int(stamp_ns)] = image
+
+    def at(self, stamp_ns: int) -> NDArray[np.float32] | None:
+        """The truth frame nearest to ``stamp_ns`` within the tolerance, or None."""
+        import bisect
+
+        exact = self.truth.get(stamp_ns)
+        if exact is not None or not self.tolerance_ns:
+            return exact
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        near = [self._stamps[j] for j in (i - 1, i) if 0 <= j < len(self._stamps)]
+        best = min(near, key=lambda t: abs(t - stamp_ns), default=None)
+        if best is None or abs(best - stamp_ns) > self.tolerance_ns:
+            return None
+        return self.truth[best]
 
     def add(self, window: Any, sharp: NDArray[np.float32]) -> None:
         self._waiting.append((window, sharp))
@@ -240,12 +278,12 @@ class GroundTruthScore:
     def flush(self, final: bool) -> None:
         waiting = []
         for window, sharp in self._waiting:
-            stamps = [int(t) for t in window.timestamps_ns]
-            if not final and not all(t in self.truth for t in stamps):
+            stamps = [int(t) for t in window.output_stamps_ns]
+            if not final and not all(self.at(t) is not None for t in stamps):
                 waiting.append((window, sharp))
                 continue
             for image, t in zip(sharp, stamps, strict=True):
-                reference = self.truth.get(t)
+                reference = self.at(t)
                 if reference is not None and reference.shape == image.shape:
                     self.sharp_db.append(psnr(image, reference))
                     self.blurry_db.append(psnr(window.frame.image, reference))
@@ -253,33 +291,34 @@ class GroundTruthScore:
 
     def references(self, window: Any) -> NDArray[np.float32] | None:
         """The truth at every stamp of `window`, or None where one is missing."""
-        found = [self.truth.get(int(t)) for t in window.timestamps_ns]
+        found = [self.at(int(t)) for t in window.output_stamps_ns]
         return np.stack(found) if found and all(r is not None for r in found) else None
 
 
 class OfflineRun:
     """deblur_node's input callbacks and inference, driven by a bag instead of subscriptions: the
-    same Windower (with its wall clock frozen at 0, so no window times out before the bag ends),
-    the same exposure rule, the same size check and the same model."""
+    same InputPipeline (event clock, exposures, triggers, the Windower with its wall clock frozen
+    at 0, so no window times out before the bag ends, the size check, the frame grid) and the
+    same model."""
 
     def __init__(
         self, params: Any, topics: BagTopics, sheet_indices: set[int], sinks: Any
     ) -> None:
-        from deblursr_ros.decoders import EventDecoder
-        from deblursr_ros.window import Windower
+        from deblursr_ros.pipeline import InputPipeline
 
         self.params = params
         self.topics = topics
         self.model = load_model(params.model, params.device, params.precision, params.frame_noise)
-        self.windower = Windower(params.window_config())
-        self.decoder = EventDecoder()
-        self.exposure_ns = params.exposure_us * 1000
-        self.sensor_size: tuple[int, int] | None = None
+        self.inputs = InputPipeline(params)
         self.result = OfflineResult()
         self.score = GroundTruthScore()
         self.sheet_indices = sheet_indices
         self.kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
         self.writer, self.video, self.bar = sinks
+
+    @property
+    def windower(self) -> Any:
+        return self.inputs.windower
 
     def _report(self, reports: Sequence[Any]) -> None:
         for report in reports:
@@ -287,40 +326,25 @@ class OfflineRun:
 
     def on_message(self, topic: str, msg: Any) -> None:
         from deblursr_ros.images import image_to_luminance
-        from deblursr_ros.window import PendingFrame, exposure_window
 
         if topic == self.topics.events:
-            if int(msg.width) > 0 and int(msg.height) > 0:
-                self.sensor_size = (int(msg.height), int(msg.width))
-            self._report(self.windower.add_events(self.decoder.decode(msg), 0.0))
+            self._report(self.inputs.on_events(msg, 0.0))
         elif topic == self.topics.exposure:
-            # As the node: the latest positive ~/exposure value, unless exposure_source is 'param'.
-            if int(msg.data) > 0 and self.params.exposure_source != 'param':
-                self.exposure_ns = int(msg.data) * 1000
+            self._report(self.inputs.on_exposure(int(msg.data)))
         elif topic == self.topics.ground_truth:
-            self.score.truth[_stamp_ns(msg)] = image_to_luminance(msg)
+            self.score.add_truth(_stamp_ns(msg), image_to_luminance(msg))
         elif topic == self.topics.frames:
             self.result.frames_in += 1
-            stamp = _stamp_ns(msg)
-            t0, t1 = exposure_window(stamp, self.exposure_ns, self.params.stamp_position)
-            frame = PendingFrame(image_to_luminance(msg), t0, t1, stamp, str(msg.header.frame_id))
-            self._report(self.windower.add_frame(frame, 0.0))
+            image = image_to_luminance(msg)
+            self._report(
+                self.inputs.on_frame(image, _stamp_ns(msg), str(msg.header.frame_id), 0.0)
+            )
 
     def serve(self, now_s: float) -> None:
         """Deblur the windows that are ready at `now_s` (inf: all of them, the bag has ended)."""
-        windows, reports = self.windower.pop_ready(now_s)
+        windows, reports = self.inputs.poll(now_s)
         self._report(reports)
         for window in windows:
-            shape = window.frame.image.shape
-            if self.sensor_size is not None and shape != self.sensor_size:
-                dropped = self.result.dropped
-                dropped['frame_size_mismatch'] = dropped.get('frame_size_mismatch', 0) + 1
-                self.bar.write(
-                    f'deblur_bag: skipped a frame of {shape[1]}x{shape[0]} pixels: the '
-                    f'events come from a {self.sensor_size[1]}x{self.sensor_size[0]} '
-                    'sensor'
-                )
-                continue
             self._deblur(window)
 
     def _deblur(self, window: Any) -> None:
@@ -330,13 +354,13 @@ class OfflineRun:
         started = time.monotonic()
         sharp = self.model.deblur(
             frame.image,
-            window.events,
+            self.inputs.prepare(window),
             (frame.t0_ns, frame.t1_ns),
             window.timestamps_ns,
             scale=params.scale,
         )
         self.result.model_seconds += time.monotonic() - started
-        for image, t_ns in zip(sharp, window.timestamps_ns, strict=True):
+        for image, t_ns in zip(sharp, window.output_stamps_ns, strict=True):
             fields = luminance_to_fields(image, params.output_encoding)
             message = self.writer.image(int(t_ns), frame.frame_id, fields)
             self.writer.write(SHARP_TOPIC, IMAGE, int(t_ns), message)
@@ -413,7 +437,7 @@ def run_offline(
             # The bag has ended: nothing more can arrive, so every waiting frame times out now.
             run.serve(float('inf'))
     result = run.result
-    result.dropped = {**dict(run.windower.dropped), **result.dropped}
+    result.dropped = dict(run.windower.dropped + run.inputs.dropped)
     run.score.flush(final=True)
     result.psnr_sharp_db = float(np.mean(run.score.sharp_db)) if run.score.sharp_db else None
     result.psnr_blurry_db = float(np.mean(run.score.blurry_db)) if run.score.blurry_db else None
@@ -470,7 +494,31 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
         '--fps', type=float, default=30.0, help='frame rate of sharp.mp4 (default 30)'
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument(
+        '-p',
+        '--param',
+        action='append',
+        default=[],
+        metavar='NAME:=VALUE',
+        help="any deblur_node parameter, written as for the node's -p (repeatable): e.g. "
+        '-p event_clock:=header -p "event_to_frame_homography:=[0.5, 0, 0, 0, 0.5, 0, 0, 0, 1]"',
+    )
     return parser.parse_args(argv)
+
+
+def parse_param(spec: str) -> tuple[str, Any]:
+    """'name:=value' -> (name, value), the value read as YAML like ROS does (1 -> int, 1.0 ->
+    float, [1, 2] -> list, text -> str)."""
+    import yaml
+
+    name, sep, text = spec.partition(':=')
+    if not sep or not name:
+        raise ValueError(f'a parameter is written NAME:=VALUE, got {spec!r}: e.g. model:=fast')
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        value = text
+    return name.strip(), text if value is None else value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -494,6 +542,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             if getattr(args, name) is not None
         }
+        overrides.update(parse_param(spec) for spec in args.param)
         params = NodeParams.from_mapping(overrides)
         with open_bag(args.bag) as bag:
             topics = choose_topics(
