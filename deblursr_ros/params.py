@@ -157,10 +157,10 @@ class NodeParams:
     image_qos: str = _p(
         'reliable',
         'reliability of the ~/image_raw and ~/camera_info subscriptions: reliable (camera '
-        'drivers and image_transport publish reliable; a best-effort subscriber loses large '
-        'frames: 1280x720 at 20 Hz kept 219 of 400) or best_effort (for a best-effort '
-        'publisher, which a reliable subscription never matches; the node warns when that '
-        'happens)',
+        'drivers and image_transport publish reliable; measured with 1280x720 mono8 frames at '
+        '20 Hz from such a publisher, reliable received 200 of 200, best_effort 60 of 200 at '
+        'depth 10: a lost fragment loses the frame) or best_effort (for a best-effort '
+        'publisher, which a reliable subscription never matches: the node warns then)',
         choices=('reliable', 'best_effort'),
     )
     image_queue_depth: int = _p(
