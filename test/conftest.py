@@ -134,8 +134,11 @@ class NodeHarness:
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         if params.get('event_msg_type') == 'dvs':
             from dvs_msgs.msg import EventArray as EventMsg
+        elif params.get('event_msg_type') == 'event_array':
+            from event_array_msgs.msg import EventArray as EventMsg
         else:
             EventMsg = EventPacket
+        self.event_class = EventMsg
         self.events_pub = self.peer.create_publisher(EventMsg, '/deblur_node/events', reliable)
         self.image_pub = self.peer.create_publisher(Image, '/deblur_node/image_raw', reliable)
         self.info_pub = self.peer.create_publisher(
@@ -196,13 +199,11 @@ class NodeHarness:
         data: bytes | None = None,
         stamp_ns: int | None = None,
     ) -> None:
-        from event_camera_msgs.msg import EventPacket
-
         from deblursr_ros.decoders.encode import encode_mono
         from deblursr_ros.ros_msgs import ns_to_time
 
         time_base = int(events['t'][0]) if len(events) else 0
-        msg = EventPacket(width=width, height=height, encoding=encoding, time_base=time_base)
+        msg = self.event_class(width=width, height=height, encoding=encoding, time_base=time_base)
         msg.header.stamp = ns_to_time(time_base if stamp_ns is None else stamp_ns)
         msg.events = encode_mono(events, time_base) if data is None else data
         self.events_pub.publish(msg)

@@ -51,9 +51,9 @@ NO_FRAMES = (
     "events of its exposure, and the bag's topics {topics} hold no sensor_msgs/Image. An "
     'events-only camera (Prophesee, or a DAVIS with aps_enabled off) needs a frame camera beside '
     'it: record both (a hybrid rig), then run with -p event_to_frame_homography:=[...] (the '
-    'frame camera at another resolution), -p event_clock:=header where its frames are stamped '
-    'in ROS time and -p exposure_source:=trigger where it is wired to the trigger input '
-    '(docs/NODE.md, "Hybrid rigs")'
+    'frame camera at another place or resolution) and, where that camera is wired to the '
+    'trigger input, -p exposure_source:=trigger; event_clock auto pairs frames stamped in ROS '
+    'time with sensor-time events (docs/NODE.md, "Hybrid rigs")'
 )
 
 

@@ -224,3 +224,42 @@ def test_a_missing_bag_is_named_in_the_error(tmp_path: Path) -> None:
     done = _replay(str(tmp_path / 'nothing'), timeout_s=20.0)
     assert done.returncode == 2
     assert 'does not exist: pass a rosbag2 folder' in done.stderr
+
+
+def _legacy_bag(tmp_path: Path) -> Path:
+    """bags/test_events_2 with its events recorded as the legacy event_array_msgs/EventArray (the
+    same fields, so the same bytes)."""
+    from deblursr_ros.tools.offline import BagWriter
+
+    out = tmp_path / 'legacy'
+    with BagWriter(out) as writer:
+        for topic, t_ns, raw in _recorded(EVENTS_2):
+            writer.write(topic, 'event_array_msgs/msg/EventArray', t_ns, raw)
+    return out
+
+
+def test_a_legacy_event_array_bag_is_replayed_as_event_packets_on_request(tmp_path: Path) -> None:
+    bag = _legacy_bag(tmp_path)
+    expected = [raw for _topic, _t, raw in _recorded(bag)]
+    with Recorder({'/event_camera/events': EventPacket}) as recorder:
+        done = _replay(str(bag), '--rate', '0', '--as-event-packet')
+        assert done.returncode == 0, done.stderr
+        assert _wait_for(lambda: recorder.count('/event_camera/events') == len(expected), 10.0)
+        assert _same_cdr(recorder.messages['/event_camera/events'], expected)
+
+
+def test_a_legacy_event_array_bag_keeps_its_type_where_the_package_is_installed(
+    tmp_path: Path,
+) -> None:
+    bag = _legacy_bag(tmp_path)
+    try:
+        from event_array_msgs.msg import EventArray as published
+    except ImportError:  # replayed as EventPacket, saying so
+        published = EventPacket
+    expected = [raw for _topic, _t, raw in _recorded(bag)]
+    with Recorder({'/event_camera/events': published}) as recorder:
+        done = _replay(str(bag), '--rate', '0')
+        assert done.returncode == 0, done.stderr
+        assert _wait_for(lambda: recorder.count('/event_camera/events') == len(expected), 10.0)
+    if published is EventPacket:
+        assert 'publishing it as event_camera_msgs/msg/EventPacket' in done.stderr

@@ -40,6 +40,39 @@ def test_the_real_bag_records_the_same_event_packet_hash() -> None:
     assert EVENT_PACKET_HASH in (meta / 'metadata.yaml').read_text()
 
 
+# ros-event-camera's msg_ros2/EventArray.msg (the event_array_msgs the package was renamed from):
+# EventPacket's fields under the old name
+UPSTREAM_EVENT_ARRAY = (
+    'std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\nuint64 time_base\n'
+    'string encoding\nbool is_bigendian\nuint8[] events\n'
+)
+EVENT_ARRAY_HASH = 'RIHS01_4d9e7f80b4b36e539f2691dbbc8066ff7d58d64981df6cb2b04fd305ee436030'
+
+
+def test_the_legacy_event_array_hash_is_that_of_the_upstream_definition() -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    name = 'event_array_msgs/msg/EventArray'
+    upstream = get_typestore(Stores.ROS2_JAZZY)
+    upstream.register(get_types_from_msg(UPSTREAM_EVENT_ARRAY, name))
+    assert typestore().hash_rihs01(name) == upstream.hash_rihs01(name) == EVENT_ARRAY_HASH
+
+
+def test_a_legacy_event_array_is_byte_for_byte_an_event_packet() -> None:
+    import numpy as np
+
+    store = typestore()
+    header = store.types['std_msgs/msg/Header'](
+        store.types['builtin_interfaces/msg/Time'](3, 4), 'f'
+    )
+    fields = (header, 2, 1, 5, 6, 'evt3', False, np.arange(4, dtype=np.uint8))
+    packet = store.types['event_camera_msgs/msg/EventPacket'](*fields)
+    legacy = store.types['event_array_msgs/msg/EventArray'](*fields)
+    assert store.serialize_cdr(packet, 'event_camera_msgs/msg/EventPacket') == store.serialize_cdr(
+        legacy, 'event_array_msgs/msg/EventArray'
+    )
+
+
 def test_dvs_hashes_equal_those_of_the_upstream_definitions() -> None:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 

@@ -352,6 +352,27 @@ def test_dvs_event_arrays_give_the_same_answer_as_event_packets(node_harness) ->
         np.testing.assert_array_equal(as_float(msg), frame)
 
 
+def test_legacy_event_arrays_give_the_same_answer_as_event_packets(node_harness) -> None:
+    pytest.importorskip('event_array_msgs.msg', reason='event_array_msgs is not built here')
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'event_msg_type': 'event_array',
+            'frames_per_exposure': 3,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
+    pixels, events = scene(T_BASE, seed=12, n=600)
+    feed(harness, pixels, events, T_BASE)
+    harness.wait_for(lambda: len(harness.received()) == 3, 20, 'three sharp frames')
+    stamps, frames = expected_frames(pixels, events, T_BASE, 5000, 3)
+    assert [stamp_ns(m) for m in harness.received()] == stamps.tolist()
+    for msg, frame in zip(harness.received(), frames, strict=True):
+        np.testing.assert_array_equal(as_float(msg), frame)
+
+
 def test_the_exposure_topic_sets_the_window_and_the_stamp_may_mark_its_start(node_harness) -> None:
     from std_msgs.msg import Int32
 

@@ -78,7 +78,7 @@ def test_the_homography_takes_nine_numbers_integers_included_and_must_be_inverti
     assert p.event_to_frame_homography == (2.0, 0.0, 10.0, 0.0, 2.0, 5.0, 0.0, 0.0, 1.0)
     with pytest.raises(ParamError, match=r"'event_to_frame_homography' must be 9 finite numbers"):
         NodeParams(event_to_frame_homography=[1.0, 0.0, 0.0])
-    with pytest.raises(ParamError, match='event_to_frame_homography: .* is singular'):
+    with pytest.raises(ParamError, match=r'event_to_frame_homography: .* is singular'):
         NodeParams(event_to_frame_homography=[1, 2, 3, 2, 4, 6, 0, 0, 1])
     with pytest.raises(ParamError, match='must be 9 finite numbers'):
         NodeParams(event_to_frame_homography=[1.0, 0, 0, 0, float('nan'), 0, 0, 0, 1])

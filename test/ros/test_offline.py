@@ -125,11 +125,9 @@ def test_topics_are_found_by_type_and_name() -> None:
     assert choose_topics(topics) == offline.BagTopics(
         '/cam/events', '/cam/image_raw', '/cam/exposure', '/cam/ground_truth/image_raw'
     )
-    with pytest.raises(
-        ValueError,
-        match=r'the bag has 0 frame topics \[\], expected one: name it with '
-        '--frames-topic',
-    ):
+    legacy = {**topics, '/cam/events': 'event_array_msgs/msg/EventArray'}
+    assert choose_topics(legacy).events == '/cam/events'
+    with pytest.raises(ValueError, match=r'this recording has no frames: .*\(a hybrid rig\)'):
         choose_topics({'/cam/events': 'event_camera_msgs/msg/EventPacket'})
 
 
@@ -138,7 +136,8 @@ def test_deblur_bag_fails_with_a_clear_message(tmp_path: Path, capsys, checkpoin
     assert (
         offline.main([str(events_only), '--out', str(tmp_path), '--model', str(checkpoint)]) == 2
     )
-    assert 'the bag has 0 frame topics' in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert 'this recording has no frames: ' in err and 'event_to_frame_homography' in err
 
     truncated = tmp_path / 'truncated'
     shutil.copytree(events_only, truncated)
@@ -199,3 +198,105 @@ def test_the_precision_parameter_reaches_the_model(
     assert metrics['sharp_frames'] > 0
     with pytest.raises(SystemExit):
         offline.main([*argv, '--precision', 'fp16'])
+
+
+def _as_legacy(bag: Path, out: Path) -> Path:
+    """The bag with its EventPacket topic recorded as the legacy event_array_msgs/EventArray:
+    the same bytes (the same fields) under the old type name."""
+    with open_bag(bag) as reader, offline.BagWriter(out) as writer:
+        for topic, msgtype, t_ns, raw in reader.messages():
+            legacy = msgtype == 'event_camera_msgs/msg/EventPacket'
+            writer.write(
+                topic, 'event_array_msgs/msg/EventArray' if legacy else msgtype, t_ns, raw
+            )
+    return out
+
+
+def test_a_legacy_event_array_bag_gives_the_same_frames_as_event_packets(
+    synthetic_bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    legacy = _as_legacy(synthetic_bag, tmp_path / 'legacy')
+    with open_bag(legacy) as reader:
+        assert reader.topics()['/event_camera/events'] == 'event_array_msgs/msg/EventArray'
+    params = NodeParams(model=str(checkpoint), frames_per_exposure=N, output_encoding='32FC1')
+    first = run_offline(synthetic_bag, tmp_path / 'a', params, progress=False)
+    again = run_offline(legacy, tmp_path / 'b', params, progress=False)
+    assert again.windows == first.windows == CONFIG.frames
+    a, b = (_messages(tmp_path / d / 'sharp.mcap')[SHARP_TOPIC] for d in 'ab')
+    assert [(t, bytes(m.data)) for t, m in a] == [(t, bytes(m.data)) for t, m in b]
+
+
+def test_deblur_bag_takes_any_node_parameter_with_p(synthetic_bag: Path, tmp_path: Path) -> None:
+    assert offline.parse_param('event_to_frame_homography:=[2, 0, 0, 0, 2, 0, 0, 0, 1]') == (
+        'event_to_frame_homography',
+        [2, 0, 0, 0, 2, 0, 0, 0, 1],
+    )
+    assert offline.parse_param('model:=fast') == ('model', 'fast')
+    code = offline.main(
+        [
+            str(synthetic_bag),
+            '--out',
+            str(tmp_path),
+            '--model',
+            'edi',
+            '--no-progress',
+            '-p',
+            'frames_per_exposure:=2',
+            '-p',
+            'stamp_position:=start',
+        ]
+    )
+    assert code == 0
+    sharp = _messages(tmp_path / 'sharp.mcap')[SHARP_TOPIC]
+    assert len(sharp) == 2 * CONFIG.frames
+    with pytest.raises(ValueError, match='a parameter is written NAME:=VALUE'):
+        offline.parse_param('model=fast')
+
+
+def test_a_misspelled_parameter_ends_deblur_bag_naming_the_closest_one(
+    synthetic_bag: Path, tmp_path: Path, capsys
+) -> None:
+    assert offline.main([str(synthetic_bag), '--out', str(tmp_path), '-p', 'modle:=edi']) == 2
+    assert "unknown parameter 'modle' (did you mean 'model'?)" in capsys.readouterr().err
+
+
+_BLOCK_RCLPY = """
+import sys
+class NoRclpy:
+    def find_spec(self, name, path=None, target=None):
+        if name == 'rclpy' or name.startswith('rclpy.'):
+            raise ImportError('rclpy is blocked in this test')
+        return None
+sys.meta_path.insert(0, NoRclpy())
+from deblursr_ros.tools import offline
+code = offline.main(sys.argv[1:])
+assert not any(m == 'rclpy' or m.startswith('rclpy.') for m in sys.modules), 'rclpy imported'
+sys.exit(code)
+"""
+
+
+def test_deblur_bag_runs_without_rclpy(synthetic_bag: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [
+            sys.executable,
+            '-c',
+            _BLOCK_RCLPY,
+            str(synthetic_bag),
+            '--out',
+            str(tmp_path),
+            '--model',
+            'edi',
+            '--no-progress',
+            '--frames-per-exposure',
+            '2',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert f'{CONFIG.frames} frames -> {CONFIG.frames} windows' in result.stdout
