@@ -141,6 +141,12 @@ GOLDEN = {
         '/event_camera/exposure': 4,
     },
     'test_events_2': {'/event_camera/events': 100},
+    'hybrid': {
+        '/prophesee/events': 151,
+        '/frame_camera/image_raw': 6,
+        '/frame_camera/exposure': 6,
+        '/frame_camera/ground_truth/image_raw': 84,
+    },
 }
 
 
@@ -164,3 +170,47 @@ def test_the_committed_synthetic_bag_is_what_synth_to_bag_writes(tmp_path: Path)
         assert [(t, m, ts, bytes(r)) for t, m, ts, r in fresh.messages()] == [
             (t, m, ts, bytes(r)) for t, m, ts, r in committed.messages()
         ]
+
+
+def test_the_committed_hybrid_bag_is_what_synth_hybrid_to_bag_writes(tmp_path: Path) -> None:
+    from deblursr_ros.tools.synth_hybrid_to_bag import HybridConfig, write_hybrid_bag
+
+    write_hybrid_bag(tmp_path / 'bag', HybridConfig())
+    with open_bag(tmp_path / 'bag') as fresh, open_bag(BAGS / 'hybrid') as committed:
+        assert [(t, m, ts, bytes(r)) for t, m, ts, r in fresh.messages()] == [
+            (t, m, ts, bytes(r)) for t, m, ts, r in committed.messages()
+        ]
+
+
+def test_the_hybrid_bag_has_sensor_time_events_ros_time_frames_and_a_pulse_per_frame() -> None:
+    from deblursr_ros.decoders import EventDecoder
+    from deblursr_ros.tools.synth_hybrid_to_bag import HybridConfig
+
+    config, decoder = HybridConfig(), EventDecoder()
+    triggers, delays, frames = [], [], []
+    with open_bag(BAGS / 'hybrid') as reader:
+        for topic, msgtype, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, msgtype)
+            if topic not in ('/prophesee/events', '/frame_camera/image_raw'):
+                continue
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            if topic == '/prophesee/events':
+                assert (msg.encoding, msg.time_base, msg.width, msg.height) == (
+                    'evt3',
+                    0,
+                    144,
+                    112,
+                )
+                events = decoder.decode(msg)
+                triggers.append(decoder.last_triggers)
+                if len(events):
+                    delays.append(stamp - int(events['t'][0]))
+            elif topic == '/frame_camera/image_raw':
+                assert (msg.width, msg.height, msg.header.frame_id) == (160, 120, 'frame_camera')
+                frames.append(stamp)
+    latency = np.array(delays) - config.clock_offset_ns
+    assert latency.min() >= 200_000 and latency.max() < 1_200_000
+    edges = np.concatenate(triggers)
+    assert edges['edge'].tolist() == [1, 0] * config.frames and set(edges['id']) == {0}
+    mids = (edges['t'][0::2] + edges['t'][1::2]) // 2 + config.clock_offset_ns
+    assert mids.tolist() == frames  # each frame stamped at its pulse's middle, in ROS time
