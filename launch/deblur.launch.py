@@ -3,8 +3,8 @@ camera:=/event_camera`.
 
 The node's private topics are remapped onto the driver's: `<camera>/events`, `<camera>/image_raw`,
 `<camera>/camera_info` and `<camera>/exposure` (libcaer_driver and rpg_dvs_ros names). Parameters
-come from config/deblur_node.yaml; `model`, `device`, `event_qos` and `event_msg_type` can be
-overridden here.
+come from config/deblur_node.yaml; `model`, `device`, `event_qos`, `event_msg_type`, `image_qos`
+and `event_clock` can be overridden here.
 """
 
 from __future__ import annotations
@@ -45,7 +45,18 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument(
             'event_msg_type',
             default_value='event_packet',
-            description='event_packet (event_camera_msgs) or dvs (dvs_msgs)',
+            description='event_packet (event_camera_msgs), event_array (legacy event_array_msgs) '
+            'or dvs (dvs_msgs)',
+        ),
+        DeclareLaunchArgument(
+            'image_qos',
+            default_value='reliable',
+            description='reliable (camera drivers) or best_effort (a best-effort frame publisher)',
+        ),
+        DeclareLaunchArgument(
+            'event_clock',
+            default_value='auto',
+            description='auto, sensor (the decoded event times) or header (the packet stamps)',
         ),
     ]
     node = Node(
@@ -61,6 +72,8 @@ def generate_launch_description() -> LaunchDescription:
                 'device': LaunchConfiguration('device'),
                 'event_qos': LaunchConfiguration('event_qos'),
                 'event_msg_type': LaunchConfiguration('event_msg_type'),
+                'image_qos': LaunchConfiguration('image_qos'),
+                'event_clock': LaunchConfiguration('event_clock'),
             },
         ],
         remappings=[

@@ -70,6 +70,8 @@ def as_float(msg) -> np.ndarray:
 def diag_values(harness) -> dict[str, str]:
     """The latest /diagnostics key/values of every status, merged."""
     with harness.lock:
+        if not harness.diagnostics:
+            return {}
         last = harness.diagnostics[-1]
     return {kv.key: kv.value for status in last.status for kv in status.values}
 
@@ -443,3 +445,73 @@ def test_a_callback_never_raises_even_on_an_object_that_is_no_message(node_harne
     harness.node._on_events(object())  # no header, no fields: the decoder is never reached
     harness.node._on_image(None)
     assert harness.node.counts()[0]['internal_error'] == 2
+
+
+SENSOR = 14_000 * MS  # metavision_driver: decoded evt3 times are seconds since the sensor started
+ROS_OFFSET = 1_665_782_651_000 * MS  # ROS time - sensor time: the header stamps' clock
+
+
+def feed_metavision_clocks(harness, pixels, events, sensor_stamp) -> None:
+    """A frame of another camera stamped in ROS time, then events in sensor time whose packet
+    header stamps are ROS time (each 0.3 ms after its first event)."""
+    harness.publish_frame(pixels, sensor_stamp + ROS_OFFSET)
+    for chunk in np.array_split(events, 3):
+        harness.publish_events(
+            chunk, width=W, height=H, stamp_ns=int(chunk['t'][0]) + ROS_OFFSET + 300_000
+        )
+
+
+def test_auto_places_ros_time_frames_against_sensor_time_events(node_harness) -> None:
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 3,
+            'output_encoding': '32FC1',
+            'window_timeout_s': 10.0,
+        },
+        model=EDI(),
+    )
+    pixels, events = scene(SENSOR, seed=4)
+    feed_metavision_clocks(harness, pixels, events, SENSOR)
+    harness.wait_for(lambda: len(harness.received()) == 3, 20, 'three sharp frames')
+    # the window in sensor time: the frame stamp minus the estimated offset (header - event)
+    stamps, frames = expected_frames(pixels, events, SENSOR - 300_000, 5000, 3)
+    assert [stamp_ns(m) for m in harness.received()] == (stamps + ROS_OFFSET + 300_000).tolist()
+    for msg, frame in zip(harness.received(), frames, strict=True):
+        np.testing.assert_array_equal(as_float(msg), frame)
+
+
+def test_frames_in_another_clock_than_the_events_are_named_with_the_gap(node_harness) -> None:
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'event_clock': 'sensor',
+            'window_timeout_s': 10.0,
+            'diagnostics_period_s': 0.2,
+            'log_throttle_s': 0.0,
+        },
+        model=EDI(),
+    )
+    pixels, events = scene(SENSOR, seed=4)
+    for chunk in np.array_split(events, 3):  # the events first: the stream is flowing
+        harness.publish_events(chunk, width=W, height=H, stamp_ns=int(chunk['t'][0]) + ROS_OFFSET)
+    harness.wait_for(lambda: harness.node.windower.events_in == len(events), 10, 'the events')
+    harness.publish_frame(pixels, SENSOR + ROS_OFFSET)
+    harness.wait_for(
+        lambda: 'dropped_clock_mismatch' in diag_values(harness), 10, 'the clock diagnosis'
+    )
+    values = diag_values(harness)
+    assert float(values['frames_minus_events_s']) == pytest.approx(ROS_OFFSET / 1e9, rel=1e-6)
+    assert values['event_clock'] == 'sensor' and harness.received() == []
+
+
+def test_frames_lost_before_the_node_show_in_the_diagnostics(node_harness) -> None:
+    harness = node_harness(
+        {'model': 'edi', 'window_timeout_s': 0.2, 'diagnostics_period_s': 0.2},
+        model=EDI(),
+    )
+    pixels, _ = scene(T_BASE)
+    for k in [*range(8), 11, 12]:  # three frames of a 50 ms stream never arrive
+        harness.publish_frame(pixels, T_BASE + k * 50 * MS)
+    harness.wait_for(lambda: diag_values(harness).get('frames_lost') == '3', 10, 'frames_lost')
+    assert diag_values(harness)['frames_received'] == '10'
