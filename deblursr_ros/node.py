@@ -232,7 +232,12 @@ class DeblurNode(Node):
                 spec.name, default, parameter_descriptor(spec), ignore_override=ignore
             )
             values[spec.name] = param.value
-        unknown = sorted(set(overrides) - set(self._parameters))
+        # qos_overrides.* belong to rclpy's QoS overriding, not to the node's own parameters
+        unknown = sorted(
+            name
+            for name in set(overrides) - set(self._parameters)
+            if not name.startswith('qos_overrides.')
+        )
         if unknown:
             raise ParamError(unknown_parameters_message(unknown, {s.name for s in param_specs()}))
         return NodeParams.from_mapping(values)
