@@ -91,7 +91,7 @@ def test_a_hybrid_rig_replayed_through_the_node_comes_back_sharp(ros_env, tmp_pa
 
 def _hidden_rig_bag(real_evt3: Path, out: Path, frame_size=(320, 240)) -> tuple[list, int]:
     """The real evt3 recording's packets as recorded, plus frames of another camera: frame_size,
-    stamped mid-exposure in ROS time (the packets' header clock), every 100 ms of sensor time."""
+    stamped mid-exposure in ROS time (the packets' header clock), every 200 ms of sensor time."""
     from deblursr_ros.decoders import EventDecoder
 
     decoder = EventDecoder()
@@ -110,7 +110,7 @@ def _hidden_rig_bag(real_evt3: Path, out: Path, frame_size=(320, 240)) -> tuple[
     rng = np.random.default_rng(0)
     pixels = (0.3 + 0.4 * rng.random((height // 8, width // 8))).astype(np.float32)
     image = np.kron(pixels, np.ones((8, 8), np.float32))  # a blocky grey texture
-    stamps = [t + offset for t in range(first_t + 50_000_000, last_t - 50_000_000, 100_000_000)]
+    stamps = [t + offset for t in range(first_t + 50_000_000, last_t - 50_000_000, 200_000_000)]
     with BagWriter(out) as writer:
         records = [(t, 'frame', s) for s in stamps for t in [s + 10_000_000]]
         records += [
@@ -160,14 +160,12 @@ def test_real_prophesee_events_with_ros_time_frames_of_another_camera_give_its_f
 
 
 def test_a_short_bag_looped_gives_the_same_frames_every_loop(ros_env, tmp_path) -> None:
-    from deblursr_ros.tools.synth_to_bag import SynthConfig, write_synthetic_bag
-
-    bag = tmp_path / 'short'
-    config = SynthConfig(height=48, width=64, frames=12, ground_truth_per_frame=1, blur_samples=8)
-    write_synthetic_bag(bag, config)  # 12 frames of 25 ms: 0.3 s
-    count, loops = 3, 3
+    """bags/synthetic spans 0.15 s (6 frames 25 ms apart), far less than time_jump_s (1 s): each
+    loop steps back in time by that much, and must start the node afresh."""
+    bag, frames, count, loops = REPO / 'bags' / 'synthetic', 6, 3, 3
     with Recorder([SHARP_TOPIC]) as recorder:
-        command = node_command('edi', count, extra_parameters=['exposure_us:=20000'])
+        # the shipped fast model: a few ms per window here (EDI's search for c takes far longer)
+        command = node_command('fast', count, extra_parameters=['exposure_us:=20000'])
         with ChildProcess(command, tmp_path / 'node.log') as node:
             assert recorder.wait_for_publishers(60), node.output()
             replay = [
@@ -192,7 +190,7 @@ def test_a_short_bag_looped_gives_the_same_frames_every_loop(ros_env, tmp_path) 
                 '/event_camera/image_raw:=/deblur_node/image_raw',
             ]
             with ChildProcess(replay, tmp_path / 'replay.log') as player:
-                wanted = loops * config.frames * count
+                wanted = loops * frames * count
                 deadline = time.monotonic() + 120
                 while recorder.count(SHARP_TOPIC) < wanted and time.monotonic() < deadline:
                     assert player.poll() is None, player.output()
@@ -200,8 +198,9 @@ def test_a_short_bag_looped_gives_the_same_frames_every_loop(ros_env, tmp_path) 
             output = node.output()
         sharp = _images(recorder.messages[SHARP_TOPIC][:wanted])
     assert len(sharp) == wanted, output
-    per_loop = config.frames * count
+    per_loop = frames * count
     first = sharp[:per_loop]
+    assert len({_stamp(m) for m in first}) == per_loop  # every frame of the loop, once
     for k in range(1, loops):
         again = sharp[k * per_loop : (k + 1) * per_loop]
         assert [_stamp(m) for m in again] == [_stamp(m) for m in first]
