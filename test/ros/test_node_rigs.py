@@ -1,7 +1,7 @@
 """deblur_node on real rigs, as processes: a hybrid rig (an events-only camera in sensor time
 beside a frame camera of another resolution in ROS time) replayed through the node comes back
 sharp; the real Prophesee evt3 recording with ROS-time frames of another camera gives frames at
-that camera's size; a looped 0.3 s bag gives the same frames every loop; parameter traps stop the
+that camera's size; a looped 0.15 s bag gives the same frames every loop; parameter traps stop the
 node with the fix; no input is a warning; a best-effort camera into a reliable subscription is
 named."""
 
