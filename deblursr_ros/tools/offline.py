@@ -313,7 +313,8 @@ class OfflineRun:
         self.result = OfflineResult()
         self.score = GroundTruthScore()
         self.sheet_indices = sheet_indices
-        self.kept: list[tuple[int, Any, NDArray[np.float32]]] = []  # the contact sheet's rows
+        # the contact sheet's rows: index, window, its events in the frame grid, sharp frames
+        self.kept: list[tuple[int, Any, NDArray, NDArray[np.float32]]] = []
         self.writer, self.video, self.bar = sinks
 
     @property
@@ -352,9 +353,10 @@ class OfflineRun:
 
         frame, params = window.frame, self.params
         started = time.monotonic()
+        events = self.inputs.prepare(window)  # in the frame's grid
         sharp = self.model.deblur(
             frame.image,
-            self.inputs.prepare(window),
+            events,
             (frame.t0_ns, frame.t1_ns),
             window.timestamps_ns,
             scale=params.scale,
@@ -366,7 +368,7 @@ class OfflineRun:
             self.writer.write(SHARP_TOPIC, IMAGE, int(t_ns), message)
             self.video.write(image)
         if self.result.windows in self.sheet_indices:
-            self.kept.append((self.result.windows, window, sharp))
+            self.kept.append((self.result.windows, window, events, sharp))
         self.result.windows += 1
         self.result.sharp_frames += len(sharp)
         if self.topics.ground_truth is not None:
@@ -376,9 +378,9 @@ class OfflineRun:
         from deblursr_ros.tools.contact_sheet import SheetRow, render_events
 
         rows = []
-        for index, window, sharp in self.kept:
+        for index, window, window_events, sharp in self.kept:
             image = window.frame.image
-            events = render_events(window.events, *image.shape)
+            events = render_events(window_events, *image.shape)
             rows.append(SheetRow(f'#{index}', image, events, sharp, self.score.references(window)))
         return rows
 
