@@ -139,6 +139,12 @@ GOLDEN = {
         '/event_camera/exposure': 4,
     },
     'test_events_2': {'/event_camera/events': 100},
+    'hybrid': {
+        '/prophesee/events': 151,
+        '/frame_camera/image_raw': 6,
+        '/frame_camera/exposure': 6,
+        '/frame_camera/ground_truth/image_raw': 84,
+    },
 }
 
 
@@ -183,10 +189,11 @@ def _content(bag: Path) -> tuple[list, dict[str, list], np.ndarray]:
             if msgtype == 'event_camera_msgs/msg/EventPacket':
                 events.append(decoder.decode(msg))
             elif msgtype == 'sensor_msgs/msg/Image':
-                pixels = np.frombuffer(bytes(msg.data), '<u2').reshape(msg.height, msg.width)
+                dtype = '<u2' if msg.encoding.endswith('16') else 'u1'
+                pixels = np.frombuffer(bytes(msg.data), dtype).reshape(msg.height, -1)
                 payloads.setdefault(topic, []).append((msg.encoding, pixels.astype(np.int64)))
             else:
-                payloads.setdefault(topic, []).append(msg.data)
+                payloads.setdefault(topic, []).append(getattr(msg, 'data', None))
     return index, payloads, np.concatenate(events)
 
 
@@ -197,16 +204,32 @@ def _event_tuples(events: np.ndarray) -> set[tuple[int, int, int, int]]:
 
 def test_the_committed_synthetic_bag_is_what_synth_to_bag_writes(tmp_path: Path) -> None:
     write_synthetic_bag(tmp_path / 'bag', SynthConfig())
-    fresh_index, fresh, fresh_events = _content(tmp_path / 'bag')
-    committed_index, committed, committed_events = _content(BAGS / 'synthetic')
+    _assert_same_content(
+        tmp_path / 'bag',
+        BAGS / 'synthetic',
+        ('/event_camera/image_raw', '/event_camera/ground_truth/image_raw'),
+        ('/event_camera/exposure',),
+    )
+
+
+def _assert_same_content(
+    fresh_bag: Path,
+    committed_bag: Path,
+    image_topics: tuple[str, ...],
+    exact: tuple[str, ...] = (),
+) -> None:
+    """Everything outside a float kernel equal; frames and events within the tolerances."""
+    fresh_index, fresh, fresh_events = _content(fresh_bag)
+    committed_index, committed, committed_events = _content(committed_bag)
     assert fresh_index == committed_index
-    assert fresh['/event_camera/exposure'] == committed['/event_camera/exposure']
+    for topic in exact:
+        assert fresh[topic] == committed[topic]
     changed = total = 0
-    for topic in ('/event_camera/image_raw', '/event_camera/ground_truth/image_raw'):
+    for topic in image_topics:
         for (encoding, a), (committed_encoding, b) in zip(
             fresh[topic], committed[topic], strict=True
         ):
-            assert encoding == committed_encoding == 'mono16'
+            assert encoding == committed_encoding
             assert np.abs(a - b).max() <= MAX_PIXEL_LSB, topic
             changed += int((a != b).sum())
             total += a.size
@@ -215,3 +238,44 @@ def test_the_committed_synthetic_bag_is_what_synth_to_bag_writes(tmp_path: Path)
     assert abs(len(fresh_events) - n) <= MAX_EVENTS_CHANGED * n
     missing = len(_event_tuples(committed_events) - _event_tuples(fresh_events))
     assert missing <= MAX_EVENTS_CHANGED * n, f'{missing} of {n} events moved'
+
+
+def test_the_committed_hybrid_bag_is_what_synth_hybrid_to_bag_writes(tmp_path: Path) -> None:
+    from deblursr_ros.tools.synth_hybrid_to_bag import HybridConfig, write_hybrid_bag
+
+    write_hybrid_bag(tmp_path / 'bag', HybridConfig())
+    _assert_same_content(tmp_path / 'bag', BAGS / 'hybrid', ('/frame_camera/image_raw',))
+
+
+def test_the_hybrid_bag_has_sensor_time_events_ros_time_frames_and_a_pulse_per_frame() -> None:
+    from deblursr_ros.decoders import EventDecoder
+    from deblursr_ros.tools.synth_hybrid_to_bag import HybridConfig
+
+    config, decoder = HybridConfig(), EventDecoder()
+    triggers, delays, frames = [], [], []
+    with open_bag(BAGS / 'hybrid') as reader:
+        for topic, msgtype, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, msgtype)
+            if topic not in ('/prophesee/events', '/frame_camera/image_raw'):
+                continue
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            if topic == '/prophesee/events':
+                assert (msg.encoding, msg.time_base, msg.width, msg.height) == (
+                    'evt3',
+                    0,
+                    144,
+                    112,
+                )
+                events = decoder.decode(msg)
+                triggers.append(decoder.last_triggers)
+                if len(events):
+                    delays.append(stamp - int(events['t'][0]))
+            elif topic == '/frame_camera/image_raw':
+                assert (msg.width, msg.height, msg.header.frame_id) == (160, 120, 'frame_camera')
+                frames.append(stamp)
+    latency = np.array(delays) - config.clock_offset_ns
+    assert latency.min() >= 200_000 and latency.max() < 1_200_000
+    edges = np.concatenate(triggers)
+    assert edges['edge'].tolist() == [1, 0] * config.frames and set(edges['id']) == {0}
+    mids = (edges['t'][0::2] + edges['t'][1::2]) // 2 + config.clock_offset_ns
+    assert mids.tolist() == frames  # each frame stamped at its pulse's middle, in ROS time
