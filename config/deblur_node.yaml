@@ -21,6 +21,9 @@
     model: 'fast'
     device: 'cpu'
     frame_noise: -1.0
+    contrast_threshold: 0.0
+    contrast_threshold_off: 0.0
+    threshold_smoothing: 0.8
     precision: 'fp32'
     num_threads: 0
     executor: 'events'

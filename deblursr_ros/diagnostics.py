@@ -73,6 +73,7 @@ class DiagnosticsSnapshot:
     device: str = ''
     precision: str = ''
     extra_input: Mapping[str, object] = field(default_factory=dict)
+    threshold: Mapping[str, object] = field(default_factory=dict)  # model_loading.threshold_report
 
 
 def counted(faults: Mapping[str, int], dropped: Mapping[str, int]) -> dict[str, int]:
@@ -153,6 +154,7 @@ def build_statuses(s: DiagnosticsSnapshot) -> tuple[list[StatusEntry], dict[str,
         'inference_p99_ms': _ms(s.inference_s[1]),
         'queue_depth': s.queue_depth,
         'queue_max': s.queue_max,
+        **(s.threshold or {'contrast_threshold_source': NOT_MEASURED}),
     }
     input_problems = ([silence] if silence else []) + [k for k in new if k.startswith('fault')]
     window_problems = [k for k in new if k.startswith('dropped')]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-__all__ = ['Model', 'ModelLoadError', 'load_model']
+__all__ = ['Model', 'ModelLoadError', 'load_model', 'load_model_for', 'threshold_report']
 
 
 class Model(Protocol):
@@ -22,16 +22,28 @@ class ModelLoadError(RuntimeError):
 
 
 def load_model(
-    name: str, device: str = 'cpu', precision: str = 'fp32', frame_noise: float = -1.0
+    name: str,
+    device: str = 'cpu',
+    precision: str = 'fp32',
+    frame_noise: float = -1.0,
+    contrast_threshold: float = 0.0,
+    contrast_threshold_off: float = 0.0,
+    threshold_smoothing: float = 0.0,
 ) -> Model:
     """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
     the network's, 'fp32' or 'bf16'; ``frame_noise``: the frames' read noise for the
-    normalization target, < 0 = the checkpoint's record; EDI has neither)."""
+    normalization target, < 0 = the checkpoint's record; EDI has neither).
+    ``contrast_threshold`` (and ``contrast_threshold_off`` where OFF differs): the sensor's
+    thresholds, 0 = estimated per window and smoothed with ``threshold_smoothing``."""
+    thresholds = None
+    if contrast_threshold > 0:
+        thresholds = (contrast_threshold, contrast_threshold_off or contrast_threshold)
     try:
         if name == 'edi':
             from deblursr_core import EDI
 
-            return EDI()  # numpy: runs on the CPU whatever the device
+            # numpy: runs on the CPU whatever the device; one c for both polarities
+            return EDI(c=None if thresholds is None else (thresholds[0] * thresholds[1]) ** 0.5)
         from deblursr_core import Deblurrer
 
         deblurrer = Deblurrer.load(
@@ -39,6 +51,8 @@ def load_model(
             device=device,
             precision=precision,
             frame_noise=None if frame_noise < 0 else frame_noise,
+            contrast_threshold=thresholds,
+            threshold_smoothing=threshold_smoothing,
         )
         deblurrer.warm_up()  # compile before the first frame, not on it
         return deblurrer
@@ -48,3 +62,38 @@ def load_model(
             "(set the parameter model to 'fast', 'default', 'edi' or the path of a checkpoint, "
             "and device to 'cpu' where there is no GPU)"
         ) from error
+
+
+def load_model_for(params: Any) -> Model:
+    """The model the node's parameters (NodeParams) name, with their threshold settings."""
+    return load_model(
+        params.model,
+        params.device,
+        params.precision,
+        params.frame_noise,
+        params.contrast_threshold,
+        params.contrast_threshold_off,
+        params.threshold_smoothing,
+    )
+
+
+def threshold_report(model: Model) -> dict[str, object]:
+    """What the last window used as the contrast threshold, for /diagnostics: {} before the
+    first window or for a model that takes none."""
+    used = getattr(model, 'last_threshold', None)
+    if used is None:
+        c = getattr(model, 'last_c', None)  # EDI
+        if c is None:
+            return {}
+        fixed = getattr(model, 'c', None) is not None
+        used = {'on': c, 'off': c, 'source': 'given' if fixed else 'estimated'}
+    if used.get('source') == 'unused':
+        return {'contrast_threshold_source': 'not used by this model'}
+    report: dict[str, object] = {
+        'contrast_threshold_on': round(float(used['on']), 4),
+        'contrast_threshold_off': round(float(used['off']), 4),
+        'contrast_threshold_source': used['source'],
+    }
+    if 'estimate' in used:
+        report['contrast_threshold_window_estimate'] = round(float(used['estimate']), 4)
+    return report

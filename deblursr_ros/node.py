@@ -38,7 +38,13 @@ from std_msgs.msg import Int32
 from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
 from deblursr_ros.diagnostics import DiagnosticsSnapshot, build_statuses
 from deblursr_ros.images import ImageError, image_to_luminance, luminance_to_fields
-from deblursr_ros.model_loading import Model, ModelLoadError, load_model
+from deblursr_ros.model_loading import (
+    Model,
+    ModelLoadError,
+    load_model,
+    load_model_for,
+    threshold_report,
+)
 from deblursr_ros.params import NodeParams, ParamError, param_specs, unknown_parameters_message
 from deblursr_ros.pipeline import InputPipeline, header_stamp_ns
 from deblursr_ros.ros_msgs import (
@@ -110,11 +116,7 @@ class DeblurNode(Node):
             import torch
 
             torch.set_num_threads(p.num_threads)
-        self.model = (
-            model
-            if model is not None
-            else load_model(p.model, p.device, p.precision, p.frame_noise)
-        )
+        self.model = model if model is not None else load_model_for(p)
         self.inputs = InputPipeline(p)
         decoder_warm_up()  # compile the decoders before the first packet, not on it
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
@@ -378,6 +380,9 @@ class DeblurNode(Node):
     def _handle(self, reports: list[Report]) -> None:
         for report in reports:  # the pipeline counted them already
             self._log(report.kind, report.message)
+            tracker = getattr(self.model, 'threshold_tracker', None)
+            if report.kind == 'decoder_reset' and tracker is not None:
+                tracker.reset()  # another recording or a restarted sensor: c starts over
 
     def _note(self, kind: str, message: str, dropped: bool = False, count: int = 1) -> None:
         with self._lock:
@@ -440,6 +445,7 @@ class DeblurNode(Node):
             buffered_events=len(inputs.windower.buffer),
             latency_s=tuple(self.latency_s.percentiles([50, 99])),
             inference_s=tuple(self.inference_s.percentiles([50, 99])),
+            threshold=threshold_report(self.model),
             queue_depth=len(self.queue),
             queue_max=p.max_queued_windows,
             model=p.model,

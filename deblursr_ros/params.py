@@ -235,9 +235,31 @@ class NodeParams:
         -1.0,
         "read-noise std of the camera's frames (0-1 units): the integral normalization targets "
         'the frame after a bilateral filter for it, so the noise is not copied into every sharp '
-        "frame; -1 = the model's record (the shipped models: 0.01, their training data's), "
+        "frame; -1 = the model's record (the shipped models: estimated from each frame), "
         "0 = off (the paper's)",
         low=-1.0,
+        high=0.99,
+    )
+    contrast_threshold: float = _p(
+        0.0,
+        "the event camera's contrast threshold (log intensity per event) for a calibrated "
+        'sensor, the ON one where contrast_threshold_off differs; 0 = estimated from each '
+        "window (EDI's criterion) and smoothed over windows (threshold_smoothing); the shipped "
+        'models take it as input, EDI uses it as its c',
+        low=0.0,
+        high=5.0,
+    )
+    contrast_threshold_off: float = _p(
+        0.0,
+        'the OFF contrast threshold where it differs from the ON one (0 = contrast_threshold)',
+        low=0.0,
+        high=5.0,
+    )
+    threshold_smoothing: float = _p(
+        0.8,
+        'weight of the history in the automatic threshold (an average of log c over '
+        'consecutive windows; 0 = each window its own estimate); reset when time steps back',
+        low=0.0,
         high=0.99,
     )
     precision: str = _p(

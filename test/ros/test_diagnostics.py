@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from deblursr_ros.diagnostics import (
     NOT_MEASURED,
     DiagnosticsSnapshot,
@@ -87,3 +89,58 @@ def test_the_clock_values_say_which_clock_and_how_far_apart() -> None:
 
 def test_new_problems_lists_only_what_grew() -> None:
     assert new_problems({'fault a': 2, 'fault b': 1}, {'fault a': 2}) == ['fault b']
+
+
+def _inference(statuses) -> dict:
+    return dict(next(s for s in statuses if 'inference' in s.name.lower()).values)
+
+
+def test_the_contrast_threshold_and_its_source_are_reported() -> None:
+    from deblursr_ros.model_loading import threshold_report
+
+    class Estimating:
+        def __init__(self) -> None:
+            self.last_threshold = {
+                'on': 0.21,
+                'off': 0.21,
+                'source': 'estimated',
+                'estimate': 0.19,
+            }
+
+    statuses, _ = build_statuses(snapshot(threshold=threshold_report(Estimating())))
+    values = _inference(statuses)
+    assert values['contrast_threshold_on'] == 0.21
+    assert values['contrast_threshold_source'] == 'estimated'
+    assert values['contrast_threshold_window_estimate'] == 0.19
+    before_any_window, _ = build_statuses(snapshot())
+    assert _inference(before_any_window)['contrast_threshold_source'] == NOT_MEASURED
+
+
+def test_edi_reports_its_c_and_a_raw_count_model_says_it_takes_none() -> None:
+    from deblursr_core import EDI
+    from deblursr_ros.model_loading import threshold_report
+
+    edi = EDI(c=0.3)
+    assert threshold_report(edi) == {}  # nothing deblurred yet
+    edi.last_c = 0.3
+    assert threshold_report(edi)['contrast_threshold_source'] == 'given'
+
+    class RawCounts:
+        def __init__(self) -> None:
+            self.last_threshold = {'on': None, 'off': None, 'source': 'unused'}
+
+    assert threshold_report(RawCounts()) == {'contrast_threshold_source': 'not used by this model'}
+
+
+def test_the_threshold_parameters_reach_the_model() -> None:
+    from deblursr_ros.model_loading import load_model
+
+    d = load_model(
+        'fast', contrast_threshold=0.2, contrast_threshold_off=0.3, threshold_smoothing=0.5
+    )
+    assert d.contrast_threshold == (0.2, 0.3)
+    assert d.threshold_tracker.smoothing == 0.5
+    assert load_model('fast').contrast_threshold is None  # 0 = estimated
+    assert load_model(
+        'edi', contrast_threshold=0.2, contrast_threshold_off=0.45
+    ).c == pytest.approx(0.3)
