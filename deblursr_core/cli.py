@@ -179,6 +179,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_threshold_aware(args: argparse.Namespace) -> int:
+    from deblursr_core.contrast import make_threshold_aware
+
+    frame_noise = args.frame_noise if args.frame_noise == 'auto' else float(args.frame_noise)
+    make_threshold_aware(args.source, args.out, args.reference, frame_noise)
+    print(f'{args.source} -> {args.out}: threshold-aware, reference threshold {args.reference}')
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from deblursr_core.evaluate import run_evaluation
 
@@ -317,6 +326,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-progress', action='store_true')
     p.add_argument('--command-text', default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        'threshold-aware',
+        help='make a checkpoint trained on raw counts of one sensor take the threshold as input',
+    )
+    p.add_argument('source', help='checkpoint trained on raw event counts')
+    p.add_argument('out', help='the threshold-aware checkpoint to write')
+    p.add_argument(
+        '--reference',
+        type=float,
+        required=True,
+        help="the contrast threshold of the source's training data (0.27 for the project's plain "
+        'synthetic splits)',
+    )
+    p.add_argument(
+        '--frame-noise',
+        default='auto',
+        help="the normalization's read-noise record: 'auto' (estimated per frame) or a number",
+    )
+    p.set_defaults(func=_cmd_threshold_aware)
 
     p = sub.add_parser('evaluate', help="the paper's tables on a test split")
     from deblursr_core.evaluate import add_arguments

@@ -15,14 +15,21 @@ the frame and its events (``threshold.estimate_contrast_threshold``, EDI's crite
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
-from typing import Union
+from typing import Any, Union
 
 import torch
 
 from deblursr_core.errors import InputError
 
-__all__ = ['ThresholdTracker', 'Thresholds', 'check_thresholds', 'scale_event_tensor']
+__all__ = [
+    'ThresholdTracker',
+    'Thresholds',
+    'check_thresholds',
+    'make_threshold_aware',
+    'scale_event_tensor',
+]
 
 # (ON, OFF) contrast thresholds in natural-log units of intensity
 Thresholds = tuple[float, float]
@@ -131,3 +138,43 @@ class ThresholdTracker:
     def reset(self) -> None:
         """Forget the history (a new recording, a restarted driver, another camera)."""
         self.value, self.updates = None, 0
+
+
+def make_threshold_aware(
+    source: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    reference: float,
+    frame_noise: float | str = 'auto',
+) -> dict[str, Any]:
+    """Write ``source``, a checkpoint trained on raw counts of a sensor with threshold
+    ``reference``, as a threshold-aware one: the same weights, ``threshold_reference`` =
+    ``reference``. At c = reference the two see the same tensor, so it renders as before there;
+    at any other c it sees the log-intensity change instead of counts it would misread.
+    Returns the new checkpoint's metadata."""
+    from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
+    from deblursr_core.errors import ConfigError
+    from deblursr_core.frame_noise import check_frame_noise
+
+    reference = _check_one('reference threshold', reference)
+    net, cfg, meta = load_checkpoint(source)
+    if cfg.threshold_reference > 0:
+        raise ConfigError(
+            f'{source} is threshold-aware already (threshold_reference '
+            f'{cfg.threshold_reference}): nothing to convert'
+        )
+    record = {
+        k: v
+        for k, v in meta.items()
+        if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
+    }
+    new_meta = {
+        **meta,
+        'frame_noise': check_frame_noise(frame_noise),
+        'threshold_aware_from': {
+            'checkpoint': str(source),
+            'reference_threshold': reference,
+            **record,
+        },
+    }
+    save_checkpoint(out, net, cfg.replace(threshold_reference=reference), **new_meta)
+    return new_meta

@@ -136,3 +136,31 @@ def test_a_deblurrer_smooths_its_estimates_over_windows(scene) -> None:
     assert used['source'] == 'estimated'
     assert used['estimate'] == pytest.approx(scene.c, rel=0.25)
     assert 0.1 < used['on'] < used['estimate']  # pulled toward the history
+
+
+def test_a_converted_checkpoint_renders_as_before_at_the_reference_threshold(
+    tmp_path, scene
+) -> None:
+    from deblursr_core.checkpoint import save_checkpoint
+    from deblursr_core.contrast import make_threshold_aware
+    from deblursr_core.errors import ConfigError
+
+    net = DeblurSRNet(TINY)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0, 0.05)
+    save_checkpoint(tmp_path / 'raw.pt', net, TINY, frame_noise=0.01, steps=5)
+    meta = make_threshold_aware(tmp_path / 'raw.pt', tmp_path / 'aware.pt', 0.3)
+    assert meta['frame_noise'] == 'auto' and meta['threshold_aware_from']['steps'] == 5
+    raw = Deblurrer.load(tmp_path / 'raw.pt', frame_noise=0.0)
+    aware = Deblurrer.load(tmp_path / 'aware.pt', frame_noise=0.0)
+    assert aware.cfg.threshold_reference == 0.3 and aware.takes_threshold
+    ts = np.linspace(*scene.exposure, 4).astype(np.int64)
+    before = raw.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    at_reference = aware.deblur(
+        scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.3
+    )
+    np.testing.assert_allclose(at_reference, before, atol=1e-6)
+    with pytest.raises(ConfigError, match='threshold-aware already'):
+        make_threshold_aware(tmp_path / 'aware.pt', tmp_path / 'again.pt', 0.3)
+    with pytest.raises(InputError, match='reference threshold must be a positive'):
+        make_threshold_aware(tmp_path / 'raw.pt', tmp_path / 'bad.pt', 0.0)
