@@ -183,7 +183,7 @@ def _cmd_threshold_aware(args: argparse.Namespace) -> int:
     from deblursr_core.contrast import make_threshold_aware
 
     frame_noise = args.frame_noise if args.frame_noise == 'auto' else float(args.frame_noise)
-    make_threshold_aware(args.source, args.out, args.reference, frame_noise)
+    make_threshold_aware(args.source, args.out, args.reference, frame_noise, args.source_name)
     print(f'{args.source} -> {args.out}: threshold-aware, reference threshold {args.reference}')
     return 0
 
@@ -344,6 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
         '--frame-noise',
         default='auto',
         help="the normalization's read-noise record: 'auto' (estimated per frame) or a number",
+    )
+    p.add_argument(
+        '--source-name',
+        default=None,
+        help='how the new record names the source (default: its path)',
     )
     p.set_defaults(func=_cmd_threshold_aware)
 

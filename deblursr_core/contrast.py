@@ -145,12 +145,14 @@ def make_threshold_aware(
     out: str | os.PathLike[str],
     reference: float,
     frame_noise: float | str = 'auto',
+    source_name: str | None = None,
 ) -> dict[str, Any]:
     """Write ``source``, a checkpoint trained on raw counts of a sensor with threshold
     ``reference``, as a threshold-aware one: the same weights, ``threshold_reference`` =
     ``reference``. At c = reference the two see the same tensor, so it renders as before there;
     at any other c it sees the log-intensity change instead of counts it would misread.
-    Returns the new checkpoint's metadata."""
+    ``source_name``: how the record names the source (default: its path). Returns the new
+    checkpoint's metadata."""
     from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
     from deblursr_core.errors import ConfigError
     from deblursr_core.frame_noise import check_frame_noise
@@ -171,7 +173,7 @@ def make_threshold_aware(
         **meta,
         'frame_noise': check_frame_noise(frame_noise),
         'threshold_aware_from': {
-            'checkpoint': str(source),
+            'checkpoint': source_name or str(source),
             'reference_threshold': reference,
             **record,
         },
