@@ -39,6 +39,7 @@ __all__ = [
     'check_exposure',
     'check_timestamps',
     'normalize_frame',
+    'prepare_inputs',
     'resolve_device',
 ]
 
@@ -117,6 +118,19 @@ def check_timestamps(timestamps: ArrayLike, t0: int, t1: int) -> NDArray[np.int6
             f'({int(outside.sum())} of {ts.size}): render only inside the exposure'
         )
     return ts
+
+
+def prepare_inputs(
+    blurry: ArrayLike, events: NDArray, exposure: Any
+) -> tuple[NDArray[np.float32], NDArray, tuple[int, int]]:
+    """The checks every deblurring method makes on its inputs: the normalized frame, the events
+    inside the exposure (a view, validated against the frame size) and (t0, t1)."""
+    frame = normalize_frame(blurry)
+    t0, t1 = check_exposure(exposure)
+    validate_events(events)
+    window = slice_window(events, t0, t1)
+    validate_events(window, *frame.shape)
+    return frame, window, (t0, t1)
 
 
 ENSEMBLES = ('none', 'flips')
@@ -244,12 +258,7 @@ class Deblurrer:
         self, blurry: ArrayLike, events: NDArray, exposure: Any
     ) -> tuple[NDArray[np.float32], NDArray, tuple[int, int]]:
         """Validate and normalize the inputs; returns (frame, events in the exposure, (t0, t1))."""
-        frame = normalize_frame(blurry)
-        t0, t1 = check_exposure(exposure)
-        validate_events(events)
-        window = slice_window(events, t0, t1)
-        validate_events(window, *frame.shape)
-        return frame, window, (t0, t1)
+        return prepare_inputs(blurry, events, exposure)
 
     @torch.inference_mode()
     def deblur(

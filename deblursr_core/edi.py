@@ -8,7 +8,9 @@ With one contrast threshold c, each event changes the log intensity by c * p, so
 where S(t) is the signed event count from t0 to t. S is piece-wise constant between events, so
 the integral is computed exactly (a sum over inter-event pieces), with no time discretization.
 c is either fixed or chosen by minimizing an energy over a range (Pan et al. Sec. 4: the latent
-image should be sharp where events fire and smooth elsewhere); see ``edi_energy``.
+image should be sharp where events fire and smooth elsewhere); see ``edi_energy``. The automatic
+mode uses ``threshold.estimate_contrast_threshold`` (the energy to first order in the latent's
+log, about 100x faster); ``energy_threshold`` is the exact search, the reference.
 """
 
 from __future__ import annotations
@@ -22,11 +24,21 @@ import torch.nn.functional as F
 from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import gaussian_filter, maximum_filter
 
-from deblursr_core.deblurrer import check_exposure, check_timestamps, normalize_frame
+from deblursr_core import threshold
+from deblursr_core.deblurrer import check_timestamps, prepare_inputs
 from deblursr_core.errors import InputError
-from deblursr_core.events import slice_window, validate_events
+from deblursr_core.events import slice_window
 
-__all__ = ['EDI', 'EventIntegrals', 'edi_energy', 'reference_windows']
+__all__ = [
+    'EDI',
+    'ESTIMATORS',
+    'EventIntegrals',
+    'edi_energy',
+    'energy_threshold',
+    'reference_windows',
+]
+
+ESTIMATORS = ('fast', 'energy')
 
 LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity
 SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent inside the energy
@@ -171,81 +183,109 @@ def reference_windows(
     return times, active, maximum_filter(moving, size=size)
 
 
+def _latent(frame: NDArray, integrals: EventIntegrals, counts: NDArray, c: float) -> NDArray:
+    """L at the timestamps whose counts S(t) are ``counts`` (N, H*W) -> (N, H*W)."""
+    ratio = np.exp(c * counts) / integrals.mean_exp(c)[None]
+    return frame.reshape(1, -1) * ratio.reshape(counts.shape[0], -1)
+
+
+def energy_threshold(
+    frame: NDArray,
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    c_range: tuple[float, float] = threshold.C_RANGE,
+    candidates: int = 16,
+    references: int = 8,
+    refinements: int = 10,
+) -> float:
+    """The c minimizing ``edi_energy`` exactly: ``candidates`` log-spaced values over
+    ``c_range``, then ``refinements`` golden-section steps between the best one's neighbours, on
+    ``references`` latent frames. ``frame`` (H, W) in [0, 1], ``window`` the exposure's
+    validated events. The reference of ``threshold.estimate_contrast_threshold``."""
+    h, w = frame.shape
+    frame = np.asarray(frame, dtype=np.float64)
+    if window.size == 0:  # nothing moves: every c gives the blurry frame
+        return float(np.sqrt(c_range[0] * c_range[1]))
+    integrals = EventIntegrals.from_events(window, int(t0_ns), int(t1_ns), h, w)
+    times, active, moving = reference_windows(integrals.events, references, h, w)
+    counts = integrals.counts_at(times)
+
+    def energy(log_c: float) -> float:
+        latents = _latent(frame, integrals, counts, float(np.exp(log_c)))
+        return edi_energy(latents.reshape(-1, h, w), active, moving)
+
+    grid = np.linspace(*np.log(c_range), candidates)
+    best = int(np.argmin([energy(v) for v in grid]))
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    golden = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
+    energy_a, energy_b = energy(a), energy(b)
+    for _ in range(refinements):  # golden-section search in log c
+        if energy_a < energy_b:
+            hi, b, energy_b = b, a, energy_a
+            a = hi - golden * (hi - lo)
+            energy_a = energy(a)
+        else:
+            lo, a, energy_a = a, b, energy_b
+            b = lo + golden * (hi - lo)
+            energy_b = energy(b)
+    return float(np.exp((lo + hi) / 2.0))
+
+
 class EDI:
     """EDI baseline: ``EDI().deblur(blurry, events, exposure, timestamps, scale)``.
 
     ``c``: a fixed contrast threshold, or None to choose it per frame by minimizing
     ``edi_energy`` over ``c_range``: ``candidates`` log-spaced values, then ``refinements``
-    golden-section steps, on ``references`` latent frames spread over the exposure.
+    golden-section steps, on ``references`` latent frames (None: the estimator's defaults).
+    ``estimator``: 'fast' (``threshold.estimate_contrast_threshold``: the energy to first order
+    in the latent's log, about 100x faster) or 'energy' (``energy_threshold``, exact).
+    ``last_c``: the threshold the last ``deblur`` used.
     """
 
     def __init__(
         self,
         c: float | None = None,
-        c_range: tuple[float, float] = (0.05, 1.0),
-        candidates: int = 16,
-        references: int = 8,
-        refinements: int = 10,
+        c_range: tuple[float, float] = threshold.C_RANGE,
+        candidates: int | None = None,
+        references: int | None = None,
+        refinements: int | None = None,
+        estimator: str = 'fast',
     ) -> None:
         if c is not None and not (np.isfinite(c) and c > 0):
             raise InputError(f'EDI threshold c must be a positive number or None, got {c!r}')
         low, high = c_range
         if not 0 < low < high:
             raise InputError(f'c_range must be (low, high) with 0 < low < high, got {c_range!r}')
+        if estimator not in ESTIMATORS:
+            raise InputError(f'estimator must be one of {list(ESTIMATORS)}, got {estimator!r}')
         self.c = c
         self.c_range = (float(low), float(high))
-        self.candidates = int(candidates)
-        self.references = int(references)
-        self.refinements = int(refinements)
+        self.estimator = estimator
+        # None: the estimator's own defaults
+        self.search = {
+            key: int(value)
+            for key, value in (
+                ('candidates', candidates),
+                ('references', references),
+                ('refinements', refinements),
+            )
+            if value is not None
+        }
         self.last_c: float | None = None
 
-    def _prepare(self, blurry: ArrayLike, events: NDArray, exposure: Any):
-        frame = normalize_frame(blurry)
-        t0, t1 = check_exposure(exposure)
-        validate_events(events)
-        window = slice_window(events, t0, t1)
-        validate_events(window, *frame.shape)
-        integrals = EventIntegrals.from_events(window, t0, t1, *frame.shape)
-        return frame.astype(np.float64), integrals
-
-    @staticmethod
-    def _latent(frame: NDArray, integrals: EventIntegrals, counts: NDArray, c: float) -> NDArray:
-        """L at the timestamps whose counts S(t) are ``counts`` (N, H*W) -> (N, H*W)."""
-        ratio = np.exp(c * counts) / integrals.mean_exp(c)[None]
-        return frame.reshape(1, -1) * ratio.reshape(counts.shape[0], -1)
-
-    def _choose_c(self, frame: NDArray, integrals: EventIntegrals) -> float:
-        h, w = frame.shape
-        if integrals.events.size == 0:  # nothing moves: every c gives the blurry frame
-            return float(np.sqrt(self.c_range[0] * self.c_range[1]))
-        references, active, moving = reference_windows(integrals.events, self.references, h, w)
-        counts = integrals.counts_at(references)
-
-        def energy(log_c: float) -> float:
-            latents = self._latent(frame, integrals, counts, float(np.exp(log_c)))
-            return edi_energy(latents.reshape(-1, h, w), active, moving)
-
-        grid = np.linspace(*np.log(self.c_range), self.candidates)
-        best = int(np.argmin([energy(v) for v in grid]))
-        lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-        golden = (np.sqrt(5.0) - 1.0) / 2.0
-        a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
-        energy_a, energy_b = energy(a), energy(b)
-        for _ in range(self.refinements):  # golden-section search in log c
-            if energy_a < energy_b:
-                hi, b, energy_b = b, a, energy_a
-                a = hi - golden * (hi - lo)
-                energy_a = energy(a)
-            else:
-                lo, a, energy_a = a, b, energy_b
-                b = lo + golden * (hi - lo)
-                energy_b = energy(b)
-        return float(np.exp((lo + hi) / 2.0))
+    def _choose_c(self, frame: NDArray, window: NDArray, t0: int, t1: int) -> float:
+        if self.estimator == 'energy':
+            return energy_threshold(frame, window, t0, t1, self.c_range, **self.search)
+        return threshold.estimate_contrast_threshold(
+            frame, window, t0, t1, c_range=self.c_range, **self.search
+        )
 
     def estimate_c(self, blurry: ArrayLike, events: NDArray, exposure: Any) -> float:
         """The threshold the automatic mode would use for this frame."""
-        frame, integrals = self._prepare(blurry, events, exposure)
-        return self._choose_c(frame, integrals)
+        frame, window, (t0, t1) = prepare_inputs(blurry, events, exposure)
+        return self._choose_c(frame, window, t0, t1)
 
     def deblur(
         self,
@@ -256,14 +296,16 @@ class EDI:
         scale: int = 1,
     ) -> NDArray[np.float32]:
         """Sharp frames (N, H*scale, W*scale) float32 in [0, 1]; super-resolution is bicubic."""
-        frame, integrals = self._prepare(blurry, events, exposure)
-        ts = check_timestamps(timestamps, integrals.t0, integrals.t1)
+        frame, window, (t0, t1) = prepare_inputs(blurry, events, exposure)
+        ts = check_timestamps(timestamps, t0, t1)
         if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
             raise InputError(f'scale must be a positive integer (1, 2, 4), got {scale!r}')
         h, w = frame.shape
-        c = self.c if self.c is not None else self._choose_c(frame, integrals)
+        c = self.c if self.c is not None else self._choose_c(frame, window, t0, t1)
         self.last_c = c
-        latent = self._latent(frame, integrals, integrals.counts_at(ts), c).reshape(-1, h, w)
+        integrals = EventIntegrals.from_events(window, t0, t1, h, w)
+        frame64 = frame.astype(np.float64)
+        latent = _latent(frame64, integrals, integrals.counts_at(ts), c).reshape(-1, h, w)
         latent = np.clip(latent, 0.0, 1.0).astype(np.float32)
         if scale > 1 and latent.shape[0]:
             up = F.interpolate(

@@ -1,0 +1,218 @@
+"""A fast estimate of the contrast threshold c that EDI's automatic mode chooses.
+
+EDI (Pan et al., CVPR 2019, Sec. 4.2) picks c by minimizing an energy over latent frames at R
+reference times (``edi.edi_energy``, searched by ``edi.energy_threshold``): the gradient
+magnitude of the smoothed log latent on moving pixels with no event near that time, over the
+square root of all of it. With z = c S_r - log m_c (S_r the signed event count at reference r,
+m_c the exposure mean of exp(c S)) the latent is L_r = B e^z, and to first order in z
+
+    log(L_r + eps) ~= log(B + eps) + beta z,    beta = B / (B + eps)
+
+(exact at z = 0, which every pixel without events has). Smoothing and the gradient are linear,
+so grad(G * log L_r) ~= A + c D_r - U_c, with A = grad(G * log(B + eps)) and
+D_r = grad(G * beta S_r) computed once; only U_c = grad(G * beta log m_c) depends on c, and over
+the search range it is nearly of low rank: U_c = sum_q phi_q(c) W_q with ``RANK`` images W_q
+(the leading singular vectors of beta log m_c sampled on the grid). An energy evaluation is then
+one pass over the moving pixels, instead of R latents with a log per pixel, each filtered. m_c
+comes from a per-pixel histogram of the time S spends at each level (S is an integer): a table
+of exp(c n) and a multiply-add per level, not an exp per event. All of it on the moving pixels'
+bounding box; the kernels are in ``threshold_cpu.py``.
+
+The search is EDI's: a grid in log c, then golden-section steps between the best value's
+neighbours (phi interpolated, cubic in log c, between the grid's values).
+
+Agreement with the exact energy search, measured on simulated exposures (thresholds 0.1-0.5,
+ON != OFF): the same c within 1-2 % in the median; they part by up to about 20 % where a dark
+latent falls below eps, which the exact energy floors and the first-order one does not
+(docs/PERFORMANCE.md has the figures).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from deblursr_core import threshold_cpu as kernels
+from deblursr_core.errors import InputError
+from deblursr_core.events import time_index
+
+__all__ = ['C_RANGE', 'estimate_contrast_threshold', 'gaussian_weights']
+
+C_RANGE = (0.05, 1.0)  # the search range of c (log units)
+LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity (as edi.LOG_EPS)
+SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent (as edi.SMOOTHING)
+MASK_MARGIN = 2  # event masks are dilated by this many pixels (as edi.MASK_MARGIN)
+REFERENCES = 8  # reference latent frames, at event-count quantiles of the exposure
+CANDIDATES = 8  # log-spaced values of c on the grid
+REFINEMENTS = 6  # golden-section steps between the grid neighbours of the best candidate
+INTERPOLATION_POINTS = 4  # grid values of phi(c) in its Lagrange interpolation (cubic in log c)
+RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, the exact one)
+MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
+
+
+def gaussian_weights(sigma: float) -> NDArray[np.float64]:
+    """scipy.ndimage.gaussian_filter's 1-D kernel (truncate 4)."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    weights = np.exp(-0.5 * x * x / (sigma * sigma))
+    return weights / weights.sum()
+
+
+class _Problem:
+    """The c-independent parts of the energy, on the moving pixels' bounding box: the M moving
+    pixels (``padded``: flat indices in the box padded by one pixel) with their reference bits,
+    A and D_r (R, M) there; the P pixels of the box with events (box-flat ``local``): beta, top
+    level, histogram (``hist[offset[k]:offset[k + 1]]``: levels top - extent + 1 .. top)."""
+
+    def __init__(self, frame: NDArray, window: NDArray, t0: int, t1: int, references: int):
+        h, w = frame.shape
+        t, x, y, p = window['t'], window['x'], window['y'], window['p']
+        snap, win_lo, win_hi = _reference_indices(t, references)
+        state = kernels.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
+        grown = kernels.dilated_masks(state, h, w, MASK_MARGIN)
+        self.weights = gaussian_weights(SMOOTHING).astype(np.float32)
+        moving_rows = np.flatnonzero((grown >> 15).any(axis=1))
+        self.padded = np.empty(0, np.int32)
+        if moving_rows.size == 0:
+            return
+        moving_cols = np.flatnonzero((grown[moving_rows[0] : moving_rows[-1] + 1] >> 15).any(0))
+        # the box: every pixel whose value reaches a moving pixel's smoothed gradient
+        reach = self.weights.size // 2 + 1
+        y0, y1 = max(moving_rows[0] - reach, 0), min(moving_rows[-1] + 1 + reach, h)
+        x0, x1 = max(moving_cols[0] - reach, 0), min(moving_cols[-1] + 1 + reach, w)
+        self.shape = (int(y1 - y0), int(x1 - x0))
+        box = np.array([y0, y1, x0, x1], np.int64)
+        tables = kernels.box_tables(state, grown, frame, box, LOG_EPS)
+        self.padded, self.bits, self.local, pixel_of, self.beta, self.top, start = tables[:7]
+        self.offset, cursor = tables[7:]
+        log_frame = np.log(frame[y0:y1, x0:x1] + np.float32(LOG_EPS))
+        self.hist, stack = kernels.reference_stack(
+            t, x, y, p, t0, t1, w, snap,
+            (self.local, pixel_of, self.beta, start, self.offset, cursor), log_frame,
+        )  # fmt: skip
+        gradients = np.empty((references + 1, 2, self.padded.size), np.float32)
+        kernels.gradients_at(stack, self.weights, self.padded, gradients)
+        self.dx, self.dy = gradients[:references, 0], gradients[:references, 1]
+        self.ax, self.ay = gradients[references]
+
+    def basis(self, cs: NDArray[np.float64], rank: int) -> tuple[NDArray, NDArray]:
+        """U_c for the c's ``cs`` as (C, Q) weights of Q <= ``rank`` basis gradients (Q, 2, M):
+        beta log m_c over the pixels with events, (C, P), is a smooth family of curves in c,
+        nearly of low rank; its leading singular vectors give the weights, the pixels'
+        coordinates on them the images whose smoothed gradients are the basis."""
+        cs = np.ascontiguousarray(cs, np.float64)
+        log_sums = np.log(kernels.level_sums(self.hist, self.offset, cs))  # numpy: vectorized
+        values, gram = kernels.basis_values(log_sums, cs, self.beta, self.top)
+        _, vectors = np.linalg.eigh(gram)  # ascending
+        weights = np.ascontiguousarray(vectors[:, ::-1][:, : min(rank, cs.size)])  # (C, Q)
+        stack = kernels.basis_stack(values, weights, self.local, self.shape)
+        basis = np.empty((weights.shape[1], 2, self.padded.size), np.float32)
+        kernels.gradients_at(stack, self.weights, self.padded, basis)
+        return weights, basis
+
+    def energy(self, c: float, phi: NDArray[np.float64], basis: NDArray[np.float32]) -> float:
+        return float(kernels.energy(self.ax, self.ay, basis, phi, self.dx, self.dy, self.bits, c))
+
+
+def _reference_indices(
+    t: NDArray[np.int64], references: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """edi.reference_windows' windows as event indices: for each reference, the events up to
+    its time (ascending: the windows follow each other), and the first and end index of its
+    window's events."""
+    n = t.size
+    bounds = np.linspace(0, n, references + 1).astype(np.int64)
+    times = np.empty(references, np.int64)
+    win_lo = np.zeros(references, np.int64)
+    win_hi = np.zeros(references, np.int64)
+    for j in range(references):
+        if bounds[j + 1] <= bounds[j]:  # fewer events than windows
+            times[j] = int(t[min(bounds[j], n - 1)])
+            continue
+        first, last = int(t[bounds[j]]), int(t[bounds[j + 1] - 1])
+        times[j] = (first + last) // 2
+        win_lo[j] = time_index(t, first, 'left')
+        win_hi[j] = time_index(t, last + 1, 'right', int(win_lo[j]))
+    snap = np.array([time_index(t, int(v), 'right') for v in times], np.int64)
+    return snap, win_lo, win_hi
+
+
+def _lagrange(grid: NDArray[np.float64], u: float, points: int) -> tuple[int, NDArray]:
+    """(first node, weights): the ``points`` grid nodes around u and their Lagrange weights."""
+    points = min(points, grid.size)
+    right = int(np.searchsorted(grid, u))
+    first = min(max(right - points // 2, 0), grid.size - points)
+    nodes = grid[first : first + points]
+    weights = np.ones(points)
+    for i in range(points):
+        for j in range(points):
+            if i != j:
+                weights[i] *= (u - nodes[j]) / (nodes[i] - nodes[j])
+    return first, weights
+
+
+def estimate_contrast_threshold(
+    frame: NDArray[np.float32],
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    *,
+    c_range: tuple[float, float] = C_RANGE,
+    candidates: int = CANDIDATES,
+    references: int = REFERENCES,
+    refinements: int = REFINEMENTS,
+) -> float:
+    """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
+
+    ``frame``: (H, W) float32 in [0, 1], the blurry frame; ``window``: the exposure's events
+    (EVENT_DTYPE, inside [t0_ns, t1_ns], validated). The search: ``candidates`` log-spaced
+    values over ``c_range``, then ``refinements`` golden-section steps between the best one's
+    neighbours, on ``references`` latent frames. Where nothing moves every c gives the blurry
+    frame: then the geometric mean of ``c_range``. Without numba: the exact energy search
+    (``edi.energy_threshold``, about 100x slower)."""
+    low, high = c_range
+    if not 0 < low < high:
+        raise InputError(f'c_range must be (low, high) with 0 < low < high, got {c_range!r}')
+    if not 1 <= references <= MAX_REFERENCES or candidates < 2 or refinements < 0:
+        raise InputError(
+            f'need 1 <= references <= {MAX_REFERENCES}, candidates >= 2, refinements >= 0; '
+            f'got {references}, {candidates}, {refinements}'
+        )
+    neutral = float(np.sqrt(low * high))
+    if window.size == 0:
+        return neutral
+    if not kernels.AVAILABLE:
+        from deblursr_core.edi import energy_threshold  # the exact search (edi imports this)
+
+        return energy_threshold(
+            frame, window, t0_ns, t1_ns, c_range, candidates, references, refinements
+        )
+    problem = _Problem(
+        np.ascontiguousarray(frame, np.float32), window, int(t0_ns), int(t1_ns), references
+    )
+    if problem.padded.size == 0:
+        return neutral
+    grid = np.linspace(np.log(low), np.log(high), candidates)
+    phis, basis = problem.basis(np.exp(grid), RANK)
+    grid_energy = [problem.energy(float(np.exp(u)), phis[i], basis) for i, u in enumerate(grid)]
+
+    def energy(u: float) -> float:
+        first, weights = _lagrange(grid, u, INTERPOLATION_POINTS)
+        phi = (weights[:, None] * phis[first : first + weights.size]).sum(axis=0)  # no BLAS
+        return problem.energy(float(np.exp(u)), phi, basis)
+
+    best = int(np.argmin(grid_energy))
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    golden = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
+    energy_a, energy_b = energy(a), energy(b)
+    for _ in range(refinements):
+        if energy_a < energy_b:
+            hi, b, energy_b = b, a, energy_a
+            a = hi - golden * (hi - lo)
+            energy_a = energy(a)
+        else:
+            lo, a, energy_a = a, b, energy_b
+            b = lo + golden * (hi - lo)
+            energy_b = energy(b)
+    return float(np.exp((lo + hi) / 2.0))

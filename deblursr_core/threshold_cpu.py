@@ -1,0 +1,369 @@
+"""The compiled kernels (numba) of the fast contrast-threshold estimate (``threshold.py``).
+
+Everything is per pixel or per event, float32 where the values allow it, and written so that
+the inner loops vectorize: views rather than offset indices (numba checks ``a[i + r]`` for a
+negative index, which stops LLVM from vectorizing: 10x slower), contiguous rows, no BLAS (its
+threads spin after each call, beside numba's and torch's). The events are visited in time
+order, twice: pass 1 (``pixel_pass``) finds each pixel's level range, count and reference
+windows; pass 2 (``level_pass``) fills the level histogram. ``test/core/test_threshold.py``
+checks the kernels against numpy and scipy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deblursr_core.compiled import numba  # configured: the workqueue threading layer
+
+__all__ = [
+    'AVAILABLE',
+    'basis_stack',
+    'basis_values',
+    'box_tables',
+    'dilated_masks',
+    'energy',
+    'gradients_at',
+    'level_sums',
+    'pixel_pass',
+    'reference_stack',
+]
+
+AVAILABLE = numba is not None
+
+
+def _reflect(i, n):  # pragma: no cover - compiled
+    """scipy.ndimage's 'reflect' boundary: d c b a | a b c d | d c b a."""
+    while i < 0 or i >= n:
+        i = -i - 1 if i < 0 else 2 * n - i - 1
+    return i
+
+
+def _gradient_at_kernel(image, weights, at, out_x, out_y, vertical, smooth):  # pragma: no cover
+    """np.gradient(gaussian_filter(image, sigma)) (scipy's 'reflect' mode) at the flat indices
+    ``at`` of the padded image: a vertical and a horizontal pass over the rows into ``smooth``
+    (H + 2, W + 2), whose border continues each row and column linearly (f[-1] = 2 f[0] - f[1]),
+    so that np.gradient's one-sided differences at the image's borders are central ones there
+    too; then the differences at ``at`` only. ``vertical`` (W + 2r,) is scratch."""
+    h, w = image.shape
+    r = weights.size // 2
+    # Views, not offset indices: numba checks i + r for a negative index, which stops LLVM from
+    # vectorizing the loop (10x slower).
+    middle = vertical[r : r + w]
+    for yy in range(h):
+        middle[:] = 0
+        for k in range(2 * r + 1):
+            wk = weights[k]
+            src = image[_reflect(yy + k - r, h)]
+            for xx in range(w):
+                middle[xx] += wk * src[xx]
+        for k in range(r):
+            vertical[k] = vertical[r + _reflect(k - r, w)]
+            vertical[w + r + k] = vertical[r + _reflect(w + k, w)]
+        out = smooth[yy + 1, 1 : w + 1]
+        out[:] = 0
+        for k in range(2 * r + 1):
+            wk = weights[k]
+            shifted = vertical[k : k + w]
+            for xx in range(w):
+                out[xx] += wk * shifted[xx]
+    two = np.float32(2.0)
+    for yy in range(1, h + 1):
+        row = smooth[yy]
+        if w == 1:
+            row[0] = row[2] = row[1]
+        else:
+            row[0] = two * row[1] - row[2]
+            row[w + 1] = two * row[w] - row[w - 1]
+    if h == 1:
+        smooth[0] = smooth[1]
+        smooth[2] = smooth[1]
+    else:
+        top, first, second = smooth[0], smooth[1], smooth[2]
+        bottom, last, before = smooth[h + 1], smooth[h], smooth[h - 1]
+        for xx in range(w + 2):
+            top[xx] = two * first[xx] - second[xx]
+            bottom[xx] = two * last[xx] - before[xx]
+    flat = smooth.reshape(-1)
+    stride = w + 2
+    half = np.float32(0.5)
+    for k in range(at.size):
+        i = at[k]
+        out_x[k] = half * (flat[i + 1] - flat[i - 1])
+        out_y[k] = half * (flat[i + stride] - flat[i - stride])
+
+
+def _gradients_at_kernel(stack, weights, at, out):  # pragma: no cover - compiled
+    """``_gradient_at`` for each image of a (C, H, W) stack into out (C, 2, M), the images
+    spread over numba's threads."""
+    channels, h, w = stack.shape
+    for c in numba.prange(channels):
+        vertical = np.zeros(w + weights.size, np.float32)
+        smooth = np.empty((h + 2, w + 2), np.float32)
+        _gradient_at(stack[c], weights, at, out[c, 0], out[c, 1], vertical, smooth)
+
+
+def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cover - compiled
+    """Pass 1 over the events: per pixel (level, lowest level, highest level, flags), flags =
+    events (saturating at 2) | bit (2 + j) where the pixel fires among events win_lo[j]:
+    win_hi[j] (the reference windows, in order; empty ones are (0, 0))."""
+    refs = win_lo.size
+    state = np.zeros((size, 4), np.int32)
+    j = 0
+    for i in range(x.size):
+        while j < refs and win_hi[j] <= i:
+            j += 1
+        bits = 0
+        q = j
+        while q < refs and win_lo[q] <= i:
+            if i < win_hi[q]:
+                bits |= 1 << (q + 2)
+            q += 1
+        row = state[np.int64(y[i]) * width + np.int64(x[i])]
+        level = row[0] + p[i]
+        row[0] = level
+        row[1] = min(row[1], level)
+        row[2] = max(row[2], level)
+        row[3] = (row[3] | bits) + (1 if (row[3] & 3) < 2 else 0)
+    return state
+
+
+def _masks_kernel(state, height, width, margin):  # pragma: no cover - compiled
+    """(H, W) uint16: bit 15 where a pixel with >= 2 events is within ``margin`` (the moving
+    mask), bit j where reference window j's events are (edi.reference_windows' dilations:
+    (2 margin + 1)^2 maximum filters)."""
+    flags = np.empty((height, width), np.uint16)
+    for yy in range(height):
+        for xx in range(width):
+            value = state[yy * width + xx, 3]
+            flags[yy, xx] = np.uint16(((value >> 2) & 0x7FFF) | ((value & 2) << 14))
+    rows = np.zeros((height, width), np.uint16)
+    line = np.zeros(width + 2 * margin, np.uint16)
+    middle = line[margin : margin + width]
+    for yy in range(height):
+        middle[:] = flags[yy]
+        out = rows[yy]
+        for k in range(2 * margin + 1):
+            shifted = line[k : k + width]
+            for xx in range(width):
+                out[xx] |= shifted[xx]
+    grown = np.zeros((height, width), np.uint16)
+    for yy in range(height):
+        out = grown[yy]
+        for src in range(max(0, yy - margin), min(height, yy + margin + 1)):
+            row = rows[src]
+            for xx in range(width):
+                out[xx] |= row[xx]
+    return grown
+
+
+def _box_tables_kernel(state, grown, frame, box, eps):  # pragma: no cover - compiled
+    """Inside the box (y0, y1, x0, x1): the moving pixels (flat indices in the box padded by one
+    pixel) and their window bits; the pixels with events (box-flat and frame-flat indices),
+    their beta = B / (B + eps), top level, histogram slots (``offset``) and the slot of level
+    0; the frame-wide ``cursor`` (that slot; -1 outside the box)."""
+    h, w = frame.shape
+    y0, y1, x0, x1 = box[0], box[1], box[2], box[3]
+    bw = x1 - x0
+    m = 0
+    events = 0
+    for yy in range(y0, y1):
+        for xx in range(x0, x1):
+            m += np.int64(grown[yy, xx] >> 15)
+            events += np.int64(state[yy * w + xx, 3] & 3 > 0)
+    padded = np.empty(m, np.int32)  # moving pixels, flat in the (bh + 2, bw + 2) padded box
+    bits = np.empty(m, np.uint16)
+    local = np.empty(events, np.int64)
+    pixel_of = np.empty(events, np.int64)
+    beta = np.empty(events, np.float32)
+    top = np.empty(events, np.int32)
+    start = np.empty(events, np.int32)
+    offset = np.empty(events + 1, np.int64)
+    cursor = np.full(h * w, -1, np.int32)  # 4 bytes: the pass over the events stays in cache
+    offset[0] = 0
+    i = 0
+    k = 0
+    for yy in range(y0, y1):
+        for xx in range(x0, x1):
+            here = (yy - y0) * bw + (xx - x0)
+            if grown[yy, xx] >> 15:
+                bits[i] = grown[yy, xx] & np.uint16(0x7FFF)
+                padded[i] = (yy - y0 + 1) * (bw + 2) + (xx - x0 + 1)
+                i += 1
+            pixel = yy * w + xx
+            if state[pixel, 3] & 3:
+                local[k] = here
+                pixel_of[k] = pixel
+                b = np.float32(frame[yy, xx])
+                beta[k] = b / (b + np.float32(eps))
+                top[k] = state[pixel, 2]
+                offset[k + 1] = offset[k] + state[pixel, 2] - state[pixel, 1] + 1
+                start[k] = offset[k] - state[pixel, 1]
+                cursor[pixel] = start[k]
+                k += 1
+    return padded, bits, local, pixel_of, beta, top, start, offset, cursor
+
+
+def _level_pass_kernel(
+    t, x, y, p, t0, scale, width, start, stop, cursor, hist
+):  # pragma: no cover
+    """Pass 2, events ``start:stop``: each ends its pixel's piece at the current level (+ its
+    time, in exposures) and starts one at the next (- its time), so no per-pixel "last event
+    time" is kept; pixels outside the box (cursor -1) are skipped. float32: the histogram and
+    the cursors stay in cache; the shares are exact to about 1e-7."""
+    for i in range(start, stop):
+        pixel = np.int64(y[i]) * width + np.int64(x[i])
+        slot = cursor[pixel]
+        if slot < 0:
+            continue
+        now = np.float32((t[i] - t0) * scale)
+        hist[slot] += now
+        slot += p[i]
+        cursor[pixel] = slot
+        hist[slot] -= now
+
+
+def _reference_stack_kernel(
+    t, x, y, p, t0, t1, width, snap, tables, log_frame
+):  # pragma: no cover
+    """Pass 2, taking the levels S_r at the reference times on the way; the histogram (shares
+    of the exposure). Returns it and the (R + 1, H, W) stack beta S_r | log(B + eps) on the box,
+    whose smoothed gradients are D_r and A."""
+    local, pixel_of, beta, start, offset, cursor = tables
+    bh, bw = log_frame.shape
+    refs = snap.size
+    hist = np.zeros(offset[-1], np.float32)
+    scale = 1.0 / float(t1 - t0)
+    levels = np.empty((local.size, refs), np.int32)
+    done = 0
+    for j in range(refs):
+        _level_pass(t, x, y, p, t0, scale, width, done, snap[j], cursor, hist)
+        done = snap[j]
+        for k in range(local.size):
+            levels[k, j] = cursor[pixel_of[k]] - start[k]
+    _level_pass(t, x, y, p, t0, scale, width, done, t.size, cursor, hist)
+    for k in range(local.size):
+        hist[cursor[pixel_of[k]]] += np.float32(1.0)  # the last piece ends with the exposure
+    stack = np.zeros((refs + 1, bh, bw), np.float32)
+    for j in range(refs):
+        flat = stack[j].reshape(-1)
+        for k in range(local.size):
+            flat[local[k]] = beta[k] * np.float32(levels[k, j])
+    stack[refs] = log_frame
+    return hist, stack
+
+
+def _sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
+    """(C, P): sum over pixel k's levels l of h_l exp(c (l - top_k)) for each c, m_c without its
+    largest factor exp(c top) (every term is <= 1)."""
+    count = cs.size
+    span = 1
+    for k in range(offset.size - 1):
+        span = max(span, offset[k + 1] - offset[k])
+    table = np.empty((span, count), np.float64)  # exp(-c n), n = 0 .. span - 1
+    for n in range(span):
+        for i in range(count):
+            table[n, i] = np.exp(-cs[i] * n)
+    sums = np.empty((count, offset.size - 1), np.float32)
+    acc = np.empty(count, np.float64)
+    for k in range(offset.size - 1):
+        last = offset[k + 1] - 1  # the slot of the top level
+        acc[:] = 0.0
+        for j in range(offset[k], offset[k + 1]):
+            share = hist[j]
+            row = table[last - j]
+            for i in range(count):
+                acc[i] += share * row[i]
+        for i in range(count):
+            sums[i, k] = max(acc[i], 1e-37)
+    return sums
+
+
+def _values_kernel(log_sums, cs, beta, top):  # pragma: no cover - compiled
+    """(C, P) beta log m_c = beta (c top + log sums) and its (C, C) Gram matrix (float64)."""
+    count, pixels = log_sums.shape
+    values = np.empty((count, pixels), np.float32)
+    level = top.astype(np.float32)
+    for i in range(count):
+        c = np.float32(cs[i])
+        row = values[i]
+        src = log_sums[i]
+        for k in range(pixels):
+            row[k] = beta[k] * (c * level[k] + src[k])
+    gram = np.zeros((count, count))
+    for i in range(count):
+        for j in range(i, count):
+            a = values[i]
+            b = values[j]
+            total = 0.0
+            for k in range(pixels):
+                total += a[k] * b[k]
+            gram[i, j] = gram[j, i] = total
+    return values, gram
+
+
+def _project_kernel(values, weights, local, shape):  # pragma: no cover - compiled
+    """The (Q, H, W) stack of the pixels' coordinates weights^T values, zero without events."""
+    count, pixels = values.shape
+    rank = weights.shape[1]
+    stack = np.zeros((rank, shape[0], shape[1]), np.float32)
+    coordinates = np.zeros(pixels, np.float32)
+    for q in range(rank):
+        coordinates[:] = 0
+        for i in range(count):
+            wq = np.float32(weights[i, q])
+            src = values[i]
+            for k in range(pixels):
+                coordinates[k] += wq * src[k]
+        flat = stack[q].reshape(-1)
+        for k in range(pixels):
+            flat[local[k]] = coordinates[k]
+    return stack
+
+
+def _energy_kernel(ax, ay, basis, phi, dx, dy, bits, c):  # pragma: no cover - compiled
+    """The energy on the moving pixels: per reference r, the gradient magnitude |A - U_c + c D_r|
+    (U_c = sum_q phi_q basis_q) off events (bit r of ``bits`` clear) over the square root of all
+    of it, averaged over r. float32 sums (vectorized; they agree with float64 ones to ~1e-7)."""
+    refs, m = dx.shape
+    bx = ax.copy()
+    by = ay.copy()
+    for q in range(phi.size):
+        wq = np.float32(phi[q])
+        ux = basis[q, 0]
+        uy = basis[q, 1]
+        for k in range(m):
+            bx[k] -= wq * ux[k]
+            by[k] -= wq * uy[k]
+    parts = np.zeros(refs)
+    cf = np.float32(c)
+    for r in range(refs):
+        drx = dx[r]
+        dry = dy[r]
+        off = np.float32(0.0)
+        total = np.float32(0.0)
+        for k in range(m):
+            gx = bx[k] + cf * drx[k]
+            gy = by[k] + cf * dry[k]
+            e = np.sqrt(gx * gx + gy * gy)
+            total += e
+            off += e * np.float32(((bits[k] >> r) & 1) ^ 1)
+        parts[r] = off / np.sqrt(max(total, np.float32(1e-12)))
+    return parts.sum() / refs
+
+
+if AVAILABLE:
+    _jit = numba.njit(cache=True, nogil=True)
+    _fast = numba.njit(cache=True, nogil=True, fastmath=True)
+    _parallel = numba.njit(cache=True, nogil=True, fastmath=True, parallel=True)
+    _reflect = _jit(_reflect)
+    _gradient_at = _fast(_gradient_at_kernel)
+    gradients_at = _parallel(_gradients_at_kernel)
+    pixel_pass = _jit(_pixel_pass_kernel)
+    dilated_masks = _fast(_masks_kernel)
+    box_tables = _jit(_box_tables_kernel)
+    _level_pass = _jit(_level_pass_kernel)
+    reference_stack = _jit(_reference_stack_kernel)
+    level_sums = _fast(_sums_kernel)
+    basis_values = _fast(_values_kernel)
+    basis_stack = _fast(_project_kernel)
+    energy = _fast(_energy_kernel)

@@ -1,0 +1,187 @@
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+from core_scenes import translating_scene
+from scipy.ndimage import gaussian_filter
+
+from deblursr_core import EDI, threshold, threshold_cpu
+from deblursr_core.data.generate import generate_sample
+from deblursr_core.data.synth import REALISTIC_SENSOR, SampleConfig
+from deblursr_core.deblurrer import prepare_inputs
+from deblursr_core.edi import (
+    LOG_EPS,
+    SMOOTHING,
+    EventIntegrals,
+    energy_threshold,
+    reference_windows,
+)
+from deblursr_core.errors import InputError
+from deblursr_core.events import make_events
+from deblursr_core.threshold import estimate_contrast_threshold
+
+pytestmark = pytest.mark.skipif(not threshold_cpu.AVAILABLE, reason='numba is not installed')
+
+
+def _inputs(blurry, events, exposure):
+    frame, window, (t0, t1) = prepare_inputs(blurry, events, exposure)
+    return frame, window, t0, t1
+
+
+@functools.cache
+def _sample(c_pos: float, c_neg: float, index: int) -> tuple:
+    """A 96 x 128 exposure of the data set's sensor (mismatch, noise events, hot pixels, read
+    noise) with the given ON / OFF thresholds."""
+    sensor = dataclasses.replace(REALISTIC_SENSOR, contrast_pos=c_pos, contrast_neg=c_neg)
+    sample = generate_sample('test', index, 7, SampleConfig(internal_rate=4, sensor=sensor))
+    return _inputs(sample['blurry'], sample['events'], tuple(sample['exposure_ns']))
+
+
+@functools.cache
+def _exact(c_pos: float, c_neg: float, index: int) -> float:
+    """The exact energy search on ``_sample(c_pos, c_neg, index)`` (seconds: computed once)."""
+    return energy_threshold(*_sample(c_pos, c_neg, index))
+
+
+@pytest.mark.parametrize('shape', [(1, 1), (1, 6), (5, 1), (2, 3), (9, 7), (40, 50)])
+def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape) -> None:
+    rng = np.random.default_rng(0)
+    image = rng.random(shape, dtype=np.float32)
+    h, w = shape
+    yy, xx = np.mgrid[:h, :w]
+    at = ((yy + 1) * (w + 2) + xx + 1).ravel().astype(np.int32)  # the padded box's indices
+    out = np.empty((1, 2, at.size), np.float32)
+    weights = threshold.gaussian_weights(SMOOTHING).astype(np.float32)
+    threshold_cpu.gradients_at(image[None], weights, at, out)
+    smooth = gaussian_filter(image.astype(np.float64), SMOOTHING)
+    gx = np.gradient(smooth, axis=1) if w > 1 else np.zeros_like(smooth)
+    gy = np.gradient(smooth, axis=0) if h > 1 else np.zeros_like(smooth)
+    np.testing.assert_allclose(out[0, 0], gx.ravel(), atol=1e-6)
+    np.testing.assert_allclose(out[0, 1], gy.ravel(), atol=1e-6)
+
+
+def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
+    # Random events on a small sensor, with ties in time, runs of one polarity and pixels that
+    # come back to their start level: m_c from the histogram equals EventIntegrals' exact one.
+    rng = np.random.default_rng(3)
+    n, h, w, t0, t1 = 3000, 12, 10, 1_000, 901_000
+    times = np.sort(rng.integers(t0, t1 + 1, n))
+    times[100:110] = times[100]
+    events = make_events(
+        times, rng.integers(0, w, n), rng.integers(0, h, n), rng.choice([-1, 1], n)
+    )
+    frame = rng.random((h, w), dtype=np.float32)
+    problem = threshold._Problem(frame, events, t0, t1, references=4)
+    cs = np.array([0.05, 0.3, 1.0])
+    sums = threshold_cpu.level_sums(problem.hist, problem.offset, cs)
+    log_m = cs[:, None] * problem.top[None] + np.log(sums.astype(np.float64))
+    integrals = EventIntegrals.from_events(events, t0, t1, h, w)
+    assert problem.shape == (h, w)  # every pixel moves: the box is the frame
+    for i, c in enumerate(cs):
+        exact = np.log(integrals.mean_exp(c))[problem.local]
+        np.testing.assert_allclose(log_m[i], exact, rtol=1e-5, atol=1e-5)
+
+
+def _first_order_energy(frame, window, t0, t1, c, references) -> float:
+    """The reference: edi_energy's formula on log(B + eps) + beta (c S_r - log m_c), float64,
+    with scipy's filter and numpy's gradient on the whole frame."""
+    h, w = frame.shape
+    integrals = EventIntegrals.from_events(window, t0, t1, h, w)
+    times, active, moving = reference_windows(integrals.events, references, h, w)
+    counts = integrals.counts_at(times).reshape(-1, h, w)
+    frame = frame.astype(np.float64)
+    beta = frame / (frame + LOG_EPS)
+    z = c * counts - np.log(integrals.mean_exp(c)).reshape(1, h, w)
+    logs = gaussian_filter(np.log(frame + LOG_EPS) + beta * z, (0, SMOOTHING, SMOOTHING))
+    _, gy, gx = np.gradient(logs)
+    edges = np.hypot(gx, gy) * moving
+    off = (edges * ~active).sum(axis=(1, 2))
+    return float((off / np.sqrt(edges.sum(axis=(1, 2)))).mean())
+
+
+def test_the_compiled_energy_equals_the_first_order_energy_in_numpy() -> None:
+    frame, window, t0, t1 = _sample(0.2, 0.2, 1)
+    references = 8
+    problem = threshold._Problem(frame, window, t0, t1, references)
+    cs = np.exp(np.linspace(np.log(0.05), 0.0, 6))
+    phis, basis = problem.basis(cs, rank=cs.size)  # full rank: U_c exact on the grid
+    for i, c in enumerate(cs):
+        expected = _first_order_energy(frame, window, t0, t1, c, references)
+        assert problem.energy(float(c), phis[i], basis) == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    ('c', 'shifts', 'seed'), [(0.1, 30, 5), (0.2, 20, 1), (0.3, 8, 0), (0.5, 5, 2)]
+)
+def test_the_estimate_finds_the_threshold_of_exact_scenes(c: float, shifts: int, seed: int):
+    scene = translating_scene(c=c, shifts=shifts, seed=seed)
+    frame, window, t0, t1 = _inputs(scene.blurry, scene.events, scene.exposure)
+    assert estimate_contrast_threshold(frame, window, t0, t1) == pytest.approx(c, rel=0.02)
+
+
+# (ON, OFF) thresholds of the simulated sensor; two scenes each
+SENSORS = [(0.1, 0.1), (0.2, 0.2), (0.35, 0.35), (0.5, 0.5), (0.15, 0.3), (0.3, 0.15)]
+
+
+@pytest.mark.parametrize(('c_pos', 'c_neg'), SENSORS)
+def test_the_estimate_agrees_with_the_exact_energy_search(c_pos: float, c_neg: float) -> None:
+    for index in (0, 1):
+        frame, window, t0, t1 = _sample(c_pos, c_neg, index)
+        fast = estimate_contrast_threshold(frame, window, t0, t1)
+        assert fast == pytest.approx(_exact(c_pos, c_neg, index), rel=0.05), index
+
+
+def test_the_estimate_is_as_close_to_the_truth_as_the_exact_search() -> None:
+    # Over thresholds 0.1 - 0.5, ON = OFF and ON != OFF (the truth: their geometric mean).
+    fast_errors, exact_errors = [], []
+    for c_pos, c_neg in SENSORS:
+        truth = np.sqrt(c_pos * c_neg)
+        for index in (0, 1, 3):
+            frame, window, t0, t1 = _sample(c_pos, c_neg, index)
+            fast = estimate_contrast_threshold(frame, window, t0, t1)
+            fast_errors.append(abs(np.log(fast / truth)))
+            exact_errors.append(abs(np.log(_exact(c_pos, c_neg, index) / truth)))
+    assert np.median(fast_errors) <= np.median(exact_errors) + 0.02
+    assert np.median(fast_errors) < 0.3  # within about 35 % of the truth for half the scenes
+
+
+def test_without_events_or_motion_the_estimate_is_the_middle_of_the_range() -> None:
+    frame = np.full((8, 8), 0.5, np.float32)
+    empty = make_events([], [], [], [])
+    middle = np.sqrt(0.05 * 1.0)
+    assert estimate_contrast_threshold(frame, empty, 0, 100) == pytest.approx(middle)
+    single = make_events([10, 20], [1, 5], [1, 5], [1, -1])  # one event per pixel: no motion
+    assert estimate_contrast_threshold(frame, single, 0, 100) == pytest.approx(middle)
+
+
+def test_the_estimate_rejects_bad_search_settings() -> None:
+    frame = np.zeros((4, 4), np.float32)
+    empty = make_events([], [], [], [])
+    with pytest.raises(InputError, match=r'c_range must be \(low, high\) with 0 < low < high'):
+        estimate_contrast_threshold(frame, empty, 0, 100, c_range=(0.5, 0.1))
+    with pytest.raises(InputError, match=r'need 1 <= references <= 15, candidates >= 2'):
+        estimate_contrast_threshold(frame, empty, 0, 100, references=16)
+
+
+def test_without_numba_the_estimate_is_the_exact_search(monkeypatch) -> None:
+    frame, window, t0, t1 = _sample(0.2, 0.2, 0)
+    monkeypatch.setattr(threshold_cpu, 'AVAILABLE', False)
+    expected = energy_threshold(frame, window, t0, t1, candidates=8, references=8, refinements=6)
+    assert estimate_contrast_threshold(frame, window, t0, t1) == expected
+
+
+def test_edi_chooses_its_threshold_with_the_fast_estimate_unless_told_otherwise() -> None:
+    frame, window, t0, t1 = _sample(0.2, 0.2, 0)
+    mid = np.array([(t0 + t1) // 2])
+    fast = EDI()
+    fast.deblur(frame, window, (t0, t1), mid)
+    assert fast.last_c == estimate_contrast_threshold(frame, window, t0, t1)
+    assert fast.estimate_c(frame, window, (t0, t1)) == fast.last_c
+    exact = EDI(estimator='energy')
+    exact.deblur(frame, window, (t0, t1), mid)
+    assert exact.last_c == energy_threshold(frame, window, t0, t1)
+    with pytest.raises(InputError, match=r"estimator must be one of \['fast', 'energy'\]"):
+        EDI(estimator='guess')
