@@ -23,6 +23,9 @@
   <!-- dvs_msgs is optional: only event_msg_type:=dvs subscribes to it (the node imports it only
        then). Set DEBLURSR_DVS_MSGS=1 when resolving dependencies (rosdep) to have it installed. -->
   <exec_depend condition="$DEBLURSR_DVS_MSGS == 1">dvs_msgs</exec_depend>
+  <!-- event_array_msgs (the legacy EventArray) likewise: only event_msg_type:=event_array
+       subscribes to it; bags of it are read without it. DEBLURSR_EVENT_ARRAY_MSGS=1 installs it. -->
+  <exec_depend condition="$DEBLURSR_EVENT_ARRAY_MSGS == 1">event_array_msgs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

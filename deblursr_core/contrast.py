@@ -126,13 +126,14 @@ class ThresholdTracker:
     def update(self, estimate: float, n_events: int) -> float:
         """Fold in one window's estimate; returns the threshold to use for that window."""
         estimate = _check_one('threshold estimate', estimate)
+        if n_events < self.min_events:  # no evidence: the history if any, else this window's
+            return estimate if self.value is None else self.value
         if self.value is None:
             self.value = estimate
-        elif n_events >= self.min_events:
+        else:
             a = self.smoothing
             self.value = float(math.exp(a * math.log(self.value) + (1 - a) * math.log(estimate)))
-        if n_events >= self.min_events:
-            self.updates += 1
+        self.updates += 1
         return self.value
 
     def reset(self) -> None:

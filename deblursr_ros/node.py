@@ -124,6 +124,7 @@ class DeblurNode(Node):
         # Counters shared with the worker thread (under _lock); the pipeline has its own,
         # touched only by the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
+        self._last_stamp_ns: int | None = None  # the last deblurred frame (worker thread only)
         self.faults: collections.Counter[str] = collections.Counter()
         self.dropped: collections.Counter[str] = collections.Counter()
         self.windows_processed = 0
@@ -341,6 +342,14 @@ class DeblurNode(Node):
     def _infer(self, window: Window) -> None:
         p, frame = self.params, window.frame
         start = time.monotonic()
+        # Time stepped back (a looped bag, a restarted driver): the automatic threshold's history
+        # belongs to the old stream. Checked here, in the one thread that deblurs, so the reset
+        # falls exactly between the old stream's windows and the new one's.
+        tracker = getattr(self.model, 'threshold_tracker', None)
+        if tracker is not None and self._last_stamp_ns is not None:
+            if frame.stamp_ns < self._last_stamp_ns:
+                tracker.reset()
+        self._last_stamp_ns = frame.stamp_ns
         try:
             events = self.inputs.prepare(window)
             sharp = self.model.deblur(
@@ -380,9 +389,6 @@ class DeblurNode(Node):
     def _handle(self, reports: list[Report]) -> None:
         for report in reports:  # the pipeline counted them already
             self._log(report.kind, report.message)
-            tracker = getattr(self.model, 'threshold_tracker', None)
-            if report.kind == 'decoder_reset' and tracker is not None:
-                tracker.reset()  # another recording or a restarted sensor: c starts over
 
     def _note(self, kind: str, message: str, dropped: bool = False, count: int = 1) -> None:
         with self._lock:

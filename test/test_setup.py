@@ -83,7 +83,9 @@ def test_every_declared_requirement_is_pinned_in_the_constraints() -> None:
         assert '==' in pinned.get(_name(requirement), ''), f'{requirement} not pinned'
 
 
-def test_package_xml_declares_every_runtime_dependency_and_dvs_msgs_only_as_optional() -> None:
+def test_package_xml_declares_every_runtime_dependency_and_the_legacy_message_packages_as_optional() -> (
+    None
+):
     import re
     import xml.etree.ElementTree as ET
 
@@ -104,8 +106,9 @@ def test_package_xml_declares_every_runtime_dependency_and_dvs_msgs_only_as_opti
         or name.endswith('_interfaces')
         or name.startswith(('rcl', 'ament'))
     }
-    assert ros - {'dvs_msgs'} <= plain, sorted(ros - {'dvs_msgs'} - plain)
-    assert 'dvs_msgs' in ros and optional == {'dvs_msgs'} and 'dvs_msgs' not in plain
+    only_when_asked = {'dvs_msgs', 'event_array_msgs'}  # one event_msg_type each
+    assert ros - only_when_asked <= plain, sorted(ros - only_when_asked - plain)
+    assert only_when_asked <= ros and optional == only_when_asked and not only_when_asked & plain
     assert root.findtext('license') == 'Apache-2.0' and (REPO / 'LICENSE').is_file()
     assert 'Apache License' in (REPO / 'LICENSE').read_text()[:200]
 

@@ -120,7 +120,9 @@ def test_the_tracker_smooths_log_c_and_ignores_windows_without_motion() -> None:
     assert tracker.update(5.0, n_events=3) == pytest.approx(0.4)  # too few events: unchanged
     tracker.reset()
     assert tracker.value is None and tracker.update(0.3, 100) == pytest.approx(0.3)
-    assert ThresholdTracker(0.0).update(0.3, 1) == pytest.approx(0.3)
+    fresh = ThresholdTracker(0.5, min_events=10)
+    assert fresh.update(0.3, n_events=1) == pytest.approx(0.3)  # used, not remembered
+    assert fresh.value is None and fresh.update(0.6, 100) == pytest.approx(0.6)
     for bad in (1.0, -0.1, True):
         with pytest.raises(InputError, match='threshold smoothing'):
             ThresholdTracker(bad)

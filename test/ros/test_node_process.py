@@ -306,6 +306,7 @@ def test_sigterm_during_inference_stops_the_node_without_draining_its_queue(
     child = processes.start(
         node_argv(
             model='edi',
+            event_clock='sensor',  # the packet below carries no header stamp, only event times
             frames_per_exposure=frames,
             max_queued_windows=windows,
             max_pending_frames=windows,
@@ -331,7 +332,8 @@ def test_sigterm_during_inference_stops_the_node_without_draining_its_queue(
             image.data = rng.integers(0, 256, (height, width), dtype=np.uint8).tobytes()
             peer.image_pub.publish(image)
         peer.wait_for(
-            lambda: peer.diag_values().get('frames_accepted') == str(windows),
+            # received, not accepted: frames are placed in the event clock once events arrive
+            lambda: peer.diag_values().get('frames_received') == str(windows),
             30,
             'every frame',
             child,
