@@ -44,7 +44,8 @@ SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent (as edi.SMOO
 MASK_MARGIN = 2  # event masks are dilated by this many pixels (as edi.MASK_MARGIN)
 REFERENCES = 8  # reference latent frames, at event-count quantiles of the exposure
 CANDIDATES = 8  # log-spaced values of c on the grid
-REFINEMENTS = 6  # golden-section steps between the grid neighbours of the best candidate
+REFINEMENTS = 4  # golden-section steps between the grid neighbours of the best candidate,
+# then the parabola through the best three points
 INTERPOLATION_POINTS = 4  # grid values of phi(c) in its Lagrange interpolation (cubic in log c)
 RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, the exact one)
 MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
@@ -90,13 +91,13 @@ class _Problem:
             t, x, y, p, t0, t1, w, snap,
             (self.local, pixel_of, self.beta, start, self.offset, cursor), log_frame,
         )  # fmt: skip
-        gradients = np.empty((references + 1, 2, self.padded.size), np.float32)
+        gradients = np.empty((2, references + 1, self.padded.size), np.float32)
         kernels.gradients_at(stack, self.weights, self.padded, gradients)
-        self.dx, self.dy = gradients[:references, 0], gradients[:references, 1]
-        self.ax, self.ay = gradients[references]
+        self.dx, self.dy = gradients[0, :references], gradients[1, :references]  # contiguous
+        self.ax, self.ay = gradients[0, references], gradients[1, references]
 
     def basis(self, cs: NDArray[np.float64], rank: int) -> tuple[NDArray, NDArray]:
-        """U_c for the c's ``cs`` as (C, Q) weights of Q <= ``rank`` basis gradients (Q, 2, M):
+        """U_c for the c's ``cs`` as (C, Q) weights of Q <= ``rank`` basis gradients (2, Q, M):
         beta log m_c over the pixels with events, (C, P), is a smooth family of curves in c,
         nearly of low rank; its leading singular vectors give the weights, the pixels'
         coordinates on them the images whose smoothed gradients are the basis."""
@@ -106,7 +107,7 @@ class _Problem:
         _, vectors = np.linalg.eigh(gram)  # ascending
         weights = np.ascontiguousarray(vectors[:, ::-1][:, : min(rank, cs.size)])  # (C, Q)
         stack = kernels.basis_stack(values, weights, self.local, self.shape)
-        basis = np.empty((weights.shape[1], 2, self.padded.size), np.float32)
+        basis = np.empty((2, weights.shape[1], self.padded.size), np.float32)
         kernels.gradients_at(stack, self.weights, self.padded, basis)
         return weights, basis
 
@@ -196,10 +197,13 @@ def estimate_contrast_threshold(
     phis, basis = problem.basis(np.exp(grid), RANK)
     grid_energy = [problem.energy(float(np.exp(u)), phis[i], basis) for i, u in enumerate(grid)]
 
+    seen: dict[float, float] = dict(zip(grid.tolist(), grid_energy, strict=True))
+
     def energy(u: float) -> float:
         first, weights = _lagrange(grid, u, INTERPOLATION_POINTS)
         phi = (weights[:, None] * phis[first : first + weights.size]).sum(axis=0)  # no BLAS
-        return problem.energy(float(np.exp(u)), phi, basis)
+        seen[u] = problem.energy(float(np.exp(u)), phi, basis)
+        return seen[u]
 
     best = int(np.argmin(grid_energy))
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
@@ -215,4 +219,20 @@ def estimate_contrast_threshold(
             lo, a, energy_a = a, b, energy_b
             b = lo + golden * (hi - lo)
             energy_b = energy(b)
-    return float(np.exp((lo + hi) / 2.0))
+    return float(np.exp(_parabola_minimum(seen, lo, hi)))
+
+
+def _parabola_minimum(seen: dict[float, float], lo: float, hi: float) -> float:
+    """The vertex of the parabola through the lowest evaluated point and its evaluated
+    neighbours, inside the final bracket [lo, hi] (its middle where the three do not bend up):
+    the golden section's last steps for free."""
+    points = sorted(seen.items())
+    best = min(range(len(points)), key=lambda i: points[i][1])
+    if not 0 < best < len(points) - 1:
+        return (lo + hi) / 2.0
+    (u0, e0), (u1, e1), (u2, e2) = points[best - 1 : best + 2]
+    bend = (u1 - u0) * (e1 - e2) - (u1 - u2) * (e1 - e0)
+    if bend >= 0:  # not a minimum: the three points are collinear or bend down
+        return (lo + hi) / 2.0
+    step = 0.5 * ((u1 - u0) ** 2 * (e1 - e2) - (u1 - u2) ** 2 * (e1 - e0)) / bend
+    return float(np.clip(u1 - step, lo, hi))

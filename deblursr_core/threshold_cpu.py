@@ -93,13 +93,13 @@ def _gradient_at_kernel(image, weights, at, out_x, out_y, vertical, smooth):  # 
 
 
 def _gradients_at_kernel(stack, weights, at, out):  # pragma: no cover - compiled
-    """``_gradient_at`` for each image of a (C, H, W) stack into out (C, 2, M), the images
+    """``_gradient_at`` for each image of a (C, H, W) stack into out (2, C, M), the images
     spread over numba's threads."""
     channels, h, w = stack.shape
     for c in numba.prange(channels):
         vertical = np.zeros(w + weights.size, np.float32)
         smooth = np.empty((h + 2, w + 2), np.float32)
-        _gradient_at(stack[c], weights, at, out[c, 0], out[c, 1], vertical, smooth)
+        _gradient_at(stack[c], weights, at, out[0, c], out[1, c], vertical, smooth)
 
 
 def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cover - compiled
@@ -323,14 +323,15 @@ def _project_kernel(values, weights, local, shape):  # pragma: no cover - compil
 def _energy_kernel(ax, ay, basis, phi, dx, dy, bits, c):  # pragma: no cover - compiled
     """The energy on the moving pixels: per reference r, the gradient magnitude |A - U_c + c D_r|
     (U_c = sum_q phi_q basis_q) off events (bit r of ``bits`` clear) over the square root of all
-    of it, averaged over r. float32 sums (vectorized; they agree with float64 ones to ~1e-7)."""
+    of it, averaged over r. float32 sums (vectorized; they agree with float64 ones to about
+    1e-7). One thread: split over two, the references measured no faster."""
     refs, m = dx.shape
     bx = ax.copy()
     by = ay.copy()
     for q in range(phi.size):
         wq = np.float32(phi[q])
-        ux = basis[q, 0]
-        uy = basis[q, 1]
+        ux = basis[0, q]
+        uy = basis[1, q]
         for k in range(m):
             bx[k] -= wq * ux[k]
             by[k] -= wq * uy[k]

@@ -53,14 +53,14 @@ def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape) -> N
     h, w = shape
     yy, xx = np.mgrid[:h, :w]
     at = ((yy + 1) * (w + 2) + xx + 1).ravel().astype(np.int32)  # the padded box's indices
-    out = np.empty((1, 2, at.size), np.float32)
+    out = np.empty((2, 1, at.size), np.float32)
     weights = threshold.gaussian_weights(SMOOTHING).astype(np.float32)
     threshold_cpu.gradients_at(image[None], weights, at, out)
     smooth = gaussian_filter(image.astype(np.float64), SMOOTHING)
     gx = np.gradient(smooth, axis=1) if w > 1 else np.zeros_like(smooth)
     gy = np.gradient(smooth, axis=0) if h > 1 else np.zeros_like(smooth)
     np.testing.assert_allclose(out[0, 0], gx.ravel(), atol=1e-6)
-    np.testing.assert_allclose(out[0, 1], gy.ravel(), atol=1e-6)
+    np.testing.assert_allclose(out[1, 0], gy.ravel(), atol=1e-6)
 
 
 def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
@@ -169,7 +169,7 @@ def test_the_estimate_rejects_bad_search_settings() -> None:
 def test_without_numba_the_estimate_is_the_exact_search(monkeypatch) -> None:
     frame, window, t0, t1 = _sample(0.2, 0.2, 0)
     monkeypatch.setattr(threshold_cpu, 'AVAILABLE', False)
-    expected = energy_threshold(frame, window, t0, t1, candidates=8, references=8, refinements=6)
+    expected = energy_threshold(frame, window, t0, t1, candidates=8, references=8, refinements=4)
     assert estimate_contrast_threshold(frame, window, t0, t1) == expected
 
 
