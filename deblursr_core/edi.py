@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import gaussian_filter, maximum_filter
 
-from deblursr_core import threshold
+from deblursr_core import edi_cpu, threshold
 from deblursr_core.deblurrer import check_timestamps, prepare_inputs
 from deblursr_core.errors import InputError
 from deblursr_core.events import slice_window
@@ -303,10 +303,13 @@ class EDI:
         h, w = frame.shape
         c = self.c if self.c is not None else self._choose_c(frame, window, t0, t1)
         self.last_c = c
-        integrals = EventIntegrals.from_events(window, t0, t1, h, w)
-        frame64 = frame.astype(np.float64)
-        latent = _latent(frame64, integrals, integrals.counts_at(ts), c).reshape(-1, h, w)
-        latent = np.clip(latent, 0.0, 1.0).astype(np.float32)
+        if edi_cpu.AVAILABLE:  # one compiled pass over the events
+            latent = edi_cpu.edi_frames(frame, window, t0, t1, ts, c)
+        else:
+            integrals = EventIntegrals.from_events(window, t0, t1, h, w)
+            frame64 = frame.astype(np.float64)
+            latent = _latent(frame64, integrals, integrals.counts_at(ts), c).reshape(-1, h, w)
+            latent = np.clip(latent, 0.0, 1.0).astype(np.float32)
         if scale > 1 and latent.shape[0]:
             up = F.interpolate(
                 torch.from_numpy(latent)[:, None],

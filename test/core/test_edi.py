@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from core_scenes import translating_scene
 
-from deblursr_core import EDI
+from deblursr_core import EDI, edi_cpu
 from deblursr_core.data.generate import generate_sample
 from deblursr_core.data.synth import REALISTIC_SENSOR, SampleConfig
-from deblursr_core.edi import EventIntegrals
+from deblursr_core.edi import EventIntegrals, _latent
 from deblursr_core.errors import InputError
 from deblursr_core.events import make_events
 from deblursr_core.metrics import psnr
@@ -78,3 +78,23 @@ def test_automatic_threshold_of_an_exposure_without_events_is_finite() -> None:
     events = make_events([], [], [], [])
     frame = EDI().deblur(blurry, events, (0, 100), np.array([50]))[0]
     np.testing.assert_allclose(frame, blurry, atol=1e-6)
+
+
+@pytest.mark.skipif(not edi_cpu.AVAILABLE, reason='numba is not installed')
+def test_the_compiled_latent_frames_equal_the_event_integrals_ones() -> None:
+    # Ties in time, timestamps unsorted, repeated, at both ends and at an event's time (which
+    # counts), pixels without events; c large enough that some latents clip at 1.
+    rng = np.random.default_rng(4)
+    n, h, w, t0, t1 = 4000, 9, 11, 500, 1_000_500
+    times = np.sort(rng.integers(t0, t1 + 1, n))
+    times[50:60] = times[50]
+    x, y = rng.integers(0, w - 2, n), rng.integers(0, h, n)  # the last two columns stay still
+    events = make_events(times, x, y, rng.choice([-1, 1], n))
+    frame = rng.random((h, w), dtype=np.float32)
+    timestamps = np.array([t1, t0, int(times[50]), 700_000, 700_000, int(times[-1]) - 1])
+    for c in (0.05, 0.3, 0.9):
+        compiled = edi_cpu.edi_frames(frame, events, t0, t1, timestamps, c)
+        integrals = EventIntegrals.from_events(events, t0, t1, h, w)
+        counts = integrals.counts_at(timestamps)
+        reference = np.clip(_latent(frame.astype(np.float64), integrals, counts, c), 0.0, 1.0)
+        np.testing.assert_allclose(compiled, reference.reshape(-1, h, w), rtol=1e-5, atol=1e-6)
