@@ -53,7 +53,9 @@ class ResNet18(nn.Module):
         widths, inplanes, stages = (64, 128, 256, 512), 64, []
         for index, planes in enumerate(widths):
             stride = 1 if index == 0 else 2
-            stages.append(nn.Sequential(BasicBlock(inplanes, planes, stride), BasicBlock(planes, planes)))
+            stages.append(
+                nn.Sequential(BasicBlock(inplanes, planes, stride), BasicBlock(planes, planes))
+            )
             inplanes = planes
         self.layer1, self.layer2, self.layer3, self.layer4 = stages
         self.avgpool = nn.AdaptiveAvgPool2d(1)

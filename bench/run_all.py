@@ -5,7 +5,7 @@
     tools/run.sh .venv/bin/python bench/run_all.py --only decoders voxel
 
 Each script writes its own JSON in bench/results/; this one reads them back, prints the headline
-figures against the targets of issue #6 and writes bench/results/summary.json (with the machine
+figures against their targets and writes bench/results/summary.json (with the machine
 and the load average before and after). A script that fails is reported and the others still run.
 With ``--only`` / ``--skip`` the summary keeps the rows of the areas not run this time.
 """
@@ -37,6 +37,8 @@ BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     # 2 torch threads, the issue's setting (on a loaded 2-core machine 1 thread is faster: pass
     # --threads 1 to bench_model.py by hand there)
     'model': ('bench_model.py', ['--threads', '2'], ['--threads', '2', '--repeats', '15']),
+    # ratios to a ResNet-18 forward pass, 2 threads and 1 interleaved: the real-time targets
+    'ratio': ('bench_ratio.py', ['--rounds', '5'], ['--rounds', '11']),
     'scaling': ('bench_scaling.py', ['--quick'], []),
     'train': (
         'bench_train.py',
@@ -72,6 +74,8 @@ Row = tuple[str, str, float, str, str]  # area, case, value, unit, target ('' = 
 def _fmt(value: float) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return 'n/a'
+    if abs(value) < 1:  # ratios, differences: three significant digits
+        return f'{value:.3g}'
     return f'{value:,.1f}' if abs(value) < 1e5 else f'{value:,.0f}'
 
 
@@ -137,6 +141,18 @@ def rows_model(d: dict) -> list[Row]:
     return out
 
 
+def rows_ratio(d: dict) -> list[Row]:
+    out = []
+    size = 'x'.join(str(v) for v in d.get('size', ()))
+    for r in d.get('rows', []):
+        case = f'{r["case"]} {size}, {r["threads"]} threads'
+        target = f'<= {r["target_ratio"]:g}' if r.get('target_ratio') else ''
+        out.append(('ratio', f'{case}: ms', r['ms_median'], 'ms (median)', ''))
+        if r['case'] != 'resnet18':
+            out.append(('ratio', f'{case}: / ResNet-18', r['ratio_median'], 'x', target))
+    return out
+
+
 def rows_scaling(d: dict) -> list[Row]:
     out = []
     for r in d.get('rows', []):
@@ -197,6 +213,7 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'decoders': ('decoders.json', rows_decoders),
     'voxel': ('voxel.json', rows_voxel),
     'model': ('model.json', rows_model),
+    'ratio': ('ratio.json', rows_ratio),
     'scaling': ('scaling.json', rows_scaling),
     'train': ('train.json', rows_train),
     'node': ('node.json', rows_node),

@@ -1,0 +1,164 @@
+"""Real-time costs as ratios to a ResNet-18 forward pass, measured interleaved in one process.
+
+    tools/run.sh .venv/bin/python bench/bench_ratio.py                 # 2 threads and 1
+    tools/run.sh .venv/bin/python bench/bench_ratio.py --rounds 9 --cases fast threshold
+
+Milliseconds move with the machine and with whatever else runs on it; a ratio to a fixed
+yardstick measured beside it moves far less. The yardstick: ResNet-18 (torchvision layout,
+random weights, eval, batch 1, 224 x 224, plain torch; bench/resnet18.py). Each round runs, for
+each torch thread count in turn, the yardstick and then every case once; a case's ratio is the
+median over the rounds of (case / the yardstick of its round). numba's kernels get the same
+thread count. The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the
+same seed every run) with 14 timestamps across it.
+
+Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames) <= 0.5, goal 0.3;
+``default`` (the shipped model) <= 3; ``edi`` (EDI with automatic c, 14 frames) <= 0.3;
+``threshold`` (the contrast-threshold estimate alone) <= 0.1. Prints a table, writes
+bench/results/ratio.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from common import machine_info
+from resnet18 import ResNet18, resnet18_input
+
+from deblursr_core.compiled import numba
+from deblursr_core.data.generate import generate_sample
+from deblursr_core.data.synth import SampleConfig
+from deblursr_core.deblurrer import Deblurrer, prepare_inputs
+from deblursr_core.edi import EDI
+from deblursr_core.threshold import estimate_contrast_threshold
+
+CASES = ('fast', 'default', 'edi', 'threshold')
+TARGETS = {'fast': 0.5, 'default': 3.0, 'edi': 0.3, 'threshold': 0.1}
+GOALS = {'fast': 0.3}
+HEIGHT, WIDTH, FRAMES = 260, 346, 14
+
+
+def exposure(seed: int = 7, index: int = 1) -> dict:
+    """The simulated 260 x 346 exposure every case deblurs (about 2 s to make)."""
+    cfg = SampleConfig(height=HEIGHT, width=WIDTH, internal_rate=4)
+    return generate_sample('test', index, seed, cfg)
+
+
+def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
+    blurry, events = sample['blurry'], sample['events']
+    window = tuple(int(t) for t in sample['exposure_ns'])
+    stamps = np.linspace(*window, FRAMES).astype(np.int64)
+    frame, inside, (t0, t1) = prepare_inputs(blurry, events, window)
+    cases: dict[str, Callable] = {}
+    for name in names:
+        if name in ('fast', 'default'):
+            model = Deblurrer.load(name)
+            model.warm_up()
+            cases[name] = lambda m=model: m.deblur(blurry, events, window, stamps)
+        elif name == 'edi':
+            cases[name] = lambda: EDI().deblur(blurry, events, window, stamps)
+        elif name == 'threshold':
+            cases[name] = lambda: estimate_contrast_threshold(frame, inside, t0, t1)
+    return cases
+
+
+def set_threads(threads: int) -> None:
+    torch.set_num_threads(threads)
+    if numba is not None:
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+
+def measure(cases: dict[str, Callable], threads: list[int], rounds: int) -> list[dict]:
+    net = ResNet18().eval()
+    image = resnet18_input()
+
+    def yardstick() -> None:
+        with torch.inference_mode():
+            net(image)
+
+    times = {(n, name): [] for n in threads for name in ('resnet18', *cases)}
+    for n in threads:  # warm-up: first calls compile and allocate
+        set_threads(n)
+        yardstick()
+        for run in cases.values():
+            run()
+    for _ in range(rounds):
+        for n in threads:
+            set_threads(n)
+            for name, run in (('resnet18', yardstick), *cases.items()):
+                start = time.perf_counter()
+                run()
+                times[n, name].append((time.perf_counter() - start) * 1e3)
+    rows = []
+    for n in threads:
+        base = times[n, 'resnet18']
+        for name in ('resnet18', *cases):
+            ms = times[n, name]
+            ratio = statistics.median(m / b for m, b in zip(ms, base, strict=True))
+            rows.append(
+                {
+                    'case': name,
+                    'threads': n,
+                    'ms_median': statistics.median(ms),
+                    'ms_min': min(ms),
+                    'ratio_median': ratio,
+                    'target_ratio': TARGETS.get(name),
+                    'goal_ratio': GOALS.get(name),
+                }
+            )
+    return rows
+
+
+def _check(row: dict) -> str:
+    target = row['target_ratio']
+    if target is None:
+        return ''
+    return 'ok' if row['ratio_median'] <= target else 'ABOVE'
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--cases', nargs='+', choices=CASES, default=list(CASES))
+    parser.add_argument('--threads', nargs='+', type=int, default=[2, 1])
+    parser.add_argument('--rounds', type=int, default=5)
+    parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'ratio.json'))
+    args = parser.parse_args(argv)
+    load_before = os.getloadavg()[0]
+    sample = exposure()
+    cases = make_cases(sample, args.cases)
+    rows = measure(cases, args.threads, args.rounds)
+    print(
+        f'{HEIGHT}x{WIDTH}, {FRAMES} frames, {sample["events"].size:,} events; '
+        f'{args.rounds} rounds; load average {load_before:.1f} before, '
+        f'{os.getloadavg()[0]:.1f} after'
+    )
+    print(f'{"case":>10} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
+    for row in rows:
+        target = f'<= {row["target_ratio"]:g}' if row['target_ratio'] else ''
+        print(
+            f'{row["case"]:>10} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
+            f'{row["ms_min"]:>8.1f} {row["ratio_median"]:>7.3f} {target:>7} {_check(row)}'
+        )
+    result = {
+        'machine': machine_info(torch=torch.__version__, load_average_before=load_before),
+        'size': [HEIGHT, WIDTH],
+        'frames': FRAMES,
+        'events': int(sample['events'].size),
+        'rounds': args.rounds,
+        'rows': rows,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + '\n')
+    print(f'wrote {out}')
+
+
+if __name__ == '__main__':
+    main()
