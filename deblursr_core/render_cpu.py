@@ -30,7 +30,7 @@ NORMALIZATION_CODES = {'exact': 0, 'discrete': 1, 'none': 2}
 AVAILABLE = numba is not None
 
 
-def _render_kernel(cells, blurry, tau, n, k, normalization, out):  # pragma: no cover - compiled
+def _render_kernel(cells, blurry, tau, n, k, normalization, ascending, out):  # pragma: no cover
     height, width = blurry.shape
     s = cells.shape[2]
     taps = k * k
@@ -59,26 +59,31 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, out):  # pragma: no 
                 edge += 2.0 * keypoints[i] / total
                 keypoints[i] = min(max(edge, -1.0), 1.0)
             keypoints[n] = 1.0
-            # The k x k neighbourhood of the blurry frame, replicate padding, row-major taps.
-            for dy in range(k):
-                yy = min(max(y + dy - radius, 0), height - 1)
-                for dx in range(k):
-                    xx = min(max(x + dx - radius, 0), width - 1)
-                    neighbourhood[dy * k + dx] = blurry[yy, xx]
-            # Segment coefficients: taps contracted with the neighbourhood; the intercepts are
-            # residual to the identity kernel (centre tap + 1).
-            for i in range(n):
-                m = 0.0
-                b = 0.0
-                for tap in range(taps):
-                    m += raw[n + i * taps + tap] * neighbourhood[tap]
-                    w = raw[n + n * taps + i * taps + tap]
-                    if tap == centre:
-                        w += 1.0
-                    b += w * neighbourhood[tap]
-                slope[i] = m
-                intercept[i] = b
-            pixel = blurry[y, x]
+            pixel = np.float64(blurry[y, x])
+            if taps == 1:  # one tap: the pixel itself (the same products as the loop below)
+                for i in range(n):
+                    slope[i] = raw[n + i] * pixel
+                    intercept[i] = (raw[2 * n + i] + 1.0) * pixel
+            else:
+                # The k x k neighbourhood of the blurry frame, replicate padding, row-major taps.
+                for dy in range(k):
+                    yy = min(max(y + dy - radius, 0), height - 1)
+                    for dx in range(k):
+                        xx = min(max(x + dx - radius, 0), width - 1)
+                        neighbourhood[dy * k + dx] = blurry[yy, xx]
+                # Segment coefficients: taps contracted with the neighbourhood; the intercepts
+                # are residual to the identity kernel (centre tap + 1).
+                for i in range(n):
+                    m = 0.0
+                    b = 0.0
+                    for tap in range(taps):
+                        m += raw[n + i * taps + tap] * neighbourhood[tap]
+                        w = raw[n + n * taps + i * taps + tap]
+                        if tap == centre:
+                            w += 1.0
+                        b += w * neighbourhood[tap]
+                    slope[i] = m
+                    intercept[i] = b
             if normalization == 0:  # exact IN: the exposure mean of L equals the blurry pixel
                 area = 0.0
                 for i in range(n):
@@ -89,9 +94,11 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, out):  # pragma: no 
                 for i in range(n):
                     intercept[i] += c
             mean = 0.0
+            segment = 0
             for j in range(frames):
                 t = tau[j]
-                segment = 0
+                if not ascending:  # else the segment only moves forward: carry it
+                    segment = 0
                 while segment < n - 1 and t >= keypoints[segment + 1]:
                     segment += 1
                 values[j] = intercept[segment] + slope[segment] * t
@@ -140,13 +147,15 @@ def render_cells(
     if threads is not None:
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     out = np.empty((tau.shape[0], height, width), dtype=np.float32)
+    tau = np.ascontiguousarray(tau, dtype=np.float32)
     _kernel(
         cells,
         np.ascontiguousarray(blurry, dtype=np.float32),
-        np.ascontiguousarray(tau, dtype=np.float32),
+        tau,
         n_segments,
         kernel_size,
         NORMALIZATION_CODES[normalization],
+        bool(np.all(tau[1:] >= tau[:-1])),  # the usual, ascending timestamps
         out,
     )
     return out

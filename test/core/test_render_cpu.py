@@ -37,14 +37,18 @@ def _random_model(cfg: ModelConfig, std: float = 0.5) -> DeblurSRNet:
     ],
 )
 @pytest.mark.parametrize('size', [(17, 23), (24, 32)])
-def test_the_fused_renderer_equals_the_torch_path(changes: dict, size: tuple) -> None:
+@pytest.mark.parametrize('ascending', [False, True])
+def test_the_fused_renderer_equals_the_torch_path(changes: dict, size: tuple, ascending) -> None:
     cfg = TINY.replace(**changes)
     net = _random_model(cfg)
     h, w = size
     blurry = torch.rand(1, 1, h, w)
     voxel = torch.poisson(torch.rand(1, cfg.event_channels, h, w) * 2)
-    # Both ends of the exposure, the middle, and timestamps in no particular order.
+    # Both ends of the exposure, the middle, and timestamps in no particular order (or sorted:
+    # the renderer then carries each pixel's segment from one timestamp to the next).
     tau = torch.tensor([-1.0, 1.0, 0.0, -0.37, 0.999, 0.5, -0.9999])
+    if ascending:
+        tau = tau.sort().values
     with torch.inference_mode():
         reference = net(blurry, voxel, tau)[0].clamp(0, 1).numpy()
         cells = net.predict_cells(blurry, voxel)[0].numpy()
