@@ -96,10 +96,13 @@ def _gradients_at_kernel(stack, weights, at, out):  # pragma: no cover - compile
     """``_gradient_at`` for each image of a (C, H, W) stack into out (2, C, M), the images
     spread over numba's threads."""
     channels, h, w = stack.shape
+    # Scratch for every channel, allocated here, on the calling thread: allocated inside the
+    # parallel loop it came from the worker threads' own malloc arenas, fresh pages every call
+    # (a page fault costs microseconds on a VM).
+    vertical = np.zeros((channels, w + weights.size), np.float32)
+    smooth = np.empty((channels, h + 2, w + 2), np.float32)
     for c in numba.prange(channels):
-        vertical = np.zeros(w + weights.size, np.float32)
-        smooth = np.empty((h + 2, w + 2), np.float32)
-        _gradient_at(stack[c], weights, at, out[0, c], out[1, c], vertical, smooth)
+        _gradient_at(stack[c], weights, at, out[0, c], out[1, c], vertical[c], smooth[c])
 
 
 def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cover - compiled
