@@ -22,7 +22,7 @@ The search is EDI's: a grid in log c, then golden-section steps between the best
 neighbours (phi interpolated, cubic in log c, between the grid's values).
 
 Agreement with the exact energy search, measured on simulated exposures (thresholds 0.1-0.5,
-ON != OFF): the same c within 1-2 % in the median; they part by up to about 20 % where a dark
+ON != OFF): the same c within 1-2 % in the median; they part by up to about 25 % where a dark
 latent falls below eps, which the exact energy floors and the first-order one does not
 (docs/PERFORMANCE.md has the figures).
 """
