@@ -227,7 +227,7 @@ class NodeParams:
     # Model
     model: str = _p(
         'fast',
-        'fast (keeps up on a CPU), default, edi (the EDI baseline, no weights) or a checkpoint '
+        'fast (the smaller, faster model), default, edi (the EDI baseline, no weights) or a checkpoint '
         'path',
     )
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
