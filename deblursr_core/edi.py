@@ -216,20 +216,8 @@ def energy_threshold(
         return edi_energy(latents.reshape(-1, h, w), active, moving)
 
     grid = np.linspace(*np.log(c_range), candidates)
-    best = int(np.argmin([energy(v) for v in grid]))
-    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-    golden = (np.sqrt(5.0) - 1.0) / 2.0
-    a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
-    energy_a, energy_b = energy(a), energy(b)
-    for _ in range(refinements):  # golden-section search in log c
-        if energy_a < energy_b:
-            hi, b, energy_b = b, a, energy_a
-            a = hi - golden * (hi - lo)
-            energy_a = energy(a)
-        else:
-            lo, a, energy_a = a, b, energy_b
-            b = lo + golden * (hi - lo)
-            energy_b = energy(b)
+    # golden-section search in log c
+    lo, hi = threshold.golden_section(energy, grid, [energy(v) for v in grid], refinements)
     return float(np.exp((lo + hi) / 2.0))
 
 

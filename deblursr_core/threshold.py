@@ -29,6 +29,8 @@ latent falls below eps, which the exact energy floors and the first-order one do
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -36,7 +38,7 @@ from deblursr_core import threshold_cpu as kernels
 from deblursr_core.errors import InputError
 from deblursr_core.events import time_index
 
-__all__ = ['C_RANGE', 'estimate_contrast_threshold', 'gaussian_weights']
+__all__ = ['C_RANGE', 'estimate_contrast_threshold', 'gaussian_weights', 'golden_section']
 
 C_RANGE = (0.05, 1.0)  # the search range of c (log units)
 LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity (as edi.LOG_EPS)
@@ -205,12 +207,24 @@ def estimate_contrast_threshold(
         seen[u] = problem.energy(float(np.exp(u)), phi, basis)
         return seen[u]
 
+    lo, hi = golden_section(energy, grid, grid_energy, refinements)
+    return float(np.exp(_parabola_minimum(seen, lo, hi)))
+
+
+def golden_section(
+    energy: Callable[[float], float],
+    grid: NDArray[np.float64],
+    grid_energy: Sequence[float],
+    steps: int,
+) -> tuple[float, float]:
+    """The bracket [lo, hi] around a minimum of ``energy``: the grid neighbours of the grid's best
+    value, narrowed by ``steps`` golden-section steps (EDI's search and this estimate share it)."""
     best = int(np.argmin(grid_energy))
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
     golden = (np.sqrt(5.0) - 1.0) / 2.0
     a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
     energy_a, energy_b = energy(a), energy(b)
-    for _ in range(refinements):
+    for _ in range(steps):
         if energy_a < energy_b:
             hi, b, energy_b = b, a, energy_a
             a = hi - golden * (hi - lo)
@@ -219,7 +233,7 @@ def estimate_contrast_threshold(
             lo, a, energy_a = a, b, energy_b
             b = lo + golden * (hi - lo)
             energy_b = energy(b)
-    return float(np.exp(_parabola_minimum(seen, lo, hi)))
+    return float(lo), float(hi)
 
 
 def _parabola_minimum(seen: dict[float, float], lo: float, hi: float) -> float:

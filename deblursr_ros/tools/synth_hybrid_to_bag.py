@@ -121,7 +121,7 @@ def simulate_hybrid(config: HybridConfig) -> HybridRecording:
     from deblursr_core.data.scene import random_scene
     from deblursr_core.sim import SimConfig, simulate_events
     from deblursr_ros.decoders import TRIGGER_DTYPE
-    from deblursr_ros.window import render_timestamps
+    from deblursr_ros.tools.synth_to_bag import render_exposures
 
     rng = np.random.default_rng(config.seed)
     hf, wf = config.frame_height, config.frame_width
@@ -163,21 +163,9 @@ def simulate_hybrid(config: HybridConfig) -> HybridRecording:
         return cv2.remap(canvas(t_ns), map_x, map_y, cv2.INTER_LINEAR)
 
     t0s = config.sensor_start_ns + period_ns * np.arange(config.frames, dtype=np.int64)
-    windows = np.stack([t0s, t0s + exposure_ns], axis=1)
-    blurry, truth, truth_ns = [], [], []
-    for t0, t1 in windows:
-        instants = t0 + ((2 * np.arange(config.blur_samples) + 1) * exposure_ns) // (
-            2 * config.blur_samples
-        )
-        blurry.append(np.mean([frame_view(int(t)) for t in instants], axis=0))
-        stamps = render_timestamps(int(t0), int(t1), config.ground_truth_per_frame)
-        truth.append(np.stack([frame_view(int(t)) for t in stamps]))
-        truth_ns.append(stamps)
-    margin_ns, step_ns = config.margin_us * 1000, config.sim_step_us * 1000
-    sim_ns = np.arange(
-        int(windows[0, 0]) - margin_ns, int(windows[-1, 1]) + margin_ns + 1, step_ns
+    windows, blurry, truth, truth_ns, sim_ns = render_exposures(
+        frame_view, t0s, exposure_ns, config
     )
-    sim_ns = np.union1d(sim_ns, np.concatenate(truth_ns))
     views = np.stack([event_view(int(t)) for t in sim_ns])
     events = simulate_events(views, sim_ns, SimConfig(), rng)
     events['t'] = events['t'] // 1000 * 1000  # the sensor counts microseconds
@@ -185,14 +173,7 @@ def simulate_hybrid(config: HybridConfig) -> HybridRecording:
     triggers['t'] = windows.ravel()
     triggers['id'] = TRIGGER_CHANNEL
     triggers['edge'] = np.tile([1, 0], config.frames)  # active high: rising opens the exposure
-    return HybridRecording(
-        np.stack(blurry).astype(np.float32),
-        windows,
-        np.stack(truth).astype(np.float32),
-        np.stack(truth_ns),
-        events,
-        triggers,
-    )
+    return HybridRecording(blurry, windows, truth, truth_ns, events, triggers)
 
 
 def write_hybrid_bag(

@@ -27,9 +27,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,7 +89,6 @@ def simulate_recording(config: SynthConfig) -> SynthRecording:
     """Renders the scene, blurs each exposure and simulates the events of the whole recording."""
     from deblursr_core.data.scene import random_scene
     from deblursr_core.sim import SimConfig, simulate_events
-    from deblursr_ros.window import render_timestamps
 
     rng = np.random.default_rng(config.seed)
     scene = random_scene(
@@ -115,6 +115,26 @@ def simulate_recording(config: SynthConfig) -> SynthRecording:
         return scene.render((t_ns - config.start_ns) / exposure_ns)
 
     t0s = config.start_ns + period_ns * np.arange(config.frames, dtype=np.int64)
+    windows, blurry, truth, truth_ns, sim_ns = render_exposures(render, t0s, exposure_ns, config)
+    events = simulate_events(np.stack([render(int(t)) for t in sim_ns]), sim_ns, SimConfig(), rng)
+    # A DAVIS clock counts microseconds (and libcaer_cmp carries them): put the events on that
+    # grid.
+    events['t'] = events['t'] // 1000 * 1000
+    return SynthRecording(blurry, windows, truth, truth_ns, events)
+
+
+def render_exposures(
+    render: Callable[[int], NDArray[np.float32]],
+    t0s: NDArray[np.int64],
+    exposure_ns: int,
+    config: Any,
+) -> tuple[NDArray, NDArray[np.float32], NDArray[np.float32], NDArray[np.int64], NDArray]:
+    """The frames of exposures starting at ``t0s``, from a sharp-frame renderer (t_ns -> frame):
+    (windows (F, 2), blurry (F, H, W), ground truth (F, N, H, W) and its stamps (F, N), the
+    simulator's instants). ``config`` gives blur_samples, ground_truth_per_frame, margin_us and
+    sim_step_us (SynthConfig, HybridConfig)."""
+    from deblursr_ros.window import render_timestamps
+
     windows = np.stack([t0s, t0s + exposure_ns], axis=1)
     blurry, truth, truth_ns = [], [], []
     for t0, t1 in windows:
@@ -130,19 +150,13 @@ def simulate_recording(config: SynthConfig) -> SynthRecording:
     sim_ns = np.arange(
         int(windows[0, 0]) - margin_ns, int(windows[-1, 1]) + margin_ns + 1, step_ns
     )
-    sim_ns = np.union1d(
-        sim_ns, np.concatenate(truth_ns)
-    )  # the truth instants are on the event path
-    events = simulate_events(np.stack([render(int(t)) for t in sim_ns]), sim_ns, SimConfig(), rng)
-    # A DAVIS clock counts microseconds (and libcaer_cmp carries them): put the events on that
-    # grid.
-    events['t'] = events['t'] // 1000 * 1000
-    return SynthRecording(
-        np.stack(blurry).astype(np.float32),
+    sim_ns = np.union1d(sim_ns, np.concatenate(truth_ns))  # the truth instants are on the path
+    return (
         windows,
+        np.stack(blurry).astype(np.float32),
         np.stack(truth).astype(np.float32),
         np.stack(truth_ns),
-        events,
+        sim_ns,
     )
 
 
