@@ -109,9 +109,11 @@ class ThresholdTracker:
     """The automatic threshold smoothed over consecutive windows (a live camera's c does not
     change from frame to frame, its per-window estimate does).
 
-    An exponential average of log c: ``value = exp(smoothing * log(previous) + (1 - smoothing) *
-    log(estimate))``; ``smoothing`` 0 = each window's own estimate. A window with fewer than
-    ``min_events`` events does not move it (with little motion every c explains the frame)."""
+    An exponential average of log c, of each polarity's: ``value = exp(smoothing *
+    log(previous) + (1 - smoothing) * log(estimate))``; ``smoothing`` 0 = each window's own
+    estimate. ``update`` takes one c or (c_on, c_off) and returns the same kind. A window with
+    fewer than ``min_events`` events does not move it (with little motion every c explains the
+    frame)."""
 
     def __init__(self, smoothing: float = 0.0, min_events: int = MIN_EVENTS_FOR_AN_ESTIMATE):
         if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)):
@@ -120,25 +122,36 @@ class ThresholdTracker:
             raise InputError(f'threshold smoothing must be in [0, 1), got {smoothing!r}')
         self.smoothing = float(smoothing)
         self.min_events = int(min_events)
-        self.value: float | None = None
+        self.pair: Thresholds | None = None
         self.updates = 0
 
-    def update(self, estimate: float, n_events: int) -> float:
-        """Fold in one window's estimate; returns the threshold to use for that window."""
-        estimate = _check_one('threshold estimate', estimate)
-        if n_events < self.min_events:  # no evidence: the history if any, else this window's
-            return estimate if self.value is None else self.value
-        if self.value is None:
-            self.value = estimate
-        else:
-            a = self.smoothing
-            self.value = float(math.exp(a * math.log(self.value) + (1 - a) * math.log(estimate)))
-        self.updates += 1
-        return self.value
+    @property
+    def value(self) -> float | None:
+        """The smoothed threshold (the geometric mean of ON and OFF), None before any."""
+        return None if self.pair is None else math.sqrt(self.pair[0] * self.pair[1])
+
+    def update(self, estimate: float | Sequence[float], n_events: int) -> Any:
+        """Fold in one window's estimate; returns the threshold(s) to use for that window."""
+        single = isinstance(estimate, (int, float)) and not isinstance(estimate, bool)
+        pair = check_thresholds(estimate, 'threshold estimate')
+        if pair is None:
+            raise InputError('threshold estimate must be a number or (on, off), got None')
+        if n_events >= self.min_events:
+            if self.pair is None:
+                self.pair = pair
+            else:
+                a = self.smoothing
+                self.pair = tuple(  # type: ignore[assignment]
+                    math.exp(a * math.log(old) + (1 - a) * math.log(new))
+                    for old, new in zip(self.pair, pair, strict=True)
+                )
+            self.updates += 1
+        used = pair if self.pair is None else self.pair  # too few events: history, else this
+        return math.sqrt(used[0] * used[1]) if single else used
 
     def reset(self) -> None:
         """Forget the history (a new recording, a restarted driver, another camera)."""
-        self.value, self.updates = None, 0
+        self.pair, self.updates = None, 0
 
 
 def make_threshold_aware(

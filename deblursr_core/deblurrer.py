@@ -35,7 +35,7 @@ from deblursr_core.frame_noise import check_frame_noise, denoise_frame
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
-from deblursr_core.threshold import estimate_contrast_threshold
+from deblursr_core.threshold import estimate_thresholds
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
 __all__ = [
@@ -289,15 +289,15 @@ class Deblurrer:
         """The (ON, OFF) thresholds a deblur of this window uses and where they come from:
         ``contrast_threshold`` (this call), else the Deblurrer's, else an estimate from the frame
         and events (smoothed by ``threshold_tracker``). {'on', 'off', 'source': 'given' |
-        'estimated' | 'unused'}, and for an estimate 'estimate', this window's own."""
+        'estimated' | 'unused'}, and for an estimate 'estimate', this window's own (ON, OFF)."""
         if not self.takes_threshold:
             return {'on': None, 'off': None, 'source': 'unused'}
         given = check_thresholds(contrast_threshold) or self.contrast_threshold
         if given is not None:
             return {'on': given[0], 'off': given[1], 'source': 'given'}
-        estimate = estimate_contrast_threshold(frame, window, *exposure)
-        c = self.threshold_tracker.update(estimate, int(window.size))
-        return {'on': c, 'off': c, 'source': 'estimated', 'estimate': estimate}
+        estimate = estimate_thresholds(frame, window, *exposure)
+        on, off = self.threshold_tracker.update(estimate, int(window.size))
+        return {'on': on, 'off': off, 'source': 'estimated', 'estimate': estimate}
 
     def warm_up(self) -> None:
         """Run one tiny deblur so that nothing is compiled or first touched on the first real

@@ -198,10 +198,11 @@ def energy_threshold(
     candidates: int = 16,
     references: int = 8,
     refinements: int = 10,
+    smoothing: float = SMOOTHING,
 ) -> float:
     """The c minimizing ``edi_energy`` exactly: ``candidates`` log-spaced values over
     ``c_range``, then ``refinements`` golden-section steps between the best one's neighbours, on
-    ``references`` latent frames. ``frame`` (H, W) in [0, 1], ``window`` the exposure's
+    ``references`` latent frames, the energy's Gaussian of ``smoothing`` pixels. ``frame`` (H, W) in [0, 1], ``window`` the exposure's
     validated events. The reference of ``threshold.estimate_contrast_threshold``."""
     h, w = frame.shape
     frame = np.asarray(frame, dtype=np.float64)
@@ -213,7 +214,7 @@ def energy_threshold(
 
     def energy(log_c: float) -> float:
         latents = _latent(frame, integrals, counts, float(np.exp(log_c)))
-        return edi_energy(latents.reshape(-1, h, w), active, moving)
+        return edi_energy(latents.reshape(-1, h, w), active, moving, smoothing)
 
     grid = np.linspace(*np.log(c_range), candidates)
     # golden-section search in log c

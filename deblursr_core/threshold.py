@@ -30,6 +30,7 @@ latent falls below eps, which the exact energy floors and the first-order one do
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,11 +39,27 @@ from deblursr_core import threshold_cpu as kernels
 from deblursr_core.errors import InputError
 from deblursr_core.events import time_index
 
-__all__ = ['C_RANGE', 'estimate_contrast_threshold', 'gaussian_weights', 'golden_section']
+__all__ = [
+    'C_RANGE',
+    'SENSOR_SMOOTHING',
+    'balance_polarities',
+    'estimate_contrast_threshold',
+    'estimate_thresholds',
+    'gaussian_weights',
+    'golden_section',
+    'polarity_ratio',
+]
 
 C_RANGE = (0.05, 1.0)  # the search range of c (log units)
 LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity (as edi.LOG_EPS)
 SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent (as edi.SMOOTHING)
+# sigma for a real sensor's events (``estimate_thresholds``, the models' automatic threshold).
+# The EDI model's own per-pixel error (per-pixel thresholds, noise events) grows with a pixel's
+# event count and is high-frequency; a wrong c's ghost edges are not. At 0.7 the search read c
+# up to 2x low under 8 % mismatch or 50-100 px of motion; 1.2 cut the rms log error from 0.35
+# to 0.23 on simulated 40 ms exposures (thresholds 0.1-0.5, mismatch, noise, refractory, large
+# motion). On ideal events (no mismatch, no noise) it reads c within about 8 % instead of 2 %.
+SENSOR_SMOOTHING = 1.2
 MASK_MARGIN = 2  # event masks are dilated by this many pixels (as edi.MASK_MARGIN)
 REFERENCES = 8  # reference latent frames, at event-count quantiles of the exposure
 CANDIDATES = 8  # log-spaced values of c on the grid
@@ -51,6 +68,12 @@ REFINEMENTS = 4  # golden-section steps between the grid neighbours of the best 
 INTERPOLATION_POINTS = 4  # grid values of phi(c) in its Lagrange interpolation (cubic in log c)
 RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, the exact one)
 MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
+# c_off / c_on from the event counts: ratios within this factor of 1 are read as 1 (scenes that
+# darken or brighten during an exposure tilt the counts by up to about 1.4 on symmetric sensors:
+# measured on simulated 40 ms exposures), and the ratio is clipped to this range
+POLARITY_DEAD_ZONE = 1.4
+POLARITY_RATIO_RANGE = (1.0 / 3.0, 3.0)
+MIN_EVENTS_PER_POLARITY = 100
 
 
 def gaussian_weights(sigma: float) -> NDArray[np.float64]:
@@ -67,13 +90,21 @@ class _Problem:
     A and D_r (R, M) there; the P pixels of the box with events (box-flat ``local``): beta, top
     level, histogram (``hist[offset[k]:offset[k + 1]]``: levels top - extent + 1 .. top)."""
 
-    def __init__(self, frame: NDArray, window: NDArray, t0: int, t1: int, references: int):
+    def __init__(
+        self,
+        frame: NDArray,
+        window: NDArray,
+        t0: int,
+        t1: int,
+        references: int,
+        smoothing: float = SMOOTHING,
+    ):
         h, w = frame.shape
         t, x, y, p = window['t'], window['x'], window['y'], window['p']
         snap, win_lo, win_hi = _reference_indices(t, references)
         state = kernels.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
         grown = kernels.dilated_masks(state, h, w, MASK_MARGIN)
-        self.weights = gaussian_weights(SMOOTHING).astype(np.float32)
+        self.weights = gaussian_weights(smoothing).astype(np.float32)
         moving_rows = np.flatnonzero((grown >> 15).any(axis=1))
         self.padded = np.empty(0, np.int32)
         if moving_rows.size == 0:
@@ -164,13 +195,15 @@ def estimate_contrast_threshold(
     candidates: int = CANDIDATES,
     references: int = REFERENCES,
     refinements: int = REFINEMENTS,
+    smoothing: float = SMOOTHING,
 ) -> float:
     """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
 
     ``frame``: (H, W) float32 in [0, 1], the blurry frame; ``window``: the exposure's events
     (EVENT_DTYPE, inside [t0_ns, t1_ns], validated). The search: ``candidates`` log-spaced
     values over ``c_range``, then ``refinements`` golden-section steps between the best one's
-    neighbours, on ``references`` latent frames. Where nothing moves every c gives the blurry
+    neighbours, on ``references`` latent frames, the energy's Gaussian of ``smoothing`` pixels
+    (EDI's; ``SENSOR_SMOOTHING`` for a real sensor's noise). Where nothing moves every c gives the blurry
     frame: then the geometric mean of ``c_range``. Without numba: the exact energy search
     (``edi.energy_threshold``, about 100x slower)."""
     low, high = c_range
@@ -188,10 +221,17 @@ def estimate_contrast_threshold(
         from deblursr_core.edi import energy_threshold  # the exact search (edi imports this)
 
         return energy_threshold(
-            frame, window, t0_ns, t1_ns, c_range, candidates, references, refinements
+            frame, window, t0_ns, t1_ns, c_range, candidates, references, refinements, smoothing
         )
+    if not smoothing > 0:
+        raise InputError(f'smoothing must be a positive sigma in pixels, got {smoothing!r}')
     problem = _Problem(
-        np.ascontiguousarray(frame, np.float32), window, int(t0_ns), int(t1_ns), references
+        np.ascontiguousarray(frame, np.float32),
+        window,
+        int(t0_ns),
+        int(t1_ns),
+        references,
+        smoothing,
     )
     if problem.padded.size == 0:
         return neutral
@@ -209,6 +249,65 @@ def estimate_contrast_threshold(
 
     lo, hi = golden_section(energy, grid, grid_energy, refinements)
     return float(np.exp(_parabola_minimum(seen, lo, hi)))
+
+
+def polarity_ratio(window: NDArray) -> float:
+    """c_off / c_on read from the exposure's event counts: the same log-intensity change gives
+    c_off / c_on times as many ON events as OFF events where a scene's brightening and darkening
+    balance over an exposure (a moving camera's edges enter and leave). 1.0 within
+    ``POLARITY_DEAD_ZONE`` of 1, with fewer than ``MIN_EVENTS_PER_POLARITY`` events of a
+    polarity, or where the ratio is not trusted; clipped to ``POLARITY_RATIO_RANGE``."""
+    n_on = int(np.count_nonzero(window['p'] > 0))
+    n_off = int(window.size) - n_on
+    if min(n_on, n_off) < MIN_EVENTS_PER_POLARITY:
+        return 1.0
+    ratio = n_on / n_off
+    if 1.0 / POLARITY_DEAD_ZONE < ratio < POLARITY_DEAD_ZONE:
+        return 1.0
+    return float(np.clip(ratio, *POLARITY_RATIO_RANGE))
+
+
+def balance_polarities(window: NDArray, ratio: float) -> NDArray:
+    """The events of a sensor with c_off / c_on = ``ratio`` thinned to those of a symmetric one:
+    at each pixel every (1 / ratio)-th ON event is kept where ratio > 1 (each then stands for a
+    step of c_off), every ratio-th OFF event where ratio < 1 (a step of c_on), evenly in time
+    (the k-th event of the pixel is kept when floor(k f) steps up, f the kept fraction)."""
+    if ratio == 1.0 or window.size == 0:
+        return window
+    on = window['p'] > 0
+    thinned = np.flatnonzero(on if ratio > 1.0 else ~on)
+    fraction = 1.0 / ratio if ratio > 1.0 else ratio
+    pixel = (window['y'][thinned].astype(np.int64) << 32) | window['x'][thinned].astype(np.int64)
+    order = np.argsort(pixel, kind='stable')  # by pixel, in time order within each
+    sorted_pixel = pixel[order]
+    starts = np.flatnonzero(np.r_[True, sorted_pixel[1:] != sorted_pixel[:-1]])
+    rank = np.arange(1, sorted_pixel.size + 1) - np.repeat(
+        starts, np.diff(np.r_[starts, sorted_pixel.size])
+    )
+    dropped = np.floor(rank * fraction) == np.floor((rank - 1) * fraction)
+    keep = np.ones(window.size, dtype=bool)
+    keep[thinned[order[dropped]]] = False
+    return window[keep]
+
+
+def estimate_thresholds(
+    frame: NDArray[np.float32],
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    smoothing: float = SENSOR_SMOOTHING,
+    **search: Any,
+) -> tuple[float, float]:
+    """(c_on, c_off) for this exposure: their ratio from the event counts (``polarity_ratio``),
+    then EDI's energy search (``estimate_contrast_threshold``, ``search`` its other options) on the
+    events balanced to a symmetric sensor (``balance_polarities``), whose c is the threshold of
+    the thinned polarity's kept events. With a ratio of 1 this is the symmetric estimate."""
+    ratio = polarity_ratio(window)
+    balanced = balance_polarities(window, ratio)
+    c = estimate_contrast_threshold(frame, balanced, t0_ns, t1_ns, smoothing=smoothing, **search)
+    if ratio > 1.0:  # ON thinned: c is c_off
+        return c / ratio, c
+    return c, c * ratio
 
 
 def golden_section(

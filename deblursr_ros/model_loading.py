@@ -95,5 +95,8 @@ def threshold_report(model: Model) -> dict[str, object]:
         'contrast_threshold_source': used['source'],
     }
     if 'estimate' in used:
-        report['contrast_threshold_window_estimate'] = round(float(used['estimate']), 4)
+        estimate = used['estimate']
+        on, off = (estimate, estimate) if isinstance(estimate, (int, float)) else estimate
+        report['contrast_threshold_window_estimate_on'] = round(float(on), 4)
+        report['contrast_threshold_window_estimate_off'] = round(float(off), 4)
     return report

@@ -128,6 +128,16 @@ def test_the_tracker_smooths_log_c_and_ignores_windows_without_motion() -> None:
             ThresholdTracker(bad)
 
 
+def test_the_tracker_smooths_each_polarity_and_returns_what_it_was_given() -> None:
+    tracker = ThresholdTracker(smoothing=0.5, min_events=10)
+    assert tracker.update((0.1, 0.4), n_events=100) == pytest.approx((0.1, 0.4))
+    assert tracker.update((0.4, 0.1), n_events=100) == pytest.approx((0.2, 0.2))
+    assert tracker.value == pytest.approx(0.2)
+    assert tracker.update(0.8, n_events=100) == pytest.approx(0.4)  # one c: the geometric mean
+    with pytest.raises(InputError, match='threshold estimate'):
+        tracker.update((0.2, -0.1), n_events=100)
+
+
 def test_a_deblurrer_smooths_its_estimates_over_windows(scene) -> None:
     net, cfg = _threshold_model()
     ts = np.array(scene.exposure, dtype=np.int64)
@@ -136,8 +146,9 @@ def test_a_deblurrer_smooths_its_estimates_over_windows(scene) -> None:
     d.deblur(scene.blurry, scene.events, scene.exposure, ts)
     used = d.last_threshold
     assert used['source'] == 'estimated'
-    assert used['estimate'] == pytest.approx(scene.c, rel=0.25)
-    assert 0.1 < used['on'] < used['estimate']  # pulled toward the history
+    on, off = used['estimate']
+    assert np.sqrt(on * off) == pytest.approx(scene.c, rel=0.25)
+    assert 0.1 < used['on'] < on and 0.1 < used['off'] < off  # pulled toward the history
 
 
 def test_a_converted_checkpoint_renders_as_before_at_the_reference_threshold(

@@ -21,7 +21,12 @@ from deblursr_core.edi import (
 )
 from deblursr_core.errors import InputError
 from deblursr_core.events import make_events
-from deblursr_core.threshold import estimate_contrast_threshold
+from deblursr_core.threshold import (
+    balance_polarities,
+    estimate_contrast_threshold,
+    estimate_thresholds,
+    polarity_ratio,
+)
 
 pytestmark = pytest.mark.skipif(not threshold_cpu.AVAILABLE, reason='numba is not installed')
 
@@ -185,3 +190,71 @@ def test_edi_chooses_its_threshold_with_the_fast_estimate_unless_told_otherwise(
     assert exact.last_c == energy_threshold(frame, window, t0, t1)
     with pytest.raises(InputError, match=r"estimator must be one of \['fast', 'energy'\]"):
         EDI(estimator='guess')
+
+
+def _pixel_events(on_per_pixel: int, off_per_pixel: int, pixels: int = 4):
+    t, x, y, p = [], [], [], []
+    for k in range(pixels):
+        for i in range(on_per_pixel):
+            t.append(10 * i + k), x.append(k), y.append(1), p.append(1)
+        for i in range(off_per_pixel):
+            t.append(10 * i + k + 5), x.append(k), y.append(1), p.append(-1)
+    order = np.argsort(t, kind='stable')
+    return make_events(*(np.asarray(v)[order] for v in (t, x, y, p)))
+
+
+def test_the_polarity_ratio_is_read_from_the_counts_outside_the_dead_zone() -> None:
+    assert polarity_ratio(_pixel_events(60, 30)) == pytest.approx(2.0)
+    assert polarity_ratio(_pixel_events(30, 75)) == pytest.approx(0.4)
+    assert polarity_ratio(_pixel_events(36, 30)) == 1.0  # 1.2: a scene's brightening, not c
+    assert polarity_ratio(_pixel_events(200, 25)) == pytest.approx(3.0)  # clipped
+    assert polarity_ratio(_pixel_events(20, 2)) == 1.0  # too few OFF events to tell
+
+
+def test_balancing_keeps_every_kth_event_of_the_more_frequent_polarity_per_pixel() -> None:
+    window = _pixel_events(6, 3)
+    balanced = balance_polarities(window, 2.0)
+    on = balanced[balanced['p'] > 0]
+    assert (balanced['p'] < 0).sum() == 12  # OFF untouched
+    for k in range(4):
+        kept = on[on['x'] == k]['t']
+        assert kept.tolist() == [10 * i + k for i in (1, 3, 5)]  # the 2nd, 4th and 6th
+    assert np.all(np.diff(balanced['t']) >= 0)  # still in time order
+    off_thinned = balance_polarities(_pixel_events(3, 9), 1.0 / 3.0)
+    assert (off_thinned['p'] < 0).sum() == 12 and (off_thinned['p'] > 0).sum() == 12
+    assert balance_polarities(window, 1.0) is window
+
+
+@pytest.mark.parametrize(('c_pos', 'c_neg'), [(0.15, 0.3), (0.4, 0.2)])
+def test_the_pair_estimate_separates_on_from_off(c_pos: float, c_neg: float) -> None:
+    errors = []
+    for index in (0, 1):
+        frame, window, t0, t1 = _sample(c_pos, c_neg, index)
+        on, off = estimate_thresholds(frame, window, t0, t1)
+        assert (off / on > 1.4) == (c_neg > c_pos) and (on / off > 1.4) == (c_pos > c_neg)
+        errors += [abs(np.log(on / c_pos)), abs(np.log(off / c_neg))]
+    assert np.median(errors) < 0.3
+
+
+def test_on_a_symmetric_sensor_the_pair_estimate_is_the_single_estimate() -> None:
+    frame, window, t0, t1 = _sample(0.2, 0.2, 0)
+    assert polarity_ratio(window) == 1.0
+    c = estimate_contrast_threshold(frame, window, t0, t1, smoothing=threshold.SENSOR_SMOOTHING)
+    assert estimate_thresholds(frame, window, t0, t1) == (c, c)
+
+
+def test_the_sensor_smoothing_reads_c_closer_on_a_sensor_with_mismatch() -> None:
+    from deblursr_core.grid import CONDITIONS
+
+    mismatch = next(c for c in CONDITIONS if c.name == 'mismatch')  # sigma 0.08, c = 0.25
+    config = dataclasses.replace(mismatch.sample_config(), height=120, width=160)
+    edi_errors, sensor_errors = [], []
+    for index in range(4):
+        sample = generate_sample('test', index, 3, config)
+        frame, window, t0, t1 = _inputs(
+            sample['blurry'], sample['events'], tuple(sample['exposure_ns'])
+        )
+        edi_errors.append(abs(np.log(estimate_contrast_threshold(frame, window, t0, t1) / 0.25)))
+        on, off = estimate_thresholds(frame, window, t0, t1)
+        sensor_errors.append(abs(np.log(np.sqrt(on * off) / 0.25)))
+    assert np.mean(sensor_errors) < 0.75 * np.mean(edi_errors)  # measured: 0.54 against 1.02

@@ -104,14 +104,15 @@ def test_the_contrast_threshold_and_its_source_are_reported() -> None:
                 'on': 0.21,
                 'off': 0.21,
                 'source': 'estimated',
-                'estimate': 0.19,
+                'estimate': (0.19, 0.23),
             }
 
     statuses, _ = build_statuses(snapshot(threshold=threshold_report(Estimating())))
     values = _inference(statuses)
     assert values['contrast_threshold_on'] == 0.21
     assert values['contrast_threshold_source'] == 'estimated'
-    assert values['contrast_threshold_window_estimate'] == 0.19
+    assert values['contrast_threshold_window_estimate_on'] == 0.19
+    assert values['contrast_threshold_window_estimate_off'] == 0.23
     before_any_window, _ = build_statuses(snapshot())
     assert _inference(before_any_window)['contrast_threshold_source'] == NOT_MEASURED
 
