@@ -82,6 +82,14 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         print(f'real data -> {out}')
         return 0
 
+    motion = {
+        key: tuple(value)
+        for key, value in (
+            ('camera_speed', args.camera_speed),
+            ('object_speed', args.object_speed),
+        )
+        if value is not None
+    }
     cfg = SampleConfig(
         height=args.height,
         width=args.width,
@@ -89,6 +97,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         internal_rate=args.internal_rate,
         hr_scale=args.hr_scale,
         read_noise=args.read_noise,
+        **motion,
         sensor=_sim_config(args, REALISTIC_SENSOR),
     )
     randomize = None
@@ -222,6 +231,22 @@ def build_parser() -> argparse.ArgumentParser:
         '--hr-scale', type=int, default=1, help='also write high-resolution ground truth (x s)'
     )
     p.add_argument('--read-noise', type=float, default=0.01)
+    p.add_argument(
+        '--camera-speed',
+        type=float,
+        nargs=2,
+        metavar=('LOW', 'HIGH'),
+        default=None,
+        help='range of the camera blur, pixels per exposure (default: 4 24)',
+    )
+    p.add_argument(
+        '--object-speed',
+        type=float,
+        nargs=2,
+        metavar=('LOW', 'HIGH'),
+        default=None,
+        help="range of the moving objects' blur, pixels per exposure (default: 8 40)",
+    )
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--shard-size', type=int, default=64)
     p.add_argument(

@@ -237,4 +237,31 @@ def grid_markdown(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             f'{row["results"][m]["psnr"]:.2f} / {row["results"][m]["ssim"]:.3f}' for m in methods
         ]
         lines.append(f'| {row["description"]} | ' + ' | '.join(cells) + ' |')
+    lines += _margins(rows, methods)
     return '\n'.join(lines) + '\n'
+
+
+REFERENCE = 'EDI (true c)'  # the classical method given the sensor's threshold: the bar to beat
+
+
+def _margins(rows: list[dict[str, Any]], methods: list[str]) -> list[str]:
+    """Each learned row's PSNR minus EDI's with the true c, and the worst condition."""
+    learned = [m for m in methods if m not in ('blurry', REFERENCE, 'EDI (auto c)')]
+    if not rows or not learned or REFERENCE not in methods:
+        return []
+    lines = [
+        '',
+        f'PSNR minus {REFERENCE} (dB):',
+        '',
+        '| condition | ' + ' | '.join(learned) + ' |',
+        '|---|' + '---|' * len(learned),
+    ]
+    margins = {
+        m: [row['results'][m]['psnr'] - row['results'][REFERENCE]['psnr'] for row in rows]
+        for m in learned
+    }
+    for i, row in enumerate(rows):
+        cells = [f'{margins[m][i]:+.2f}' for m in learned]
+        lines.append(f'| {row["description"]} | ' + ' | '.join(cells) + ' |')
+    lines.append('| **worst** | ' + ' | '.join(f'{min(margins[m]):+.2f}' for m in learned) + ' |')
+    return lines

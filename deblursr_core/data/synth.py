@@ -63,6 +63,13 @@ class SampleConfig:
             raise ConfigError(f'intensity_gain must be > 0, got {self.intensity_gain!r}')
         if not (np.isfinite(self.read_noise) and self.read_noise >= 0):
             raise ConfigError(f'read_noise must be >= 0, got {self.read_noise!r}')
+        for name in ('camera_speed', 'object_speed'):
+            low, high = getattr(self, name)
+            if not (np.isfinite(low) and np.isfinite(high) and 0 <= low <= high):
+                raise ConfigError(
+                    f'{name} must be (low, high) pixels per exposure with 0 <= low <= high, '
+                    f'got {getattr(self, name)!r}'
+                )
         if self.internal_rate < 1 or self.n_frames < 2 or self.hr_scale < 1:
             raise ConfigError(
                 'need internal_rate >= 1, n_frames >= 2, hr_scale >= 1; '

@@ -161,6 +161,12 @@ def test_bad_requests_are_named(tmp_path):
         sources_for_split('val')
     with pytest.raises(ConfigError, match=r'sample size must be at least 8x8, got 4x32'):
         SampleConfig(height=4, width=32)
+    with pytest.raises(
+        ConfigError, match=r'camera_speed must be \(low, high\) pixels per exposure'
+    ):
+        SampleConfig(camera_speed=(30.0, 10.0))
+    with pytest.raises(ConfigError, match=r'object_speed must be \(low, high\)'):
+        SampleConfig(object_speed=(-1.0, 10.0))
     with pytest.raises(InputError, match=r'no shard_\*.npz in'):
         DeblurDataset(tmp_path)
     split = generate_split(tmp_path / 's', 'test', 1, TINY, seed=0, progress=False)
@@ -190,3 +196,17 @@ def test_luma_is_rounded_the_same_as_one_float32_operation_at_a_time() -> None:
         expected = np.float32(np.float32(wr * r) + np.float32(wg * g)) + np.float32(wb * b)
         assert value.tobytes() == np.float32(expected).tobytes()
     assert luma.dtype == np.float32 and luma.shape == (7, 9)
+
+
+def test_the_dataset_command_sets_the_motion_range(tmp_path) -> None:
+    from deblursr_core.cli import main
+
+    argv = ['dataset', '--out', str(tmp_path), '--train', '1', '--test', '0', '--height', '24',
+            '--width', '32', '--frames', '3', '--camera-speed', '40', '60', '--object-speed',
+            '0', '5']  # fmt: skip
+    assert main(argv) == 0
+    cfg = read_meta(tmp_path / 'train')['sample_config']
+    assert cfg['camera_speed'] == [40.0, 60.0] and cfg['object_speed'] == [0.0, 5.0]
+    assert main(argv[:-6]) == 0  # without them: the defaults
+    cfg = read_meta(tmp_path / 'train')['sample_config']
+    assert tuple(cfg['camera_speed']) == SampleConfig().camera_speed

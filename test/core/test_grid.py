@@ -57,3 +57,10 @@ def test_evaluate_grid_prints_one_row_per_condition_and_method(tmp_path, capsys)
     for row in rows:
         for scores in row['results'].values():
             assert np.isfinite(scores['psnr']) and 0 <= scores['ssim'] <= 1
+    margins = text.split('PSNR minus EDI (true c) (dB):')[1]  # the learned rows against the bar
+    assert '| fast | fast (true c) |' in margins
+    first = rows[0]['results']
+    expected = first['fast']['psnr'] - first['EDI (true c)']['psnr']
+    assert f'| threshold 0.10 | {expected:+.2f} |' in margins
+    worst = min(r['results']['fast']['psnr'] - r['results']['EDI (true c)']['psnr'] for r in rows)
+    assert f'| **worst** | {worst:+.2f} |' in margins
