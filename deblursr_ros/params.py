@@ -243,9 +243,10 @@ class NodeParams:
     contrast_threshold: float = _p(
         0.0,
         "the event camera's contrast threshold (log intensity per event) for a calibrated "
-        'sensor, the ON one where contrast_threshold_off differs; 0 = estimated from each '
-        "window (EDI's criterion) and smoothed over windows (threshold_smoothing); the shipped "
-        'models take it as input, EDI uses it as its c',
+        'sensor, the ON one where contrast_threshold_off differs; 0 = ON and OFF estimated from '
+        "each window (their ratio from the polarity counts, then EDI's criterion) and smoothed "
+        'over windows (threshold_smoothing); the shipped models take it as input, EDI uses it '
+        'as its c (its own estimate: one c)',
         low=0.0,
         high=5.0,
     )
@@ -257,8 +258,8 @@ class NodeParams:
     )
     threshold_smoothing: float = _p(
         0.8,
-        'weight of the history in the automatic threshold (an average of log c over '
-        'consecutive windows; 0 = each window its own estimate); reset when time steps back',
+        'weight of the history in the automatic threshold (an average of log c, per polarity, '
+        'over consecutive windows; 0 = each window its own estimate); reset when time steps back',
         low=0.0,
         high=0.99,
     )
