@@ -267,16 +267,25 @@ def polarity_ratio(window: NDArray) -> float:
     return float(np.clip(ratio, *POLARITY_RATIO_RANGE))
 
 
-def balance_polarities(window: NDArray, ratio: float) -> NDArray:
+def balance_polarities(
+    window: NDArray, ratio: float, shape: tuple[int, int] | None = None
+) -> NDArray:
     """The events of a sensor with c_off / c_on = ``ratio`` thinned to those of a symmetric one:
     at each pixel every (1 / ratio)-th ON event is kept where ratio > 1 (each then stands for a
     step of c_off), every ratio-th OFF event where ratio < 1 (a step of c_on), evenly in time
-    (the k-th event of the pixel is kept when floor(k f) steps up, f the kept fraction)."""
+    (the k-th event of the pixel is kept when floor(k f) steps up, f the kept fraction).
+    ``shape``: the sensor's (H, W) (default: the events' extent)."""
     if ratio == 1.0 or window.size == 0:
         return window
-    on = window['p'] > 0
-    thinned = np.flatnonzero(on if ratio > 1.0 else ~on)
-    fraction = 1.0 / ratio if ratio > 1.0 else ratio
+    thin_on = ratio > 1.0
+    fraction = 1.0 / ratio if thin_on else ratio
+    if kernels.AVAILABLE:
+        h, w = shape or (int(window['y'].max()) + 1, int(window['x'].max()) + 1)
+        keep = kernels.polarity_keep(
+            window['x'], window['y'], window['p'], w, h, thin_on, fraction
+        )
+        return window[keep]
+    thinned = np.flatnonzero((window['p'] > 0) == thin_on)
     pixel = (window['y'][thinned].astype(np.int64) << 32) | window['x'][thinned].astype(np.int64)
     order = np.argsort(pixel, kind='stable')  # by pixel, in time order within each
     sorted_pixel = pixel[order]
@@ -303,7 +312,7 @@ def estimate_thresholds(
     events balanced to a symmetric sensor (``balance_polarities``), whose c is the threshold of
     the thinned polarity's kept events. With a ratio of 1 this is the symmetric estimate."""
     ratio = polarity_ratio(window)
-    balanced = balance_polarities(window, ratio)
+    balanced = balance_polarities(window, ratio, frame.shape)
     c = estimate_contrast_threshold(frame, balanced, t0_ns, t1_ns, smoothing=smoothing, **search)
     if ratio > 1.0:  # ON thinned: c is c_off
         return c / ratio, c

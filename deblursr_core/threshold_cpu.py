@@ -25,6 +25,7 @@ __all__ = [
     'gradients_at',
     'level_sums',
     'pixel_pass',
+    'polarity_keep',
     'reference_stack',
 ]
 
@@ -355,6 +356,20 @@ def _energy_kernel(ax, ay, basis, phi, dx, dy, bits, c):  # pragma: no cover - c
     return parts.sum() / refs
 
 
+def polarity_keep(x, y, p, width, height, thin_on, fraction):  # pragma: no cover - compiled
+    """threshold.balance_polarities' mask in one pass over the events (time order): the k-th
+    event of the thinned polarity at a pixel is kept where floor(k * fraction) steps up."""
+    counts = np.zeros(width * height, np.int64)
+    keep = np.ones(x.size, np.bool_)
+    for i in range(x.size):
+        if (p[i] > 0) == thin_on:
+            pixel = np.int64(y[i]) * width + np.int64(x[i])
+            k = counts[pixel] + 1
+            counts[pixel] = k
+            keep[i] = np.floor(k * fraction) > np.floor((k - 1) * fraction)
+    return keep
+
+
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
@@ -363,6 +378,7 @@ if AVAILABLE:
     _gradient_at = _fast(_gradient_at_kernel)
     gradients_at = _parallel(_gradients_at_kernel)
     pixel_pass = _jit(_pixel_pass_kernel)
+    polarity_keep = _jit(polarity_keep)
     dilated_masks = _fast(_masks_kernel)
     box_tables = _jit(_box_tables_kernel)
     _level_pass = _jit(_level_pass_kernel)

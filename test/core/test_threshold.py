@@ -225,6 +225,15 @@ def test_balancing_keeps_every_kth_event_of_the_more_frequent_polarity_per_pixel
     assert balance_polarities(window, 1.0) is window
 
 
+@pytest.mark.parametrize('ratio', [2.0, 1.7, 0.45])
+def test_the_compiled_balancing_equals_numpys(monkeypatch, ratio: float) -> None:
+    _, window, _, _ = _sample(0.15, 0.3, 0)
+    compiled = balance_polarities(window, ratio, (96, 128))
+    monkeypatch.setattr(threshold_cpu, 'AVAILABLE', False)
+    assert np.array_equal(balance_polarities(window, ratio), compiled)
+    assert 0 < compiled.size < window.size
+
+
 @pytest.mark.parametrize(('c_pos', 'c_neg'), [(0.15, 0.3), (0.4, 0.2)])
 def test_the_pair_estimate_separates_on_from_off(c_pos: float, c_neg: float) -> None:
     errors = []
