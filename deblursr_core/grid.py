@@ -98,14 +98,20 @@ def grid_split(
     n_samples: int,
     seed: int = 0,
     sizes: tuple[tuple[int, int], ...] = SIZES,
+    images: str = 'eval',
 ) -> Path:
-    """The condition's held-out split under ``root``, generated unless it exists as asked."""
+    """The condition's split under ``root``, generated unless it exists as asked. ``images``:
+    'eval' (the held-out images: the grid) or 'train' (the training photographs: a validation
+    grid, for choosing settings without looking at the held-out one)."""
+    if images not in ('eval', 'train'):
+        raise InputError(f"grid images must be 'eval' or 'train', got {images!r}")
     out = Path(root) / condition.name
     cfg = condition.sample_config()
     try:
         meta = read_meta(out)
         if (
             meta.get('n_samples') == n_samples
+            and meta.get('split') == images
             and meta.get('seed') == seed
             and meta.get('sizes') == [list(size) for size in sizes]
             and meta.get('sample_config') == json.loads(json.dumps(cfg.to_dict()))
@@ -115,7 +121,7 @@ def grid_split(
         pass
     shard = max(1, -(-n_samples // len(sizes)))  # one shard per size
     return generate_split(
-        out, 'eval', n_samples, cfg, seed=seed, shard_size=shard, sizes=sizes, progress=False
+        out, images, n_samples, cfg, seed=seed, shard_size=shard, sizes=sizes, progress=False
     )
 
 
@@ -149,6 +155,13 @@ def add_grid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--grid-dir', default='data/grid', help='where the grid data is generated')
     p.add_argument('--grid-seed', type=int, default=0)
     p.add_argument(
+        '--grid-images',
+        choices=('eval', 'train'),
+        default='eval',
+        help="'eval': held-out images (the grid); 'train': the training photographs, a "
+        'validation grid for choosing settings (use another --grid-dir and --grid-seed)',
+    )
+    p.add_argument(
         '--grid-sizes',
         nargs='+',
         default=[f'{h}x{w}' for h, w in SIZES],
@@ -177,7 +190,9 @@ def run_grid(args: argparse.Namespace) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     for name in args.grid_conditions:
         condition = _BY_NAME[name]
-        split = grid_split(args.grid_dir, condition, args.grid_samples, args.grid_seed, sizes)
+        split = grid_split(
+            args.grid_dir, condition, args.grid_samples, args.grid_seed, sizes, args.grid_images
+        )
         samples = load_samples(split)
         sensor = condition.sample_config().sensor
         true_c = (sensor.contrast_pos, sensor.contrast_neg)

@@ -35,6 +35,20 @@ def test_a_condition_s_split_is_generated_once_and_then_reused(tmp_path) -> None
     assert (split / 'shard_00000.npz').stat().st_mtime_ns == stamp  # reused, not rewritten
 
 
+def test_a_validation_grid_is_made_from_the_training_photographs(tmp_path) -> None:
+    from deblursr_core.data.sources import sources_for_split
+
+    condition = next(c for c in CONDITIONS if c.name == 'c0.10')
+    held_out = grid_split(tmp_path / 'grid', condition, 1, sizes=((20, 24),))
+    validation = grid_split(tmp_path / 'val', condition, 1, 5, ((20, 24),), images='train')
+    training = {s.name for s in sources_for_split('train')}
+    assert read_meta(validation)['split'] == 'train'
+    assert {s['name'] for s in read_meta(validation)['sources']} <= training
+    assert not {s['name'] for s in read_meta(held_out)['sources']} & training
+    with pytest.raises(InputError, match="grid images must be 'eval' or 'train'"):
+        grid_split(tmp_path, condition, 1, images='test')
+
+
 def test_sizes_are_parsed_and_bad_ones_named() -> None:
     assert parse_size('180x240') == (180, 240)
     with pytest.raises(InputError, match='HEIGHTxWIDTH'):
