@@ -13,7 +13,8 @@ same seed every run) with 14 timestamps across it.
 
 Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames) <= 0.5, goal 0.3;
 ``default`` (the shipped model) <= 3; ``edi`` (EDI with automatic c, 14 frames) <= 0.3;
-``threshold`` (the contrast-threshold estimate alone) <= 0.1. Prints a table, writes
+``threshold`` (EDI's contrast-threshold estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF
+estimate, ``threshold.estimate_thresholds``: included in ``fast`` and ``default``) <= 0.1. Prints a table, writes
 bench/results/ratio.json.
 """
 
@@ -37,10 +38,10 @@ from deblursr_core.data.generate import generate_sample
 from deblursr_core.data.synth import SampleConfig
 from deblursr_core.deblurrer import Deblurrer, prepare_inputs
 from deblursr_core.edi import EDI
-from deblursr_core.threshold import estimate_contrast_threshold
+from deblursr_core.threshold import estimate_contrast_threshold, estimate_thresholds
 
-CASES = ('fast', 'default', 'edi', 'threshold')
-TARGETS = {'fast': 0.5, 'default': 3.0, 'edi': 0.3, 'threshold': 0.1}
+CASES = ('fast', 'default', 'edi', 'threshold', 'thresholds')
+TARGETS = {'fast': 0.5, 'default': 3.0, 'edi': 0.3, 'threshold': 0.1, 'thresholds': 0.1}
 GOALS = {'fast': 0.3}
 HEIGHT, WIDTH, FRAMES = 260, 346, 14
 
@@ -66,6 +67,8 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
             cases[name] = lambda: EDI().deblur(blurry, events, window, stamps)
         elif name == 'threshold':
             cases[name] = lambda: estimate_contrast_threshold(frame, inside, t0, t1)
+        elif name == 'thresholds':
+            cases[name] = lambda: estimate_thresholds(frame, inside, t0, t1)
     return cases
 
 
