@@ -84,14 +84,22 @@ def main() -> None:
         scores = ', '.join(f'{k} {v:.2f}' for k, v in row['psnr'].items())
         print(f'{split.name}: rms log error: {cells}' + (f'; PSNR: {scores}' if scores else ''))
     names = list(rows[0]['rms_log_error']) if rows else []
-    print('\n| condition | ' + ' | '.join(names) + ' |')
-    print('|---|' + '---|' * len(names))
+    truth = 'the true thresholds'
+    with_truth = bool(rows and truth in rows[0]['psnr'])
+    print(
+        '\nrms log error of the estimate' + (" / the model's PSNR given it" if with_truth else '')
+    )
+    print('| condition | ' + ' | '.join(names) + (f' | {truth} |' if with_truth else ' |'))
+    print('|---|' + '---|' * (len(names) + with_truth))
     for row in rows:
-        print(f'| {row["condition"]} | ' + ' | '.join(
-            f'{row["rms_log_error"][n]:.3f}' + (
-                f' / {row["psnr"][n]:.2f} dB' if n in row['psnr'] else ''
-            ) for n in names
-        ) + ' |')  # fmt: skip
+        cells = [
+            f'{row["rms_log_error"][n]:.3f}'
+            + (f' / {row["psnr"][n]:.2f} dB' if with_truth else '')
+            for n in names
+        ]
+        if with_truth:
+            cells.append(f'{row["psnr"][truth]:.2f} dB')
+        print(f'| {row["condition"]} | ' + ' | '.join(cells) + ' |')
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(
         json.dumps(
