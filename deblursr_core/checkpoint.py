@@ -14,8 +14,8 @@ import torch
 from torch import nn
 
 from deblursr_core.errors import CheckpointError, ConfigError
+from deblursr_core.network.build import Network, build_network
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import DeblurSRNet
 
 __all__ = ['CHECKPOINT_FORMAT', 'load_checkpoint', 'save_checkpoint']
 
@@ -69,7 +69,7 @@ def save_checkpoint(
 
 def load_checkpoint(
     path: str | os.PathLike[str], device: str | torch.device = 'cpu'
-) -> tuple[DeblurSRNet, ModelConfig, dict[str, Any]]:
+) -> tuple[Network, ModelConfig, dict[str, Any]]:
     """Load a checkpoint written by ``save_checkpoint``: the model (eval mode, on ``device``), its
     config and its metadata."""
     path = Path(path)
@@ -97,7 +97,7 @@ def load_checkpoint(
         cfg = ModelConfig.from_dict(payload['config'])
     except (ConfigError, TypeError) as error:
         raise CheckpointError(f'{path}: its config does not load: {error}') from error
-    model = DeblurSRNet(cfg)
+    model = build_network(cfg)
     try:
         model.load_state_dict(payload['state_dict'], strict=True)
     except RuntimeError as error:

@@ -148,6 +148,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         batch_size=args.batch_size,
         crop=(args.crop[0], args.crop[-1]),
+        frames_per_sample=args.frames_per_sample,
         lr=args.lr,
         warmup=args.warmup,
         precision=args.precision,
@@ -254,8 +255,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('train', help='train a model (DDP under torchrun)')
     p.add_argument('--data', required=True, help='training split directory')
     p.add_argument('--out', required=True, help='run directory (log.csv, state.pt, model.pt)')
-    p.add_argument('--preset', default='fast', help="ModelConfig preset: 'paper', 'base', 'fast'")
-    p.add_argument('--representation', choices=('spike', 'poly'), default=None)
+    p.add_argument(
+        '--preset',
+        default='fast',
+        help="ModelConfig preset: 'paper', 'base', 'mid', 'fast' or 'esl' (the eSL-Net baseline)",
+    )
+    p.add_argument(
+        '--representation',
+        choices=('spike', 'poly', 'esl'),
+        default=None,
+        help="'spike' (DeblurSR), 'poly' (the E-CIR-style polynomial head) or 'esl' (the eSL-Net "
+        'baseline; --preset esl has its sizes)',
+    )
     p.add_argument(
         '--no-ak', action='store_true', help='ablation: heuristic keypoints from event times'
     )
@@ -272,6 +283,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--max-minutes', type=float, default=None)
     p.add_argument('--batch-size', type=int, default=4)
     p.add_argument('--crop', type=int, nargs='+', default=[64, 64], help='H [W]')
+    p.add_argument(
+        '--frames-per-sample',
+        type=int,
+        default=0,
+        help="supervise this many of each sample's ground-truth frames per step, drawn at random "
+        '(0: all); eSL-Net runs once per frame, so this sets its cost',
+    )
     p.add_argument('--lr', type=float, default=1e-4)
     p.add_argument(
         '--warmup',

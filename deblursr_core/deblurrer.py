@@ -32,8 +32,9 @@ from deblursr_core.contrast import (
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame
+from deblursr_core.network.build import Network
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
+from deblursr_core.network.model import autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.threshold import estimate_contrast_threshold
 from deblursr_core.voxel import Voxelizer, voxelize_events_torch
@@ -148,7 +149,7 @@ class Deblurrer:
 
     def __init__(
         self,
-        model: DeblurSRNet,
+        model: Network,
         cfg: ModelConfig,
         device: str | torch.device = 'cpu',
         meta: dict[str, Any] | None = None,
@@ -252,7 +253,7 @@ class Deblurrer:
     @classmethod
     def from_model(
         cls,
-        model: DeblurSRNet,
+        model: Network,
         cfg: ModelConfig,
         device: str | torch.device = 'cpu',
         precision: str = 'fp32',

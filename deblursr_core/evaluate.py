@@ -166,11 +166,11 @@ def blurry_predictor(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
 
 
 def model_predictor(deblurrer: Deblurrer, true_c: bool = False) -> Predictor:
-    """DeblurSR renders at the output resolution itself; the polynomial head has no
-    super-resolution of its own (as E-CIR), so its frames are upsampled bicubically.
+    """DeblurSR and eSL-Net render at the output resolution themselves; the polynomial head
+    has no super-resolution of its own (as E-CIR), so its frames are upsampled bicubically.
     ``true_c``: the model is given each sample's true (ON, OFF) thresholds (a calibrated
     sensor) instead of estimating them."""
-    native_sr = deblurrer.cfg.representation == 'spike'
+    native_sr = deblurrer.cfg.representation != 'poly'
 
     def predict(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
         blurry, events, exposure, ts = _inputs(sample)

@@ -34,8 +34,9 @@ from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
 from deblursr_core.data.dataset import DeblurDataset
 from deblursr_core.data.shards import read_meta
 from deblursr_core.errors import ConfigError, InputError
+from deblursr_core.network.build import build_network
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import DeblurSRNet, autocast_dtype_for
+from deblursr_core.network.model import autocast_dtype_for
 
 __all__ = ['TrainConfig', 'lr_at', 'model_config_for', 'train']
 
@@ -53,6 +54,9 @@ class TrainConfig:
     max_minutes: float | None = None  # hard stop on wall time (the schedule still follows steps)
     batch_size: int = 4  # per process
     crop: tuple[int, int] = (64, 64)
+    frames_per_sample: int = 0  # > 0: each step supervises this many of each sample's ground-
+    #                             truth frames, drawn at random (0: all); a network that runs
+    #                             once per timestamp (eSL-Net) then costs this many passes
     lr: float = 1e-4  # the paper's Adam learning rate
     milestones: tuple[float, ...] = (
         0.4,
@@ -120,7 +124,20 @@ def _batch(ds: DeblurDataset, cfg: TrainConfig, rank: int, step: int) -> dict[st
     rng = np.random.default_rng([cfg.seed, rank, step])
     indices = rng.integers(0, len(ds), size=cfg.batch_size)
     items = [ds.item(int(i), rng) for i in indices]
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    batch = {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    n = batch['tau'].shape[1]
+    if 0 < cfg.frames_per_sample < n:
+        # drawn after the items, from the same per-step stream: resume stays exact
+        picks = np.stack(
+            [np.sort(rng.choice(n, cfg.frames_per_sample, replace=False)) for _ in indices]
+        )
+        index = torch.from_numpy(picks)
+        for key in ('tau', 'sharp', 'sharp_hr'):
+            if key in batch:
+                value = batch[key]
+                gather = index.view(*index.shape, *([1] * (value.dim() - 2)))
+                batch[key] = value.gather(1, gather.expand(-1, -1, *value.shape[2:]))
+    return batch
 
 
 PSNR_EPS = 1.0 / (12 * 255.0**2)  # an 8-bit level's quantization noise: no frame's MSE is below it
@@ -213,6 +230,9 @@ def train(
         raise ConfigError(
             f'steps and batch_size must be >= 1, got {cfg.steps} and {cfg.batch_size}'
         )
+    fps = cfg.frames_per_sample
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 0:
+        raise ConfigError(f'frames_per_sample must be an integer >= 0 (0: all), got {fps!r}')
     if not (cfg.lr_supervision or cfg.hr_supervision):
         raise ConfigError('nothing to learn from: enable lr_supervision and/or hr_supervision')
     if cfg.loss not in LOSSES:
@@ -239,7 +259,7 @@ def train(
         threshold_jitter=model_cfg.threshold_reference > 0,
     )
     torch.manual_seed(cfg.seed)
-    model = DeblurSRNet(model_cfg).to(device)
+    model = build_network(model_cfg).to(device)
     model.autocast_dtype = autocast_dtype
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     out = Path(cfg.out)

@@ -15,7 +15,7 @@ from deblursr_core.errors import ConfigError
 __all__ = ['PRESETS', 'ModelConfig']
 
 _CHOICES = {
-    'representation': ('spike', 'poly'),
+    'representation': ('spike', 'poly', 'esl'),
     'voxel_mode': ('count', 'bilinear'),
     'unet_norm': ('batch', 'none'),
     'unet_up': ('transpose', 'resize'),
@@ -36,7 +36,8 @@ _RETIRED: dict[str, Any] = {
 class ModelConfig:
     """Sizes and switches of DeblurSRNet; defaults are the paper's model (with our corrections)."""
 
-    representation: str = 'spike'  # 'spike' (DeblurSR) or 'poly' (E-CIR-style polynomial head)
+    representation: str = 'spike'  # 'spike' (DeblurSR), 'poly' (E-CIR-style polynomial head) or
+    #                                'esl' (the eSL-Net baseline, network/esl.py: no backbone or head)
     n_segments: int = 10  # n: linear segments per pixel (spike)
     kernel_size: int = 3  # k: k x k spatial kernel per pixel and time (KS); 1 = the ablation
     poly_degree: int = 10  # degree of the polynomial head (poly)
@@ -64,6 +65,10 @@ class ModelConfig:
     input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
     #                           event channels) to the upsampled features before the head: with a
     #                           coarse backbone, per-pixel parameters still see pixel-exact events
+    esl_channels: int = 40  # eSL-Net: image-domain channels (the dictionary's atoms' space)
+    esl_atoms: int = 128  # eSL-Net: sparse-code channels
+    esl_iterations: int = 25  # eSL-Net: unrolled shrinkage iterations (weights shared)
+    esl_upsample: int = 1  # eSL-Net: the pixel-shuffle factor it is built for (1, 2 or 4)
     threshold_reference: float = 0.0  # > 0: the network sees each polarity's counts times
     #                    c / threshold_reference, c the sensor's (ON, OFF) contrast threshold
     #                    (contrast.py): log-intensity change, correct on any sensor; 0 = raw
@@ -74,7 +79,16 @@ class ModelConfig:
             value = getattr(self, name)
             if value not in choices:
                 raise ConfigError(f'{name} must be one of {choices}, got {value!r}')
-        positive = ('n_segments', 'poly_degree', 'bins', 'feature_dim', 'decoder_out')
+        positive = (
+            'n_segments',
+            'poly_degree',
+            'bins',
+            'feature_dim',
+            'decoder_out',
+            'esl_channels',
+            'esl_atoms',
+            'esl_iterations',
+        )
         for name in (*positive, 'backbone_scale', 'unet_kernel', 'kernel_size'):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -117,8 +131,10 @@ class ModelConfig:
             raise ConfigError(
                 "input_skip=True needs head_grid='output' (the head per output pixel)"
             )
-        if self.representation == 'poly' and self.keypoints != 'auto':
+        if self.representation != 'spike' and self.keypoints != 'auto':
             raise ConfigError("keypoints='heuristic' only applies to representation='spike'")
+        if self.esl_upsample not in (1, 2, 4) or isinstance(self.esl_upsample, bool):
+            raise ConfigError(f'esl_upsample must be 1, 2 or 4, got {self.esl_upsample!r}')
 
     @property
     def event_channels(self) -> int:
@@ -171,7 +187,8 @@ class ModelConfig:
     @classmethod
     def preset(cls, name: str, **changes: Any) -> ModelConfig:
         """'paper' (the paper's sizes, ~20 M parameters), 'base' (the shipped default, 3.3 M),
-        'mid' (0.53 M), 'fast' (the shipped real-time model, 0.15 M)."""
+        'mid' (0.53 M), 'fast' (the shipped real-time model, 0.15 M), 'esl' (the eSL-Net
+        baseline, small enough to train on a CPU)."""
         if name not in PRESETS:
             raise ConfigError(f'unknown preset {name!r}: choose one of {sorted(PRESETS)}')
         return cls(**{**PRESETS[name], **changes})
@@ -221,5 +238,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         'backbone_scale': 2,
         'head_grid': 'subpixel',
         'head_hidden': 48,
+    },
+    # The eSL-Net baseline (network/esl.py) at CPU size: 16 image channels, 32 code channels, 8
+    # unrolled iterations (the released network: 40, 128, 25). Count voxels: its event input is
+    # the signed event count from each output time to each bin edge, exact at the edges.
+    # Threshold-aware from the start (contrast.py): trained on the 0.27 splits, told c elsewhere.
+    'esl': {
+        'representation': 'esl',
+        'bins': 16,
+        'esl_channels': 16,
+        'esl_atoms': 32,
+        'esl_iterations': 8,
+        'threshold_reference': 0.27,
     },
 }

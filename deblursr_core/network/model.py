@@ -23,7 +23,15 @@ from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
 from deblursr_core.spiking import keypoints_from_logits, render_spikes
 
-__all__ = ['PRECISIONS', 'DeblurSRNet', 'Representation', 'autocast_dtype_for', 'coordinate_grid']
+__all__ = [
+    'PRECISIONS',
+    'DeblurSRNet',
+    'Representation',
+    'autocast_dtype_for',
+    'check_network_inputs',
+    'coordinate_grid',
+    'output_frame',
+]
 
 # The autocast dtype of each precision (`deblursr train --precision`, `Deblurrer(precision=)`).
 # bfloat16 keeps float32's range, so training needs no loss scaling (float16 would);
@@ -69,6 +77,32 @@ def coordinate_grid(
         axes.append((numerator - nearest * twice).double() / size_out)
     yy, xx = torch.meshgrid(axes[0], axes[1], indexing='ij')
     return torch.stack([yy, xx], 0).unsqueeze(0).to(like.dtype)
+
+
+def check_network_inputs(
+    cfg: ModelConfig, blurry: torch.Tensor, voxel: torch.Tensor, scale: int
+) -> None:
+    """The tensors every network of the project takes: blurry (B, 1, H, W), voxel (B, 2m, H, W)
+    with m = cfg.bins, a positive integer scale; else an InputError naming the shape."""
+    if blurry.dim() != 4 or blurry.shape[1] != 1:
+        raise InputError(f'blurry must be (B, 1, H, W), got shape {tuple(blurry.shape)}')
+    expected = (blurry.shape[0], cfg.event_channels, *blurry.shape[2:])
+    if tuple(voxel.shape) != expected:
+        raise InputError(
+            f'voxel must be {expected} (2 x bins={cfg.bins} channels), '
+            f'got shape {tuple(voxel.shape)}'
+        )
+    if not isinstance(scale, int) or isinstance(scale, bool) or scale < 1:
+        raise InputError(f'scale must be a positive integer, got {scale!r}')
+
+
+def output_frame(blurry: torch.Tensor, scale: int) -> torch.Tensor:
+    """The blurry frame on the output grid, as a representation holds it: bicubic and clipped to
+    [0, 1] when super-resolving, else itself."""
+    if scale == 1:
+        return blurry
+    out_hw = (blurry.shape[-2] * scale, blurry.shape[-1] * scale)
+    return F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0.0, 1.0)
 
 
 class DeblurSRNet(nn.Module):
@@ -117,16 +151,7 @@ class DeblurSRNet(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
     def _check_inputs(self, blurry: torch.Tensor, voxel: torch.Tensor, scale: int) -> None:
-        if blurry.dim() != 4 or blurry.shape[1] != 1:
-            raise InputError(f'blurry must be (B, 1, H, W), got shape {tuple(blurry.shape)}')
-        expected = (blurry.shape[0], self.cfg.event_channels, *blurry.shape[2:])
-        if tuple(voxel.shape) != expected:
-            raise InputError(
-                f'voxel must be {expected} (2 x bins={self.cfg.bins} channels), '
-                f'got shape {tuple(voxel.shape)}'
-            )
-        if not isinstance(scale, int) or scale < 1:
-            raise InputError(f'scale must be a positive integer, got {scale!r}')
+        check_network_inputs(self.cfg, blurry, voxel, scale)
 
     def predict(
         self,
@@ -152,14 +177,7 @@ class DeblurSRNet(nn.Module):
             return Representation(blurry=blurry, coefficients=raw)
         return self._spike_parameters(raw, blurry, out_hw, keypoints)
 
-    @staticmethod
-    def output_frame(blurry: torch.Tensor, scale: int) -> torch.Tensor:
-        """The blurry frame on the output grid, as the representation holds it: bicubic and
-        clipped to [0, 1] when super-resolving, else itself."""
-        if scale == 1:
-            return blurry
-        out_hw = (blurry.shape[-2] * scale, blurry.shape[-1] * scale)
-        return F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0.0, 1.0)
+    output_frame = staticmethod(output_frame)
 
     def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
         if self.autocast_dtype is None:
