@@ -8,7 +8,7 @@ from deblursr_core.network import DeblurSRNet, ModelConfig
 
 
 def test_presets_exist_and_round_trip_through_plain_dicts() -> None:
-    for name in ('paper', 'base', 'fast'):
+    for name in ('paper', 'base', 'mid', 'fast', 'esl'):
         cfg = ModelConfig.preset(name)
         data = cfg.to_dict()
         assert isinstance(data['unet_widths'], list)
