@@ -190,3 +190,52 @@ def test_luma_is_rounded_the_same_as_one_float32_operation_at_a_time() -> None:
         expected = np.float32(np.float32(wr * r) + np.float32(wg * g)) + np.float32(wb * b)
         assert value.tobytes() == np.float32(expected).tobytes()
     assert luma.dtype == np.float32 and luma.shape == (7, 9)
+
+
+@pytest.mark.parametrize('randomized', [False, True])
+def test_super_resolution_samples_simulate_the_low_resolution_sensor_of_the_same_scene(
+    randomized,
+):
+    import dataclasses
+
+    from deblursr_core.data.randomize import Randomization
+
+    ranges = Randomization() if randomized else None
+    cfg = SampleConfig(height=20, width=24, n_frames=3, internal_rate=3, max_objects=1)
+    plain = generate_sample('train', 5, 0, cfg, ranges)
+    sr = generate_sample('train', 5, 0, dataclasses.replace(cfg, hr_scale=2), ranges)
+    # The events and the blurry frame are the low-resolution sensor's own simulation: exactly
+    # those of the same sample without high-resolution truth, on the 20 x 24 pixel grid (not an
+    # event stream of the high-resolution frames, downsampled).
+    assert len(sr['events']) > 0
+    assert np.array_equal(sr['events'], plain['events'])
+    assert np.array_equal(sr['blurry'], plain['blurry'])
+    assert np.array_equal(sr['sharp'], plain['sharp'])
+    assert sr['events']['x'].max() < 24 and sr['events']['y'].max() < 20
+    assert np.array_equal(sr['contrast'], plain['contrast'])
+    # The high-resolution truth is the same scene at the same times: its 2 x 2 means are the
+    # low-resolution frames, up to the rendering's interpolation and 8-bit rounding (a few
+    # levels); shifted by one pixel they are not.
+    assert sr['sharp_hr'].shape == (3, 40, 48) and 'sharp_hr' not in plain
+    down = sr['sharp_hr'].astype(np.float64).reshape(3, 20, 2, 24, 2).mean((2, 4))
+    error = np.abs(down - sr['sharp']).mean()
+    assert error < 3.0
+    assert np.abs(down[:, :, 1:] - sr['sharp'][:, :, :-1]).mean() > 2 * error
+    # ... and it holds detail the low-resolution frames do not
+    up = np.repeat(np.repeat(sr['sharp'].astype(np.float64), 2, 1), 2, 2)
+    assert np.abs(up - sr['sharp_hr']).mean() > 2 * error
+
+
+def test_a_super_resolution_split_trains_on_aligned_low_and_high_resolution_crops(tmp_path):
+    import dataclasses
+
+    cfg = dataclasses.replace(TINY, hr_scale=2)
+    split = generate_split(tmp_path / 's', 'train', 2, cfg, seed=0, progress=False)
+    ds = DeblurDataset(split, crop=(8, 12), augment=True, hr=True)
+    assert ds.hr_scale == 2
+    item = ds.item(1, np.random.default_rng(4))
+    assert item['sharp_hr'].shape == (4, 16, 24) and item['sharp'].shape == (4, 8, 12)
+    down = item['sharp_hr'].reshape(4, 8, 2, 12, 2).mean((2, 4))
+    error = float((down - item['sharp']).abs().mean())
+    assert error < 3.0 / 255  # the same crop and flips, up to the rendering's interpolation
+    assert float((down[..., 1:] - item['sharp'][..., :-1]).abs().mean()) > 2 * error
