@@ -152,6 +152,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         precision=args.precision,
         hr_supervision=args.hr_supervision,
+        lr_supervision=not args.no_lr_supervision,
         checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints,
         log_every=args.log_every,
@@ -289,6 +290,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         '--hr-supervision', action='store_true', help='super-resolution: loss on HR ground truth'
+    )
+    p.add_argument(
+        '--no-lr-supervision',
+        action='store_true',
+        help='with --hr-supervision: no loss on the low-resolution ground truth (a model with '
+        'sr_scale > 1 renders its own scale only)',
     )
     p.add_argument('--checkpoint-every', type=int, default=200)
     p.add_argument(

@@ -41,6 +41,7 @@ from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 __all__ = [
     'ENSEMBLES',
     'MODELS_DIR',
+    'SCALE_MODELS',
     'SHIPPED_MODELS',
     'Deblurrer',
     'check_exposure',
@@ -48,10 +49,16 @@ __all__ = [
     'normalize_frame',
     'prepare_inputs',
     'resolve_device',
+    'shipped_model_for',
+    'shipped_scales',
 ]
 
 MODELS_DIR = Path(__file__).resolve().parent / 'models'
-SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt'}
+SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt'}
+# The shipped model for each super-resolution scale: a shipped name asked for scale s > 1 runs
+# this one (trained for that scale with high-resolution ground truth); the deblurring models
+# ('default', 'fast') render scale 1. MODEL_CARD.md and docs/RESULTS.md have their measurements.
+SCALE_MODELS: dict[int, str] = {2: 'sr_x2'}
 _RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
@@ -62,6 +69,36 @@ def resolve_device(device: str | torch.device) -> torch.device:
             f'device {str(device)!r} was asked for but CUDA is not available: use "cpu"'
         )
     return dev
+
+
+def shipped_scales() -> tuple[int, ...]:
+    """The output scales the shipped models render: 1 and every SCALE_MODELS entry."""
+    return (1, *sorted(SCALE_MODELS))
+
+
+def check_scale(scale: Any) -> int:
+    if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
+        raise InputError(f'scale must be a positive integer (1, 2, 4), got {scale!r}')
+    return int(scale)
+
+
+def shipped_model_for(name: str, scale: int) -> str:
+    """The shipped model that renders ``scale`` for a shipped ``name``: ``name`` itself at its own
+    scale ('default'/'fast': 1, 'sr_x2': 2), else SCALE_MODELS' model for ``scale``; an InputError
+    naming the shipped scales where none renders it."""
+    scale = check_scale(scale)
+    own = next((s for s, n in SCALE_MODELS.items() if n == name), 1)
+    if scale == own:
+        return name
+    if scale == 1:
+        return 'fast'  # the deblurring model of the super-resolution models' design
+    if scale in SCALE_MODELS:
+        return SCALE_MODELS[scale]
+    scales = ', '.join(str(s) for s in shipped_scales())
+    raise InputError(
+        f'no shipped model renders scale {scale}: the shipped scales are {scales} (pass the '
+        'path of a checkpoint trained for that scale, or EDI for bicubic upsampling)'
+    )
 
 
 def normalize_frame(blurry: ArrayLike) -> NDArray[np.float32]:
@@ -199,6 +236,7 @@ class Deblurrer:
             and render_cpu.AVAILABLE
             and cfg.representation == 'spike'
             and cfg.keypoints == 'auto'
+            and cfg.sr_scale == 1
         )
         self.fused_render: bool | str = 'auto' if capable else False
         # On the CPU the event tensor is written into one reused buffer (voxel.Voxelizer: at
@@ -206,6 +244,14 @@ class Deblurrer:
         # concurrent call from another thread gets a fresh tensor.
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
+        # The scale ``deblur`` renders when given none; a Deblurrer loaded by a shipped name
+        # (``shipped``) runs the shipped model of any other scale asked for (SCALE_MODELS),
+        # loaded on first use with the same settings and kept in ``_by_scale``.
+        self.scale = 1 if cfg.sr_scale == 1 else cfg.sr_scale
+        self.shipped: str | None = None
+        self._options: dict[str, Any] = {}
+        self._by_scale: dict[int, Deblurrer] = {}
+        self._by_scale_lock = threading.Lock()
 
     @classmethod
     def load(
@@ -217,8 +263,13 @@ class Deblurrer:
         frame_noise: float | str | None = None,
         contrast_threshold: ThresholdSpec = None,
         threshold_smoothing: float = 0.0,
+        scale: int | None = None,
     ) -> Deblurrer:
-        """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``precision``
+        """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
+        ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
+        for a super-resolution model): with a shipped name, the shipped model for that scale
+        (SCALE_MODELS: 'sr_x2' for 2; an InputError naming the shipped scales for any other),
+        and a later ``deblur(scale=)`` runs the shipped model of that scale; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
         blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
@@ -226,7 +277,17 @@ class Deblurrer:
         threshold, one for both polarities or (on, off), None: estimated per frame and, with
         ``threshold_smoothing`` in (0, 1), smoothed over consecutive frames."""
         name = str(model)
+        scale = None if scale is None else check_scale(scale)
+        options = {
+            'device': device,
+            'precision': precision,
+            'ensemble': ensemble,
+            'frame_noise': frame_noise,
+            'contrast_threshold': contrast_threshold,
+            'threshold_smoothing': threshold_smoothing,
+        }
         if name in SHIPPED_MODELS:
+            name = name if scale is None else shipped_model_for(name, scale)
             path = MODELS_DIR / SHIPPED_MODELS[name]
             if not path.is_file():
                 raise ModelNotAvailableError(
@@ -237,17 +298,56 @@ class Deblurrer:
         else:
             path = Path(name)
         net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
-        return cls(
-            net,
-            cfg,
-            device=device,
-            meta=meta,
-            precision=precision,
-            ensemble=ensemble,
-            frame_noise=frame_noise,
-            contrast_threshold=contrast_threshold,
-            threshold_smoothing=threshold_smoothing,
-        )
+        deblurrer = cls(net, cfg, meta=meta, **options)
+        if name in SHIPPED_MODELS:
+            deblurrer.shipped, deblurrer._options = name, options
+        if scale is not None:
+            deblurrer._native(scale)  # a checkpoint for another scale: the error now, not later
+            deblurrer.scale = scale
+        return deblurrer
+
+    @property
+    def scales(self) -> tuple[int, ...] | None:
+        """The scales this Deblurrer renders: its super-resolution model's one scale, 1 for a
+        shipped deblurring model, None (any: the parameters interpolated) for any other, and a
+        shipped model's the shipped scales (shipped_scales)."""
+        if self.shipped is not None:
+            return shipped_scales()
+        return (self.cfg.sr_scale,) if self.cfg.sr_scale > 1 else None
+
+    def _native(self, scale: int) -> bool:
+        """Whether this Deblurrer's own network renders ``scale``; False where another shipped
+        model does (one loaded by a shipped name); an InputError naming the scales it renders
+        where none does."""
+        own = self.cfg.sr_scale
+        if self.shipped is not None:
+            shipped_model_for(self.shipped, scale)  # the error for a scale nothing ships
+            return scale == own
+        if own > 1 and scale != own:
+            raise InputError(
+                f'this is an x{own} super-resolution model: it renders scale {own} only, asked '
+                f'for {scale} (Deblurrer.load of a shipped name picks the model for a scale: '
+                f'shipped scales {", ".join(str(s) for s in shipped_scales())})'
+            )
+        return True
+
+    def for_scale(self, scale: int) -> Deblurrer:
+        """The Deblurrer that renders ``scale``: this one, or (loaded by a shipped name) the
+        shipped model of that scale with the same settings, sharing the threshold tracker;
+        loaded once. An InputError naming the supported scales where none renders it. The node
+        calls it at start-up, so the first window does not load a model."""
+        scale = check_scale(scale)
+        if self._native(scale):
+            return self
+        with self._by_scale_lock:
+            other = self._by_scale.get(scale)
+            if other is None:
+                assert self.shipped is not None  # _native is False only for a shipped model
+                other = Deblurrer.load(shipped_model_for(self.shipped, scale), **self._options)
+                other.threshold_tracker = self.threshold_tracker
+                other.fused_render = self.fused_render and other.fused_render
+                self._by_scale[scale] = other
+            return other
 
     @classmethod
     def from_model(
@@ -319,18 +419,26 @@ class Deblurrer:
         events: NDArray,
         exposure: tuple[int, int],
         timestamps: ArrayLike,
-        scale: int = 1,
+        scale: int | None = None,
         contrast_threshold: ThresholdSpec = None,
     ) -> NDArray[np.float32]:
         """Sharp frames (N, H*scale, W*scale) float32 in [0, 1] at ``timestamps`` (int64 ns in the
-        closed exposure); events outside the exposure are ignored. ``contrast_threshold``: this
-        window's (ON, OFF) thresholds or one for both (None: the Deblurrer's, else estimated);
+        closed exposure); events outside the exposure are ignored. ``scale``: None = the
+        Deblurrer's (``scale`` of ``load``, else 1); a Deblurrer loaded by a shipped name runs the
+        shipped model of that scale (``for_scale``). ``contrast_threshold``: this window's (ON,
+        OFF) thresholds or one for both (None: the Deblurrer's, else estimated);
         ``last_threshold`` records what was used."""
+        scale = check_scale(self.scale if scale is None else scale)
+        model = self.for_scale(scale)
+        if model is not self:
+            try:
+                return model.deblur(
+                    blurry, events, exposure, timestamps, scale, contrast_threshold
+                )
+            finally:
+                self.last_threshold = model.last_threshold
         frame, window, (t0, t1) = self.prepare(blurry, events, exposure)
         ts = check_timestamps(timestamps, t0, t1)
-        if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
-            raise InputError(f'scale must be a positive integer (1, 2, 4), got {scale!r}')
-        scale = int(scale)
         h, w = frame.shape
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
@@ -442,7 +550,10 @@ class Deblurrer:
         rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
         if target is not frame:
             target_t = torch.from_numpy(target)[None, None].to(self.device)
-            rep = dataclasses.replace(rep, blurry=self.model.output_frame(target_t, scale))
+            target_t = self.model.output_frame(target_t, scale)
+            if rep.detail is not None:  # a super-resolution model's residual on the frame
+                target_t = target_t + rep.detail
+            rep = dataclasses.replace(rep, blurry=target_t)
         tau = torch.from_numpy(tau_np).to(self.device)
         chunk = max(1, _RENDER_CHUNK_PIXELS // (h * w * scale * scale))
         # the usual single pass: the rendered tensor's memory is the result

@@ -61,6 +61,11 @@ class ModelConfig:
     #                            pixel predicting its s x s input pixels from its features and
     #                            their full-resolution input (network/subpixel.py; for real time)
     head_hidden: int = 0  # hidden width of the 'subpixel' head (0: feature_dim)
+    sr_scale: int = 1  # > 1 ('subpixel' head only): a super-resolution model for this one scale.
+    #                    Each backbone pixel predicts the parameters of its (backbone_scale x
+    #                    sr_scale)^2 output pixels and a residual on the bicubic blurry frame
+    #                    (the normalization target), so the output keeps detail that bicubic
+    #                    interpolation of the frame loses (network/subpixel.py)
     input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
     #                           event channels) to the upsampled features before the head: with a
     #                           coarse backbone, per-pixel parameters still see pixel-exact events
@@ -75,7 +80,7 @@ class ModelConfig:
             if value not in choices:
                 raise ConfigError(f'{name} must be one of {choices}, got {value!r}')
         positive = ('n_segments', 'poly_degree', 'bins', 'feature_dim', 'decoder_out')
-        for name in (*positive, 'backbone_scale', 'unet_kernel', 'kernel_size'):
+        for name in (*positive, 'backbone_scale', 'unet_kernel', 'kernel_size', 'sr_scale'):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f'{name} must be a positive integer, got {value!r}')
@@ -116,6 +121,11 @@ class ModelConfig:
         if self.input_skip and self.head_grid != 'output':
             raise ConfigError(
                 "input_skip=True needs head_grid='output' (the head per output pixel)"
+            )
+        if self.sr_scale > 1 and self.head_grid != 'subpixel':
+            raise ConfigError(
+                f"sr_scale={self.sr_scale} needs head_grid='subpixel' (the 'output' head "
+                'super-resolves through its coordinate embedding at any scale)'
             )
         if self.representation == 'poly' and self.keypoints != 'auto':
             raise ConfigError("keypoints='heuristic' only applies to representation='spike'")

@@ -47,6 +47,10 @@ class Representation:
     slopes: torch.Tensor | None = None  # (B, n, k*k, Ho, Wo)  spike
     intercepts: torch.Tensor | None = None  # (B, n, k*k, Ho, Wo)  spike
     coefficients: torch.Tensor | None = None  # (B, D, Ho, Wo)   poly
+    # (B, 1, Ho, Wo), super-resolution models (sr_scale > 1): the predicted residual on the
+    # bicubic frame, already in ``blurry``; kept so that a caller who swaps the normalization
+    # target (a denoised frame) can add it again
+    detail: torch.Tensor | None = None
 
 
 def coordinate_grid(
@@ -98,9 +102,10 @@ class DeblurSRNet(nn.Module):
                 cfg.feature_dim,
                 cfg.input_channels,
                 cfg.head_hidden or cfg.feature_dim,
-                self.n_params,
+                self.n_params + (1 if cfg.sr_scale > 1 else 0),  # + the frame's residual
                 cfg.head_depth,
                 cfg.backbone_scale,
+                cfg.backbone_scale * cfg.sr_scale,
             )
         else:
             self.head = PixelHead(cfg.feature_dim, self.n_params, cfg.head_depth)
@@ -148,9 +153,15 @@ class DeblurSRNet(nn.Module):
         if grid_hw != out_hw:
             raw = F.interpolate(raw, out_hw, mode='bilinear', align_corners=False)
         blurry = self.output_frame(blurry, scale)
+        detail = None
+        if cfg.sr_scale > 1:  # the last raw channel: the residual on the bicubic frame
+            raw, detail = raw[:, :-1], raw[:, -1:]
+            blurry = blurry + detail
         if cfg.representation == 'poly':
-            return Representation(blurry=blurry, coefficients=raw)
-        return self._spike_parameters(raw, blurry, out_hw, keypoints)
+            return Representation(blurry=blurry, coefficients=raw, detail=detail)
+        rep = self._spike_parameters(raw, blurry, out_hw, keypoints)
+        rep.detail = detail
+        return rep
 
     @staticmethod
     def output_frame(blurry: torch.Tensor, scale: int) -> torch.Tensor:
@@ -182,10 +193,12 @@ class DeblurSRNet(nn.Module):
         features = self._backbone(blurry, voxel)
         if cfg.head_grid == 'output':
             return self._cells(blurry, voxel, features, scale, planes=True), out_hw, keypoints
-        # 'subpixel': parameters on the input grid, from the coarse one
-        raw = depth_to_space(self._cells(blurry, voxel, features, 1), (h, w))
-        if cfg.representation == 'spike' and cfg.keypoints == 'auto' and scale > 1:
-            # Keypoints on the input grid, then interpolated: a convex combination of monotone
+        # 'subpixel': parameters on the head's own grid (the input grid, or sr_scale x finer),
+        # from the coarse one
+        native_hw = (h * cfg.sr_scale, w * cfg.sr_scale)
+        raw = depth_to_space(self._cells(blurry, voxel, features, 1), native_hw)
+        if cfg.representation == 'spike' and cfg.keypoints == 'auto' and native_hw != out_hw:
+            # Keypoints on the head's grid, then interpolated: a convex combination of monotone
             # sequences is monotone, and the ends are re-pinned to -1 and +1.
             n = cfg.n_segments
             inner = keypoints_from_logits(raw[:, :n].to(blurry.dtype))[:, 1:-1]
@@ -193,7 +206,7 @@ class DeblurSRNet(nn.Module):
             ones = torch.ones_like(inner[:, :1])
             keypoints = torch.cat([-ones, inner, ones], 1)
             raw = raw[:, n:]
-        return raw, (h, w), keypoints
+        return raw, native_hw, keypoints
 
     def predict_cells(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
         """The raw head output for the input grid (scale 1) before any decoding, as
@@ -201,6 +214,11 @@ class DeblurSRNet(nn.Module):
         head_grid='subpixel'): the input of the fused CPU renderer (render_cpu.py), which decodes
         and renders them in one pass. ``predict`` = these cells decoded into planes."""
         self._check_inputs(blurry, voxel, 1)
+        if self.cfg.sr_scale > 1:
+            raise InputError(
+                f'predict_cells decodes the input grid; this is an x{self.cfg.sr_scale} '
+                'super-resolution model: use predict'
+            )
         with self._autocast(blurry.device):
             features = self._backbone(blurry, voxel)
             cells = self._cells(blurry, voxel, features, 1)

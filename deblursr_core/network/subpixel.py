@@ -10,6 +10,10 @@ and the parameters' way back (depth-to-space), into the (B, P, H, W) planes the 
     x = relu(W_f features + W_in s2d(input) + b)     (per backbone pixel, hidden width D)
     x = relu(x + fc2(relu(fc1(x))))                  (depth times)
     params = d2s(W_out x)                 (s*s*P -> P per output pixel; zero-initialized)
+
+A super-resolution head (``out_scale`` = s * r) reads the same s x s input pixels and predicts
+the parameters of the (s r) x (s r) output pixels they cover: per-pixel parameters on the output
+grid, not the input grid's parameters interpolated.
 """
 
 from __future__ import annotations
@@ -55,8 +59,9 @@ def depth_to_space(cells: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor
 
 
 class SubpixelHead(nn.Module):
-    """(B, d, Hb, Wb) features + full-resolution input groups -> (B, Hb, Wb, s, s, P) raw
-    parameters: cell (hb, wb, dy, dx) holds output pixel (hb * s + dy, wb * s + dx)."""
+    """(B, d, Hb, Wb) features + full-resolution input groups -> (B, Hb, Wb, S, S, P) raw
+    parameters: cell (hb, wb, dy, dx) holds output pixel (hb * S + dy, wb * S + dx), S =
+    ``out_scale`` (default ``scale``, the input pixels per backbone pixel along each axis)."""
 
     def __init__(
         self,
@@ -66,14 +71,16 @@ class SubpixelHead(nn.Module):
         out_channels: int,
         depth: int,
         scale: int,
+        out_scale: int | None = None,
     ) -> None:
         super().__init__()
         self.scale = scale
+        self.out_scale = scale if out_scale is None else out_scale
         self.input_channels = input_channels
         self.features = nn.Conv2d(feature_dim, hidden, 1)
         self.inputs = nn.Conv2d(scale * scale * input_channels, hidden, 1)
         self.blocks = nn.ModuleList([ResidualMLP(hidden) for _ in range(depth)])
-        self.out = nn.Conv2d(hidden, out_channels * scale * scale, 1)
+        self.out = nn.Conv2d(hidden, out_channels * self.out_scale**2, 1)
         # Zero output layer: every raw parameter starts at 0, the identity rendering.
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
@@ -110,4 +117,5 @@ class SubpixelHead(nn.Module):
             start, bias = stop, None
         for block in self.blocks:
             x = block(x)
-        return linear_last(x, self.out).unflatten(-1, (s, s, -1))
+        so = self.out_scale
+        return linear_last(x, self.out).unflatten(-1, (so, so, -1))

@@ -50,6 +50,7 @@ def test_paper_preset_runs_on_an_odd_size() -> None:
         {'backbone_scale': 2, 'head_grid': 'output'},
         {'backbone_scale': 2, 'head_grid': 'output', 'input_skip': True},
         {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1, 'sr_scale': 2},
         {'representation': 'poly', 'poly_degree': 6},
     ],
 )
@@ -58,7 +59,8 @@ def test_gradients_reach_every_network_parameter(changes) -> None:
     _perturb_output_layer(net)
     blurry, voxel = _inputs(19, 23, batch=2)
     tau = torch.rand(2, 5) * 2 - 1
-    loss = (net(blurry, voxel, tau) - torch.rand(2, 5, 19, 23)).abs().mean()
+    s = net.cfg.sr_scale
+    loss = (net(blurry, voxel, tau, s) - torch.rand(2, 5, 19 * s, 23 * s)).abs().mean()
     loss.backward()
     cfg = net.cfg
     # The offsets are all zero when the head runs on its feature grid: no coordinate signal.
@@ -231,3 +233,48 @@ def test_a_retired_switch_loads_at_its_kept_value_and_is_refused_at_another(key,
         ModelConfig.from_dict({key: value})
     with pytest.raises(ConfigError, match=r"head_grid must be one of \('output', 'subpixel'\)"):
         ModelConfig(head_grid='backbone')
+
+
+SR_X2 = dict(TINY, backbone_scale=2, head_grid='subpixel', kernel_size=1, n_segments=3)
+
+
+@pytest.mark.parametrize('sr_scale', [2, 4])
+@pytest.mark.parametrize('size', [(11, 13), (16, 20)])
+def test_a_super_resolution_head_predicts_every_output_pixel_and_a_residual_on_the_frame(
+    sr_scale, size
+) -> None:
+    cfg = ModelConfig(**SR_X2, sr_scale=sr_scale)
+    net = DeblurSRNet(cfg).eval()
+    blurry, voxel = _inputs(*size)
+    out_hw = (size[0] * sr_scale, size[1] * sr_scale)
+    bicubic = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0, 1)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, sr_scale)
+    # at init (zero output layer): the bicubic frame at every time, no residual
+    assert rep.detail.shape == (1, 1, *out_hw) and float(rep.detail.abs().max()) == 0.0
+    torch.testing.assert_close(
+        net.render(rep, torch.tensor([-1.0, 0.2])), bicubic.expand(-1, 2, -1, -1)
+    )
+    _perturb_output_layer(net, 0.3)
+    samples = 4000
+    tau = -1.0 + (torch.arange(samples, dtype=torch.float32) + 0.5) * (2.0 / samples)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, sr_scale)
+        video = net.render(rep, tau)
+    # Its own parameters for each pixel of the finer grid (not one input pixel's, repeated or
+    # interpolated), and an exposure mean that is the bicubic frame plus the residual.
+    slopes = rep.slopes[0, 0, 0]
+    assert not torch.allclose(slopes[0::sr_scale, 0::sr_scale], slopes[1::sr_scale, 0::sr_scale])
+    assert float(rep.detail.abs().mean()) > 0.01
+    torch.testing.assert_close(rep.blurry, bicubic + rep.detail)
+    torch.testing.assert_close(video.mean(1, keepdim=True), rep.blurry, atol=3e-3, rtol=0)
+
+
+def test_super_resolution_by_its_own_head_needs_the_sub_pixel_head() -> None:
+    with pytest.raises(ConfigError, match=r"sr_scale=2 needs head_grid='subpixel'"):
+        ModelConfig(sr_scale=2)
+    with pytest.raises(ConfigError, match='sr_scale must be a positive integer, got 0'):
+        ModelConfig(**SR_X2, sr_scale=0)
+    net = DeblurSRNet(ModelConfig(**SR_X2, sr_scale=2))
+    with pytest.raises(InputError, match='x2 super-resolution model: use predict'):
+        net.predict_cells(*_inputs(8, 8))

@@ -1,0 +1,140 @@
+"""The output scale picks the model: a shipped name runs the shipped model trained for the scale
+asked for (SCALE_MODELS), a super-resolution checkpoint renders its own scale only, and a scale
+no shipped model renders is an InputError that names the shipped scales."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import deblursr_core.deblurrer as deblurrer_module
+from deblursr_core import Deblurrer
+from deblursr_core.checkpoint import save_checkpoint
+from deblursr_core.errors import InputError
+from deblursr_core.network import DeblurSRNet, ModelConfig
+from deblursr_core.train import _init_weights
+
+SUB = ModelConfig(
+    feature_dim=8,
+    unet_widths=(8, 16),
+    decoder_out=8,
+    head_depth=1,
+    n_segments=3,
+    kernel_size=1,
+    backbone_scale=2,
+    head_grid='subpixel',
+    voxel_mode='bilinear',
+    threshold_reference=0.27,
+)
+SR = SUB.replace(sr_scale=2)
+
+
+def _perturbed(cfg: ModelConfig, seed: int) -> DeblurSRNet:
+    torch.manual_seed(seed)
+    net = DeblurSRNet(cfg)
+    with torch.no_grad():
+        net.head.out.weight.normal_(0, 0.05)
+        net.head.out.bias.normal_(0, 0.05)
+    return net
+
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    """A models directory with a deblurring 'fast' and 'default' and an x2 'sr_x2'."""
+    for name, cfg, seed in (('fast', SUB, 1), ('default', SUB, 2), ('sr_x2', SR, 3)):
+        save_checkpoint(tmp_path / f'{name}.pt', _perturbed(cfg, seed), cfg, note=name)
+    monkeypatch.setattr(deblurrer_module, 'MODELS_DIR', tmp_path)
+    return tmp_path
+
+
+def _run(d: Deblurrer, scene, scale=None) -> np.ndarray:
+    ts = np.linspace(*scene.exposure, 3).astype(np.int64)
+    return d.deblur(
+        scene.blurry, scene.events, scene.exposure, ts, scale=scale, contrast_threshold=0.2
+    )
+
+
+def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -> None:
+    d = Deblurrer.load('fast', scale=2)
+    assert d.meta['note'] == 'sr_x2' and d.scale == 2 and d.scales == (1, 2)
+    frames = _run(d, scene)  # the load's scale by default
+    assert frames.shape == (3, 80, 96)
+    direct = Deblurrer.load(shipped / 'sr_x2.pt')
+    assert direct.scale == 2 and direct.scales == (2,)
+    np.testing.assert_array_equal(frames, _run(direct, scene))
+    # The super-resolution model's frames, not the deblurring model's parameters interpolated
+    # (what the checkpoint fast.pt itself renders at scale 2).
+    interpolated = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2)
+    assert not np.allclose(frames, interpolated, atol=1e-3)
+    assert Deblurrer.load('default').scale == 1
+
+
+def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene) -> None:
+    d = Deblurrer.load('fast', contrast_threshold=0.3)
+    assert d.meta['note'] == 'fast'
+    low = _run(d, scene)
+    high = _run(d, scene, 2)
+    assert low.shape == (3, 40, 48) and high.shape == (3, 80, 96)
+    sr = d.for_scale(2)
+    assert sr is d.for_scale(2) and sr.meta['note'] == 'sr_x2'  # loaded once, kept
+    assert sr.contrast_threshold == (0.3, 0.3) and sr.threshold_tracker is d.threshold_tracker
+    assert d.last_threshold == sr.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
+    np.testing.assert_array_equal(high, _run(Deblurrer.load('sr_x2'), scene))
+    # and from the x2 model back to scale 1: the deblurring model of its design
+    back = Deblurrer.load('sr_x2').for_scale(1)
+    assert back.meta['note'] == 'fast'
+    np.testing.assert_array_equal(_run(back, scene), low)
+
+
+@pytest.mark.parametrize('scale', [3, 4, 8])
+def test_a_scale_no_shipped_model_renders_is_an_error_naming_the_shipped_scales(
+    shipped, scene, scale
+) -> None:
+    message = rf'no shipped model renders scale {scale}: the shipped scales are 1, 2'
+    with pytest.raises(InputError, match=message):
+        Deblurrer.load('fast', scale=scale)
+    d = Deblurrer.load('default')
+    with pytest.raises(InputError, match=message):
+        _run(d, scene, scale)
+    with pytest.raises(InputError, match=r'scale must be a positive integer \(1, 2, 4\), got 0'):
+        _run(d, scene, 0)
+    assert _run(d, scene).shape == (3, 40, 48)  # the Deblurrer still works
+
+
+def test_a_super_resolution_checkpoint_renders_its_own_scale_only(shipped, scene) -> None:
+    with pytest.raises(InputError, match='x2 super-resolution model: it renders scale 2 only'):
+        Deblurrer.load(shipped / 'sr_x2.pt', scale=4)
+    d = Deblurrer.load(shipped / 'sr_x2.pt')
+    with pytest.raises(InputError, match='renders scale 2 only, asked for 1'):
+        _run(d, scene, 1)
+    # any other checkpoint renders any scale (its parameters interpolated), as before
+    plain = Deblurrer.load(shipped / 'fast.pt')
+    assert plain.scales is None and _run(plain, scene, 3).shape == (3, 120, 144)
+
+
+def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_repeated(
+    tmp_path, scene
+) -> None:
+    source = _perturbed(SUB, 4).eval()
+    path = save_checkpoint(tmp_path / 'sub.pt', source, SUB)
+    target = DeblurSRNet(SR)
+    record = _init_weights(str(path), target, SR)
+    assert record['changed'] == {'sr_scale': {'checkpoint': 1, 'run': 2}}
+    target.eval()
+    blurry = torch.rand(1, 1, 10, 14)
+    voxel = torch.poisson(torch.full((1, 26, 10, 14), 0.5))
+    with torch.no_grad():
+        low = source.predict(blurry, voxel, 1)
+        high = target.predict(blurry, voxel, 2)
+
+    def up(t: torch.Tensor) -> torch.Tensor:
+        return t.repeat_interleave(2, -1).repeat_interleave(2, -2)
+
+    # each input pixel's parameters over its 2 x 2 output pixels, no residual on the frame yet
+    torch.testing.assert_close(high.keypoints, up(low.keypoints))
+    torch.testing.assert_close(high.slopes, up(low.slopes.flatten(1, 2)).view_as(high.slopes))
+    torch.testing.assert_close(
+        high.intercepts, up(low.intercepts.flatten(1, 2)).view_as(high.slopes)
+    )
+    assert float(high.detail.abs().max()) == 0.0
