@@ -6,7 +6,14 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-__all__ = ['Model', 'ModelLoadError', 'load_model', 'load_model_for', 'threshold_report']
+__all__ = [
+    'Model',
+    'ModelLoadError',
+    'load_model',
+    'load_model_for',
+    'prepare_scale',
+    'threshold_report',
+]
 
 
 class Model(Protocol):
@@ -75,6 +82,20 @@ def load_model_for(params: Any) -> Model:
         params.contrast_threshold_off,
         params.threshold_smoothing,
     )
+
+
+def prepare_scale(model: Model, scale: int) -> str:
+    """Load, before the first window, what renders ``scale`` and say what that is: a shipped
+    model's name runs the shipped model of that scale (Deblurrer.for_scale: 'sr_x2' for 2), EDI
+    upsamples bicubically. Raises the InputError that names the supported scales where nothing
+    renders it: the node logs it and stays up (every window is then skipped with that error),
+    ``deblur_bag`` stops with it."""
+    for_scale = getattr(model, 'for_scale', None)
+    if for_scale is None:
+        return f'scale {scale}: {type(model).__name__}' + (' + bicubic' if scale > 1 else '')
+    chosen = for_scale(scale)
+    name = getattr(chosen, 'shipped', None) or 'the given checkpoint'
+    return f'scale {scale}: model {name}'
 
 
 def threshold_report(model: Model) -> dict[str, object]:

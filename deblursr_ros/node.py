@@ -43,6 +43,7 @@ from deblursr_ros.model_loading import (
     ModelLoadError,
     load_model,
     load_model_for,
+    prepare_scale,
     threshold_report,
 )
 from deblursr_ros.params import NodeParams, ParamError, param_specs, unknown_parameters_message
@@ -117,6 +118,18 @@ class DeblurNode(Node):
 
             torch.set_num_threads(p.num_threads)
         self.model = model if model is not None else load_model_for(p)
+        # The model of the output scale now, not on the first window. Where none renders it the
+        # node says so and stays up: every window is then skipped with the same error.
+        self.scale_error: str | None = None
+        try:
+            scale_note = prepare_scale(self.model, p.scale)
+        except Exception as error:  # noqa: BLE001 - a node never dies of a parameter's value
+            scale_note = f'scale {p.scale}: no model'
+            self.scale_error = f'{type(error).__name__}: {error}'
+            self.get_logger().error(
+                f'parameter scale={p.scale}: {self.scale_error}; every window will be skipped '
+                'with this error until the node runs with a supported scale'
+            )
         self.inputs = InputPipeline(p)
         decoder_warm_up()  # compile the decoders before the first packet, not on it
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
@@ -201,7 +214,7 @@ class DeblurNode(Node):
             f'({p.image_qos}) with model {p.model!r} on {p.device}: '
             f'{p.frames_per_exposure} frames per exposure'
             + (f', {p.output_rate_hz} Hz grid' if p.output_rate_hz > 0 else '')
-            + f', scale {p.scale}, {p.output_encoding}, event_clock {p.event_clock}, '
+            + f', {scale_note}, {p.output_encoding}, event_clock {p.event_clock}, '
             f'exposure_source {p.exposure_source}'
             + ('' if self.inputs.mapper.is_identity else ', events mapped into the frame grid')
         )

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_core.metrics import psnr
-from deblursr_ros.model_loading import load_model, load_model_for
+from deblursr_ros.model_loading import load_model, load_model_for, prepare_scale
 from deblursr_ros.msgdefs import EVENT_MESSAGE_TYPES
 
 __all__ = [
@@ -197,6 +197,7 @@ class OfflineRun:
         self.params = params
         self.topics = topics
         self.model = load_model_for(params)
+        prepare_scale(self.model, params.scale)  # no model for the scale: stop now, with why
         self.inputs = InputPipeline(params)
         self.result = OfflineResult()
         self.score = GroundTruthScore()

@@ -279,6 +279,25 @@ def test_an_out_of_range_parameter_stops_the_node_with_a_clear_message(processes
     assert child.returncode == 2 and 'fatal' in output and 'scale' in output
 
 
+def test_a_scale_no_shipped_model_renders_is_logged_and_the_node_process_stays_up(
+    ros_context, processes
+) -> None:
+    peer = Peer(ros_context)
+    child = processes.start(node_argv(model='fast', scale=3, num_threads=1))
+    try:
+        peer.wait_for(peer.matched, 60, 'the node to start and publish diagnostics', child)
+        assert child.poll() is None
+        stop(child, signal.SIGTERM)
+    finally:
+        peer.close()
+    output = child.stdout.read()
+    assert child.returncode == 0, output
+    assert (
+        'parameter scale=3: InputError: no shipped model renders scale 3: the shipped ' in output
+    )
+    assert 'scales are 1, 2' in output and 'every window will be skipped' in output
+
+
 def test_a_parameter_without_its_p_flag_stops_the_node_with_a_clear_message(processes) -> None:
     child = processes.start([str(NODE_EXE), '--ros-args', 'executor:=single'])
     child.wait(60)
