@@ -97,6 +97,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help='super-resolution rows; a polynomial checkpoint is upsampled bicubically',
     )
     p.add_argument(
+        '--sr-bicubic',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help='super-resolution rows deblurred at the input size, then upsampled bicubically '
+        "(e.g. the deblurring model 'fast': the row a super-resolution model has to beat)",
+    )
+    p.add_argument(
         '--figure-model', default=None, help='LABEL of the Table 1 model shown in the figure'
     )
     p.add_argument(
@@ -281,8 +290,13 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         from deblursr_core.grid import run_grid
 
         return run_grid(args)
+    if not args.data and not (args.sr_data and (args.sr or args.sr_bicubic)):
+        raise InputError(
+            'evaluate needs --data (a test split), --sr-data with --sr/--sr-bicubic rows, or '
+            '--grid'
+        )
     if not args.data:
-        raise InputError('evaluate needs --data (a test split) or --grid')
+        return _run_sr_only(args)
     device = _device(args.device)
     samples = load_samples(args.data, args.limit)
     meta = read_meta(args.data)
@@ -328,22 +342,8 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
 
     sr_rows: list[MethodResult] = []
     sr_meta: dict[str, Any] = {}
-    if args.sr_data and args.sr:
-        sr_samples = load_samples(args.sr_data, args.limit)
-        sr_meta = read_meta(args.sr_data)
-        scale = sr_samples[0]['sharp_hr'].shape[-1] // sr_samples[0]['sharp'].shape[-1]
-        res, _ = evaluate_method(
-            'EDI (automatic c) + bicubic', edi_predictor(None), sr_samples, scale
-        )
-        sr_rows.append(res)
-        for label, path in args.sr:
-            deblurrer = Deblurrer.load(path, device=device)
-            res, _ = evaluate_method(label, model_predictor(deblurrer), sr_samples, scale)
-            res.budget = _budget(deblurrer)
-            sr_rows.append(res)
-        results['tables']['super_resolution'] = [r.to_dict() for r in sr_rows]
-        results['sr_data'] = str(args.sr_data)
-        results['sr_scale'] = scale
+    if args.sr_data and (args.sr or args.sr_bicubic):
+        sr_rows, sr_meta = _sr_table(args, device, results)
 
     fig_label = args.figure_model or (args.model[-1][0] if args.model else None)
     if fig_label and figure_preds:
@@ -363,6 +363,71 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         sr_rows,
         out_png if fig_label else None,
     )
+    out_md.write_text(md)
+    print(md)
+    return results
+
+
+def _sr_table(
+    args: argparse.Namespace, device: str, results: dict[str, Any]
+) -> tuple[list[MethodResult], dict[str, Any]]:
+    """Table 3 on ``--sr-data``: the blurry frame and EDI upsampled bicubically, the
+    ``--sr-bicubic`` rows (deblurred at the input size, then bicubic) and the ``--sr`` rows
+    (the model renders the output size itself; a polynomial head is upsampled bicubically)."""
+    samples = load_samples(args.sr_data, args.limit)
+    scale = samples[0]['sharp_hr'].shape[-1] // samples[0]['sharp'].shape[-1]
+    rows = [
+        evaluate_method('blurry input + bicubic', blurry_predictor, samples, scale)[0],
+        evaluate_method('EDI (automatic c) + bicubic', edi_predictor(None), samples, scale)[0],
+    ]
+    if args.true_c:
+        label = f'EDI (true c = {args.true_c}) + bicubic'
+        rows.append(evaluate_method(label, edi_predictor(args.true_c), samples, scale)[0])
+    for label, path, native in [(*row, False) for row in args.sr_bicubic] + [
+        (*row, True) for row in args.sr
+    ]:
+        deblurrer = Deblurrer.load(path, device=device)
+        predict = model_predictor(deblurrer) if native else bicubic_predictor(deblurrer)
+        res, _ = evaluate_method(label, predict, samples, scale)
+        res.budget = _budget(deblurrer)
+        rows.append(res)
+    results['tables']['super_resolution'] = [r.to_dict() for r in rows]
+    results['sr_data'] = str(args.sr_data)
+    results['sr_scale'] = scale
+    return rows, read_meta(args.sr_data)
+
+
+def bicubic_predictor(deblurrer: Deblurrer) -> Predictor:
+    """The model at the input size (scale 1), its frames upsampled bicubically."""
+
+    def predict(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
+        blurry, events, exposure, ts = _inputs(sample)
+        return _bicubic(deblurrer.deblur(blurry, events, exposure, ts, scale=1), scale)
+
+    return predict
+
+
+def _run_sr_only(args: argparse.Namespace) -> dict[str, Any]:
+    """``evaluate --sr-data`` without ``--data``: Table 3 alone."""
+    results: dict[str, Any] = {'tables': {}}
+    rows, sr_meta = _sr_table(args, _device(args.device), results)
+    c = sr_meta.get('sample_config', {})
+    sensor = c.get('sensor', {})
+    lines = [f'# {args.title}', '', *args.note, *([''] if args.note else [])]
+    lines += [
+        f'Super-resolution split `{args.sr_data}`: {len(load_samples(args.sr_data, args.limit))}'
+        f' samples, {c.get("height")}x{c.get("width")} input (events and frame simulated at '
+        f'that size), x{results["sr_scale"]} ground truth; sensor threshold '
+        f'{sensor.get("contrast_pos")}.',
+        '',
+    ]
+    lines += _table(f'Table 3: super-resolution (x{results["sr_scale"]})', rows)
+    results['machine'] = f'{platform.machine()} {platform.processor()}'.strip()
+    out_md = Path(args.out)
+    out_json = Path(args.json) if args.json else out_md.with_suffix('.json')
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    out_json.write_text(json.dumps(results, indent=2) + '\n')
+    md = '\n'.join(lines) + '\n'
     out_md.write_text(md)
     print(md)
     return results
@@ -395,7 +460,7 @@ def _markdown(args, meta, sr_meta, n, table1, ablation, sr_rows, png) -> str:
             f'x{c.get("hr_scale")} ground truth.',
             '',
         ]
-        lines += _table('Table 3: super-resolution (x4)', sr_rows)
+        lines += _table(f'Table 3: super-resolution (x{c.get("hr_scale")})', sr_rows)
     if png is not None:
         lines += [
             f'![input, ground truth, EDI, polynomial, ours at three times]({Path(png).name})',

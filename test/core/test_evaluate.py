@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from deblursr_core.cli import main as cli_main
 from deblursr_core.data import SampleConfig, generate_split
@@ -95,7 +96,9 @@ def test_evaluate_cli_writes_the_three_tables_json_and_figure(setup):
     ]
     assert results['sr_scale'] == 4
     assert [r['label'] for r in results['tables']['super_resolution']] == [
+        'blurry input + bicubic',
         'EDI (automatic c) + bicubic',
+        'EDI (true c = 0.27) + bicubic',
         'polynomial + bicubic',
         'DeblurSR (LR supervision)',
     ]
@@ -104,6 +107,38 @@ def test_evaluate_cli_writes_the_three_tables_json_and_figure(setup):
     assert 'Budget of the learned rows (steps, batch, crop): 2 x 1 x [16, 16]' in text
     png = md.with_suffix('.png')
     assert png.exists() and png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_the_super_resolution_table_alone_with_a_bicubic_row_computed_directly(setup):
+    import torch.nn.functional as F
+
+    from deblursr_core import Deblurrer
+
+    root, _, sr_test, ckpts = setup
+    md = root / 'sr_only.md'
+    argv = ['evaluate', '--sr-data', str(sr_test), '--out', str(md), '--device', 'cpu']
+    argv += ['--sr-bicubic', f'DeblurSR + bicubic={ckpts["spike"]}']
+    argv += ['--sr', f'DeblurSR={ckpts["spike"]}']
+    assert cli_main(argv) == 0
+    text = md.read_text()
+    assert 'Table 3: super-resolution (x4)' in text and 'Table 1' not in text
+    assert '16x16 input (events and frame simulated at that size), x4 ground truth' in text
+    rows = json.loads(md.with_suffix('.json').read_text())['tables']['super_resolution']
+    assert [r['label'] for r in rows] == [
+        'blurry input + bicubic',
+        'EDI (automatic c) + bicubic',
+        'DeblurSR + bicubic',
+        'DeblurSR',
+    ]
+    d = Deblurrer.load(ckpts['spike'])
+    psnrs = []
+    for s in load_samples(sr_test):
+        t = tuple(int(v) for v in s['exposure_ns'])
+        low = torch.from_numpy(d.deblur(s['blurry'] / 255.0, s['events'], t, s['gt_t_ns']))
+        up = F.interpolate(low[:, None], scale_factor=4, mode='bicubic', align_corners=False)
+        psnrs.append(frame_metrics(s['sharp_hr'], up[:, 0].clamp(0, 1).numpy())['psnr'])
+    assert rows[2]['psnr'] == pytest.approx(float(np.mean(np.concatenate(psnrs))), abs=1e-6)
+    assert rows[2]['psnr'] != rows[3]['psnr']
 
 
 def test_edi_row_equals_the_metrics_computed_directly(setup):
