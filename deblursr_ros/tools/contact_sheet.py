@@ -33,6 +33,9 @@ class SheetRow:
     event_image: NDArray[np.uint8]
     sharp: NDArray[np.floating]
     ground_truth: NDArray[np.floating] | None = None
+    # (label, image) pairs shown beneath the row at twice the tile height: e.g. one sharp frame
+    # upsampled bicubically next to a super-resolution model's frame at the same time
+    zoomed: tuple[tuple[str, NDArray[np.floating]], ...] = ()
 
 
 def render_events(events: NDArray[np.void], height: int, width: int) -> NDArray[np.uint8]:
@@ -101,7 +104,8 @@ def make_contact_sheet(
     rows: Sequence[SheetRow], tile_height: int = 160, max_sharp: int = 5
 ) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 BGR sheet. Per row: input, events, up to `max_sharp` sharp frames spread
-    over the exposure, and beneath them the ground truth at the same indices where the row has it.
+    over the exposure, beneath them the ground truth at the same indices where the row has it, and
+    the row's `zoomed` tiles at twice the height.
     """
     if not rows:
         raise ValueError(
@@ -131,6 +135,8 @@ def make_contact_sheet(
                 for j in gt_picks
             ]
             lines.append(bottom)
+        if row.zoomed:
+            lines.append([_tile(image, label, 2 * tile_height) for label, image in row.zoomed])
     width = max(sum(t.shape[1] for t in line) + _GAP * (len(line) - 1) for line in lines)
     stacked = []
     for line in lines:

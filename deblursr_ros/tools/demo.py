@@ -284,12 +284,36 @@ def run_pipeline(
         return list(recorder.messages[SHARP_TOPIC])
 
 
+def super_resolution_tiles(
+    model: Any, blurry: Any, events: Any, exposure: tuple[int, int], stamp_ns: int, sharp: Any
+) -> tuple[tuple[str, Any], ...]:
+    """The contact sheet's x2 panel of one frame: the node's sharp frame at ``stamp_ns``
+    upsampled bicubically, next to the x2 model's frame at the same time."""
+    import numpy as np
+    import torch
+    import torch.nn.functional as F
+
+    bicubic = F.interpolate(
+        torch.from_numpy(sharp)[None, None], scale_factor=2, mode='bicubic', align_corners=False
+    )[0, 0].clamp(0.0, 1.0)
+    frame = model.deblur(blurry, events, exposure, np.array([stamp_ns], np.int64), scale=2)[0]
+    name = getattr(model.for_scale(2), 'shipped', None) or 'x2 model'
+    return (('x2: the sharp frame, bicubic', bicubic.numpy()), (f'x2: {name}', frame))
+
+
 def write_outputs(
-    bag: Path, out: Path, recorded: Sequence[bytes], fps: float = 30.0, sheet_rows: int = 4
+    bag: Path,
+    out: Path,
+    recorded: Sequence[bytes],
+    fps: float = 30.0,
+    sheet_rows: int = 4,
+    sr_model: str | None = None,
 ) -> dict[str, Any]:
     """out/sharp.mcap (the recorded messages as they came), out/sharp.mp4 and out/contact_sheet.png
     (each input frame with its events, the sharp frames stamped in its exposure, and the ground
-    truth where the bag has it); returns a summary with the PSNR against the bag's ground truth."""
+    truth where the bag has it; with ``sr_model``, a shipped model's name, an x2 panel per row:
+    the middle sharp frame upsampled bicubically next to the shipped x2 model's frame); returns a
+    summary with the PSNR against the bag's ground truth."""
     import numpy as np
 
     from deblursr_core.metrics import psnr
@@ -345,6 +369,7 @@ def write_outputs(
     all_events = np.concatenate(events) if events else None
     stamps = np.array([s for s, _ in sharp], np.int64)
     rows, answered, scores_sharp, scores_blurry = [], 0, [], []
+    windows: list[tuple[tuple[int, int], Any, int]] = []  # per row: exposure, events, mid stamp
     for index, ((t0, t1), blurry) in enumerate(frames):
         inside = [i for i, s in enumerate(stamps) if t0 <= s <= t1]
         if not inside:
@@ -361,7 +386,27 @@ def write_outputs(
         rows.append(
             SheetRow(f'#{index}', blurry, render_events(window, *blurry.shape), images, gt)
         )
-    picked = [rows[i] for i in pick_evenly(len(rows), sheet_rows)]
+        windows.append(((t0, t1), window, int(stamps[inside[len(inside) // 2]])))
+    chosen = pick_evenly(len(rows), sheet_rows)
+    picked = [rows[i] for i in chosen]
+    sr_note = None
+    if sr_model is not None and picked:
+        from dataclasses import replace
+
+        from deblursr_core import Deblurrer
+
+        try:
+            model = Deblurrer.load(sr_model)
+            for k, i in enumerate(chosen):
+                exposure, window, stamp = windows[i]
+                middle = picked[k].sharp[len(picked[k].sharp) // 2]
+                tiles = super_resolution_tiles(
+                    model, picked[k].blurry, window, exposure, stamp, middle
+                )
+                picked[k] = replace(picked[k], zoomed=tiles)
+        except Exception as error:  # noqa: BLE001 - the panel is extra: the sheet is made anyway
+            picked = [rows[i] for i in chosen]
+            sr_note = f'no x2 panel: {type(error).__name__}: {error}'
     if picked:
         write_contact_sheet(out / 'contact_sheet.png', picked)
     summary = {
@@ -371,6 +416,8 @@ def write_outputs(
         'psnr_sharp_db': float(np.mean(scores_sharp)) if scores_sharp else None,
         'psnr_blurry_db': float(np.mean(scores_blurry)) if scores_blurry else None,
     }
+    if sr_model is not None:
+        summary['super_resolution_panel'] = sr_note or 'x2 model next to bicubic'
     return summary
 
 
@@ -379,7 +426,9 @@ def run_demo(
 ) -> dict[str, Any]:
     started = time.monotonic()
     recorded = run_pipeline(bag, out, model, frames_per_exposure, device)
-    summary = write_outputs(bag, out, recorded)
+    # the x2 panel for a shipped model: the shipped x2 model next to bicubic upsampling
+    shipped = model in ('fast', 'default')
+    summary = write_outputs(bag, out, recorded, sr_model=model if shipped else None)
     summary['seconds'] = round(time.monotonic() - started, 1)
     summary['model'] = model
     summary['bag'] = str(bag)

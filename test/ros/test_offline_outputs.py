@@ -124,3 +124,20 @@ def test_contact_sheet_has_a_ground_truth_line_only_where_the_row_has_truth(
 def test_contact_sheet_without_rows_says_no_frames_were_produced() -> None:
     with pytest.raises(ValueError, match='the run produced no sharp frames'):
         make_contact_sheet([])
+
+
+def test_contact_sheet_shows_a_row_s_zoomed_tiles_beneath_it_at_twice_the_height() -> None:
+    h, w = 20, 30
+    blurry = np.full((h, w), 0.5, np.float32)
+    sharp = np.stack([np.full((h, w), i / 2, np.float32) for i in range(3)])
+    events = render_events(_events([(0, 3, 4, 1)]), h, w)
+    zoomed = (('x2 bicubic', np.zeros((2 * h, 2 * w))), ('x2 model', np.ones((2 * h, 2 * w))))
+    plain = make_contact_sheet([SheetRow('f0', blurry, events, sharp)], tile_height=40)
+    sheet = make_contact_sheet(
+        [SheetRow('f0', blurry, events, sharp, zoomed=zoomed)], tile_height=40
+    )
+    line = 40 + 18
+    assert sheet.shape[0] == plain.shape[0] + 4 + 80 + 18
+    # the two zoomed tiles, 120 px wide at 80 px high: black, then white
+    assert sheet[line + 4 + 18 :, :120].max() == 0
+    assert sheet[line + 4 + 18 :, 124:244].min() == 255
