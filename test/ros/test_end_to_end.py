@@ -77,3 +77,14 @@ def test_replayed_bag_comes_back_sharp_with_every_frame_and_stamp(ros_env, tmp_p
     assert summary['psnr_sharp_db'] == pytest.approx(sharp_db, abs=1e-6)
     for name in ('sharp.mp4', 'contact_sheet.png', 'sharp.mcap'):
         assert (tmp_path / name).exists()
+
+    # What the demo writes for a shipped model: the same sheet with an x2 panel under each row
+    # (the sharp frame upsampled bicubically, the shipped x2 model's frame).
+    import cv2
+
+    plain = cv2.imread(str(tmp_path / 'contact_sheet.png'))
+    with_panel = write_outputs(BAG, tmp_path / 'sr', recorded, sr_model='fast')
+    assert with_panel['super_resolution_panel'] == 'x2 model next to bicubic'
+    sheet = cv2.imread(str(tmp_path / 'sr' / 'contact_sheet.png'))
+    rows = min(4, len(frames))
+    assert sheet.shape[0] == plain.shape[0] + rows * (4 + 2 * 160 + 18)

@@ -517,3 +517,44 @@ def test_frames_lost_before_the_node_show_in_the_diagnostics(node_harness) -> No
         harness.publish_frame(pixels, T_BASE + k * 50 * MS)
     harness.wait_for(lambda: diag_values(harness).get('frames_lost') == '3', 10, 'frames_lost')
     assert diag_values(harness)['frames_received'] == '10'
+
+
+def test_scale_runs_the_shipped_model_of_that_scale(node_harness) -> None:
+    from deblursr_core import Deblurrer
+
+    model = Deblurrer.load('fast')
+    harness = node_harness(
+        {'model': 'fast', 'frames_per_exposure': 3, 'output_encoding': '32FC1', 'scale': 2},
+        model=model,
+    )
+    assert harness.node.scale_error is None
+    assert model.for_scale(2).shipped == 'sr_x2'  # loaded by the node at start-up
+    pixels, events = scene(T_BASE, seed=2)
+    feed(harness, pixels, events, T_BASE)
+    harness.wait_for(lambda: len(harness.received()) == 3, 30, 'three x2 frames')
+    t0, t1 = exposure_window(T_BASE, 5_000_000, 'mid')
+    stamps = render_timestamps(t0, t1, 3)
+    lum = image_to_luminance(_Img(pixels))
+    expected = Deblurrer.load('sr_x2').deblur(lum, events, (t0, t1), stamps)
+    for msg, frame in zip(harness.received(), expected, strict=True):
+        assert (msg.width, msg.height) == (2 * W, 2 * H)
+        np.testing.assert_allclose(as_float(msg), frame, atol=1e-5, rtol=0)
+
+
+def test_a_scale_no_shipped_model_renders_is_named_and_the_node_stays_up(node_harness) -> None:
+    from deblursr_core import Deblurrer
+
+    harness = node_harness(
+        {'model': 'fast', 'frames_per_exposure': 3, 'scale': 3, 'window_timeout_s': 10.0},
+        model=Deblurrer.load('fast'),
+    )
+    assert 'no shipped model renders scale 3: the shipped scales are 1, 2' in (
+        harness.node.scale_error or ''
+    )
+    for k in range(2):  # every window is skipped with that error; the node goes on
+        stamp = T_BASE + k * 20 * MS
+        feed(harness, *scene(stamp, seed=k), stamp)
+    harness.wait_for(
+        lambda: harness.node.counts()[1].get('inference_error') == 2, 20, 'two skipped windows'
+    )
+    assert harness.received() == [] and harness.node.windows_processed == 0
