@@ -215,7 +215,9 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
         if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
     }
     changed = {k: {'checkpoint': a, 'run': b} for k, (a, b) in diff.items()}
-    return {'checkpoint': str(path), **record, **({'changed': changed} if changed else {})}
+    # a shipped model is named by its place in the package, not this machine's path to it
+    where = f'deblursr_core/models/{SHIPPED_MODELS[name]}' if name in SHIPPED_MODELS else str(path)
+    return {'checkpoint': where, **record, **({'changed': changed} if changed else {})}
 
 
 def _load_state(

@@ -138,3 +138,23 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_repea
         high.intercepts, up(low.intercepts.flatten(1, 2)).view_as(high.slopes)
     )
     assert float(high.detail.abs().max()) == 0.0
+
+
+def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:
+    from deblursr_core.deblurrer import MODELS_DIR, SCALE_MODELS
+
+    assert SCALE_MODELS == {2: 'sr_x2'}
+    path = MODELS_DIR / 'sr_x2.pt'
+    assert path.stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
+    d = Deblurrer.load('fast', scale=2)
+    fast = Deblurrer.load('fast')
+    assert d.cfg == fast.cfg.replace(sr_scale=2)  # threshold-aware, reference 0.27
+    assert d.meta['train_config']['hr_supervision'] and d.meta['init_from']['checkpoint'].endswith(
+        'fast.pt'
+    )
+    frames = _run(d, scene)
+    assert frames.shape == (3, 80, 96) and frames.min() >= 0.0 and frames.max() <= 1.0
+    bicubic = torch.nn.functional.interpolate(
+        torch.from_numpy(_run(fast, scene))[:, None], scale_factor=2, mode='bicubic'
+    )[:, 0]
+    assert not np.allclose(frames, bicubic.clamp(0, 1).numpy(), atol=1e-3)
