@@ -156,7 +156,7 @@ def _loss(
 # ModelConfig fields a fine-tune (--init) may change: they change what the network is given or how
 # its training gradient flows, not the shapes of its weights (e.g. count -> bilinear event voxels).
 # sr_scale: a deblurring checkpoint (sr_scale 1) starts a super-resolution model of the same
-# design, its output layer repeated over the finer grid (_super_resolution_weights).
+# design, its residuals on the finer grid at zero (_super_resolution_weights).
 INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness', 'threshold_reference', 'sr_scale')
 
 
@@ -164,31 +164,16 @@ def _super_resolution_weights(
     state: dict[str, torch.Tensor], source: ModelConfig, target: ModelConfig, name: str
 ) -> dict[str, torch.Tensor]:
     """The weights of a deblurring sub-pixel model (sr_scale 1) for a super-resolution one:
-    every layer as it is but the head's output layer, whose rows for output pixel (Y, X) of the
-    r times finer grid are those of input pixel (Y // r, X // r), and whose frame-residual row
-    is zero. The new model starts as the old one with its parameters repeated over each r x r
-    block (nearest neighbour) and the bicubic frame as the target."""
+    every layer as it is, and the head's residuals on the finer grid (``head.fine``) at zero, so
+    the new model starts as the old one with its parameters interpolated to the finer grid."""
     if source.sr_scale != 1 or target.head_grid != 'subpixel':
         raise ConfigError(
             f'--init {name}: only a sub-pixel deblurring checkpoint (sr_scale 1) starts a '
             f'super-resolution model, this one has sr_scale {source.sr_scale} and the run '
             f'head_grid {target.head_grid!r}'
         )
-    s, r = source.backbone_scale, target.sr_scale
-    weight, bias = state['head.out.weight'], state['head.out.bias']
-    p = weight.shape[0] // (s * s)
-    big = s * r
-    dy, dx = torch.meshgrid(torch.arange(big), torch.arange(big), indexing='ij')
-    cell = ((dy // r) * s + (dx // r)).reshape(-1)  # the source sub-pixel of each new one
-    rows = (cell[:, None] * p + torch.arange(p)[None, :]).reshape(big * big, p)
-    new_weight = weight.new_zeros((big * big, p + 1, *weight.shape[1:]))
-    new_bias = bias.new_zeros((big * big, p + 1))
-    new_weight[:, :p] = weight[rows]
-    new_bias[:, :p] = bias[rows]
-    out = dict(state)
-    out['head.out.weight'] = new_weight.reshape(big * big * (p + 1), *weight.shape[1:])
-    out['head.out.bias'] = new_bias.reshape(-1)
-    return out
+    fresh = DeblurSRNet(target).state_dict()  # head.fine is zero-initialized
+    return {**state, **{k: v for k, v in fresh.items() if k.startswith('head.fine.')}}
 
 
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:

@@ -102,7 +102,7 @@ class DeblurSRNet(nn.Module):
                 cfg.feature_dim,
                 cfg.input_channels,
                 cfg.head_hidden or cfg.feature_dim,
-                self.n_params + (1 if cfg.sr_scale > 1 else 0),  # + the frame's residual
+                self.n_params,
                 cfg.head_depth,
                 cfg.backbone_scale,
                 cfg.backbone_scale * cfg.sr_scale,
@@ -193,10 +193,19 @@ class DeblurSRNet(nn.Module):
         features = self._backbone(blurry, voxel)
         if cfg.head_grid == 'output':
             return self._cells(blurry, voxel, features, scale, planes=True), out_hw, keypoints
-        # 'subpixel': parameters on the head's own grid (the input grid, or sr_scale x finer),
-        # from the coarse one
-        native_hw = (h * cfg.sr_scale, w * cfg.sr_scale)
-        raw = depth_to_space(self._cells(blurry, voxel, features, 1), native_hw)
+        # 'subpixel': parameters on the input grid, from the coarse one; a super-resolution model
+        # adds its residuals on the sr_scale x finer grid to them, interpolated there
+        cells = self._cells(blurry, voxel, features, 1)
+        native_hw = (h, w)
+        if cfg.sr_scale > 1:
+            cells, fine = cells
+            native_hw = (h * cfg.sr_scale, w * cfg.sr_scale)
+            coarse = depth_to_space(cells, (h, w))
+            coarse = F.interpolate(coarse, native_hw, mode='bilinear', align_corners=False)
+            fine = depth_to_space(fine, native_hw)
+            raw = torch.cat([coarse + fine[:, :-1], fine[:, -1:]], 1)
+        else:
+            raw = depth_to_space(cells, native_hw)
         if cfg.representation == 'spike' and cfg.keypoints == 'auto' and native_hw != out_hw:
             # Keypoints on the head's grid, then interpolated: a convex combination of monotone
             # sequences is monotone, and the ends are re-pinned to -1 and +1.

@@ -11,9 +11,11 @@ and the parameters' way back (depth-to-space), into the (B, P, H, W) planes the 
     x = relu(x + fc2(relu(fc1(x))))                  (depth times)
     params = d2s(W_out x)                 (s*s*P -> P per output pixel; zero-initialized)
 
-A super-resolution head (``out_scale`` = s * r) reads the same s x s input pixels and predicts
-the parameters of the (s r) x (s r) output pixels they cover: per-pixel parameters on the output
-grid, not the input grid's parameters interpolated.
+A super-resolution head (``out_scale`` S = s * r > s) predicts, besides those parameters of its
+s x s input pixels, a residual for each of the S x S output pixels they cover (``fine``, P + 1
+channels, zero-initialized): the model adds it to the input grid's parameters interpolated to the
+output grid, and takes the extra channel as a residual on the bicubic frame. At initialization it
+renders what the deblurring model it starts from renders with its parameters interpolated.
 """
 
 from __future__ import annotations
@@ -59,9 +61,9 @@ def depth_to_space(cells: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor
 
 
 class SubpixelHead(nn.Module):
-    """(B, d, Hb, Wb) features + full-resolution input groups -> (B, Hb, Wb, S, S, P) raw
-    parameters: cell (hb, wb, dy, dx) holds output pixel (hb * S + dy, wb * S + dx), S =
-    ``out_scale`` (default ``scale``, the input pixels per backbone pixel along each axis)."""
+    """(B, d, Hb, Wb) features + full-resolution input groups -> (B, Hb, Wb, s, s, P) raw
+    parameters: cell (hb, wb, dy, dx) holds input pixel (hb * s + dy, wb * s + dx); with
+    ``out_scale`` S > s also the (B, Hb, Wb, S, S, P + 1) residuals of the output pixels."""
 
     def __init__(
         self,
@@ -80,10 +82,15 @@ class SubpixelHead(nn.Module):
         self.features = nn.Conv2d(feature_dim, hidden, 1)
         self.inputs = nn.Conv2d(scale * scale * input_channels, hidden, 1)
         self.blocks = nn.ModuleList([ResidualMLP(hidden) for _ in range(depth)])
-        self.out = nn.Conv2d(hidden, out_channels * self.out_scale**2, 1)
+        self.out = nn.Conv2d(hidden, out_channels * scale * scale, 1)
         # Zero output layer: every raw parameter starts at 0, the identity rendering.
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
+        self.fine = None
+        if self.out_scale > scale:
+            self.fine = nn.Conv2d(hidden, (out_channels + 1) * self.out_scale**2, 1)
+            nn.init.zeros_(self.fine.weight)
+            nn.init.zeros_(self.fine.bias)
 
     def _input_weight(self, start: int, stop: int) -> torch.Tensor:
         """The columns of the input weight that read input channels [start, stop) at every
@@ -99,7 +106,7 @@ class SubpixelHead(nn.Module):
         self,
         features: torch.Tensor,
         groups: list[tuple[torch.Tensor, str, bool]],
-    ) -> torch.Tensor:
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """``groups``: the full-resolution input split as (B, C_g, H, W) tensors in input channel
         order, each with its padding mode and whether log1p applies (done on the laid-out copy);
         each group is laid out and multiplied on its own, so the input is never concatenated at
@@ -117,5 +124,8 @@ class SubpixelHead(nn.Module):
             start, bias = stop, None
         for block in self.blocks:
             x = block(x)
+        cells = linear_last(x, self.out).unflatten(-1, (s, s, -1))
+        if self.fine is None:
+            return cells
         so = self.out_scale
-        return linear_last(x, self.out).unflatten(-1, (so, so, -1))
+        return cells, linear_last(x, self.fine).unflatten(-1, (so, so, -1))

@@ -34,8 +34,10 @@ def _perturbed(cfg: ModelConfig, seed: int) -> DeblurSRNet:
     torch.manual_seed(seed)
     net = DeblurSRNet(cfg)
     with torch.no_grad():
-        net.head.out.weight.normal_(0, 0.05)
-        net.head.out.bias.normal_(0, 0.05)
+        for layer in (net.head.out, getattr(net.head, 'fine', None)):
+            if layer is not None:
+                layer.weight.normal_(0, 0.05)
+                layer.bias.normal_(0, 0.05)
     return net
 
 
@@ -113,7 +115,7 @@ def test_a_super_resolution_checkpoint_renders_its_own_scale_only(shipped, scene
     assert plain.scales is None and _run(plain, scene, 3).shape == (3, 120, 144)
 
 
-def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_repeated(
+def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_interpolated(
     tmp_path, scene
 ) -> None:
     source = _perturbed(SUB, 4).eval()
@@ -121,23 +123,28 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_repea
     target = DeblurSRNet(SR)
     record = _init_weights(str(path), target, SR)
     assert record['changed'] == {'sr_scale': {'checkpoint': 1, 'run': 2}}
+    assert float(target.head.fine.weight.abs().max()) == 0.0
     target.eval()
     blurry = torch.rand(1, 1, 10, 14)
     voxel = torch.poisson(torch.full((1, 26, 10, 14), 0.5))
     with torch.no_grad():
         low = source.predict(blurry, voxel, 1)
         high = target.predict(blurry, voxel, 2)
+        video_low = source.render(source.predict(blurry, voxel, 2), torch.linspace(-1, 1, 5))
+        video_high = target.render(high, torch.linspace(-1, 1, 5))
 
     def up(t: torch.Tensor) -> torch.Tensor:
-        return t.repeat_interleave(2, -1).repeat_interleave(2, -2)
+        return torch.nn.functional.interpolate(
+            t, scale_factor=2, mode='bilinear', align_corners=False
+        )
 
-    # each input pixel's parameters over its 2 x 2 output pixels, no residual on the frame yet
-    torch.testing.assert_close(high.keypoints, up(low.keypoints))
-    torch.testing.assert_close(high.slopes, up(low.slopes.flatten(1, 2)).view_as(high.slopes))
-    torch.testing.assert_close(
-        high.intercepts, up(low.intercepts.flatten(1, 2)).view_as(high.slopes)
-    )
+    # the input grid's parameters interpolated, no residual on the frame yet: what the
+    # deblurring model renders at scale 2 (up to interpolating keypoint logits rather than
+    # keypoints)
+    torch.testing.assert_close(high.slopes[:, :, 0], up(low.slopes[:, :, 0]))
+    torch.testing.assert_close(high.intercepts[:, :, 0], up(low.intercepts[:, :, 0]))
     assert float(high.detail.abs().max()) == 0.0
+    assert float((video_high - video_low).abs().mean()) < 2e-3
 
 
 def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:

@@ -240,7 +240,7 @@ SR_X2 = dict(TINY, backbone_scale=2, head_grid='subpixel', kernel_size=1, n_segm
 
 @pytest.mark.parametrize('sr_scale', [2, 4])
 @pytest.mark.parametrize('size', [(11, 13), (16, 20)])
-def test_a_super_resolution_head_predicts_every_output_pixel_and_a_residual_on_the_frame(
+def test_a_super_resolution_head_adds_residuals_per_output_pixel_and_on_the_frame(
     sr_scale, size
 ) -> None:
     cfg = ModelConfig(**SR_X2, sr_scale=sr_scale)
@@ -250,21 +250,33 @@ def test_a_super_resolution_head_predicts_every_output_pixel_and_a_residual_on_t
     bicubic = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0, 1)
     with torch.no_grad():
         rep = net.predict(blurry, voxel, sr_scale)
-    # at init (zero output layer): the bicubic frame at every time, no residual
+    # at init (zero output layers): the bicubic frame at every time, no residual
     assert rep.detail.shape == (1, 1, *out_hw) and float(rep.detail.abs().max()) == 0.0
     torch.testing.assert_close(
         net.render(rep, torch.tensor([-1.0, 0.2])), bicubic.expand(-1, 2, -1, -1)
     )
+    # the input grid's parameters only: interpolated to the output grid
     _perturb_output_layer(net, 0.3)
+    plain = DeblurSRNet(cfg.replace(sr_scale=1)).eval()  # the same weights, no residuals
+    plain.load_state_dict(
+        {k: v for k, v in net.state_dict().items() if not k.startswith('head.fine.')}
+    )
+    with torch.no_grad():
+        coarse = net.predict(blurry, voxel, sr_scale)
+        low = plain.predict(blurry, voxel, 1)
+    interpolated = F.interpolate(low.slopes[:, :, 0], out_hw, mode='bilinear', align_corners=False)
+    torch.testing.assert_close(coarse.slopes[:, :, 0], interpolated)
+    # the residuals: each output pixel's own parameters, and an exposure mean that is the bicubic
+    # frame plus the frame's residual
+    with torch.no_grad():
+        net.head.fine.weight.normal_(0.0, 0.3)
+        net.head.fine.bias.normal_(0.0, 0.3)
     samples = 4000
     tau = -1.0 + (torch.arange(samples, dtype=torch.float32) + 0.5) * (2.0 / samples)
     with torch.no_grad():
         rep = net.predict(blurry, voxel, sr_scale)
         video = net.render(rep, tau)
-    # Its own parameters for each pixel of the finer grid (not one input pixel's, repeated or
-    # interpolated), and an exposure mean that is the bicubic frame plus the residual.
-    slopes = rep.slopes[0, 0, 0]
-    assert not torch.allclose(slopes[0::sr_scale, 0::sr_scale], slopes[1::sr_scale, 0::sr_scale])
+    assert not torch.allclose(rep.slopes[:, :, 0], interpolated, atol=1e-3)
     assert float(rep.detail.abs().mean()) > 0.01
     torch.testing.assert_close(rep.blurry, bicubic + rep.detail)
     torch.testing.assert_close(video.mean(1, keepdim=True), rep.blurry, atol=3e-3, rtol=0)
