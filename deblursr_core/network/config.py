@@ -62,10 +62,11 @@ class ModelConfig:
     #                            their full-resolution input (network/subpixel.py; for real time)
     head_hidden: int = 0  # hidden width of the 'subpixel' head (0: feature_dim)
     sr_scale: int = 1  # > 1 ('subpixel' head only): a super-resolution model for this one scale.
-    #                    Each backbone pixel predicts the parameters of its (backbone_scale x
-    #                    sr_scale)^2 output pixels and a residual on the bicubic blurry frame
-    #                    (the normalization target), so the output keeps detail that bicubic
-    #                    interpolation of the frame loses (network/subpixel.py)
+    #                    Each backbone pixel also predicts a residual for every parameter of its
+    #                    (backbone_scale x sr_scale)^2 output pixels, added to the input grid's
+    #                    parameters interpolated there, and a residual on the bicubic blurry
+    #                    frame (the normalization target), which bicubic interpolation of the
+    #                    frame does not restore (network/subpixel.py)
     input_skip: bool = False  # add a 1x1 projection of the full-resolution input (blurry frame +
     #                           event channels) to the upsampled features before the head: with a
     #                           coarse backbone, per-pixel parameters still see pixel-exact events
