@@ -223,7 +223,14 @@ class NodeParams:
     output_encoding: str = _p(
         'mono8', 'encoding of ~/sharp/image_raw', choices=('mono8', 'mono16', '32FC1')
     )
-    scale: int = _p(1, 'super-resolution factor of the output (1 = sensor size)', low=1, high=8)
+    scale: int = _p(
+        1,
+        'super-resolution factor of the output (1 = sensor size); with a shipped model name, 2 '
+        'runs the shipped x2 model (sr_x2) and a scale no shipped model renders is logged and '
+        'every window skipped; edi and other checkpoints render any scale',
+        low=1,
+        high=8,
+    )
     # Model
     model: str = _p(
         'fast',
