@@ -345,7 +345,6 @@ class Deblurrer:
                 assert self.shipped is not None  # _native is False only for a shipped model
                 other = Deblurrer.load(shipped_model_for(self.shipped, scale), **self._options)
                 other.threshold_tracker = self.threshold_tracker
-                other.fused_render = self.fused_render and other.fused_render
                 self._by_scale[scale] = other
             return other
 

@@ -64,7 +64,7 @@ def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -
     assert frames.shape == (3, 80, 96)
     direct = Deblurrer.load(shipped / 'sr_x2.pt')
     assert direct.scale == 2 and direct.scales == (2,)
-    np.testing.assert_array_equal(frames, _run(direct, scene))
+    np.testing.assert_allclose(frames, _run(direct, scene), atol=1e-6, rtol=0)
     # The super-resolution model's frames, not the deblurring model's parameters interpolated
     # (what the checkpoint fast.pt itself renders at scale 2).
     interpolated = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2)
@@ -82,11 +82,12 @@ def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene)
     assert sr is d.for_scale(2) and sr.meta['note'] == 'sr_x2'  # loaded once, kept
     assert sr.contrast_threshold == (0.3, 0.3) and sr.threshold_tracker is d.threshold_tracker
     assert d.last_threshold == sr.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
-    np.testing.assert_array_equal(high, _run(Deblurrer.load('sr_x2'), scene))
+    np.testing.assert_allclose(high, _run(Deblurrer.load('sr_x2'), scene), atol=1e-6, rtol=0)
     # and from the x2 model back to scale 1: the deblurring model of its design
     back = Deblurrer.load('sr_x2').for_scale(1)
     assert back.meta['note'] == 'fast'
-    np.testing.assert_array_equal(_run(back, scene), low)
+    # (the fused and the torch renderer agree to float rounding)
+    np.testing.assert_allclose(_run(back, scene), low, atol=1e-6, rtol=0)
 
 
 @pytest.mark.parametrize('scale', [3, 4, 8])
