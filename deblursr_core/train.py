@@ -172,7 +172,25 @@ def _loss(
 
 # ModelConfig fields a fine-tune (--init) may change: they change what the network is given or how
 # its training gradient flows, not the shapes of its weights (e.g. count -> bilinear event voxels).
-INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness', 'threshold_reference')
+# sr_scale: a deblurring checkpoint (sr_scale 1) starts a super-resolution model of the same
+# design, its residuals on the finer grid at zero (_super_resolution_weights).
+INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness', 'threshold_reference', 'sr_scale')
+
+
+def _super_resolution_weights(
+    state: dict[str, torch.Tensor], source: ModelConfig, target: ModelConfig, name: str
+) -> dict[str, torch.Tensor]:
+    """The weights of a deblurring sub-pixel model (sr_scale 1) for a super-resolution one:
+    every layer as it is, and the head's residuals on the finer grid (``head.fine``) at zero, so
+    the new model starts as the old one with its parameters interpolated to the finer grid."""
+    if source.sr_scale != 1 or target.head_grid != 'subpixel':
+        raise ConfigError(
+            f'--init {name}: only a sub-pixel deblurring checkpoint (sr_scale 1) starts a '
+            f'super-resolution model, this one has sr_scale {source.sr_scale} and the run '
+            f'head_grid {target.head_grid!r}'
+        )
+    fresh = DeblurSRNet(target).state_dict()  # head.fine is zero-initialized
+    return {**state, **{k: v for k, v in fresh.items() if k.startswith('head.fine.')}}
 
 
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
@@ -189,14 +207,19 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
             'train with the same --preset and --set values (only '
             f'{", ".join(INIT_MAY_CHANGE)} may differ)'
         )
-    model.load_state_dict(source.state_dict())
+    state = source.state_dict()
+    if 'sr_scale' in diff:
+        state = _super_resolution_weights(state, source_cfg, model_cfg, name)
+    model.load_state_dict(state)
     record = {
         k: v
         for k, v in meta.items()
         if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
     }
     changed = {k: {'checkpoint': a, 'run': b} for k, (a, b) in diff.items()}
-    return {'checkpoint': str(path), **record, **({'changed': changed} if changed else {})}
+    # a shipped model is named by its place in the package, not this machine's path to it
+    where = f'deblursr_core/models/{SHIPPED_MODELS[name]}' if name in SHIPPED_MODELS else str(path)
+    return {'checkpoint': where, **record, **({'changed': changed} if changed else {})}
 
 
 def _load_state(

@@ -10,6 +10,12 @@ and the parameters' way back (depth-to-space), into the (B, P, H, W) planes the 
     x = relu(W_f features + W_in s2d(input) + b)     (per backbone pixel, hidden width D)
     x = relu(x + fc2(relu(fc1(x))))                  (depth times)
     params = d2s(W_out x)                 (s*s*P -> P per output pixel; zero-initialized)
+
+A super-resolution head (``out_scale`` S = s * r > s) predicts, besides those parameters of its
+s x s input pixels, a residual for each of the S x S output pixels they cover (``fine``, P + 1
+channels, zero-initialized): the model adds it to the input grid's parameters interpolated to the
+output grid, and takes the extra channel as a residual on the bicubic frame. At initialization it
+renders what the deblurring model it starts from renders with its parameters interpolated.
 """
 
 from __future__ import annotations
@@ -56,7 +62,8 @@ def depth_to_space(cells: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor
 
 class SubpixelHead(nn.Module):
     """(B, d, Hb, Wb) features + full-resolution input groups -> (B, Hb, Wb, s, s, P) raw
-    parameters: cell (hb, wb, dy, dx) holds output pixel (hb * s + dy, wb * s + dx)."""
+    parameters: cell (hb, wb, dy, dx) holds input pixel (hb * s + dy, wb * s + dx); with
+    ``out_scale`` S > s also the (B, Hb, Wb, S, S, P + 1) residuals of the output pixels."""
 
     def __init__(
         self,
@@ -66,9 +73,11 @@ class SubpixelHead(nn.Module):
         out_channels: int,
         depth: int,
         scale: int,
+        out_scale: int | None = None,
     ) -> None:
         super().__init__()
         self.scale = scale
+        self.out_scale = scale if out_scale is None else out_scale
         self.input_channels = input_channels
         self.features = nn.Conv2d(feature_dim, hidden, 1)
         self.inputs = nn.Conv2d(scale * scale * input_channels, hidden, 1)
@@ -77,6 +86,11 @@ class SubpixelHead(nn.Module):
         # Zero output layer: every raw parameter starts at 0, the identity rendering.
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
+        self.fine = None
+        if self.out_scale > scale:
+            self.fine = nn.Conv2d(hidden, (out_channels + 1) * self.out_scale**2, 1)
+            nn.init.zeros_(self.fine.weight)
+            nn.init.zeros_(self.fine.bias)
 
     def _input_weight(self, start: int, stop: int) -> torch.Tensor:
         """The columns of the input weight that read input channels [start, stop) at every
@@ -92,7 +106,7 @@ class SubpixelHead(nn.Module):
         self,
         features: torch.Tensor,
         groups: list[tuple[torch.Tensor, str, bool]],
-    ) -> torch.Tensor:
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """``groups``: the full-resolution input split as (B, C_g, H, W) tensors in input channel
         order, each with its padding mode and whether log1p applies (done on the laid-out copy);
         each group is laid out and multiplied on its own, so the input is never concatenated at
@@ -110,4 +124,8 @@ class SubpixelHead(nn.Module):
             start, bias = stop, None
         for block in self.blocks:
             x = block(x)
-        return linear_last(x, self.out).unflatten(-1, (s, s, -1))
+        cells = linear_last(x, self.out).unflatten(-1, (s, s, -1))
+        if self.fine is None:
+            return cells
+        so = self.out_scale
+        return cells, linear_last(x, self.fine).unflatten(-1, (so, so, -1))

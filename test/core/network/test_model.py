@@ -50,6 +50,7 @@ def test_paper_preset_runs_on_an_odd_size() -> None:
         {'backbone_scale': 2, 'head_grid': 'output'},
         {'backbone_scale': 2, 'head_grid': 'output', 'input_skip': True},
         {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1},
+        {'backbone_scale': 2, 'head_grid': 'subpixel', 'kernel_size': 1, 'sr_scale': 2},
         {'representation': 'poly', 'poly_degree': 6},
     ],
 )
@@ -58,7 +59,8 @@ def test_gradients_reach_every_network_parameter(changes) -> None:
     _perturb_output_layer(net)
     blurry, voxel = _inputs(19, 23, batch=2)
     tau = torch.rand(2, 5) * 2 - 1
-    loss = (net(blurry, voxel, tau) - torch.rand(2, 5, 19, 23)).abs().mean()
+    s = net.cfg.sr_scale
+    loss = (net(blurry, voxel, tau, s) - torch.rand(2, 5, 19 * s, 23 * s)).abs().mean()
     loss.backward()
     cfg = net.cfg
     # The offsets are all zero when the head runs on its feature grid: no coordinate signal.
@@ -207,7 +209,7 @@ def test_the_input_skip_needs_the_head_per_output_pixel() -> None:
         ModelConfig.preset('fast', input_skip=True)
 
 
-@pytest.mark.parametrize('name', ['default', 'fast'])
+@pytest.mark.parametrize('name', ['default', 'fast', 'sr_x2'])
 def test_the_shipped_checkpoints_load_and_use_no_retired_switch(name: str) -> None:
     from deblursr_core.checkpoint import load_checkpoint
     from deblursr_core.deblurrer import MODELS_DIR
@@ -231,3 +233,60 @@ def test_a_retired_switch_loads_at_its_kept_value_and_is_refused_at_another(key,
         ModelConfig.from_dict({key: value})
     with pytest.raises(ConfigError, match=r"head_grid must be one of \('output', 'subpixel'\)"):
         ModelConfig(head_grid='backbone')
+
+
+SR_X2 = dict(TINY, backbone_scale=2, head_grid='subpixel', kernel_size=1, n_segments=3)
+
+
+@pytest.mark.parametrize('sr_scale', [2, 4])
+@pytest.mark.parametrize('size', [(11, 13), (16, 20)])
+def test_a_super_resolution_head_adds_residuals_per_output_pixel_and_on_the_frame(
+    sr_scale, size
+) -> None:
+    cfg = ModelConfig(**SR_X2, sr_scale=sr_scale)
+    net = DeblurSRNet(cfg).eval()
+    blurry, voxel = _inputs(*size)
+    out_hw = (size[0] * sr_scale, size[1] * sr_scale)
+    bicubic = F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0, 1)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, sr_scale)
+    # at init (zero output layers): the bicubic frame at every time, no residual
+    assert rep.detail.shape == (1, 1, *out_hw) and float(rep.detail.abs().max()) == 0.0
+    torch.testing.assert_close(
+        net.render(rep, torch.tensor([-1.0, 0.2])), bicubic.expand(-1, 2, -1, -1)
+    )
+    # the input grid's parameters only: interpolated to the output grid
+    _perturb_output_layer(net, 0.3)
+    plain = DeblurSRNet(cfg.replace(sr_scale=1)).eval()  # the same weights, no residuals
+    plain.load_state_dict(
+        {k: v for k, v in net.state_dict().items() if not k.startswith('head.fine.')}
+    )
+    with torch.no_grad():
+        coarse = net.predict(blurry, voxel, sr_scale)
+        low = plain.predict(blurry, voxel, 1)
+    interpolated = F.interpolate(low.slopes[:, :, 0], out_hw, mode='bilinear', align_corners=False)
+    torch.testing.assert_close(coarse.slopes[:, :, 0], interpolated)
+    # the residuals: each output pixel's own parameters, and an exposure mean that is the bicubic
+    # frame plus the frame's residual
+    with torch.no_grad():
+        net.head.fine.weight.normal_(0.0, 0.3)
+        net.head.fine.bias.normal_(0.0, 0.3)
+    samples = 4000
+    tau = -1.0 + (torch.arange(samples, dtype=torch.float32) + 0.5) * (2.0 / samples)
+    with torch.no_grad():
+        rep = net.predict(blurry, voxel, sr_scale)
+        video = net.render(rep, tau)
+    assert not torch.allclose(rep.slopes[:, :, 0], interpolated, atol=1e-3)
+    assert float(rep.detail.abs().mean()) > 0.01
+    torch.testing.assert_close(rep.blurry, bicubic + rep.detail)
+    torch.testing.assert_close(video.mean(1, keepdim=True), rep.blurry, atol=3e-3, rtol=0)
+
+
+def test_super_resolution_by_its_own_head_needs_the_sub_pixel_head() -> None:
+    with pytest.raises(ConfigError, match=r"sr_scale=2 needs head_grid='subpixel'"):
+        ModelConfig(sr_scale=2)
+    with pytest.raises(ConfigError, match='sr_scale must be a positive integer, got 0'):
+        ModelConfig(**SR_X2, sr_scale=0)
+    net = DeblurSRNet(ModelConfig(**SR_X2, sr_scale=2))
+    with pytest.raises(InputError, match='x2 super-resolution model: use predict'):
+        net.predict_cells(*_inputs(8, 8))
