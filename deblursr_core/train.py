@@ -189,7 +189,7 @@ def _super_resolution_weights(
             f'super-resolution model, this one has sr_scale {source.sr_scale} and the run '
             f'head_grid {target.head_grid!r}'
         )
-    fresh = DeblurSRNet(target).state_dict()  # head.fine is zero-initialized
+    fresh = build_network(target).state_dict()  # head.fine is zero-initialized
     return {**state, **{k: v for k, v in fresh.items() if k.startswith('head.fine.')}}
 
 
