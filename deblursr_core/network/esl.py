@@ -74,6 +74,7 @@ class SparseCodingInput:
     edges: torch.Tensor  # (B, m + 1, H, W): cumulative signed event count at the bin edges
     signed: torch.Tensor  # (B, m, H, W): signed event count per bin
     scale: int  # the output scale
+    detail: torch.Tensor | None = None  # as Representation's: no residual on the frame here
 
 
 def relative_event_sums(
