@@ -49,7 +49,6 @@ Details the paper leaves open, and what this implementation chooses:
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -58,7 +57,7 @@ from torch import nn
 
 from deblursr_core.errors import InputError
 from deblursr_core.network.config import ModelConfig
-from deblursr_core.network.model import check_network_inputs, output_frame
+from deblursr_core.network.model import NetworkBase, check_network_inputs
 
 __all__ = ['ESLNet', 'SparseCodingInput', 'relative_event_sums']
 
@@ -93,14 +92,13 @@ def relative_event_sums(
     return edges[:, None] - at_tau[:, :, None]
 
 
-class ESLNet(nn.Module):
+class ESLNet(NetworkBase):
     """eSL-Net for any input size; see the module docstring for the model and its choices."""
 
     def __init__(self, cfg: ModelConfig) -> None:
-        super().__init__()
         if cfg.representation != 'esl':
             raise InputError(f"ESLNet needs representation='esl', got {cfg.representation!r}")
-        self.cfg = cfg
+        super().__init__(cfg)
         channels, atoms = cfg.esl_channels, cfg.esl_atoms
         self.project = nn.Conv2d(1, channels, 1, bias=False)
         self.event_weight = nn.Sequential(
@@ -125,19 +123,6 @@ class ESLNet(nn.Module):
         for conv in (self.dictionary, self.adjoint):
             nn.init.normal_(conv.weight, std=0.3 / (conv.in_channels * 9) ** 0.5)
         self.to(memory_format=torch.channels_last)
-        # Set at run time like DeblurSRNet's (Deblurrer precision, trainer --precision).
-        self.autocast_dtype: torch.dtype | None = None
-
-    @property
-    def parameter_count(self) -> int:
-        return sum(p.numel() for p in self.parameters())
-
-    output_frame = staticmethod(output_frame)
-
-    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
-        if self.autocast_dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(device.type, dtype=self.autocast_dtype)
 
     def predict(
         self,

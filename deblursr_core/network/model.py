@@ -26,6 +26,7 @@ from deblursr_core.spiking import keypoints_from_logits, render_spikes
 __all__ = [
     'PRECISIONS',
     'DeblurSRNet',
+    'NetworkBase',
     'Representation',
     'autocast_dtype_for',
     'check_network_inputs',
@@ -109,12 +110,35 @@ def output_frame(blurry: torch.Tensor, scale: int) -> torch.Tensor:
     return F.interpolate(blurry, out_hw, mode='bicubic', align_corners=False).clamp(0.0, 1.0)
 
 
-class DeblurSRNet(nn.Module):
-    """The DeblurSR network (or the polynomial baseline) for any input size."""
+class NetworkBase(nn.Module):
+    """What every network behind ``Deblurrer`` shares: its config, the mixed-precision setting,
+    the parameter count and the output grid of the blurry frame."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
+        # Mixed precision (a run-time setting, not part of the weights): None, or the dtype the
+        # network runs in under torch.autocast (Deblurrer's precision, `deblursr train
+        # --precision bf16`). Representations are decoded and rendered in float32 either way.
+        self.autocast_dtype: torch.dtype | None = None
+
+    @property
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    output_frame = staticmethod(output_frame)
+
+    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device.type, dtype=self.autocast_dtype)
+
+
+class DeblurSRNet(NetworkBase):
+    """The DeblurSR network (or the polynomial baseline) for any input size."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
         self.taps = cfg.kernel_size * cfg.kernel_size
         if cfg.representation == 'poly':
             self.n_params = cfg.poly_degree
@@ -146,14 +170,6 @@ class DeblurSRNet(nn.Module):
         # The authors' last 1x1 conv sees the raw input at full resolution; with a coarse backbone
         # (backbone_scale > 1) this projection gives the head the same pixel-exact view.
         self.skip = nn.Conv2d(cfg.input_channels, cfg.feature_dim, 1) if cfg.input_skip else None
-        # Mixed precision (a run-time setting, not part of the weights): None, or the dtype the
-        # backbone and head run in under torch.autocast (training: `deblursr train --precision
-        # bf16`). The representation is decoded and rendered in float32 either way.
-        self.autocast_dtype: torch.dtype | None = None
-
-    @property
-    def parameter_count(self) -> int:
-        return sum(p.numel() for p in self.parameters())
 
     def _check_inputs(self, blurry: torch.Tensor, voxel: torch.Tensor, scale: int) -> None:
         check_network_inputs(self.cfg, blurry, voxel, scale)
@@ -187,13 +203,6 @@ class DeblurSRNet(nn.Module):
         rep = self._spike_parameters(raw, blurry, out_hw, keypoints)
         rep.detail = detail
         return rep
-
-    output_frame = staticmethod(output_frame)
-
-    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
-        if self.autocast_dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(device.type, dtype=self.autocast_dtype)
 
     def _raw(
         self,
