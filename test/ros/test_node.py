@@ -178,7 +178,10 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     )  # short data
     harness.publish_frame(np.full((H, W), np.nan, np.float32), bad, encoding='32FC1')
     harness.publish_frame(np.zeros((H + 2, W), np.uint8), bad)  # not the events' sensor size
-    harness.publish_frame(pixels, bad - 50 * MS)  # a frame whose exposure holds no events
+    # A frame whose exposure holds no events; later than the others: an earlier stamp would be a
+    # frame time jump, which resets the buffer and, when the executor reads the frames after
+    # the good scene's first event packets, takes those with it.
+    harness.publish_frame(pixels, bad + 50 * MS)
     harness.publish_events(events, width=W, height=H)
     harness.wait_for(
         lambda: harness.node.counts()[1].get('frame_size_mismatch'), 10, 'the size check'
