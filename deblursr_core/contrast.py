@@ -93,13 +93,14 @@ def scale_event_tensor(
         voxel[:, 1::2].mul_(factors[:, 1].view(-1, 1, 1, 1))
         return voxel
     c_on, c_off = (float(v) for v in thresholds)
-    if voxel.dim() == 4:
-        voxel[:, 0::2].mul_(c_on / reference)
-        voxel[:, 1::2].mul_(c_off / reference)
-    else:
-        voxel[0::2].mul_(c_on / reference)
-        voxel[1::2].mul_(c_off / reference)
-    return voxel
+    if c_on == c_off:
+        return voxel.mul_(c_on / reference)
+    # One pass in memory order with a factor per channel: multiplying the ON and the OFF
+    # channels as two strided slices is two slow passes over a channels-last tensor.
+    channels = voxel.shape[-3]
+    factors = torch.tensor([c_on / reference, c_off / reference], dtype=voxel.dtype)
+    factors = factors.repeat(channels // 2).to(voxel.device).view(channels, 1, 1)
+    return voxel.mul_(factors)
 
 
 MIN_EVENTS_FOR_AN_ESTIMATE = 200  # fewer events than this: too little motion to tell c

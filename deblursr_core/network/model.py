@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from deblursr_core.errors import ConfigError, InputError
+from deblursr_core.network import layout_cpu
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.head import PixelHead
 from deblursr_core.network.linear import matmul_last
@@ -264,6 +265,14 @@ class DeblurSRNet(NetworkBase):
         """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)]: the log tames hot
         pixels."""
         cfg = self.cfg
+        if cfg.backbone_scale > 1 and isinstance(self.backbone, UNet):
+            # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one pass
+            padded = layout_cpu.pooled_backbone_input(
+                blurry, voxel, cfg.backbone_scale, 2**self.backbone.levels
+            )
+            if padded is not None:
+                h, w = (-(-n // cfg.backbone_scale) for n in blurry.shape[-2:])
+                return self.backbone(padded)[..., :h, :w]
         if cfg.backbone_scale > 1:  # pool first: the concatenation and the log see fewer pixels
             blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
             voxel = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)

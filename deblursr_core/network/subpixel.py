@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from deblursr_core.network import layout_cpu
 from deblursr_core.network.head import ResidualMLP
 from deblursr_core.network.linear import linear_last, matmul_last
 
@@ -116,11 +117,25 @@ class SubpixelHead(nn.Module):
         start, bias = 0, self.inputs.bias
         for i, (tensor, mode, log1p) in enumerate(groups):
             stop = start + tensor.shape[1]
-            cells = space_to_depth_last(tensor, s, mode)
-            if log1p:  # in place on the laid-out copy (s > 1 always copies)
-                cells = cells.log1p_() if s > 1 and not cells.requires_grad else cells.log1p()
             last = i == len(groups) - 1
-            x = matmul_last(cells, self._input_weight(start, stop), bias, relu=last, add=x)
+            weight = self._input_weight(start, stop)
+            if log1p and mode == 'constant' and bias is None:
+                # the event group at inference on a CPU: one update per non-empty cell
+                summed = layout_cpu.sparse_log1p_product(tensor, s, weight, x, relu=last)
+                if summed is not None:
+                    x, start = summed, stop
+                    continue
+            # the event group at inference on a CPU: layout and log1p in one compiled pass
+            cells = (
+                layout_cpu.space_to_depth_log1p(tensor, s)
+                if log1p and mode == 'constant'
+                else None
+            )
+            if cells is None:
+                cells = space_to_depth_last(tensor, s, mode)
+                if log1p:  # in place on the laid-out copy (s > 1 always copies)
+                    cells = cells.log1p_() if s > 1 and not cells.requires_grad else cells.log1p()
+            x = matmul_last(cells, weight, bias, relu=last, add=x)
             start, bias = stop, None
         for block in self.blocks:
             x = block(x)

@@ -66,6 +66,28 @@ def test_the_fused_renderer_equals_the_torch_path(changes: dict, size: tuple, as
     assert 0.0 <= fused.min() and fused.max() <= 1.0
 
 
+@pytest.mark.parametrize('shift', [200.0, -1000.0])
+def test_width_logits_whose_exponentials_overflow_or_underflow_render_as_the_shifted_ones(
+    shift,
+) -> None:
+    # softmax is shift-invariant; exp(l) overflows float32 above 88 and is 0 below -103, where
+    # the kernel takes the max-shifted form for that pixel
+    cfg = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1, n_segments=4)
+    net = _random_model(cfg)
+    with torch.inference_mode():
+        cells = net.predict_cells(torch.rand(1, 1, 10, 12), torch.rand(1, 26, 10, 12))[0].numpy()
+    # logits on a 1/64 grid: shifted by 200 or -1000 they stay exact in float32
+    cells[..., : cfg.n_segments] = np.round(cells[..., : cfg.n_segments] * 64) / 64
+    shifted = cells.copy()
+    shifted[0, :, :, :, : cfg.n_segments] += shift  # the first row of cells only
+    blurry, tau = np.random.default_rng(0).random((10, 12), np.float32), np.linspace(-1, 1, 5)
+    args = (tau.astype(np.float32), cfg.n_segments, cfg.kernel_size, cfg.normalization)
+    expected = render_cpu.render_cells(cells, blurry, *args)
+    got = render_cpu.render_cells(shifted, blurry, *args)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+
+
 def test_cells_decode_into_the_planes_predict_returns() -> None:
     cfg = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1)
     net = _random_model(cfg)

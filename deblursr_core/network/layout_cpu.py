@@ -1,0 +1,249 @@
+"""Compiled CPU passes (numba) for the layout changes around the real-time network's GEMMs.
+
+At inference on a CPU the `fast` model's full-resolution work is memory traffic and
+transcendentals, not arithmetic. The sub-pixel head lays the (H, W, 2m) event tensor out as
+(H/s, W/s, s*s*2m) cells (a strided copy, 2.3 M values at 260 x 346) and takes log1p of every
+cell, which torch's CPU kernel computes at about 1.7 ns a value and numba's (libm, one call a
+value) at about 11; numpy's float32 log1p is vectorized (about 0.4 ns). ``space_to_depth_log1p``
+therefore copies in one compiled pass and takes numpy's log1p in place: 1.5 ms instead of 5.8.
+
+``sparse_log1p_product`` goes further for the head's event group: most cells are empty, so
+instead of the laid-out copy and a dense GEMM over it (K = s*s*2m = 104 columns per backbone
+pixel), one compiled pass gathers each backbone pixel's non-empty cells (column, value), numpy
+takes their log1p, and a second pass adds value * weight row for each of them to the pixel's
+hidden vector: the work follows the events, not the tensor. Above ``SPARSE_LIMIT`` non-empty
+cells (a dense window) it answers None and the dense path runs.
+
+``pooled_backbone_input`` makes the backbone's input the same way: one compiled pass for the
+s x s mean of the blurry frame and of every event channel (``avg_pool2d(ceil_mode=True)``: a block
+cut by the border is the mean of its pixels inside), concatenated pixel-last and replicate-padded
+to the backbone's multiple, then log1p(max(mean, 0)) of the event channels in place; torch makes a
+pooled copy of each, a clamp, a log1p, a concatenation and a padded copy.
+
+Both give what the torch ops give up to float32 rounding (the means are summed in float64 here;
+``test/core/network/test_layout_cpu.py`` compares them). The torch path stays for training, CUDA
+and tensors in other layouts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from deblursr_core.compiled import numba
+
+__all__ = [
+    'AVAILABLE',
+    'SPARSE_LIMIT',
+    'pooled_backbone_input',
+    'space_to_depth_log1p',
+    'sparse_log1p_product',
+    'usable',
+]
+
+AVAILABLE = numba is not None
+
+# Above this fraction of non-empty cells the dense GEMM is cheaper than one update per cell.
+SPARSE_LIMIT = 0.2
+
+
+def _s2d_kernel(src, s, out):  # pragma: no cover (compiled)
+    height, width, channels = src.shape
+    hb_count, wb_count = out.shape[0], out.shape[1]
+    for hb in range(hb_count):
+        for dy in range(s):
+            y = hb * s + dy
+            for wb in range(wb_count):
+                for dx in range(s):
+                    x = wb * s + dx
+                    base = (dy * s + dx) * channels
+                    if y < height and x < width:
+                        for c in range(channels):
+                            out[hb, wb, base + c] = src[y, x, c]
+                    else:  # the zero padding at the bottom and right
+                        for c in range(channels):
+                            out[hb, wb, base + c] = 0.0
+
+
+def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
+    height, width, channels = src.shape
+    hb_count = (height + s - 1) // s
+    wb_count = (width + s - 1) // s
+    sums = np.empty(channels, np.float64)
+    for hb in range(hb_count):
+        y0 = hb * s
+        y1 = min(y0 + s, height)
+        for wb in range(wb_count):
+            x0 = wb * s
+            x1 = min(x0 + s, width)
+            count = (y1 - y0) * (x1 - x0)
+            frame = 0.0
+            for c in range(channels):
+                sums[c] = 0.0
+            for y in range(y0, y1):
+                for x in range(x0, x1):
+                    frame += blurry[y, x]
+                    for c in range(channels):
+                        sums[c] += src[y, x, c]
+            out[hb, wb, 0] = np.float32(frame / count)
+            for c in range(channels):
+                out[hb, wb, 1 + c] = np.float32(max(sums[c] / count, 0.0))
+        for wb in range(wb_count, out.shape[1]):  # replicate padding on the right
+            for c in range(channels + 1):
+                out[hb, wb, c] = out[hb, wb_count - 1, c]
+    for hb in range(hb_count, out.shape[0]):  # and at the bottom
+        for wb in range(out.shape[1]):
+            for c in range(channels + 1):
+                out[hb, wb, c] = out[hb_count - 1, wb, c]
+
+
+def _gather_kernel(
+    src, bits, s, hb_count, wb_count, pointers, columns, values
+):  # pragma: no cover
+    # ``bits``: ``src`` seen as uint32. A pixel whose cells are all zero (most of them) is
+    # skipped after an OR over its bits (vectorized); the others are compacted branch-free:
+    # every cell is written at n, and n moves on only past a non-empty one.
+    height, width, channels = src.shape
+    capacity = values.shape[0]
+    n = 0
+    for hb in range(hb_count):
+        for wb in range(wb_count):
+            pointers[hb * wb_count + wb] = n
+            if n + s * s * channels > capacity:
+                return -1  # too dense: the caller takes the dense path
+            for dy in range(s):
+                y = hb * s + dy
+                if y >= height:
+                    break
+                for dx in range(s):
+                    x = wb * s + dx
+                    if x >= width:
+                        break
+                    pixel_bits = bits[y, x]
+                    any_set = np.uint32(0)
+                    for c in range(channels):
+                        any_set |= pixel_bits[c]
+                    if any_set == 0:
+                        continue
+                    base = (dy * s + dx) * channels
+                    for c in range(channels):
+                        value = src[y, x, c]
+                        columns[n] = base + c
+                        values[n] = value
+                        n += value != 0.0
+    pointers[hb_count * wb_count] = n
+    return n
+
+
+def _accumulate_kernel(pointers, columns, values, weight_t, relu, x):  # pragma: no cover
+    pixels, hidden = x.shape
+    for p in range(pixels):
+        for j in range(pointers[p], pointers[p + 1]):
+            value = values[j]
+            row = columns[j]
+            for d in range(hidden):
+                x[p, d] += value * weight_t[row, d]
+        if relu:
+            for d in range(hidden):
+                if x[p, d] < 0.0:
+                    x[p, d] = 0.0
+
+
+if AVAILABLE:
+    _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
+    _accumulate = numba.njit(cache=True, nogil=True)(_accumulate_kernel)
+    _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
+    _pooled = numba.njit(cache=True, nogil=True)(_pooled_kernel)
+
+
+def _pixel_last(x: torch.Tensor) -> np.ndarray | None:
+    """A (1, C, H, W) CPU float32 tensor stored channels-last, as an (H, W, C) array view."""
+    last = x[0].permute(1, 2, 0)
+    return last.numpy() if last.is_contiguous() else None
+
+
+def usable(*tensors: torch.Tensor) -> bool:
+    """Whether the compiled passes apply: numba, CPU float32 batch-1 tensors, no autograd."""
+    return (
+        AVAILABLE
+        and not torch.is_grad_enabled()
+        and all(
+            t.device.type == 'cpu'
+            and t.dtype == torch.float32
+            and t.dim() == 4
+            and t.shape[0] == 1
+            and not t.requires_grad
+            for t in tensors
+        )
+    )
+
+
+def space_to_depth_log1p(x: torch.Tensor, scale: int) -> torch.Tensor | None:
+    """log1p of ``space_to_depth_last(x, scale)`` (zero padding) for a channels-last (1, C, H, W)
+    tensor, as (1, ceil(H/s), ceil(W/s), s*s*C); None where the layout does not apply."""
+    src = _pixel_last(x) if usable(x) else None
+    if src is None:
+        return None
+    h, w, c = src.shape
+    out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
+    _s2d(src, scale, out)
+    np.log1p(out, out=out)  # log1p(0) = 0: the padding stays zero
+    return torch.from_numpy(out)[None]
+
+
+def pooled_backbone_input(
+    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int
+) -> torch.Tensor | None:
+    """[avg_pool(blurry), log1p(avg_pool(voxel).clamp_min(0))] (``avg_pool2d(scale,
+    ceil_mode=True)``), replicate-padded at the bottom and right to a multiple of ``multiple``:
+    (1, 1 + C, Hp, Wp) stored channels-last; None where the layout does not apply."""
+    if not usable(blurry, voxel):
+        return None
+    src = _pixel_last(voxel)
+    if src is None or not blurry[0, 0].is_contiguous():
+        return None
+    h, w, c = src.shape
+    hb, wb = -(-h // scale), -(-w // scale)
+    hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
+    out = np.empty((hp, wp, 1 + c), np.float32)
+    _pooled(blurry[0, 0].numpy(), src, scale, out)
+    events = out[..., 1:]
+    np.log1p(events, out=events)
+    return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
+
+
+def sparse_log1p_product(
+    x_in: torch.Tensor, scale: int, weight: torch.Tensor, add: torch.Tensor, relu: bool
+) -> torch.Tensor | None:
+    """relu?(log1p(space_to_depth_last(x_in, scale)) @ weight.T + add) for a channels-last
+    (1, C, H, W) ``x_in`` and a (D, s*s*C) ``weight``, ``add`` (1, Hb, Wb, D) contiguous: updated
+    in place and returned; None where the layout does not apply or the cells are dense."""
+    src = _pixel_last(x_in) if usable(x_in) else None
+    if (
+        src is None
+        or add.dtype != torch.float32
+        or add.requires_grad
+        or not add.is_contiguous()
+        or weight.requires_grad
+    ):
+        return None
+    h, w, c = src.shape
+    hb, wb = -(-h // scale), -(-w // scale)
+    hidden = add.shape[-1]
+    if tuple(add.shape) != (1, hb, wb, hidden) or tuple(weight.shape) != (
+        hidden,
+        scale * scale * c,
+    ):
+        return None
+    capacity = max(1, int(SPARSE_LIMIT * h * w * c))
+    pointers = np.empty(hb * wb + 1, np.int64)
+    columns = np.empty(capacity, np.int32)
+    values = np.empty(capacity, np.float32)
+    count = _gather(src, src.view(np.uint32), scale, hb, wb, pointers, columns, values)
+    if count < 0:
+        return None
+    values = values[:count]
+    np.log1p(values, out=values)
+    weight_t = weight.detach().t().contiguous().numpy()
+    _accumulate(pointers, columns, values, weight_t, relu, add.numpy().reshape(hb * wb, hidden))
+    return add

@@ -1,0 +1,95 @@
+"""The compiled layout passes (network/layout_cpu.py) against the torch ops they replace, and the
+real-time network on a channels-last event tensor (the compiled passes) against the same network
+on a contiguous one (the torch path)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from deblursr_core.network import DeblurSRNet, ModelConfig, layout_cpu
+from deblursr_core.network.subpixel import space_to_depth_last
+
+pytestmark = pytest.mark.skipif(not layout_cpu.AVAILABLE, reason='needs numba')
+
+
+def _sparse_voxel(h: int, w: int, channels: int = 26, density: float = 0.05, seed: int = 0):
+    """A channels-last (1, C, H, W) tensor with about ``density`` of its cells non-zero."""
+    g = torch.Generator().manual_seed(seed)
+    values = torch.rand(1, channels, h, w, generator=g) * 3
+    keep = torch.rand(1, channels, h, w, generator=g) < density
+    return (values * keep).contiguous(memory_format=torch.channels_last)
+
+
+@pytest.mark.parametrize('size', [(8, 8), (9, 11), (31, 17)])
+def test_space_to_depth_log1p_equals_the_torch_layout_and_log(size) -> None:
+    voxel = _sparse_voxel(*size, density=0.5)
+    with torch.inference_mode():
+        got = layout_cpu.space_to_depth_log1p(voxel, 2)
+        expected = space_to_depth_last(voxel, 2, 'constant').log1p()
+    assert got.shape == expected.shape
+    torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize(('size', 'multiple'), [((16, 16), 8), ((9, 11), 4), ((33, 47), 8)])
+def test_the_pooled_backbone_input_equals_pool_log_cat_and_replicate_padding(
+    size, multiple
+) -> None:
+    voxel = _sparse_voxel(*size, density=0.3)
+    blurry = torch.rand(1, 1, *size)
+    with torch.inference_mode():
+        got = layout_cpu.pooled_backbone_input(blurry, voxel, 2, multiple)
+        pooled = torch.cat(
+            [
+                F.avg_pool2d(blurry, 2, ceil_mode=True),
+                torch.log1p(F.avg_pool2d(voxel, 2, ceil_mode=True).clamp_min(0)),
+            ],
+            1,
+        )
+        hb, wb = pooled.shape[-2:]
+        expected = F.pad(pooled, (0, -wb % multiple, 0, -hb % multiple), mode='replicate')
+    assert got.shape == expected.shape
+    assert got.shape[-2] % multiple == 0 and got.shape[-1] % multiple == 0
+    torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize('relu', [False, True])
+def test_the_sparse_product_equals_the_dense_gemm_over_the_laid_out_cells(relu) -> None:
+    voxel = _sparse_voxel(13, 21)
+    weight = torch.randn(12, 4 * 26)
+    add = torch.randn(1, 7, 11, 12)
+    with torch.inference_mode():
+        expected = space_to_depth_last(voxel, 2, 'constant').log1p() @ weight.T + add
+        expected = expected.relu() if relu else expected
+        got = layout_cpu.sparse_log1p_product(voxel, 2, weight, add.clone(), relu)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_a_dense_window_or_a_tensor_in_another_layout_takes_the_torch_path() -> None:
+    dense = _sparse_voxel(10, 10, density=1.0)
+    weight, add = torch.randn(8, 4 * 26), torch.zeros(1, 5, 5, 8)
+    with torch.inference_mode():
+        assert layout_cpu.sparse_log1p_product(dense, 2, weight, add, False) is None
+        contiguous = _sparse_voxel(10, 10).contiguous()
+        assert layout_cpu.space_to_depth_log1p(contiguous, 2) is None
+        assert layout_cpu.pooled_backbone_input(torch.rand(1, 1, 10, 10), contiguous, 2, 8) is None
+    # autograd (training) never takes the compiled passes
+    assert layout_cpu.space_to_depth_log1p(_sparse_voxel(10, 10), 2) is None
+
+
+@pytest.mark.parametrize('size', [(64, 80), (45, 61)])
+@pytest.mark.parametrize('density', [0.05, 0.6])
+def test_the_fast_network_gives_the_same_cells_on_either_path(size, density) -> None:
+    torch.manual_seed(0)
+    net = DeblurSRNet(ModelConfig.preset('fast')).eval()
+    with torch.no_grad():  # a head that is not the zero identity at init
+        net.head.out.weight.normal_(0.0, 0.05)
+    blurry = torch.rand(1, 1, *size)
+    voxel = _sparse_voxel(*size, density=density, seed=3)
+    with torch.inference_mode():
+        compiled = net.predict_cells(blurry, voxel)
+        reference = net.predict_cells(blurry, voxel.contiguous())
+    assert compiled.shape == reference.shape
+    np.testing.assert_allclose(compiled.numpy(), reference.numpy(), atol=2e-5, rtol=1e-4)
