@@ -50,9 +50,19 @@ def _render_kernel(
         intercept = np.empty(n, np.float64)
         neighbourhood = np.empty(taps, np.float64)
         values = np.empty(frames, np.float64)
+        yb = y // s
+        dy_cell = y - yb * s
+        xb = 0
+        dx_cell = 0
         for x in range(width):
-            raw = cells[y // s, x // s, y % s, x % s]
-            exp = exps[y // s, x // s, y % s, x % s]
+            # the pixel's cell, counted along the row (an integer division per pixel cost more
+            # than the rest of its keypoints)
+            raw = cells[yb, xb, dy_cell, dx_cell]
+            exp = exps[yb, xb, dy_cell, dx_cell]
+            dx_cell += 1
+            if dx_cell == s:
+                dx_cell = 0
+                xb += 1
             # Keypoints (spiking.keypoints_from_logits): widths = 2 softmax(logits).
             total = 0.0
             for i in range(n):

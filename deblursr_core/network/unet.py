@@ -12,6 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from deblursr_core.network.linear import matmul_last
+
 __all__ = ['ResidualBlock', 'UNet']
 
 
@@ -98,5 +100,22 @@ class UNet(nn.Module):
             y = up(y)
             if j < len(skips):
                 y = torch.cat([y, skips[j]], 1)
-        y = self.project(torch.cat([y, padded], 1))
-        return y[..., :h, :w]
+        return self._project(y, padded)[..., :h, :w]
+
+    def _project(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The final 1x1 conv over [y, x]. At inference on channels-last tensors (the real-time
+        model on a CPU) as two pixel-last products, without making the concatenation: torch's
+        1x1 conv over it took a slow path and a layout copy there."""
+        channels_last = torch.channels_last
+        if (
+            torch.is_grad_enabled()
+            or y.device.type != 'cpu'
+            or not y.is_contiguous(memory_format=channels_last)
+            or not x.is_contiguous(memory_format=channels_last)
+        ):
+            return self.project(torch.cat([y, x], 1))
+        weight = self.project.weight.flatten(1)
+        cy = y.shape[1]
+        out = matmul_last(y.permute(0, 2, 3, 1), weight[:, :cy].contiguous(), self.project.bias)
+        out = matmul_last(x.permute(0, 2, 3, 1), weight[:, cy:].contiguous(), add=out)
+        return out.permute(0, 3, 1, 2)
