@@ -11,8 +11,10 @@ median over the rounds of (case / the yardstick of its round). numba's kernels g
 thread count. The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the
 same seed every run) with 14 timestamps across it.
 
-Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames) <= 0.5, goal 0.3;
-``default`` (the shipped model) <= 3; ``edi`` (EDI with automatic c, 14 frames) <= 0.3;
+Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames, estimating the
+threshold from the frame as it does when none is given) <= 0.5, goal 0.3; ``fast_c`` (the same,
+given the threshold: a calibrated sensor; the estimate is its own case); ``default`` (the shipped
+model) and ``default_c`` <= 3; ``default_bf16_c`` (``precision='bf16'``, given the threshold); ``edi`` (EDI with automatic c, 14 frames) <= 0.3;
 ``threshold`` (EDI's contrast-threshold estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF
 estimate, ``threshold.estimate_thresholds``: included in ``fast`` and ``default``) <= 0.1. Prints a table, writes
 bench/results/ratio.json.
@@ -40,9 +42,29 @@ from deblursr_core.deblurrer import Deblurrer, prepare_inputs
 from deblursr_core.edi import EDI
 from deblursr_core.threshold import estimate_contrast_threshold, estimate_thresholds
 
-CASES = ('fast', 'default', 'edi', 'threshold', 'thresholds')
-TARGETS = {'fast': 0.5, 'default': 3.0, 'edi': 0.3, 'threshold': 0.1, 'thresholds': 0.1}
-GOALS = {'fast': 0.3}
+CASES = (
+    'fast',
+    'fast_c',
+    'default',
+    'default_c',
+    'default_bf16_c',
+    'edi',
+    'threshold',
+    'thresholds',
+)
+TARGETS = {
+    'fast': 0.5,
+    'fast_c': 0.5,
+    'default': 3.0,
+    'default_c': 3.0,
+    'default_bf16_c': 3.0,
+    'edi': 0.3,
+    'threshold': 0.1,
+    'thresholds': 0.1,
+}
+GOALS = {'fast': 0.3, 'fast_c': 0.3}
+DEFAULT_CASES = ('fast', 'fast_c', 'default', 'default_c', 'edi', 'threshold', 'thresholds')
+THRESHOLD = 0.27  # the simulated sensor's, for the cases given it
 HEIGHT, WIDTH, FRAMES = 260, 346, 14
 
 
@@ -59,10 +81,14 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
     frame, inside, (t0, t1) = prepare_inputs(blurry, events, window)
     cases: dict[str, Callable] = {}
     for name in names:
-        if name in ('fast', 'default'):
-            model = Deblurrer.load(name)
+        if name.startswith(('fast', 'default')):
+            shipped, *options = name.split('_')
+            model = Deblurrer.load(shipped, precision='bf16' if 'bf16' in options else 'fp32')
             model.warm_up()
-            cases[name] = lambda m=model: m.deblur(blurry, events, window, stamps)
+            given = THRESHOLD if 'c' in options else None
+            cases[name] = lambda m=model, c=given: m.deblur(
+                blurry, events, window, stamps, contrast_threshold=c
+            )
         elif name == 'edi':
             cases[name] = lambda: EDI().deblur(blurry, events, window, stamps)
         elif name == 'threshold':
@@ -128,7 +154,7 @@ def _check(row: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--cases', nargs='+', choices=CASES, default=list(CASES))
+    parser.add_argument('--cases', nargs='+', choices=CASES, default=list(DEFAULT_CASES))
     parser.add_argument('--threads', nargs='+', type=int, default=[2, 1])
     parser.add_argument('--rounds', type=int, default=5)
     parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'ratio.json'))
@@ -142,11 +168,11 @@ def main(argv: list[str] | None = None) -> None:
         f'{args.rounds} rounds; load average {load_before:.1f} before, '
         f'{os.getloadavg()[0]:.1f} after'
     )
-    print(f'{"case":>10} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
+    print(f'{"case":>14} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
     for row in rows:
         target = f'<= {row["target_ratio"]:g}' if row['target_ratio'] else ''
         print(
-            f'{row["case"]:>10} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
+            f'{row["case"]:>14} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
             f'{row["ms_min"]:>8.1f} {row["ratio_median"]:>7.3f} {target:>7} {_check(row)}'
         )
     result = {
