@@ -1,4 +1,5 @@
-"""The ``deblursr`` console script: ``simulate``, ``dataset``, ``train`` and ``evaluate``."""
+"""The ``deblursr`` console script: ``simulate``, ``dataset``, ``train``, ``threshold-aware``,
+``train-upscaler`` and ``evaluate``."""
 
 from __future__ import annotations
 
@@ -196,6 +197,26 @@ def _cmd_threshold_aware(args: argparse.Namespace) -> int:
     frame_noise = args.frame_noise if args.frame_noise == 'auto' else float(args.frame_noise)
     make_threshold_aware(args.source, args.out, args.reference, frame_noise, args.source_name)
     print(f'{args.source} -> {args.out}: threshold-aware, reference threshold {args.reference}')
+    return 0
+
+
+def _cmd_train_upscaler(args: argparse.Namespace) -> int:
+    import torch
+
+    from deblursr_core.upscaler import train_upscaler
+
+    torch.set_num_threads(args.threads)
+    meta = train_upscaler(
+        args.data,
+        args.out,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        crop=args.crop,
+        lr=args.lr,
+        channels=args.channels,
+        seed=args.seed,
+    )
+    print(f'{args.out}: {meta["steps"]} steps on {meta["frames"]} frames, {meta["elapsed_s"]} s')
     return 0
 
 
@@ -401,6 +422,22 @@ def build_parser() -> argparse.ArgumentParser:
         help='how the new record names the source (default: its path)',
     )
     p.set_defaults(func=_cmd_threshold_aware)
+
+    p = sub.add_parser(
+        'train-upscaler',
+        help='train the single-image upscaler (the super-resolution sanity row) on the sharp '
+        'frames of a super-resolution split',
+    )
+    p.add_argument('--data', required=True, help='a split made with --hr-scale S')
+    p.add_argument('--out', required=True, help='the checkpoint to write (.pt)')
+    p.add_argument('--steps', type=int, default=3000)
+    p.add_argument('--batch-size', type=int, default=16)
+    p.add_argument('--crop', type=int, default=32, help='low-resolution crop size')
+    p.add_argument('--lr', type=float, default=1e-3)
+    p.add_argument('--channels', type=int, default=32)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--threads', type=int, default=1)
+    p.set_defaults(func=_cmd_train_upscaler)
 
     p = sub.add_parser('evaluate', help="the paper's tables on a test split")
     from deblursr_core.evaluate import add_arguments

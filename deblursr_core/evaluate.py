@@ -32,6 +32,7 @@ from deblursr_core.edi import EDI
 from deblursr_core.errors import InputError
 from deblursr_core.frame_noise import denoise_frame
 from deblursr_core.metrics import frame_metrics
+from deblursr_core.upscaler import Upscaler, load_upscaler, upscale_frames
 
 __all__ = ['MethodResult', 'add_arguments', 'evaluate_method', 'load_samples', 'run_evaluation']
 
@@ -56,6 +57,14 @@ def _labelled(text: str) -> tuple[str, str]:
     if not sep:
         raise argparse.ArgumentTypeError(f'expected LABEL=CHECKPOINT, got {text!r}')
     return label, path
+
+
+def _upscaled(text: str) -> tuple[str, str, str]:
+    label, path = _labelled(text)
+    checkpoint, sep, upscaler = path.rpartition(',')
+    if not sep or not checkpoint or not upscaler:
+        raise argparse.ArgumentTypeError(f'expected LABEL=CHECKPOINT,UPSCALER, got {text!r}')
+    return label, checkpoint, upscaler
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -104,6 +113,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar='LABEL=CKPT',
         help='super-resolution rows deblurred at the input size, then upsampled bicubically '
         "(e.g. the deblurring model 'fast': the row a super-resolution model has to beat)",
+    )
+    p.add_argument(
+        '--sr-upscaled',
+        type=_upscaled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT,UPSCALER',
+        help='super-resolution rows deblurred at the input size, then upsampled by a learned '
+        'single-image upscaler (`deblursr train-upscaler`): the sanity row without events',
     )
     p.add_argument(
         '--figure-model', default=None, help='LABEL of the Table 1 model shown in the figure'
@@ -290,7 +308,7 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
         from deblursr_core.grid import run_grid
 
         return run_grid(args)
-    if not args.data and not (args.sr_data and (args.sr or args.sr_bicubic)):
+    if not args.data and not (args.sr_data and _sr_rows(args)):
         raise InputError(
             'evaluate needs --data (a test split), --sr-data with --sr/--sr-bicubic rows, or '
             '--grid'
@@ -342,7 +360,7 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
 
     sr_rows: list[MethodResult] = []
     sr_meta: dict[str, Any] = {}
-    if args.sr_data and (args.sr or args.sr_bicubic):
+    if args.sr_data and _sr_rows(args):
         sr_rows, sr_meta = _sr_table(args, device, results)
 
     fig_label = args.figure_model or (args.model[-1][0] if args.model else None)
@@ -391,10 +409,33 @@ def _sr_table(
         res, _ = evaluate_method(label, predict, samples, scale)
         res.budget = _budget(deblurrer)
         rows.append(res)
+    for label, path, upscaler_path in args.sr_upscaled:
+        deblurrer = Deblurrer.load(path, device=device)
+        upscaler = load_upscaler(upscaler_path)
+        if upscaler.scale != scale:
+            raise InputError(f'{upscaler_path} upscales x{upscaler.scale}, the split is x{scale}')
+        res, _ = evaluate_method(label, upscaled_predictor(deblurrer, upscaler), samples, scale)
+        res.budget = {**_budget(deblurrer), 'upscaler': upscaler.meta}
+        rows.append(res)
     results['tables']['super_resolution'] = [r.to_dict() for r in rows]
     results['sr_data'] = str(args.sr_data)
     results['sr_scale'] = scale
     return rows, read_meta(args.sr_data)
+
+
+def _sr_rows(args: argparse.Namespace) -> bool:
+    return bool(args.sr or args.sr_bicubic or args.sr_upscaled)
+
+
+def upscaled_predictor(deblurrer: Deblurrer, upscaler: Upscaler) -> Predictor:
+    """The model at the input size (scale 1), its frames upsampled by a learned single-image
+    upscaler (upscaler.py)."""
+
+    def predict(sample: dict[str, Any], scale: int) -> NDArray[np.float32]:
+        blurry, events, exposure, ts = _inputs(sample)
+        return upscale_frames(upscaler, deblurrer.deblur(blurry, events, exposure, ts, scale=1))
+
+    return predict
 
 
 def bicubic_predictor(deblurrer: Deblurrer) -> Predictor:

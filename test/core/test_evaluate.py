@@ -141,6 +141,40 @@ def test_the_super_resolution_table_alone_with_a_bicubic_row_computed_directly(s
     assert rows[2]['psnr'] != rows[3]['psnr']
 
 
+def test_an_upscaled_row_is_the_model_at_the_input_size_then_the_learned_upscaler(setup, tmp_path):
+    from deblursr_core import Deblurrer
+    from deblursr_core.upscaler import Upscaler, upscale_frames
+
+    root, _, sr_test, ckpts = setup
+    up = Upscaler(4)
+    with torch.no_grad():
+        up.conv3.weight.normal_(0, 0.01)  # not bicubic
+    torch.save(
+        {
+            'format': 'deblursr-upscaler-v1',
+            'scale': 4,
+            'channels': 32,
+            'state_dict': up.state_dict(),
+        },
+        tmp_path / 'up.pt',
+    )
+    md = root / 'sr_upscaled.md'
+    argv = ['evaluate', '--sr-data', str(sr_test), '--out', str(md), '--device', 'cpu']
+    argv += ['--sr-upscaled', f'DeblurSR + upscaler={ckpts["spike"]},{tmp_path / "up.pt"}']
+    assert cli_main(argv) == 0
+    rows = json.loads(md.with_suffix('.json').read_text())['tables']['super_resolution']
+    assert rows[-1]['label'] == 'DeblurSR + upscaler'
+    d = Deblurrer.load(ckpts['spike'])
+    psnrs = []
+    for s in load_samples(sr_test):
+        t = tuple(int(v) for v in s['exposure_ns'])
+        low = d.deblur(s['blurry'] / 255.0, s['events'], t, s['gt_t_ns'])
+        psnrs.append(frame_metrics(s['sharp_hr'], upscale_frames(up.eval(), low))['psnr'])
+    assert rows[-1]['psnr'] == pytest.approx(float(np.mean(np.concatenate(psnrs))), abs=1e-6)
+    with pytest.raises(SystemExit):
+        cli_main(['evaluate', '--sr-data', str(sr_test), '--sr-upscaled', 'no-comma=x.pt'])
+
+
 def test_edi_row_equals_the_metrics_computed_directly(setup):
     root, test, _, _ = setup
     md = root / 'edi_only.md'
