@@ -215,6 +215,7 @@ def _cmd_train_upscaler(args: argparse.Namespace) -> int:
         lr=args.lr,
         channels=args.channels,
         seed=args.seed,
+        input_model=args.input_model,
     )
     print(f'{args.out}: {meta["steps"]} steps on {meta["frames"]} frames, {meta["elapsed_s"]} s')
     return 0
@@ -435,6 +436,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--crop', type=int, default=32, help='low-resolution crop size')
     p.add_argument('--lr', type=float, default=1e-3)
     p.add_argument('--channels', type=int, default=32)
+    p.add_argument(
+        '--input-model',
+        default=None,
+        help="train on this model's deblurred frames (a shipped name or a checkpoint) instead of "
+        'the sharp ones: the frames the upscaler is applied to',
+    )
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--threads', type=int, default=1)
     p.set_defaults(func=_cmd_train_upscaler)

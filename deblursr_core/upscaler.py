@@ -8,9 +8,11 @@ the high-resolution grid (pixel shuffle). Two choices of ours: ReLU instead of t
 output is a residual on the bicubic upsampling (the last layer starts at zero, so an untrained
 upscaler is bicubic, and training can only move away from it where the data says so).
 
-Trained on sharp frames only (the low-resolution ground truth of a super-resolution split and
-its high-resolution ground truth: ``deblursr train-upscaler``), it is applied to the frames a
-deblurring model renders at the input size (``deblursr evaluate --sr-upscaled``).
+It is trained (``deblursr train-upscaler``) on the frames of a super-resolution split against
+their high-resolution ground truth: by default the split's sharp low-resolution frames, or, with
+``input_model``, the frames that deblurring model renders at the input size from each sample's
+blurry frame and events, the frames it is applied to (``deblursr evaluate --sr-upscaled``), so it
+also learns what of the model's errors bicubic would only enlarge.
 """
 
 from __future__ import annotations
@@ -78,9 +80,12 @@ def load_upscaler(path: str | Path, device: str | torch.device = 'cpu') -> Upsca
     return net.eval().to(device)
 
 
-def _frame_pairs(split_dir: str | Path) -> tuple[NDArray[np.uint8], NDArray[np.uint8], int]:
-    """Every sharp low-resolution frame of a super-resolution split and its high-resolution
-    ground truth: (F, h, w), (F, s h, s w) uint8, and s."""
+def _frame_pairs(
+    split_dir: str | Path, input_model: Any = None
+) -> tuple[NDArray[np.float32], NDArray[np.uint8], int]:
+    """Every low-resolution frame of a super-resolution split, in [0, 1] (the sharp ground truth,
+    or ``input_model``'s deblurred frames at the ground truth's times), and its high-resolution
+    ground truth: (F, h, w) float32, (F, s h, s w) uint8, and s."""
     from deblursr_core.data.shards import list_shards, read_shard
 
     low, high = [], []
@@ -91,7 +96,13 @@ def _frame_pairs(split_dir: str | Path) -> tuple[NDArray[np.uint8], NDArray[np.u
                     f'{split_dir} has no high-resolution ground truth (make it with '
                     '`deblursr dataset --hr-scale S`)'
                 )
-            low.append(sample['sharp'])
+            if input_model is None:
+                low.append(sample['sharp'].astype(np.float32) / 255.0)
+            else:
+                exposure = tuple(int(t) for t in sample['exposure_ns'])
+                blurry = sample['blurry'].astype(np.float32) / 255.0
+                times = sample['gt_t_ns'].astype(np.int64)
+                low.append(input_model.deblur(blurry, sample['events'], exposure, times, scale=1))
             high.append(sample['sharp_hr'])
     if not low:
         raise InputError(f'no samples in {split_dir}')
@@ -114,15 +125,23 @@ def train_upscaler(
     channels: int = 32,
     seed: int = 0,
     log_every: int = 100,
+    input_model: str | None = None,
 ) -> dict[str, Any]:
-    """Train on ``data``'s sharp frame pairs (random crops of ``crop`` low-resolution pixels,
-    random flips; MSE, Adam, the lr halved at 50 % and 75 % of the steps); writes ``out``
-    (the checkpoint) and ``out`` with ``.log.csv``. Returns the checkpoint's meta."""
+    """Train on ``data``'s frame pairs (random crops of ``crop`` low-resolution pixels, random
+    flips; MSE, Adam, the lr halved at 50 % and 75 % of the steps); ``input_model``: a
+    ``Deblurrer.load`` name or checkpoint whose deblurred frames are the inputs (default: the
+    sharp frames). Writes ``out`` (the checkpoint) and ``out`` with ``.log.csv``; returns the
+    checkpoint's meta."""
     if steps < 1 or batch_size < 1 or crop < 4 or not lr > 0:
         raise ConfigError(
             f'steps, batch size >= 1, crop >= 4 and lr > 0, got {steps}, {batch_size}, {crop}, {lr}'
         )
-    low, high, scale = _frame_pairs(data)
+    deblurrer = None
+    if input_model is not None:
+        from deblursr_core.deblurrer import Deblurrer
+
+        deblurrer = Deblurrer.load(input_model)
+    low, high, scale = _frame_pairs(data, deblurrer)
     if crop > min(low.shape[-2:]):
         raise ConfigError(f'crop {crop} is larger than the frames {low.shape[-2:]}')
     torch.manual_seed(seed)
@@ -156,7 +175,7 @@ def train_upscaler(
             lo, hi = lo[..., ::-1], hi[..., ::-1]
         if rng.random() < 0.5:
             lo, hi = lo[:, ::-1], hi[:, ::-1]
-        x_t = torch.from_numpy(np.ascontiguousarray(lo, np.float32) / 255.0)[:, None]
+        x_t = torch.from_numpy(np.ascontiguousarray(lo, np.float32))[:, None]
         y_t = torch.from_numpy(np.ascontiguousarray(hi, np.float32) / 255.0)[:, None]
         loss = F.mse_loss(net(x_t), y_t)
         opt.zero_grad(set_to_none=True)
@@ -169,6 +188,7 @@ def train_upscaler(
     log.close()
     meta = {
         'data': str(data),
+        'input_model': input_model,
         'frames': int(low.shape[0]),
         'steps': steps,
         'batch_size': batch_size,

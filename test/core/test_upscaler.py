@@ -56,3 +56,19 @@ def test_bad_settings_and_inputs_are_clear_errors(sr_split, tmp_path) -> None:
     torch.save({'format': 'something else'}, tmp_path / 'other.pt')
     with pytest.raises(InputError, match='is not an upscaler checkpoint'):
         load_upscaler(tmp_path / 'other.pt')
+
+
+def test_with_an_input_model_it_trains_on_that_model_s_deblurred_frames(sr_split, tmp_path):
+    from deblursr_core import Deblurrer
+    from deblursr_core.data.shards import list_shards, read_shard
+    from deblursr_core.upscaler import _frame_pairs
+
+    fast = Deblurrer.load('fast')
+    low, high, scale = _frame_pairs(sr_split, fast)
+    sample = read_shard(list_shards(sr_split)[0])[0]
+    exposure = tuple(int(t) for t in sample['exposure_ns'])
+    expected = fast.deblur(sample['blurry'] / 255.0, sample['events'], exposure, sample['gt_t_ns'])
+    np.testing.assert_allclose(low[:4], expected, atol=1e-6)
+    assert scale == 4 and high.shape[0] == low.shape[0] == 12
+    meta = train_upscaler(sr_split, tmp_path / 'up.pt', steps=2, crop=8, input_model='fast')
+    assert meta['input_model'] == 'fast'
