@@ -56,10 +56,13 @@ __all__ = [
 
 MODELS_DIR = Path(__file__).resolve().parent / 'models'
 SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt'}
-# The shipped model for each super-resolution scale: a shipped name asked for scale s > 1 runs
-# this one (trained for that scale with high-resolution ground truth); the deblurring models
-# ('default', 'fast') render scale 1. MODEL_CARD.md and docs/RESULTS.md have their measurements.
-SCALE_MODELS: dict[int, str] = {2: 'sr_x2'}
+# The shipped super-resolution checkpoints and the one scale each renders; the others render 1.
+SHIPPED_SR_SCALES = {'sr_x2': 2}
+# The shipped model for each scale > 1: a shipped name asked for scale s runs this one. x2: a
+# checkpoint trained for x2 with high-resolution ground truth; x4: 'fast' itself, its parameters
+# interpolated to the x4 grid (the paper's LR supervision), which an x4 checkpoint trained here
+# with x4 ground truth did not beat. MODEL_CARD.md and docs/RESULTS.md have the measurements.
+SCALE_MODELS: dict[int, str] = {2: 'sr_x2', 4: 'fast'}
 _RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
@@ -84,15 +87,13 @@ def check_scale(scale: Any) -> int:
 
 
 def shipped_model_for(name: str, scale: int) -> str:
-    """The shipped model that renders ``scale`` for a shipped ``name``: ``name`` itself at its own
-    scale ('default'/'fast': 1, 'sr_x2': 2), else SCALE_MODELS' model for ``scale``; an InputError
-    naming the shipped scales where none renders it."""
+    """The shipped model that renders ``scale`` for a shipped ``name``: at scale 1 ``name``
+    itself, or 'fast' for a super-resolution checkpoint (the deblurring model of its design); above
+    1 SCALE_MODELS' model for ``scale`` ('sr_x2' for 2, 'fast' for 4); an InputError naming the
+    shipped scales where none renders it."""
     scale = check_scale(scale)
-    own = next((s for s, n in SCALE_MODELS.items() if n == name), 1)
-    if scale == own:
-        return name
     if scale == 1:
-        return 'fast'  # the deblurring model of the super-resolution models' design
+        return 'fast' if name in SHIPPED_SR_SCALES else name
     if scale in SCALE_MODELS:
         return SCALE_MODELS[scale]
     scales = ', '.join(str(s) for s in shipped_scales())
@@ -269,7 +270,8 @@ class Deblurrer:
         """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
         ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
         for a super-resolution model): with a shipped name, the shipped model for that scale
-        (SCALE_MODELS: 'sr_x2' for 2; an InputError naming the shipped scales for any other),
+        (SCALE_MODELS: 'sr_x2' for 2, 'fast' for 4; an InputError naming the shipped scales for
+        any other),
         and a later ``deblur(scale=)`` runs the shipped model of that scale; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
@@ -321,9 +323,8 @@ class Deblurrer:
         model does (one loaded by a shipped name); an InputError naming the scales it renders
         where none does."""
         own = self.cfg.sr_scale
-        if self.shipped is not None:
-            shipped_model_for(self.shipped, scale)  # the error for a scale nothing ships
-            return scale == own
+        if self.shipped is not None:  # (the error for a scale nothing ships)
+            return shipped_model_for(self.shipped, scale) == self.shipped
         if own > 1 and scale != own:
             raise InputError(
                 f'this is an x{own} super-resolution model: it renders scale {own} only, asked '

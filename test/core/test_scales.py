@@ -59,7 +59,7 @@ def _run(d: Deblurrer, scene, scale=None) -> np.ndarray:
 
 def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -> None:
     d = Deblurrer.load('fast', scale=2)
-    assert d.meta['note'] == 'sr_x2' and d.scale == 2 and d.scales == (1, 2)
+    assert d.meta['note'] == 'sr_x2' and d.scale == 2 and d.scales == (1, 2, 4)
     frames = _run(d, scene)  # the load's scale by default
     assert frames.shape == (3, 80, 96)
     direct = Deblurrer.load(shipped / 'sr_x2.pt')
@@ -70,6 +70,13 @@ def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -
     interpolated = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2)
     assert not np.allclose(frames, interpolated, atol=1e-3)
     assert Deblurrer.load('default').scale == 1
+    # x4: 'fast' itself, its parameters interpolated to the x4 grid (what fast.pt renders there)
+    x4 = Deblurrer.load('default', scale=4)
+    assert x4.meta['note'] == 'fast' and x4.scale == 4 and x4.scales == (1, 2, 4)
+    expected = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 4)
+    assert expected.shape == (3, 160, 192)
+    np.testing.assert_allclose(_run(x4, scene), expected, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(_run(d, scene, 4), expected, atol=1e-6, rtol=0)  # from sr_x2
 
 
 def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene) -> None:
@@ -90,11 +97,11 @@ def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene)
     np.testing.assert_allclose(_run(back, scene), low, atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize('scale', [3, 4, 8])
+@pytest.mark.parametrize('scale', [3, 8])
 def test_a_scale_no_shipped_model_renders_is_an_error_naming_the_shipped_scales(
     shipped, scene, scale
 ) -> None:
-    message = rf'no shipped model renders scale {scale}: the shipped scales are 1, 2'
+    message = rf'no shipped model renders scale {scale}: the shipped scales are 1, 2, 4'
     with pytest.raises(InputError, match=message):
         Deblurrer.load('fast', scale=scale)
     d = Deblurrer.load('default')
@@ -151,7 +158,7 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_inter
 def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:
     from deblursr_core.deblurrer import MODELS_DIR, SCALE_MODELS
 
-    assert SCALE_MODELS == {2: 'sr_x2'}
+    assert SCALE_MODELS == {2: 'sr_x2', 4: 'fast'}
     path = MODELS_DIR / 'sr_x2.pt'
     assert path.stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
     d = Deblurrer.load('fast', scale=2)
@@ -166,3 +173,5 @@ def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:
         torch.from_numpy(_run(fast, scene))[:, None], scale_factor=2, mode='bicubic'
     )[:, 0]
     assert not np.allclose(frames, bicubic.clamp(0, 1).numpy(), atol=1e-3)
+    x4 = _run(fast, scene, 4)
+    assert x4.shape == (3, 160, 192) and x4.min() >= 0.0 and x4.max() <= 1.0

@@ -551,7 +551,7 @@ def test_a_scale_no_shipped_model_renders_is_named_and_the_node_stays_up(node_ha
         {'model': 'fast', 'frames_per_exposure': 3, 'scale': 3, 'window_timeout_s': 10.0},
         model=Deblurrer.load('fast'),
     )
-    assert 'no shipped model renders scale 3: the shipped scales are 1, 2' in (
+    assert 'no shipped model renders scale 3: the shipped scales are 1, 2, 4' in (
         harness.node.scale_error or ''
     )
     for k in range(2):  # every window is skipped with that error; the node goes on

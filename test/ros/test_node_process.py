@@ -295,7 +295,7 @@ def test_a_scale_no_shipped_model_renders_is_logged_and_the_node_process_stays_u
     assert (
         'parameter scale=3: InputError: no shipped model renders scale 3: the shipped ' in output
     )
-    assert 'scales are 1, 2' in output and 'every window will be skipped' in output
+    assert 'scales are 1, 2, 4' in output and 'every window will be skipped' in output
 
 
 def test_a_parameter_without_its_p_flag_stops_the_node_with_a_clear_message(processes) -> None:

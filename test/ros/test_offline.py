@@ -166,7 +166,7 @@ def test_a_scale_no_shipped_model_renders_ends_deblur_bag_naming_the_shipped_sca
     argv = [str(synthetic_bag), '--out', str(tmp_path), '--model', 'fast', '--scale', '3']
     assert offline.main(argv) == 2
     err = capsys.readouterr().err
-    assert 'no shipped model renders scale 3: the shipped scales are 1, 2' in err
+    assert 'no shipped model renders scale 3: the shipped scales are 1, 2, 4' in err
 
 
 def test_a_bag_corrupt_in_the_middle_ends_deblur_bag_with_a_clear_error(
