@@ -534,9 +534,9 @@ class Deblurrer:
         cfg = self.cfg
         h, w = frame.shape
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
+        # 'auto': the fused renderer wherever it can run (measured faster than the torch path at
+        # 1 and 2 threads since the width logits' exponentials are vectorized)
         fused = self.fused_render
-        if fused == 'auto':
-            fused = cfg.kernel_size > 1 or torch.get_num_threads() == 1
         if fused and scale == 1:
             cells = self.model.predict_cells(blurry_t, voxel_t)[0].numpy()
             return render_cpu.render_cells(
