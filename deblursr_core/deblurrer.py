@@ -58,11 +58,12 @@ MODELS_DIR = Path(__file__).resolve().parent / 'models'
 SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt'}
 # The shipped super-resolution checkpoints and the one scale each renders; the others render 1.
 SHIPPED_SR_SCALES = {'sr_x2': 2}
-# The shipped model for each scale > 1: a shipped name asked for scale s runs this one. x2: a
-# checkpoint trained for x2 with high-resolution ground truth; x4: 'fast' itself, its parameters
-# interpolated to the x4 grid (the paper's LR supervision), which an x4 checkpoint trained here
-# with x4 ground truth did not beat. MODEL_CARD.md and docs/RESULTS.md have the measurements.
-SCALE_MODELS: dict[int, str] = {2: 'sr_x2', 4: 'fast'}
+# The shipped model for each scale > 1: a shipped name asked for scale s runs this one. Both are
+# 'fast' itself, its parameters interpolated to the finer grid (the paper's LR supervision): with
+# the per-frame ON/OFF threshold estimate it measured ahead of the checkpoints trained here with
+# high-resolution truth ('sr_x2' at x2, an x4 one not shipped), which stay loadable by name.
+# docs/RESULTS.md, "Super-resolution at x2" and "at x4", has the measurements.
+SCALE_MODELS: dict[int, str] = {2: 'fast', 4: 'fast'}
 _RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
@@ -87,11 +88,14 @@ def check_scale(scale: Any) -> int:
 
 
 def shipped_model_for(name: str, scale: int) -> str:
-    """The shipped model that renders ``scale`` for a shipped ``name``: at scale 1 ``name``
-    itself, or 'fast' for a super-resolution checkpoint (the deblurring model of its design); above
-    1 SCALE_MODELS' model for ``scale`` ('sr_x2' for 2, 'fast' for 4); an InputError naming the
-    shipped scales where none renders it."""
+    """The shipped model that renders ``scale`` for a shipped ``name``: a super-resolution
+    checkpoint itself at its own scale; at scale 1 ``name`` itself, or 'fast' for a
+    super-resolution checkpoint (the deblurring model of its design); above 1 SCALE_MODELS' model
+    for ``scale`` ('fast' for 2 and 4); an InputError naming the shipped scales where none renders
+    it."""
     scale = check_scale(scale)
+    if SHIPPED_SR_SCALES.get(name) == scale:
+        return name  # a super-resolution checkpoint asked for its own scale
     if scale == 1:
         return 'fast' if name in SHIPPED_SR_SCALES else name
     if scale in SCALE_MODELS:
@@ -270,8 +274,8 @@ class Deblurrer:
         """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
         ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
         for a super-resolution model): with a shipped name, the shipped model for that scale
-        (SCALE_MODELS: 'sr_x2' for 2, 'fast' for 4; an InputError naming the shipped scales for
-        any other),
+        (SCALE_MODELS: 'fast' for 2 and 4; an InputError naming the shipped scales for any
+        other),
         and a later ``deblur(scale=)`` runs the shipped model of that scale; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the

@@ -288,7 +288,7 @@ def super_resolution_tiles(
     model: Any, blurry: Any, events: Any, exposure: tuple[int, int], stamp_ns: int, sharp: Any
 ) -> tuple[tuple[str, Any], ...]:
     """The contact sheet's x2 panel of one frame: the node's sharp frame at ``stamp_ns``
-    upsampled bicubically, next to the x2 model's frame at the same time."""
+    upsampled bicubically, next to what the model renders at x2 at the same time."""
     import numpy as np
     import torch
     import torch.nn.functional as F
@@ -312,7 +312,7 @@ def write_outputs(
     """out/sharp.mcap (the recorded messages as they came), out/sharp.mp4 and out/contact_sheet.png
     (each input frame with its events, the sharp frames stamped in its exposure, and the ground
     truth where the bag has it; with ``sr_model``, a shipped model's name, an x2 panel per row:
-    the middle sharp frame upsampled bicubically next to the shipped x2 model's frame); returns a
+    the middle sharp frame upsampled bicubically next to what the shipped name renders at x2); returns a
     summary with the PSNR against the bag's ground truth."""
     import numpy as np
 
@@ -426,7 +426,7 @@ def run_demo(
 ) -> dict[str, Any]:
     started = time.monotonic()
     recorded = run_pipeline(bag, out, model, frames_per_exposure, device)
-    # the x2 panel for a shipped model: the shipped x2 model next to bicubic upsampling
+    # the x2 panel for a shipped model: what its name renders at x2 next to bicubic upsampling
     shipped = model in ('fast', 'default')
     summary = write_outputs(bag, out, recorded, sr_model=model if shipped else None)
     summary['seconds'] = round(time.monotonic() - started, 1)

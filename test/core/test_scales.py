@@ -58,43 +58,48 @@ def _run(d: Deblurrer, scene, scale=None) -> np.ndarray:
 
 
 def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -> None:
-    d = Deblurrer.load('fast', scale=2)
-    assert d.meta['note'] == 'sr_x2' and d.scale == 2 and d.scales == (1, 2, 4)
+    # x2 and x4: 'fast' itself, its parameters interpolated to the finer grid
+    d = Deblurrer.load('default', scale=2)
+    assert d.meta['note'] == 'fast' and d.scale == 2 and d.scales == (1, 2, 4)
     frames = _run(d, scene)  # the load's scale by default
     assert frames.shape == (3, 80, 96)
-    direct = Deblurrer.load(shipped / 'sr_x2.pt')
-    assert direct.scale == 2 and direct.scales == (2,)
-    np.testing.assert_allclose(frames, _run(direct, scene), atol=1e-6, rtol=0)
-    # The super-resolution model's frames, not the deblurring model's parameters interpolated
-    # (what the checkpoint fast.pt itself renders at scale 2).
     interpolated = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2)
-    assert not np.allclose(frames, interpolated, atol=1e-3)
-    assert Deblurrer.load('default').scale == 1
-    # x4: 'fast' itself, its parameters interpolated to the x4 grid (what fast.pt renders there)
+    np.testing.assert_allclose(frames, interpolated, atol=1e-6, rtol=0)
     x4 = Deblurrer.load('default', scale=4)
-    assert x4.meta['note'] == 'fast' and x4.scale == 4 and x4.scales == (1, 2, 4)
+    assert x4.meta['note'] == 'fast' and x4.scale == 4
     expected = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 4)
     assert expected.shape == (3, 160, 192)
     np.testing.assert_allclose(_run(x4, scene), expected, atol=1e-6, rtol=0)
-    np.testing.assert_allclose(_run(d, scene, 4), expected, atol=1e-6, rtol=0)  # from sr_x2
+    assert Deblurrer.load('default').scale == 1
+    # the x2 checkpoint, by its name: its own frames at x2, 'fast' at the other scales
+    sr = Deblurrer.load('sr_x2')
+    assert sr.meta['note'] == 'sr_x2' and sr.scale == 2 and sr.scales == (1, 2, 4)
+    direct = Deblurrer.load(shipped / 'sr_x2.pt')
+    np.testing.assert_allclose(_run(sr, scene), _run(direct, scene), atol=1e-6, rtol=0)
+    assert not np.allclose(_run(sr, scene), interpolated, atol=1e-3)
+    np.testing.assert_allclose(_run(sr, scene, 4), expected, atol=1e-6, rtol=0)
+    assert Deblurrer.load('sr_x2', scale=1).meta['note'] == 'fast'
 
 
 def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene) -> None:
-    d = Deblurrer.load('fast', contrast_threshold=0.3)
-    assert d.meta['note'] == 'fast'
+    d = Deblurrer.load('default', contrast_threshold=0.3)
+    assert d.meta['note'] == 'default'
     low = _run(d, scene)
     high = _run(d, scene, 2)
     assert low.shape == (3, 40, 48) and high.shape == (3, 80, 96)
     sr = d.for_scale(2)
-    assert sr is d.for_scale(2) and sr.meta['note'] == 'sr_x2'  # loaded once, kept
+    assert sr is d.for_scale(2) and sr.meta['note'] == 'fast'  # loaded once, kept
     assert sr.contrast_threshold == (0.3, 0.3) and sr.threshold_tracker is d.threshold_tracker
     assert d.last_threshold == sr.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
-    np.testing.assert_allclose(high, _run(Deblurrer.load('sr_x2'), scene), atol=1e-6, rtol=0)
-    # and from the x2 model back to scale 1: the deblurring model of its design
+    np.testing.assert_allclose(high, _run(Deblurrer.load('fast'), scene, 2), atol=1e-6, rtol=0)
+    # 'fast' renders x2 itself
+    fast = Deblurrer.load('fast')
+    assert fast.for_scale(2) is fast and fast.for_scale(4) is fast
+    # and from the x2 checkpoint back to scale 1: the deblurring model of its design
     back = Deblurrer.load('sr_x2').for_scale(1)
     assert back.meta['note'] == 'fast'
     # (the fused and the torch renderer agree to float rounding)
-    np.testing.assert_allclose(_run(back, scene), low, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(_run(back, scene), _run(fast, scene), atol=1e-6, rtol=0)
 
 
 @pytest.mark.parametrize('scale', [3, 8])
@@ -155,13 +160,13 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_inter
     assert float((video_high - video_low).abs().mean()) < 2e-3
 
 
-def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:
+def test_the_shipped_x2_checkpoint_is_the_fast_design_trained_for_x2(scene) -> None:
     from deblursr_core.deblurrer import MODELS_DIR, SCALE_MODELS
 
-    assert SCALE_MODELS == {2: 'sr_x2', 4: 'fast'}
+    assert SCALE_MODELS == {2: 'fast', 4: 'fast'}
     path = MODELS_DIR / 'sr_x2.pt'
     assert path.stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
-    d = Deblurrer.load('fast', scale=2)
+    d = Deblurrer.load('sr_x2')
     fast = Deblurrer.load('fast')
     assert d.cfg == fast.cfg.replace(sr_scale=2)  # threshold-aware, reference 0.27
     assert d.meta['train_config']['hr_supervision'] and d.meta['init_from']['checkpoint'].endswith(
@@ -169,9 +174,12 @@ def test_the_shipped_x2_model_is_the_fast_design_trained_for_x2(scene) -> None:
     )
     frames = _run(d, scene)
     assert frames.shape == (3, 80, 96) and frames.min() >= 0.0 and frames.max() <= 1.0
+    interpolated = _run(fast, scene, 2)  # what scale=2 runs
+    assert interpolated.shape == (3, 80, 96)
+    assert not np.allclose(frames, interpolated, atol=1e-3)
     bicubic = torch.nn.functional.interpolate(
         torch.from_numpy(_run(fast, scene))[:, None], scale_factor=2, mode='bicubic'
     )[:, 0]
-    assert not np.allclose(frames, bicubic.clamp(0, 1).numpy(), atol=1e-3)
+    assert not np.allclose(interpolated, bicubic.clamp(0, 1).numpy(), atol=1e-3)
     x4 = _run(fast, scene, 4)
     assert x4.shape == (3, 160, 192) and x4.min() >= 0.0 and x4.max() <= 1.0

@@ -531,14 +531,14 @@ def test_scale_runs_the_shipped_model_of_that_scale(node_harness) -> None:
         model=model,
     )
     assert harness.node.scale_error is None
-    assert model.for_scale(2).shipped == 'sr_x2'  # loaded by the node at start-up
+    assert model.for_scale(2) is model  # 'fast' renders x2 itself (SCALE_MODELS)
     pixels, events = scene(T_BASE, seed=2)
     feed(harness, pixels, events, T_BASE)
     harness.wait_for(lambda: len(harness.received()) == 3, 30, 'three x2 frames')
     t0, t1 = exposure_window(T_BASE, 5_000_000, 'mid')
     stamps = render_timestamps(t0, t1, 3)
     lum = image_to_luminance(_Img(pixels))
-    expected = Deblurrer.load('sr_x2').deblur(lum, events, (t0, t1), stamps)
+    expected = Deblurrer.load('fast').deblur(lum, events, (t0, t1), stamps, scale=2)
     for msg, frame in zip(harness.received(), expected, strict=True):
         assert (msg.width, msg.height) == (2 * W, 2 * H)
         np.testing.assert_allclose(as_float(msg), frame, atol=1e-5, rtol=0)
