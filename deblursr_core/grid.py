@@ -99,14 +99,20 @@ def grid_split(
     seed: int = 0,
     sizes: tuple[tuple[int, int], ...] = SIZES,
     images: str = 'eval',
+    hr_scale: int = 1,
 ) -> Path:
     """The condition's split under ``root``, generated unless it exists as asked. ``images``:
     'eval' (the held-out images: the grid) or 'train' (the training photographs: a validation
-    grid, for choosing settings without looking at the held-out one)."""
+    grid, for choosing settings without looking at the held-out one); ``hr_scale`` > 1: with
+    ground truth that many times finer (the same scenes; the sensor at the grid's size)."""
     if images not in ('eval', 'train'):
         raise InputError(f"grid images must be 'eval' or 'train', got {images!r}")
+    if not isinstance(hr_scale, int) or hr_scale < 1:
+        raise InputError(f'grid scale must be an integer >= 1, got {hr_scale!r}')
     out = Path(root) / condition.name
     cfg = condition.sample_config()
+    if hr_scale > 1:
+        cfg = dataclasses.replace(cfg, hr_scale=hr_scale)
     try:
         meta = read_meta(out)
         if (
@@ -162,6 +168,14 @@ def add_grid_arguments(p: argparse.ArgumentParser) -> None:
         'validation grid for choosing settings (use another --grid-dir and --grid-seed)',
     )
     p.add_argument(
+        '--grid-scale',
+        type=int,
+        default=1,
+        help='super-resolution grid: ground truth this many times finer than the sensor; the '
+        'blurry and EDI rows are upsampled bicubically, the models render the scale (use another '
+        '--grid-dir: the data differs)',
+    )
+    p.add_argument(
         '--grid-sizes',
         nargs='+',
         default=[f'{h}x{w}' for h, w in SIZES],
@@ -185,13 +199,20 @@ def run_grid(args: argparse.Namespace) -> dict[str, Any]:
     if args.grid_samples < 1:
         raise InputError(f'--grid-samples must be >= 1, got {args.grid_samples}')
     sizes = tuple(parse_size(text) for text in args.grid_sizes)
+    scale = int(getattr(args, 'grid_scale', 1))
     device = _device(args.device)
     models = {label: Deblurrer.load(path, device=device) for label, path in args.model}
     rows: list[dict[str, Any]] = []
     for name in args.grid_conditions:
         condition = _BY_NAME[name]
         split = grid_split(
-            args.grid_dir, condition, args.grid_samples, args.grid_seed, sizes, args.grid_images
+            args.grid_dir,
+            condition,
+            args.grid_samples,
+            args.grid_seed,
+            sizes,
+            args.grid_images,
+            scale,
         )
         samples = load_samples(split)
         sensor = condition.sample_config().sensor
@@ -208,20 +229,21 @@ def run_grid(args: argparse.Namespace) -> dict[str, Any]:
                 methods.append((f'{label} (true c)', model_predictor(deblurrer, true_c=True)))
         results = {}
         for label, predict in methods:
-            res, _ = evaluate_method(label, predict, samples, progress=False)
+            res, _ = evaluate_method(label, predict, samples, scale, progress=False)
             results[label] = {'psnr': res.psnr, 'ssim': res.ssim, 'mse': res.mse}
         rows.append(
             {
                 'condition': condition.name,
                 'description': condition.description,
                 'n_samples': len(samples),
+                'scale': scale,
                 'true_c': list(true_c),
                 'results': results,
             }
         )
         line = ', '.join(f'{k} {v["psnr"]:.2f}' for k, v in results.items())
         print(f'[grid] {condition.description}: {line}', flush=True)
-    out = {'grid': rows, 'models': {label: path for label, path in args.model}}
+    out = {'grid': rows, 'scale': scale, 'models': {label: path for label, path in args.model}}
     md = grid_markdown(rows, args)
     out_md = Path(args.out)
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -244,6 +266,16 @@ def grid_markdown(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         'EDI (true c) takes the geometric mean of ON and OFF; a model row estimates c per frame, '
         'its "(true c)" twin is given the ON and OFF thresholds.',
         '',
+    ]
+    scale = rows[0].get('scale', 1) if rows else 1
+    if scale > 1:
+        lines += [
+            f'Super-resolution x{scale}: ground truth {scale}x finer than the sensor (the same '
+            'scenes); the blurry and EDI rows are upsampled bicubically, the models render '
+            f'x{scale} themselves.',
+            '',
+        ]
+    lines += [
         '| condition | ' + ' | '.join(methods) + ' |',
         '|---|' + '---|' * len(methods),
     ]

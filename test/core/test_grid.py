@@ -78,3 +78,25 @@ def test_evaluate_grid_prints_one_row_per_condition_and_method(tmp_path, capsys)
     assert f'| threshold 0.10 | {expected:+.2f} |' in margins
     worst = min(r['results']['fast']['psnr'] - r['results']['EDI (true c)']['psnr'] for r in rows)
     assert f'| **worst** | {worst:+.2f} |' in margins
+
+
+def test_a_super_resolution_grid_scores_the_models_at_the_scale_against_finer_truth(
+    tmp_path,
+) -> None:
+    condition = next(c for c in CONDITIONS if c.name == 'c0.10')
+    split = grid_split(tmp_path / 'g', condition, 1, sizes=((20, 24),), hr_scale=2)
+    (sample,) = read_shard(split / 'shard_00000.npz')
+    assert sample['sharp_hr'].shape[-2:] == (40, 48) and sample['blurry'].shape == (20, 24)
+    with pytest.raises(InputError, match='grid scale must be an integer >= 1'):
+        grid_split(tmp_path / 'g', condition, 1, hr_scale=0)
+    out = tmp_path / 'GRID_X2.md'
+    code = main([
+        'evaluate', '--grid', '--grid-conditions', 'c0.10', '--grid-samples', '1',
+        '--grid-sizes', '24x32', '--grid-scale', '2', '--grid-dir', str(tmp_path / 'grid2'),
+        '--model', 'fast=fast', '--out', str(out), '--title', 'Grid x2',
+    ])  # fmt: skip
+    assert code == 0
+    assert 'Super-resolution x2' in out.read_text()
+    data = json.loads(out.with_suffix('.json').read_text())
+    assert data['scale'] == 2 and data['grid'][0]['scale'] == 2
+    assert np.isfinite(data['grid'][0]['results']['fast']['psnr'])
