@@ -41,8 +41,8 @@ from deblursr_core.voxel import Voxelizer, voxelize_events_torch
 
 __all__ = [
     'ENSEMBLES',
+    'INTERPOLATED_SCALES',
     'MODELS_DIR',
-    'SCALE_MODELS',
     'SHIPPED_MODELS',
     'Deblurrer',
     'check_exposure',
@@ -56,14 +56,14 @@ __all__ = [
 
 MODELS_DIR = Path(__file__).resolve().parent / 'models'
 SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt'}
-# The shipped super-resolution checkpoints and the one scale each renders; the others render 1.
+# The shipped super-resolution checkpoints and the one scale each renders.
 SHIPPED_SR_SCALES = {'sr_x2': 2}
-# The shipped model for each scale > 1: a shipped name asked for scale s runs this one. Both are
-# 'fast' itself, its parameters interpolated to the finer grid (the paper's LR supervision): with
-# the per-frame ON/OFF threshold estimate it measured ahead of the checkpoints trained here with
-# high-resolution truth ('sr_x2' at x2, an x4 one not shipped), which stay loadable by name.
-# docs/RESULTS.md, "Super-resolution at x2" and "at x4", has the measurements.
-SCALE_MODELS: dict[int, str] = {2: 'fast', 4: 'fast'}
+# The scales above 1 a shipped deblurring model ('default', 'fast') renders itself, its parameters
+# on the finer grid (the paper's LR supervision): measured ahead of the checkpoints trained here
+# with high-resolution truth ('sr_x2', loadable by name; an x4 one not shipped) and of EDI +
+# bicubic (docs/RESULTS.md, "Super-resolution at x2" and "at x4"). A super-resolution checkpoint
+# asked for another scale hands it to 'fast', the deblurring model of its design.
+INTERPOLATED_SCALES: tuple[int, ...] = (2, 4)
 _RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
@@ -77,8 +77,8 @@ def resolve_device(device: str | torch.device) -> torch.device:
 
 
 def shipped_scales() -> tuple[int, ...]:
-    """The output scales the shipped models render: 1 and every SCALE_MODELS entry."""
-    return (1, *sorted(SCALE_MODELS))
+    """The output scales the shipped models render: 1 and INTERPOLATED_SCALES."""
+    return (1, *INTERPOLATED_SCALES)
 
 
 def check_scale(scale: Any) -> int:
@@ -89,17 +89,13 @@ def check_scale(scale: Any) -> int:
 
 def shipped_model_for(name: str, scale: int) -> str:
     """The shipped model that renders ``scale`` for a shipped ``name``: a super-resolution
-    checkpoint itself at its own scale; at scale 1 ``name`` itself, or 'fast' for a
-    super-resolution checkpoint (the deblurring model of its design); above 1 SCALE_MODELS' model
-    for ``scale`` ('fast' for 2 and 4); an InputError naming the shipped scales where none renders
-    it."""
+    checkpoint itself at its own scale and 'fast' at the others; a deblurring model itself at 1
+    and at INTERPOLATED_SCALES' scales; an InputError naming the shipped scales where none renders it."""
     scale = check_scale(scale)
     if SHIPPED_SR_SCALES.get(name) == scale:
         return name  # a super-resolution checkpoint asked for its own scale
-    if scale == 1:
+    if scale == 1 or scale in INTERPOLATED_SCALES:
         return 'fast' if name in SHIPPED_SR_SCALES else name
-    if scale in SCALE_MODELS:
-        return SCALE_MODELS[scale]
     scales = ', '.join(str(s) for s in shipped_scales())
     raise InputError(
         f'no shipped model renders scale {scale}: the shipped scales are {scales} (pass the '
@@ -251,12 +247,12 @@ class Deblurrer:
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
         # The scale ``deblur`` renders when given none; a Deblurrer loaded by a shipped name
-        # (``shipped``) runs the shipped model of any other scale asked for (SCALE_MODELS),
-        # loaded on first use with the same settings and kept in ``_by_scale``.
+        # (``shipped``) runs the shipped model for any other scale asked for (shipped_model_for),
+        # loaded on first use with the same settings and kept in ``_by_scale`` (by name).
         self.scale = 1 if cfg.sr_scale == 1 else cfg.sr_scale
         self.shipped: str | None = None
         self._options: dict[str, Any] = {}
-        self._by_scale: dict[int, Deblurrer] = {}
+        self._by_scale: dict[str, Deblurrer] = {}
         self._by_scale_lock = threading.Lock()
 
     @classmethod
@@ -274,8 +270,8 @@ class Deblurrer:
         """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
         ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
         for a super-resolution model): with a shipped name, the shipped model for that scale
-        (SCALE_MODELS: 'fast' for 2 and 4; an InputError naming the shipped scales for any
-        other),
+        (a deblurring model renders 2 and 4 itself: INTERPOLATED_SCALES; an InputError naming the
+        shipped scales for any other),
         and a later ``deblur(scale=)`` runs the shipped model of that scale; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
@@ -345,13 +341,14 @@ class Deblurrer:
         scale = check_scale(scale)
         if self._native(scale):
             return self
-        with self._by_scale_lock:
-            other = self._by_scale.get(scale)
+        assert self.shipped is not None  # _native is False only for a shipped model
+        name = shipped_model_for(self.shipped, scale)
+        with self._by_scale_lock:  # keyed by model: 'fast' serves an x2 checkpoint's 1 and 4
+            other = self._by_scale.get(name)
             if other is None:
-                assert self.shipped is not None  # _native is False only for a shipped model
-                other = Deblurrer.load(shipped_model_for(self.shipped, scale), **self._options)
+                other = Deblurrer.load(name, **self._options)
                 other.threshold_tracker = self.threshold_tracker
-                self._by_scale[scale] = other
+                self._by_scale[name] = other
             return other
 
     @classmethod

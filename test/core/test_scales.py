@@ -1,6 +1,7 @@
-"""The output scale picks the model: a shipped name runs the shipped model trained for the scale
-asked for (SCALE_MODELS), a super-resolution checkpoint renders its own scale only, and a scale
-no shipped model renders is an InputError that names the shipped scales."""
+"""The output scale picks the model: a shipped deblurring model renders 2 and 4 itself
+(INTERPOLATED_SCALES), the shipped x2 checkpoint renders its own scale and hands the others to
+'fast', any other super-resolution checkpoint renders its own scale only, and a scale no shipped
+model renders is an InputError that names the shipped scales."""
 
 from __future__ import annotations
 
@@ -58,48 +59,46 @@ def _run(d: Deblurrer, scene, scale=None) -> np.ndarray:
 
 
 def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -> None:
-    # x2 and x4: 'fast' itself, its parameters interpolated to the finer grid
-    d = Deblurrer.load('default', scale=2)
-    assert d.meta['note'] == 'fast' and d.scale == 2 and d.scales == (1, 2, 4)
-    frames = _run(d, scene)  # the load's scale by default
-    assert frames.shape == (3, 80, 96)
-    interpolated = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2)
-    np.testing.assert_allclose(frames, interpolated, atol=1e-6, rtol=0)
-    x4 = Deblurrer.load('default', scale=4)
-    assert x4.meta['note'] == 'fast' and x4.scale == 4
-    expected = _run(Deblurrer.load(shipped / 'fast.pt'), scene, 4)
-    assert expected.shape == (3, 160, 192)
-    np.testing.assert_allclose(_run(x4, scene), expected, atol=1e-6, rtol=0)
+    # x2 and x4: a deblurring model itself, its parameters on the finer grid
+    for name in ('default', 'fast'):
+        for scale in (2, 4):
+            d = Deblurrer.load(name, scale=scale)
+            assert d.meta['note'] == name and d.scale == scale and d.scales == (1, 2, 4)
+            frames = _run(d, scene)  # the load's scale by default
+            assert frames.shape == (3, 40 * scale, 48 * scale)
+            direct = _run(Deblurrer.load(shipped / f'{name}.pt'), scene, scale)
+            np.testing.assert_allclose(frames, direct, atol=1e-6, rtol=0)
     assert Deblurrer.load('default').scale == 1
     # the x2 checkpoint, by its name: its own frames at x2, 'fast' at the other scales
     sr = Deblurrer.load('sr_x2')
     assert sr.meta['note'] == 'sr_x2' and sr.scale == 2 and sr.scales == (1, 2, 4)
-    direct = Deblurrer.load(shipped / 'sr_x2.pt')
-    np.testing.assert_allclose(_run(sr, scene), _run(direct, scene), atol=1e-6, rtol=0)
-    assert not np.allclose(_run(sr, scene), interpolated, atol=1e-3)
-    np.testing.assert_allclose(_run(sr, scene, 4), expected, atol=1e-6, rtol=0)
+    own = _run(sr, scene)
+    np.testing.assert_allclose(own, _run(Deblurrer.load(shipped / 'sr_x2.pt'), scene), atol=1e-6)
+    fast_x2 = _run(Deblurrer.load('fast'), scene, 2)
+    assert not np.allclose(own, fast_x2, atol=1e-3)
+    fast_x4 = _run(Deblurrer.load('fast'), scene, 4)
+    np.testing.assert_allclose(_run(sr, scene, 4), fast_x4, atol=1e-6, rtol=0)
     assert Deblurrer.load('sr_x2', scale=1).meta['note'] == 'fast'
 
 
 def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene) -> None:
-    d = Deblurrer.load('default', contrast_threshold=0.3)
-    assert d.meta['note'] == 'default'
-    low = _run(d, scene)
-    high = _run(d, scene, 2)
+    d = Deblurrer.load('sr_x2', contrast_threshold=0.3)
+    assert d.meta['note'] == 'sr_x2'
+    high = _run(d, scene)
+    low = _run(d, scene, 1)
     assert low.shape == (3, 40, 48) and high.shape == (3, 80, 96)
-    sr = d.for_scale(2)
-    assert sr is d.for_scale(2) and sr.meta['note'] == 'fast'  # loaded once, kept
-    assert sr.contrast_threshold == (0.3, 0.3) and sr.threshold_tracker is d.threshold_tracker
-    assert d.last_threshold == sr.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
-    np.testing.assert_allclose(high, _run(Deblurrer.load('fast'), scene, 2), atol=1e-6, rtol=0)
-    # 'fast' renders x2 itself
-    fast = Deblurrer.load('fast')
-    assert fast.for_scale(2) is fast and fast.for_scale(4) is fast
-    # and from the x2 checkpoint back to scale 1: the deblurring model of its design
-    back = Deblurrer.load('sr_x2').for_scale(1)
-    assert back.meta['note'] == 'fast'
+    fast = d.for_scale(1)
+    assert fast is d.for_scale(1) and fast is d.for_scale(4) and fast.meta['note'] == 'fast'
+    assert fast.contrast_threshold == (0.3, 0.3) and fast.threshold_tracker is d.threshold_tracker
+    assert d.last_threshold == fast.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
+    np.testing.assert_allclose(low, _run(Deblurrer.load('fast'), scene), atol=1e-6, rtol=0)
+    # a deblurring model renders the other scales itself
+    default = Deblurrer.load('default')
+    assert default.for_scale(2) is default and default.for_scale(4) is default
     # (the fused and the torch renderer agree to float rounding)
-    np.testing.assert_allclose(_run(back, scene), _run(fast, scene), atol=1e-6, rtol=0)
+    plain = Deblurrer.load('fast')
+    plain.fused_render = False
+    np.testing.assert_allclose(_run(plain, scene), low, atol=1e-6, rtol=0)
 
 
 @pytest.mark.parametrize('scale', [3, 8])
@@ -161,9 +160,9 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_inter
 
 
 def test_the_shipped_x2_checkpoint_is_the_fast_design_trained_for_x2(scene) -> None:
-    from deblursr_core.deblurrer import MODELS_DIR, SCALE_MODELS
+    from deblursr_core.deblurrer import INTERPOLATED_SCALES, MODELS_DIR
 
-    assert SCALE_MODELS == {2: 'fast', 4: 'fast'}
+    assert INTERPOLATED_SCALES == (2, 4)
     path = MODELS_DIR / 'sr_x2.pt'
     assert path.stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
     d = Deblurrer.load('sr_x2')

@@ -531,7 +531,7 @@ def test_scale_runs_the_shipped_model_of_that_scale(node_harness) -> None:
         model=model,
     )
     assert harness.node.scale_error is None
-    assert model.for_scale(2) is model  # 'fast' renders x2 itself (SCALE_MODELS)
+    assert model.for_scale(2) is model  # 'fast' renders x2 itself (INTERPOLATED_SCALES)
     pixels, events = scene(T_BASE, seed=2)
     feed(harness, pixels, events, T_BASE)
     harness.wait_for(lambda: len(harness.received()) == 3, 30, 'three x2 frames')
