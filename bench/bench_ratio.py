@@ -14,10 +14,11 @@ same seed every run) with 14 timestamps across it.
 Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames, estimating the
 threshold from the frame as it does when none is given) <= 0.5, goal 0.3; ``fast_c`` (the same,
 given the threshold: a calibrated sensor; the estimate is its own case); ``default`` (the shipped
-model) and ``default_c`` <= 3; ``default_bf16_c`` (``precision='bf16'``, given the threshold); ``edi`` (EDI with automatic c, 14 frames) <= 0.3;
-``threshold`` (EDI's contrast-threshold estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF
-estimate, ``threshold.estimate_thresholds``: included in ``fast`` and ``default``) <= 0.1. Prints a table, writes
-bench/results/ratio.json.
+model) and ``default_c`` <= 3; ``default_bf16_c`` (``precision='bf16'``, given the threshold);
+``edi`` (EDI with automatic c, 14 frames) <= 0.3; ``threshold`` (EDI's contrast-threshold
+estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF estimate,
+``threshold.estimate_thresholds``: included in ``fast`` and ``default``) <= 0.1. Prints a table,
+writes bench/results/ratio.json.
 """
 
 from __future__ import annotations

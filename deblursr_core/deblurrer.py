@@ -90,7 +90,7 @@ def check_scale(scale: Any) -> int:
 def shipped_model_for(name: str, scale: int) -> str:
     """The shipped model that renders ``scale`` for a shipped ``name``: a super-resolution
     checkpoint itself at its own scale and 'fast' at the others; a deblurring model itself at 1
-    and at INTERPOLATED_SCALES' scales; an InputError naming the shipped scales where none renders it."""
+    and at INTERPOLATED_SCALES; an InputError naming the shipped scales where none renders it."""
     scale = check_scale(scale)
     if SHIPPED_SR_SCALES.get(name) == scale:
         return name  # a super-resolution checkpoint asked for its own scale
@@ -269,10 +269,10 @@ class Deblurrer:
     ) -> Deblurrer:
         """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
         ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
-        for a super-resolution model): with a shipped name, the shipped model for that scale
-        (a deblurring model renders 2 and 4 itself: INTERPOLATED_SCALES; an InputError naming the
-        shipped scales for any other),
-        and a later ``deblur(scale=)`` runs the shipped model of that scale; ``precision``
+        for a super-resolution model): with a shipped name, the shipped model for that scale (a
+        deblurring model renders 2 and 4 itself, INTERPOLATED_SCALES; an InputError naming the
+        shipped scales for any other), and a later ``deblur(scale=)`` runs the shipped model of
+        that scale; ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
         blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
@@ -323,7 +323,7 @@ class Deblurrer:
         model does (one loaded by a shipped name); an InputError naming the scales it renders
         where none does."""
         own = self.cfg.sr_scale
-        if self.shipped is not None:  # (the error for a scale nothing ships)
+        if self.shipped is not None:  # shipped_model_for raises for a scale nothing ships
             return shipped_model_for(self.shipped, scale) == self.shipped
         if own > 1 and scale != own:
             raise InputError(

@@ -5,7 +5,7 @@ transcendentals, not arithmetic. The sub-pixel head lays the (H, W, 2m) event te
 (H/s, W/s, s*s*2m) cells (a strided copy, 2.3 M values at 260 x 346) and takes log1p of every
 cell, which torch's CPU kernel computes at about 1.7 ns a value and numba's (libm, one call a
 value) at about 11; numpy's float32 log1p is vectorized (about 0.4 ns). ``space_to_depth_log1p``
-therefore copies in one compiled pass and takes numpy's log1p in place: 1.5 ms instead of 5.8.
+therefore copies in one compiled pass and takes numpy's log1p in place: 2.8 ms instead of 5.8.
 
 ``sparse_log1p_product`` goes further for the head's event group: most cells are empty, so
 instead of the laid-out copy and a dense GEMM over it (K = s*s*2m = 104 columns per backbone

@@ -125,7 +125,7 @@ class SubpixelHead(nn.Module):
                 if summed is not None:
                     x, start = summed, stop
                     continue
-            # the event group at inference on a CPU: layout and log1p in one compiled pass
+            # a dense event group on a CPU: layout and log1p in one compiled pass
             cells = (
                 layout_cpu.space_to_depth_log1p(tensor, s)
                 if log1p and mode == 'constant'

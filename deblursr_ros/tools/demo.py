@@ -312,8 +312,8 @@ def write_outputs(
     """out/sharp.mcap (the recorded messages as they came), out/sharp.mp4 and out/contact_sheet.png
     (each input frame with its events, the sharp frames stamped in its exposure, and the ground
     truth where the bag has it; with ``sr_model``, a shipped model's name, an x2 panel per row:
-    the middle sharp frame upsampled bicubically next to what the shipped name renders at x2); returns a
-    summary with the PSNR against the bag's ground truth."""
+    the middle sharp frame upsampled bicubically next to what the shipped name renders at x2);
+    returns a summary with the PSNR against the bag's ground truth."""
     import numpy as np
 
     from deblursr_core.metrics import psnr
