@@ -150,7 +150,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.representation:
         overrides.append(('representation', args.representation))
     cfg = TrainConfig(
-        data=args.data,
+        data=args.data[0] if len(args.data) == 1 else tuple(args.data),
         out=args.out,
         preset=args.preset,
         model_overrides=tuple(overrides),
@@ -301,7 +301,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_dataset, threshold_sigma=None)
 
     p = sub.add_parser('train', help='train a model (DDP under torchrun)')
-    p.add_argument('--data', required=True, help='training split directory')
+    p.add_argument(
+        '--data',
+        required=True,
+        nargs='+',
+        metavar='DIR',
+        help='training split directory, or several: their samples are pooled (a mix of conditions)',
+    )
     p.add_argument('--out', required=True, help='run directory (log.csv, state.pt, model.pt)')
     p.add_argument(
         '--preset',

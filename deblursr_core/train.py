@@ -31,7 +31,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from deblursr_core.checkpoint import load_checkpoint, save_checkpoint
-from deblursr_core.data.dataset import DeblurDataset
+from deblursr_core.data.dataset import DeblurDataset, split_dirs
 from deblursr_core.data.shards import read_meta
 from deblursr_core.errors import ConfigError, InputError
 from deblursr_core.network.build import build_network
@@ -46,7 +46,7 @@ MODEL_NAME = 'model.pt'  # the inference checkpoint (save_checkpoint), loadable 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    data: str  # split directory (shards)
+    data: str | tuple[str, ...]  # split directory (shards), or several: their samples pooled
     out: str  # run directory
     preset: str = 'fast'
     model_overrides: tuple[tuple[str, Any], ...] = ()  # ablation switches: (field, value) pairs
@@ -430,9 +430,15 @@ def _machine(device: torch.device) -> str:
     return f'{cpu} CPU, {os.cpu_count()} cores, torch {torch.get_num_threads()} threads'
 
 
-def _frame_noise(split: str) -> float | str:
-    """The read-noise std of a split's blurry frames (synthetic splits record it; 0 if not), or
-    'auto' where it differs per sample (a randomized split): estimated per frame in use."""
+def _frame_noise(data: str | tuple[str, ...]) -> float | str:
+    """The read-noise std of the training frames (synthetic splits record it; 0 if not), or
+    'auto' where it differs per sample (a randomized split, or splits of different noise):
+    estimated per frame in use."""
+    levels = {_split_frame_noise(split) for split in split_dirs(data)}
+    return levels.pop() if len(levels) == 1 else 'auto'
+
+
+def _split_frame_noise(split: Path) -> float | str:
     try:
         meta = read_meta(split)
     except InputError:

@@ -3,6 +3,7 @@ event tensor of the exposure, ground truth at normalized times tau in [-1, 1].""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,19 @@ from deblursr_core.data.shards import list_shards, read_meta, read_shard
 from deblursr_core.errors import InputError
 from deblursr_core.voxel import voxelize_events
 
-__all__ = ['DeblurDataset', 'crop_events', 'flip_events']
+__all__ = ['DeblurDataset', 'crop_events', 'flip_events', 'split_dirs']
+
+
+def split_dirs(data: str | Path | Sequence[str | Path]) -> list[Path]:
+    """One split directory or several as a list; a repeated one is an error (it would weight
+    its samples twice without saying so)."""
+    dirs = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+    if not dirs:
+        raise InputError('no training split given')
+    resolved = [d.resolve() for d in dirs]
+    if len(set(resolved)) != len(resolved):
+        raise InputError(f'a training split is given twice: {[str(d) for d in dirs]}')
+    return dirs
 
 
 def crop_events(events: NDArray, y0: int, x0: int, height: int, width: int) -> NDArray:
@@ -45,7 +58,7 @@ def flip_events(
 
 
 class DeblurDataset(Dataset):
-    """All samples of a split directory, held in memory.
+    """All samples of one split directory or several (a training mix), held in memory.
 
     Each item: ``blurry`` (1, h, w), ``voxel`` (2m, h, w) raw counts, ``sharp`` (N, h, w), ``tau``
     (N,),
@@ -58,7 +71,7 @@ class DeblurDataset(Dataset):
 
     def __init__(
         self,
-        split_dir: str | Path,
+        split_dir: str | Path | Sequence[str | Path],
         bins: int = 13,
         voxel_mode: str = 'count',
         crop: tuple[int, int] | None = None,
@@ -70,8 +83,16 @@ class DeblurDataset(Dataset):
         threshold_jitter: bool = False,
     ) -> None:
         self.samples: list[dict[str, Any]] = []
-        for shard in list_shards(split_dir):
-            self.samples.extend(read_shard(shard))
+        # Each sample's (ON, OFF) thresholds where it does not record its own: its split's.
+        self._split_contrast: list[tuple[float, float]] = []
+        for split in split_dirs(split_dir):
+            contrast = _split_contrast(split)
+            for shard in list_shards(split):
+                shard_samples = read_shard(shard)
+                self.samples.extend(shard_samples)
+                self._split_contrast.extend([contrast] * len(shard_samples))
+                if limit is not None and len(self.samples) >= limit:
+                    break
             if limit is not None and len(self.samples) >= limit:
                 break
         if limit is not None:
@@ -90,7 +111,6 @@ class DeblurDataset(Dataset):
         self.bins, self.voxel_mode, self.crop, self.augment = bins, voxel_mode, crop, augment
         self.hr, self.heuristic_segments = hr, heuristic_segments
         self.threshold_reference, self.threshold_jitter = threshold_reference, threshold_jitter
-        self.default_contrast = _split_contrast(split_dir)
         self.rng = np.random.default_rng(0)
 
     def __len__(self) -> int:
@@ -129,7 +149,7 @@ class DeblurDataset(Dataset):
             events = flip_events(events, height, width, flip_h, flip_v)
         t0, t1 = (int(v) for v in s['exposure_ns'])
         tau = 2.0 * (s['gt_t_ns'].astype(np.float64) - t0) / (t1 - t0) - 1.0
-        contrast = np.asarray(s.get('contrast', self.default_contrast), dtype=np.float64)
+        contrast = np.asarray(s.get('contrast', self._split_contrast[index]), dtype=np.float64)
         voxel = torch.from_numpy(
             voxelize_events(events, t0, t1, height, width, self.bins, self.voxel_mode)
         )

@@ -7,6 +7,7 @@ the same steps as one process averaging the two ranks' batches."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -348,3 +349,44 @@ def test_the_checkpoint_records_the_training_frames_read_noise(split, tmp_path) 
     _, _, meta = load_checkpoint(tmp_path / 'run' / 'model.pt')
     expected = read_meta(split)['sample_config']['read_noise']
     assert expected > 0 and meta['frame_noise'] == expected
+
+
+def test_several_splits_are_pooled_each_sample_keeping_its_splits_threshold(
+    split, tmp_path
+) -> None:
+    from deblursr_core.data.shards import read_meta
+    from deblursr_core.sim import SimConfig
+
+    other_sensor = SimConfig(contrast_pos=0.4, contrast_neg=0.2)
+    other = generate_split(
+        tmp_path / 'other',
+        'train',
+        3,
+        dataclasses.replace(TINY_DATA, sensor=other_sensor, read_noise=0.03),
+        progress=False,
+    )
+    pooled = DeblurDataset([split, other], crop=None)
+    assert len(pooled) == len(DeblurDataset(split)) + 3
+    rng = np.random.default_rng(0)
+    first, last = pooled.item(0, rng), pooled.item(len(pooled) - 1, rng)
+    # The thresholds each sample is trained with are its own split's, also where the samples do
+    # not record them (older splits: the split's meta.json).
+    assert np.allclose(first['contrast'], DeblurDataset(split).item(0, rng)['contrast'])
+    assert np.allclose(last['contrast'], (0.4, 0.2))
+    del pooled.samples[-1]['contrast']
+    assert np.allclose(pooled.item(len(pooled) - 1, rng)['contrast'], (0.4, 0.2))
+    # Splits of different read noise: the checkpoint's frame noise is estimated per frame.
+    run = tmp_path / 'run'
+    train(_cfg(split, run, steps=1, checkpoint_every=100, data=(str(split), str(other))))
+    _, _, meta = load_checkpoint(run / 'model.pt')
+    noise = [read_meta(s)['sample_config']['read_noise'] for s in (split, other)]
+    assert noise[0] != noise[1]
+    assert meta['frame_noise'] == 'auto'
+    assert json.loads((run / 'train_config.json').read_text())['data'] == [str(split), str(other)]
+
+
+def test_a_split_given_twice_is_refused(split) -> None:
+    from deblursr_core.errors import InputError
+
+    with pytest.raises(InputError, match='given twice'):
+        DeblurDataset([split, Path(str(split)) / '.'])
