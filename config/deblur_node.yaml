@@ -24,6 +24,7 @@
     contrast_threshold: 0.0
     contrast_threshold_off: 0.0
     threshold_smoothing: 0.8
+    threshold_interval: 4
     precision: 'fp32'
     num_threads: 0
     executor: 'events'

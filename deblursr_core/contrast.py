@@ -114,17 +114,42 @@ class ThresholdTracker:
     log(previous) + (1 - smoothing) * log(estimate))``; ``smoothing`` 0 = each window's own
     estimate. ``update`` takes one c or (c_on, c_off) and returns the same kind. A window with
     fewer than ``min_events`` events does not move it (with little motion every c explains the
-    frame)."""
+    frame). ``interval`` N > 1: once it holds a value, only every N-th window is estimated
+    (``due``) and the others take the value as it stands (``hold``): the estimate costs about a
+    third of the real-time model's window, the sensor's threshold does not change between
+    windows."""
 
-    def __init__(self, smoothing: float = 0.0, min_events: int = MIN_EVENTS_FOR_AN_ESTIMATE):
+    def __init__(
+        self,
+        smoothing: float = 0.0,
+        min_events: int = MIN_EVENTS_FOR_AN_ESTIMATE,
+        interval: int = 1,
+    ):
         if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)):
             raise InputError(f'threshold smoothing must be a number in [0, 1), got {smoothing!r}')
         if not 0.0 <= smoothing < 1.0:
             raise InputError(f'threshold smoothing must be in [0, 1), got {smoothing!r}')
+        if isinstance(interval, bool) or not isinstance(interval, int) or interval < 1:
+            raise InputError(
+                f'threshold interval must be a whole number of windows >= 1, got {interval!r}'
+            )
         self.smoothing = float(smoothing)
         self.min_events = int(min_events)
+        self.interval = interval
         self.pair: Thresholds | None = None
         self.updates = 0
+        self._held = 0  # windows since the last estimate that took the value as it stood
+
+    def due(self) -> bool:
+        """Whether this window needs its own estimate (always before the first value)."""
+        return self.pair is None or self._held + 1 >= self.interval
+
+    def hold(self) -> Thresholds:
+        """The value as it stands, for a window that is not ``due``."""
+        if self.pair is None:
+            raise InputError('no threshold to hold yet: the first window must be estimated')
+        self._held += 1
+        return self.pair
 
     @property
     def value(self) -> float | None:
@@ -147,12 +172,13 @@ class ThresholdTracker:
                     for old, new in zip(self.pair, pair, strict=True)
                 )
             self.updates += 1
+        self._held = 0
         used = pair if self.pair is None else self.pair  # too few events: history, else this
         return math.sqrt(used[0] * used[1]) if single else used
 
     def reset(self) -> None:
         """Forget the history (a new recording, a restarted driver, another camera)."""
-        self.pair, self.updates = None, 0
+        self.pair, self.updates, self._held = None, 0, 0
 
 
 def make_threshold_aware(

@@ -196,6 +196,7 @@ class Deblurrer:
         frame_noise: float | str | None = None,
         contrast_threshold: ThresholdSpec = None,
         threshold_smoothing: float = 0.0,
+        threshold_interval: int = 1,
     ) -> None:
         if ensemble not in ENSEMBLES:
             raise ConfigError(f'ensemble must be one of {list(ENSEMBLES)}, got {ensemble!r}')
@@ -225,8 +226,9 @@ class Deblurrer:
         self.contrast_threshold = check_thresholds(contrast_threshold)
         self.last_threshold: dict[str, Any] | None = None
         # The automatic estimate, smoothed over consecutive windows (0: per window; the node
-        # smooths, a batch of unrelated frames should not).
-        self.threshold_tracker = ThresholdTracker(threshold_smoothing)
+        # smooths, a batch of unrelated frames should not), and with ``threshold_interval`` N > 1
+        # estimated on every N-th window only (a stream of one camera).
+        self.threshold_tracker = ThresholdTracker(threshold_smoothing, interval=threshold_interval)
         if self.device.type == 'cpu':
             self.model = self.model.to(memory_format=torch.channels_last)
         # On the CPU, decode and render in one compiled pass (render_cpu.py) where it applies:
@@ -266,6 +268,7 @@ class Deblurrer:
         contrast_threshold: ThresholdSpec = None,
         threshold_smoothing: float = 0.0,
         scale: int | None = None,
+        threshold_interval: int = 1,
     ) -> Deblurrer:
         """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
         ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
@@ -278,7 +281,9 @@ class Deblurrer:
         blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
         frame; None: the checkpoint's record); ``contrast_threshold`` the sensor's contrast
         threshold, one for both polarities or (on, off), None: estimated per frame and, with
-        ``threshold_smoothing`` in (0, 1), smoothed over consecutive frames."""
+        ``threshold_smoothing`` in (0, 1), smoothed over consecutive frames, and with
+        ``threshold_interval`` N > 1 estimated on every N-th frame only (the others use the
+        smoothed value: a stream of one camera)."""
         name = str(model)
         scale = None if scale is None else check_scale(scale)
         options = {
@@ -288,6 +293,7 @@ class Deblurrer:
             'frame_noise': frame_noise,
             'contrast_threshold': contrast_threshold,
             'threshold_smoothing': threshold_smoothing,
+            'threshold_interval': threshold_interval,
         }
         if name in SHIPPED_MODELS:
             name = name if scale is None else shipped_model_for(name, scale)
@@ -362,6 +368,7 @@ class Deblurrer:
         frame_noise: float | str = 0.0,
         contrast_threshold: ThresholdSpec = None,
         threshold_smoothing: float = 0.0,
+        threshold_interval: int = 1,
     ) -> Deblurrer:
         """Wrap an in-memory model. It is moved to ``device`` and switched to eval mode (and
         channels_last memory on the CPU): pass a copy if you go on training it."""
@@ -374,6 +381,7 @@ class Deblurrer:
             frame_noise=frame_noise,
             contrast_threshold=contrast_threshold,
             threshold_smoothing=threshold_smoothing,
+            threshold_interval=threshold_interval,
         )
 
     @property
@@ -391,14 +399,19 @@ class Deblurrer:
         """The (ON, OFF) thresholds a deblur of this window uses and where they come from:
         ``contrast_threshold`` (this call), else the Deblurrer's, else an estimate from the frame
         and events (smoothed by ``threshold_tracker``). {'on', 'off', 'source': 'given' |
-        'estimated' | 'unused'}, and for an estimate 'estimate', this window's own (ON, OFF)."""
+        'estimated' | 'unused'}, and for an estimate 'estimate', this window's own (ON, OFF)
+        (absent where ``threshold_interval`` held the smoothed value for this window)."""
         if not self.takes_threshold:
             return {'on': None, 'off': None, 'source': 'unused'}
         given = check_thresholds(contrast_threshold) or self.contrast_threshold
         if given is not None:
             return {'on': given[0], 'off': given[1], 'source': 'given'}
+        tracker = self.threshold_tracker
+        if not tracker.due():
+            on, off = tracker.hold()
+            return {'on': on, 'off': off, 'source': 'estimated'}
         estimate = estimate_thresholds(frame, window, *exposure)
-        on, off = self.threshold_tracker.update(estimate, int(window.size))
+        on, off = tracker.update(estimate, int(window.size))
         return {'on': on, 'off': off, 'source': 'estimated', 'estimate': estimate}
 
     def warm_up(self) -> None:

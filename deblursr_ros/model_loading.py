@@ -36,12 +36,14 @@ def load_model(
     contrast_threshold: float = 0.0,
     contrast_threshold_off: float = 0.0,
     threshold_smoothing: float = 0.0,
+    threshold_interval: int = 1,
 ) -> Model:
     """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
     the network's, 'fp32' or 'bf16'; ``frame_noise``: the frames' read noise for the
     normalization target, < 0 = the checkpoint's record; EDI has neither).
     ``contrast_threshold`` (and ``contrast_threshold_off`` where OFF differs): the sensor's
-    thresholds, 0 = estimated per window and smoothed with ``threshold_smoothing``."""
+    thresholds, 0 = estimated per window and smoothed with ``threshold_smoothing`` (on every
+    ``threshold_interval``-th window only)."""
     thresholds = None
     if contrast_threshold > 0:
         thresholds = (contrast_threshold, contrast_threshold_off or contrast_threshold)
@@ -60,6 +62,7 @@ def load_model(
             frame_noise=None if frame_noise < 0 else frame_noise,
             contrast_threshold=thresholds,
             threshold_smoothing=threshold_smoothing,
+            threshold_interval=threshold_interval,
         )
         deblurrer.warm_up()  # compile before the first frame, not on it
         return deblurrer
@@ -81,6 +84,7 @@ def load_model_for(params: Any) -> Model:
         params.contrast_threshold,
         params.contrast_threshold_off,
         params.threshold_smoothing,
+        params.threshold_interval,
     )
 
 

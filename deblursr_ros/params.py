@@ -271,6 +271,14 @@ class NodeParams:
         low=0.0,
         high=0.99,
     )
+    threshold_interval: int = _p(
+        4,
+        'estimate the automatic threshold on every N-th window only, the others using the '
+        "smoothed value (the estimate costs about a third of a fast window; a sensor's "
+        'threshold does not change between frames); 1 = every window',
+        low=1,
+        high=1000,
+    )
     precision: str = _p(
         'fp32',
         "'bf16': the network under bfloat16 autocast, rendering in float32 (faster on CPUs with "

@@ -151,6 +151,53 @@ def test_a_deblurrer_smooths_its_estimates_over_windows(scene) -> None:
     assert 0.1 < used['on'] < on and 0.1 < used['off'] < off  # pulled toward the history
 
 
+def test_the_tracker_estimates_every_nth_window_once_it_holds_a_value() -> None:
+    tracker = ThresholdTracker(smoothing=0.5, min_events=10, interval=3)
+    assert tracker.due()  # nothing held yet
+    tracker.update(0.2, n_events=1)  # too few events: still nothing held
+    assert tracker.due()
+    tracker.update(0.2, n_events=100)
+    assert not tracker.due()
+    assert tracker.hold() == pytest.approx((0.2, 0.2))
+    assert not tracker.due()
+    tracker.hold()
+    assert tracker.due()  # the third window since the estimate
+    tracker.update(0.8, n_events=100)
+    assert not tracker.due() and tracker.hold() == pytest.approx((0.4, 0.4))
+    tracker.reset()
+    assert tracker.due()
+    with pytest.raises(InputError, match='no threshold to hold'):
+        tracker.hold()
+    assert ThresholdTracker(interval=1).due() and ThresholdTracker(interval=1).due()
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(InputError, match='threshold interval'):
+            ThresholdTracker(interval=bad)
+
+
+def test_a_deblurrer_with_an_interval_estimates_only_every_nth_window(scene, monkeypatch) -> None:
+    import deblursr_core.deblurrer as deblurrer_module
+
+    calls = []
+    real = deblurrer_module.estimate_thresholds
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(deblurrer_module, 'estimate_thresholds', counted)
+    net, cfg = _threshold_model()
+    ts = np.array(scene.exposure, dtype=np.int64)
+    d = Deblurrer.from_model(net, cfg, threshold_smoothing=0.5, threshold_interval=2)
+    sources = []
+    for _ in range(4):
+        d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+        sources.append('estimate' in d.last_threshold)
+    assert len(calls) == 2 and sources == [True, False, True, False]
+    held = d.last_threshold
+    assert held['source'] == 'estimated'
+    assert (held['on'], held['off']) == pytest.approx(d.threshold_tracker.pair)
+
+
 def test_a_converted_checkpoint_renders_as_before_at_the_reference_threshold(
     tmp_path, scene
 ) -> None:
