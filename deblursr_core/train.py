@@ -214,7 +214,7 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
     record = {
         k: v
         for k, v in meta.items()
-        if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from')
+        if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from', 'frame_noise')
     }
     changed = {k: {'checkpoint': a, 'run': b} for k, (a, b) in diff.items()}
     # a shipped model is named by its place in the package, not this machine's path to it
@@ -292,10 +292,14 @@ def train(
     # On --resume the state's weights then replace these; the record stays.
     init_meta = _init_weights(cfg.init, model, model_cfg) if cfg.init else None
     # Written into every model.pt: the training frames' read noise (Deblurrer then keeps it out
-    # of the sharp frames) and, for a fine-tune, the record of what it started from.
+    # of the sharp frames) and, for a fine-tune, the record of what it started from. A fine-tune
+    # of a checkpoint that estimates the noise per frame ('auto', the shipped ones) keeps doing
+    # so: its users' cameras are not the training split's one noise level.
     record: dict[str, Any] = {'frame_noise': _frame_noise(cfg.data)}
     if init_meta:
         record['init_from'] = init_meta
+        if init_meta.get('frame_noise') == 'auto':
+            record['frame_noise'] = 'auto'
     # The weights' moving average (torch's own AveragedModel), updated after every step.
     ema = (
         AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)

@@ -390,3 +390,19 @@ def test_a_split_given_twice_is_refused(split) -> None:
 
     with pytest.raises(InputError, match='given twice'):
         DeblurDataset([split, Path(str(split)) / '.'])
+
+
+def test_a_fine_tune_of_a_checkpoint_that_estimates_the_frame_noise_keeps_estimating(
+    split, tmp_path
+) -> None:
+    from deblursr_core.checkpoint import save_checkpoint
+
+    cfg = model_config_for(_cfg(split, tmp_path))
+    save_checkpoint(tmp_path / 'auto.pt', DeblurSRNet(cfg), cfg, frame_noise='auto', steps=3)
+    train(
+        _cfg(
+            split, tmp_path / 'run', steps=1, checkpoint_every=100, init=str(tmp_path / 'auto.pt')
+        )
+    )
+    _, _, meta = load_checkpoint(tmp_path / 'run' / 'model.pt')
+    assert meta['frame_noise'] == 'auto' and meta['init_from']['steps'] == 3
