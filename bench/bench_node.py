@@ -46,6 +46,8 @@ from pathlib import Path
 import psutil
 from common import machine_info
 
+from deblursr_ros.params import NodeParams
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.prefix) / 'lib' / 'deblursr_ros'
 BAGS = {'davis346_cars': ROOT / 'bags' / 'davis346_cars', 'synthetic': ROOT / 'bags' / 'synthetic'}
@@ -249,6 +251,8 @@ def run_one(
             '-p',
             f'frames_per_exposure:={args.frames_per_exposure}',
             '-p',
+            f'threshold_interval:={args.threshold_interval}',
+            '-p',
             'diagnostics_period_s:=0.5',
             '-p',
             'log_throttle_s:=5.0',
@@ -401,6 +405,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument('--frames-per-exposure', type=int, default=14)
     parser.add_argument(
+        '--threshold-interval',
+        type=int,
+        default=NodeParams().threshold_interval,
+        help="node's threshold_interval (1: the automatic threshold estimated on every window)",
+    )
+    parser.add_argument(
         '--exposure-us', type=int, default=5000, help='exposure before ~/exposure arrives'
     )
     parser.add_argument('--soak', action='store_true', help='add the 2-minute RSS run')
@@ -462,6 +472,7 @@ def main(argv: list[str] | None = None) -> int:
                 model=model_text,
                 node_threads=args.threads,
                 node_executor=args.executor,
+                node_threshold_interval=args.threshold_interval,
                 frames_per_exposure=args.frames_per_exposure,
                 rows=rows,
                 soak=soak,

@@ -13,7 +13,9 @@ same seed every run) with 14 timestamps across it.
 
 Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames, estimating the
 threshold from the frame as it does when none is given) <= 0.5, goal 0.3; ``fast_c`` (the same,
-given the threshold: a calibrated sensor; the estimate is its own case); ``default`` (the shipped
+given the threshold: a calibrated sensor; the estimate is its own case); ``fast_stream`` (``fast``
+as the node runs it on a stream: the estimate smoothed and made on every ``threshold_interval``-th
+window, NodeParams' defaults; the mean over that many consecutive windows); ``default`` (the shipped
 model) and ``default_c`` <= 3; ``default_bf16_c`` (``precision='bf16'``, given the threshold);
 ``edi`` (EDI with automatic c, 14 frames) <= 0.3; ``threshold`` (EDI's contrast-threshold
 estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF estimate,
@@ -46,6 +48,7 @@ from deblursr_core.threshold import estimate_contrast_threshold, estimate_thresh
 CASES = (
     'fast',
     'fast_c',
+    'fast_stream',
     'default',
     'default_c',
     'default_bf16_c',
@@ -56,6 +59,7 @@ CASES = (
 TARGETS = {
     'fast': 0.5,
     'fast_c': 0.5,
+    'fast_stream': 0.5,
     'default': 3.0,
     'default_c': 3.0,
     'default_bf16_c': 3.0,
@@ -64,7 +68,16 @@ TARGETS = {
     'thresholds': 0.1,
 }
 GOALS = {'fast': 0.3, 'fast_c': 0.3}
-DEFAULT_CASES = ('fast', 'fast_c', 'default', 'default_c', 'edi', 'threshold', 'thresholds')
+DEFAULT_CASES = (
+    'fast',
+    'fast_c',
+    'fast_stream',
+    'default',
+    'default_c',
+    'edi',
+    'threshold',
+    'thresholds',
+)
 THRESHOLD = 0.27  # the simulated sensor's, for the cases given it
 HEIGHT, WIDTH, FRAMES = 260, 346, 14
 
@@ -82,7 +95,9 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
     frame, inside, (t0, t1) = prepare_inputs(blurry, events, window)
     cases: dict[str, Callable] = {}
     for name in names:
-        if name.startswith(('fast', 'default')):
+        if name == 'fast_stream':
+            cases[name] = _stream_case(blurry, events, window, stamps)
+        elif name.startswith(('fast', 'default')):
             shipped, *options = name.split('_')
             model = Deblurrer.load(shipped, precision='bf16' if 'bf16' in options else 'fp32')
             model.warm_up()
@@ -97,6 +112,28 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
         elif name == 'thresholds':
             cases[name] = lambda: estimate_thresholds(frame, inside, t0, t1)
     return cases
+
+
+def _stream_case(blurry, events, window, stamps) -> Callable:
+    """``fast`` on consecutive windows of one stream with the node's threshold settings; one
+    call deblurs ``threshold_interval`` windows (one estimate among them), ``run.windows`` says
+    how many, and the time is per window."""
+    from deblursr_ros.params import NodeParams
+
+    params = NodeParams()
+    model = Deblurrer.load(
+        'fast',
+        threshold_smoothing=params.threshold_smoothing,
+        threshold_interval=params.threshold_interval,
+    )
+    model.warm_up()
+
+    def run() -> None:
+        for _ in range(params.threshold_interval):
+            model.deblur(blurry, events, window, stamps)
+
+    run.windows = params.threshold_interval
+    return run
 
 
 def set_threads(threads: int) -> None:
@@ -125,7 +162,8 @@ def measure(cases: dict[str, Callable], threads: list[int], rounds: int) -> list
             for name, run in (('resnet18', yardstick), *cases.items()):
                 start = time.perf_counter()
                 run()
-                times[n, name].append((time.perf_counter() - start) * 1e3)
+                ms = (time.perf_counter() - start) * 1e3
+                times[n, name].append(ms / getattr(run, 'windows', 1))
     rows = []
     for n in threads:
         base = times[n, 'resnet18']
