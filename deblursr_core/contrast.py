@@ -115,8 +115,8 @@ class ThresholdTracker:
     estimate. ``update`` takes one c or (c_on, c_off) and returns the same kind. A window with
     fewer than ``min_events`` events does not move it (with little motion every c explains the
     frame). ``interval`` N > 1: once it holds a value, only every N-th window is estimated
-    (``due``) and the others take the value as it stands (``hold``): the estimate costs about a
-    third of the real-time model's window, the sensor's threshold does not change between
+    (``due``) and the others take the value as it stands (``hold``): the estimate is about a
+    quarter of the real-time model's window, the sensor's threshold does not change between
     windows."""
 
     def __init__(
