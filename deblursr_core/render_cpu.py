@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_core.compiled import numba  # configured: the workqueue threading layer
+from deblursr_core.compiled import ParallelKernel, numba  # the workqueue threading layer
 from deblursr_core.errors import InputError
 
 __all__ = ['AVAILABLE', 'NORMALIZATION_CODES', 'render_cells']
@@ -131,7 +131,7 @@ def _render_kernel(
                 out[j, y, x] = min(max(values[j] + shift, 0.0), 1.0)
 
 
-_kernel = numba.njit(parallel=True, cache=True, nogil=True)(_render_kernel) if AVAILABLE else None
+_kernel = ParallelKernel(_render_kernel, cache=True, nogil=True) if AVAILABLE else None
 
 
 def render_cells(

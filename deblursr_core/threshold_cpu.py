@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deblursr_core.compiled import numba  # configured: the workqueue threading layer
+from deblursr_core.compiled import ParallelKernel, numba  # the workqueue threading layer
 
 __all__ = [
     'AVAILABLE',
@@ -373,10 +373,9 @@ def polarity_keep(x, y, p, width, height, thin_on, fraction):  # pragma: no cove
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
-    _parallel = numba.njit(cache=True, nogil=True, fastmath=True, parallel=True)
     _reflect = _jit(_reflect)
     _gradient_at = _fast(_gradient_at_kernel)
-    gradients_at = _parallel(_gradients_at_kernel)
+    gradients_at = ParallelKernel(_gradients_at_kernel, cache=True, nogil=True, fastmath=True)
     pixel_pass = _jit(_pixel_pass_kernel)
     polarity_keep = _jit(polarity_keep)
     dilated_masks = _fast(_masks_kernel)
