@@ -172,6 +172,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         progress=not args.no_progress,
         init=args.init,
+        told_thresholds=args.told_thresholds,
         loss=args.loss,
         ema=args.ema,
     )
@@ -390,6 +391,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help='keep a moving average of the weights with this decay (e.g. 0.999); model.pt is '
         'the average',
+    )
+    p.add_argument(
+        '--told-thresholds',
+        choices=('jitter', 'estimate'),
+        default='jitter',
+        help='threshold-aware models: what the half of the items that stand for an automatic '
+        "estimate are told: 'jitter' (the true threshold with an estimate's typical error) or "
+        "'estimate' (each sample's own automatic estimate, the estimator's biases included)",
     )
     p.add_argument(
         '--init',

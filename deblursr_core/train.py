@@ -81,6 +81,10 @@ class TrainConfig:
     precision: str = 'fp32'  # 'bf16': backbone and head under bfloat16 autocast (PRECISIONS)
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights with this
     #                   decay (e.g. 0.999) and write it as model.pt, the inference checkpoint
+    told_thresholds: str = 'jitter'  # what a threshold-aware model's items are told in place
+    #                                  of an automatic estimate: 'jitter' (the truth with an
+    #                                  estimate's typical error) or 'estimate' (the sample's own
+    #                                  automatic estimate, its biases included; DeblurDataset)
     init: str | None = None  # start from these weights ('fast', 'default' or a checkpoint path):
     #                          fine-tuning, with a fresh optimizer and schedule; the checkpoint's
     #                          model config must be the run's (preset + overrides)
@@ -280,6 +284,7 @@ def train(
         heuristic_segments=heuristic,
         threshold_reference=model_cfg.threshold_reference,
         threshold_jitter=model_cfg.threshold_reference > 0,
+        told_thresholds=cfg.told_thresholds,
     )
     torch.manual_seed(cfg.seed)
     model = build_network(model_cfg).to(device)

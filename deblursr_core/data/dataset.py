@@ -81,6 +81,7 @@ class DeblurDataset(Dataset):
         limit: int | None = None,
         threshold_reference: float = 0.0,
         threshold_jitter: bool = False,
+        told_thresholds: str = 'jitter',
     ) -> None:
         self.samples: list[dict[str, Any]] = []
         # Each sample's (ON, OFF) thresholds where it does not record its own: its split's.
@@ -111,6 +112,12 @@ class DeblurDataset(Dataset):
         self.bins, self.voxel_mode, self.crop, self.augment = bins, voxel_mode, crop, augment
         self.hr, self.heuristic_segments = hr, heuristic_segments
         self.threshold_reference, self.threshold_jitter = threshold_reference, threshold_jitter
+        if told_thresholds not in TOLD_THRESHOLDS:
+            raise InputError(
+                f'told_thresholds must be one of {TOLD_THRESHOLDS}, got {told_thresholds!r}'
+            )
+        self.told_thresholds = told_thresholds
+        self._estimates: dict[int, NDArray[np.float64]] = {}  # the samples' automatic estimates
         self.rng = np.random.default_rng(0)
 
     def __len__(self) -> int:
@@ -155,7 +162,8 @@ class DeblurDataset(Dataset):
         )
         thresholds = contrast.copy()
         if self.threshold_jitter:
-            thresholds = _jitter_thresholds(thresholds, rng)
+            estimate = self.estimate(index) if self.told_thresholds == 'estimate' else None
+            thresholds = _jitter_thresholds(thresholds, rng, estimate)
         if self.threshold_reference > 0:
             scale_event_tensor(voxel, tuple(thresholds), self.threshold_reference)
         item = {
@@ -179,6 +187,22 @@ class DeblurDataset(Dataset):
             )
         return item
 
+    def estimate(self, index: int) -> NDArray[np.float64]:
+        """Sample ``index``'s automatic (ON, OFF) estimate from its whole frame and events, as the
+        models make it in use (threshold.estimate_thresholds; computed once)."""
+        if index not in self._estimates:
+            from deblursr_core.deblurrer import prepare_inputs
+            from deblursr_core.threshold import estimate_thresholds
+
+            s = self.samples[index]
+            frame, window, (t0, t1) = prepare_inputs(
+                s['blurry'], s['events'], tuple(int(v) for v in s['exposure_ns'])
+            )
+            self._estimates[index] = np.asarray(
+                estimate_thresholds(frame, window, t0, t1), dtype=np.float64
+            )
+        return self._estimates[index]
+
     def raw(self, index: int) -> dict[str, Any]:
         """The stored sample (uint8 frames, events, times), for baselines that take events
         directly."""
@@ -190,11 +214,24 @@ AUTO_JITTER = 0.12  # log-std of the error of an automatic estimate (about 15 % 
 CALIBRATED_JITTER = 0.03  # log-std of a calibrated sensor's threshold error
 
 
-def _jitter_thresholds(contrast: NDArray[np.float64], rng: np.random.Generator) -> NDArray:
-    """The thresholds the network is told in training: like an automatic estimate (one c for
-    both polarities, off by ~12 %) or like a calibration (each polarity, off by ~3 %), so the
-    model is trained on the errors it meets in use."""
+# What the automatic share of training items is told: 'jitter', the truth with an estimate's
+# typical error (one c, off by AUTO_JITTER); 'estimate', the sample's own automatic estimate, so
+# the model meets the estimator's actual errors, biases included (it reads c low where events
+# are dense: docs/RESULTS.md).
+TOLD_THRESHOLDS = ('jitter', 'estimate')
+
+
+def _jitter_thresholds(
+    contrast: NDArray[np.float64],
+    rng: np.random.Generator,
+    estimate: NDArray[np.float64] | None = None,
+) -> NDArray:
+    """The thresholds the network is told in training: like an automatic estimate (``estimate``
+    where given, else one c for both polarities, off by ~12 %) or like a calibration (each
+    polarity, off by ~3 %), so the model is trained on the errors it meets in use."""
     if rng.random() < AUTO_SHARE:
+        if estimate is not None:
+            return np.asarray(estimate, dtype=np.float64).copy()
         common = float(np.sqrt(contrast[0] * contrast[1]))
         return np.full(2, common * np.exp(rng.normal(0.0, AUTO_JITTER)))
     return contrast * np.exp(rng.normal(0.0, CALIBRATED_JITTER, 2))

@@ -120,3 +120,32 @@ def test_training_items_see_thresholds_with_an_estimate_s_error(randomized_split
     assert 0.02 < ratio.std() < 0.3  # off by a few to ~15 %, never wildly
     same = np.isclose(np.array(told)[:, 0], np.array(told)[:, 1])
     assert 0.2 < same.mean() < 0.8  # about half see one c for both polarities (like an estimate)
+
+
+def test_items_can_be_told_their_samples_own_automatic_estimate(randomized_split) -> None:
+    from deblursr_core.deblurrer import prepare_inputs
+    from deblursr_core.errors import InputError
+    from deblursr_core.threshold import estimate_thresholds
+
+    ds = DeblurDataset(
+        randomized_split,
+        bins=4,
+        crop=(24, 32),
+        threshold_reference=0.27,
+        threshold_jitter=True,
+        told_thresholds='estimate',
+    )
+    s = ds.samples[1]
+    frame, window, (t0, t1) = prepare_inputs(
+        s['blurry'], s['events'], tuple(int(v) for v in s['exposure_ns'])
+    )
+    expected = np.asarray(estimate_thresholds(frame, window, t0, t1))
+    rng = np.random.default_rng(5)
+    told = np.array([ds.item(1, rng)['thresholds'].numpy() for _ in range(40)])
+    is_estimate = np.all(np.isclose(told, expected, rtol=1e-6), axis=1)
+    assert 0.2 < is_estimate.mean() < 0.8  # the automatic half: exactly the estimate
+    calibrated = told[~is_estimate]
+    true = ds.item(1, rng)['contrast'].numpy()
+    assert np.all(np.abs(np.log(calibrated / true)) < 0.2)  # the rest: a calibration's error
+    with pytest.raises(InputError, match='told_thresholds'):
+        DeblurDataset(randomized_split, bins=4, told_thresholds='truth')
