@@ -89,6 +89,14 @@ def test_a_hybrid_rig_replayed_through_the_node_comes_back_sharp(ros_env, tmp_pa
     assert np.mean(sharp_db) > np.mean(blurry_db) + 3.0, (np.mean(sharp_db), np.mean(blurry_db))
 
 
+def _texture(frame_size: tuple[int, int]) -> np.ndarray:
+    """The other camera's frame: a blocky grey texture (unrelated to the events)."""
+    width, height = frame_size
+    rng = np.random.default_rng(0)
+    pixels = (0.3 + 0.4 * rng.random((height // 8, width // 8))).astype(np.float32)
+    return np.kron(pixels, np.ones((8, 8), np.float32))
+
+
 def _hidden_rig_bag(real_evt3: Path, out: Path, frame_size=(320, 240)) -> tuple[list, int]:
     """The real evt3 recording's packets as recorded, plus frames of another camera: frame_size,
     stamped mid-exposure in ROS time (the packets' header clock), every 200 ms of sensor time."""
@@ -106,10 +114,7 @@ def _hidden_rig_bag(real_evt3: Path, out: Path, frame_size=(320, 240)) -> tuple[
             packets.append((topic, msgtype, t_ns, bytes(raw)))
     first_t, last_t = min(times), max(times)
     offset = int(np.median(delays))  # the frame camera's host clock: latency included
-    width, height = frame_size
-    rng = np.random.default_rng(0)
-    pixels = (0.3 + 0.4 * rng.random((height // 8, width // 8))).astype(np.float32)
-    image = np.kron(pixels, np.ones((8, 8), np.float32))  # a blocky grey texture
+    image = _texture(frame_size)
     stamps = [t + offset for t in range(first_t + 50_000_000, last_t - 50_000_000, 200_000_000)]
     with BagWriter(out) as writer:
         records = [(t, 'frame', s) for s in stamps for t in [s + 10_000_000]]
@@ -142,7 +147,9 @@ def test_real_prophesee_events_with_ros_time_frames_of_another_camera_give_its_f
         tmp_path,
         model='fast',
         frames_per_exposure=N,
-        node_parameters=[_homography_param(crop)],
+        # a calibrated threshold: the frame is a texture the events do not fit, so the automatic
+        # estimate has nothing to go by
+        node_parameters=[_homography_param(crop), 'contrast_threshold:=0.25'],
         step_timeout_s=30.0,
     )
     sharp = _images(recorded)
@@ -153,8 +160,23 @@ def test_real_prophesee_events_with_ros_time_frames_of_another_camera_give_its_f
         nearest = min(stamps, key=lambda s: abs(s - _stamp(msg)))
         assert abs(_stamp(msg) - nearest) <= 2_500_000  # inside its 5 ms exposure, ROS time
         by_frame.setdefault(nearest, []).append(image_to_luminance(msg))
-    # the real events moved the sharp frames: they differ across each exposure
-    assert all(np.abs(f[0] - f[-1]).max() > 0.05 for f in by_frame.values())
+    # the real events moved the sharp frames. The model gives the frame alone (no events) some
+    # change across the exposure of its own (3-5 % of full scale here), so the test is that the
+    # node's frames depart from that rendering, not that they change at all; without events the
+    # departure is the mono8 rounding (at most 2/255), with them 0.017-0.053 (a few events per
+    # pixel in 5 ms).
+    from deblursr_core import EVENT_DTYPE, Deblurrer
+
+    alone = Deblurrer.load('fast').deblur(
+        _texture((320, 240)),
+        np.empty(0, EVENT_DTYPE),
+        (0, 5_000_000),
+        np.linspace(0, 5_000_000, N).astype(np.int64),
+        contrast_threshold=0.25,
+    )
+    change_alone = alone[-1] - alone[0]
+    departures = [np.abs((f[-1] - f[0]) - change_alone).max() for f in by_frame.values()]
+    assert min(departures) > 0.01, departures
     log = (tmp_path / 'logs' / 'deblur_node.log').read_text()
     assert 'clock_mismatch' not in log and 'frame_size_mismatch' not in log
 
