@@ -86,25 +86,28 @@ class DeblurDataset(Dataset):
         self.samples: list[dict[str, Any]] = []
         # Each sample's (ON, OFF) thresholds where it does not record its own: its split's.
         self._split_contrast: list[tuple[float, float]] = []
-        for split in split_dirs(split_dir):
-            contrast = _split_contrast(split)
-            for shard in list_shards(split):
-                shard_samples = read_shard(shard)
-                self.samples.extend(shard_samples)
-                self._split_contrast.extend([contrast] * len(shard_samples))
-                if limit is not None and len(self.samples) >= limit:
-                    break
+        shards = [
+            (shard, _split_contrast(split))
+            for split in split_dirs(split_dir)
+            for shard in list_shards(split)
+        ]
+        for shard, contrast in shards:
+            shard_samples = read_shard(shard)
+            self.samples.extend(shard_samples)
+            self._split_contrast.extend([contrast] * len(shard_samples))
             if limit is not None and len(self.samples) >= limit:
                 break
         if limit is not None:
             self.samples = self.samples[:limit]
-        height, width = self.samples[0]['blurry'].shape
+        # the smallest sample of all the splits bounds the crop
+        height = min(s['blurry'].shape[0] for s in self.samples)
+        width = min(s['blurry'].shape[1] for s in self.samples)
         if crop is not None and (crop[0] > height or crop[1] > width):
             raise InputError(
                 f'crop {crop} is larger than the samples ({height}, {width}): '
                 'pass a smaller --crop'
             )
-        if hr and 'sharp_hr' not in self.samples[0]:
+        if hr and any('sharp_hr' not in s for s in self.samples):
             raise InputError(
                 f'{split_dir} has no high-resolution ground truth: '
                 'generate it with `deblursr dataset --hr-scale 4`'

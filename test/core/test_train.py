@@ -406,3 +406,18 @@ def test_a_fine_tune_of_a_checkpoint_that_estimates_the_frame_noise_keeps_estima
     )
     _, _, meta = load_checkpoint(tmp_path / 'run' / 'model.pt')
     assert meta['frame_noise'] == 'auto' and meta['init_from']['steps'] == 3
+
+
+def test_a_crop_larger_than_any_pooled_split_s_samples_is_refused(split, tmp_path) -> None:
+    from deblursr_core.errors import InputError
+
+    larger = generate_split(
+        tmp_path / 'larger',
+        'train',
+        2,
+        dataclasses.replace(TINY_DATA, height=32, width=40),
+        progress=False,
+    )
+    DeblurDataset([larger, split], crop=(24, 32))  # the smaller split's size: fine
+    with pytest.raises(InputError, match=r'larger than the samples \(24, 32\)'):
+        DeblurDataset([larger, split], crop=(28, 36))
