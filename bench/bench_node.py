@@ -10,11 +10,13 @@ process to the replayed frames and event packets and to the node's sharp frames 
     tools/run.sh .venv/bin/python bench/bench_node.py --soak           # + 2 min at 10x: RSS
 
 What is measured, per run:
-- latency: from a frame's window closing to its first sharp frame received here. The window
-  [t0, t1] closes (in wall time) when both its frame and the first event packet whose slice ends
-  after t1 have been received here (the node needs an event past t1 or its timeout); p50 / p99
-  over every frame of every loop of the bag. The node's own figure (frame arrival -> last sharp
-  frame published, from /diagnostics) is given beside it;
+- latency: the node's own figure (frame arrival -> last sharp frame published, from
+  /diagnostics: the real-time target's), and from a frame's arrival here to its first sharp frame
+  received here; p50 / p99 over every frame of every loop of the bag. With ``--listen-events``
+  the window [t0, t1] closes instead (in wall time) when both its frame and the first event
+  packet whose slice ends after t1 have been received here (the node needs an event past t1 or
+  its timeout). Off by default: on 2 cores the listener's 1,000 packets/s took 45 % of a core
+  (rclpy's Python executor wakes once per message) beside the node it measures;
 - input frames/s (frames received here), input events/s (the node's ``events_total``), output
   sharp frames/s, windows the node dropped as
   ``overload`` (the model slower than the frames) and in all; inputs lost in the node's
@@ -35,6 +37,7 @@ import json
 import os
 import signal
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -65,6 +68,7 @@ class Traffic:
     exposure_us: list[tuple[float, int]] = field(default_factory=list)
     diagnostics: dict[str, str] = field(default_factory=dict)
     diagnostics_rx: float = 0.0  # when the latest /diagnostics arrived
+    listened_events: bool = False  # packets recorded (--listen-events)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -132,6 +136,8 @@ def latencies_ms(traffic: Traffic, exposure_default_us: int, per_window: int) ->
             ),
             None,
         )
+        if not traffic.listened_events:
+            closing = rx
         windows.append((rx, t0, t1, None if closing is None else max(rx, closing)))
     out, used = [], set()
     for g in range(0, len(sharp) - per_window + 1, per_window):
@@ -151,10 +157,19 @@ def latencies_ms(traffic: Traffic, exposure_default_us: int, per_window: int) ->
     return out
 
 
+def cdr_stamp_ns(data: bytes) -> int:
+    """header.stamp of a serialized message that starts with a std_msgs/Header (Image,
+    EventPacket): after the 4-byte CDR encapsulation, int32 sec and uint32 nanosec, in the byte
+    order the encapsulation names (0x0001: little-endian)."""
+    order = '<' if data[1] == 1 else '>'
+    sec, nanosec = struct.unpack_from(order + 'iI', data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 class Listener:
     """A rclpy node in this process: records the bag's traffic and the node's answers."""
 
-    def __init__(self) -> None:
+    def __init__(self, listen_events: bool = False) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from event_camera_msgs.msg import EventPacket
@@ -163,30 +178,32 @@ class Listener:
         from sensor_msgs.msg import Image
         from std_msgs.msg import Int32
 
-        self.traffic = Traffic()
+        self.traffic = Traffic(listened_events=listen_events)
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('bench_node_listener', context=self.context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
-        def stamp_ns(msg) -> int:
-            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
         def add(kind: str, value) -> None:
             with self.traffic.lock:
                 getattr(self.traffic, kind).append((time.monotonic(), value))
 
-        self.node.create_subscription(
-            Image, f'{CAMERA}/image_raw', lambda m: add('frames', stamp_ns(m)), qos
-        )
-        self.node.create_subscription(
-            EventPacket, f'{CAMERA}/events', lambda m: add('packets', stamp_ns(m)), qos
-        )
+        # Frames, event packets and sharp frames arrive serialized (raw=True): only the header
+        # stamp is read, so this process does not spend a core deserializing 350 images/s on the
+        # 2 cores the node is measured on.
+        def raw(kind: str):
+            return lambda data: add(kind, cdr_stamp_ns(data))
+
+        self.node.create_subscription(Image, f'{CAMERA}/image_raw', raw('frames'), qos, raw=True)
+        if listen_events:
+            self.node.create_subscription(
+                EventPacket, f'{CAMERA}/events', raw('packets'), qos, raw=True
+            )
         self.node.create_subscription(
             Int32, f'{CAMERA}/exposure', lambda m: add('exposure_us', int(m.data)), reliable
         )
-        self.node.create_subscription(Image, SHARP, lambda m: add('sharp', stamp_ns(m)), reliable)
+        self.node.create_subscription(Image, SHARP, raw('sharp'), reliable, raw=True)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -252,6 +269,8 @@ def run_one(
             f'frames_per_exposure:={args.frames_per_exposure}',
             '-p',
             f'threshold_interval:={args.threshold_interval}',
+            '-p',
+            f'inference_workers:={args.workers}',
             '-p',
             'diagnostics_period_s:=0.5',
             '-p',
@@ -401,6 +420,12 @@ def main(argv: list[str] | None = None) -> int:
     # 1 by default: on a loaded 2-core machine 2 torch threads are several times slower
     parser.add_argument('--threads', type=int, default=1, help="node's num_threads")
     parser.add_argument(
+        '--workers',
+        type=int,
+        default=NodeParams().inference_workers,
+        help="node's inference_workers (windows deblurred at once)",
+    )
+    parser.add_argument(
         '--executor', default='events', choices=('events', 'single'), help="node's executor"
     )
     parser.add_argument('--frames-per-exposure', type=int, default=14)
@@ -412,6 +437,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         '--exposure-us', type=int, default=5000, help='exposure before ~/exposure arrives'
+    )
+    parser.add_argument(
+        '--listen-events',
+        action='store_true',
+        help='latency from the window closing (needs every event packet here: costs CPU)',
     )
     parser.add_argument('--soak', action='store_true', help='add the 2-minute RSS run')
     parser.add_argument('--soak-seconds', type=float, default=120.0)
@@ -435,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
             f'{"lat p50":>7} {"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} '
             f'{"overl":>5} {"drop":>5} {"fLost":>5} {"pLost":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
         )
-        listener = Listener()
+        listener = Listener(listen_events=args.listen_events)
         try:
             for name in args.bags:
                 for rate in args.rates:
@@ -473,6 +503,7 @@ def main(argv: list[str] | None = None) -> int:
                 node_threads=args.threads,
                 node_executor=args.executor,
                 node_threshold_interval=args.threshold_interval,
+                node_inference_workers=args.workers,
                 frames_per_exposure=args.frames_per_exposure,
                 rows=rows,
                 soak=soak,

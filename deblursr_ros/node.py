@@ -4,9 +4,10 @@ deblur_node``).
 Thin rclpy shell over plain modules: ``InputPipeline`` (pipeline.py: decoders, the event clock,
 trigger exposures, the ``Windower``), image conversions (images.py), the diagnostics
 (diagnostics.py) and the model (model_loading.py, deblursr_core). Callbacks only decode, buffer
-and hand ready windows to a bounded ``DropOldestQueue``; one worker thread maps the events into
-the frame grid, runs the model and publishes, so subscriptions never stall and a slow model
-drops the oldest windows (counted) instead of building latency. Bad input never raises out of a
+and hand ready windows to a bounded ``DropOldestQueue``; ``inference_workers`` threads take them
+in turn, map the events into the frame grid, run the model and publish in window order, so
+subscriptions never stall and a slow model drops the oldest windows (counted) instead of
+building latency. Bad input never raises out of a
 callback: it is logged (throttled per kind), counted on /diagnostics, and only the affected
 window is lost. See docs/NODE.md for topics, parameters, QoS, diagnostics and the failure table.
 """
@@ -37,7 +38,7 @@ from std_msgs.msg import Int32
 
 from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
 from deblursr_ros.diagnostics import DiagnosticsSnapshot, build_statuses
-from deblursr_ros.images import ImageError, image_to_luminance, luminance_to_fields
+from deblursr_ros.images import ImageError, image_to_luminance, luminance_stack_to_fields
 from deblursr_ros.model_loading import (
     Model,
     ModelLoadError,
@@ -113,10 +114,13 @@ class DeblurNode(Node):
         super().__init__('deblur_node', **kwargs)
         self.params = self._declare_parameters()
         p = self.params
-        if p.num_threads > 0:
+        if p.num_threads > 0 or p.inference_workers > 1:
             import torch
 
-            torch.set_num_threads(p.num_threads)
+            # num_threads 0 with several workers: torch's default (one per core) split between
+            # them, so that two workers on 2 cores do not run 4 threads
+            per_worker = torch.get_num_threads() // p.inference_workers
+            torch.set_num_threads(p.num_threads if p.num_threads > 0 else max(1, per_worker))
         self.model = model if model is not None else load_model_for(p)
         # The model of the output scale now, not on the first window. Where none renders it the
         # node says so and stays up: every window is then skipped with the same error.
@@ -137,7 +141,14 @@ class DeblurNode(Node):
         # Counters shared with the worker thread (under _lock); the pipeline has its own,
         # touched only by the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
-        self._last_stamp_ns: int | None = None  # the last deblurred frame (worker thread only)
+        # Windows are taken from the queue one at a time under _take_lock, each with the next
+        # sequence number; a worker publishes only on its window's turn (_turn), so the output
+        # stays in window order whatever finishes first.
+        self._take_lock = threading.Lock()
+        self._taken = 0
+        self._last_stamp_ns: int | None = None  # the last window taken (under _take_lock)
+        self._turn = threading.Condition()
+        self._publish_next = 0  # the sequence number whose frames go out next (under _turn)
         self.faults: collections.Counter[str] = collections.Counter()
         self.dropped: collections.Counter[str] = collections.Counter()
         self.windows_processed = 0
@@ -207,12 +218,17 @@ class DeblurNode(Node):
 
         self._stop = threading.Event()
         self._publish_lock = threading.Lock()
-        self._worker = threading.Thread(target=self._work, name='deblur_worker', daemon=True)
-        self._worker.start()
+        self._workers = [
+            threading.Thread(target=self._work, name=f'deblur_worker_{i}', daemon=True)
+            for i in range(p.inference_workers)
+        ]
+        for worker in self._workers:
+            worker.start()
         self.get_logger().info(
             f'deblurring ~/events ({p.event_msg_type}, {p.event_qos}) + ~/image_raw '
             f'({p.image_qos}) with model {p.model!r} on {p.device}: '
             f'{p.frames_per_exposure} frames per exposure'
+            + (f', {p.inference_workers} inference workers' if p.inference_workers > 1 else '')
             + (f', {p.output_rate_hz} Hz grid' if p.output_rate_hz > 0 else '')
             + f', {scale_note}, {p.output_encoding}, event_clock {p.event_clock}, '
             f'exposure_source {p.exposure_source}'
@@ -339,11 +355,12 @@ class DeblurNode(Node):
     # -- worker thread ----------------------------------------------------------------------------
     def _work(self) -> None:
         while not self._stop.is_set():
-            window = self.queue.get(timeout=0.1)
-            if window is None or self._stop.is_set():
+            taken = self._take()
+            if taken is None:
                 continue
+            window, seq = taken
             try:
-                self._infer(window)
+                self._infer(window, seq)
             except Exception as error:  # noqa: BLE001 - the worker must survive any one window
                 self._note(
                     'publish_error',
@@ -351,18 +368,48 @@ class DeblurNode(Node):
                     f'ns: {type(error).__name__}: {error}',
                     dropped=True,
                 )
+            finally:
+                self._end_turn(seq)
 
-    def _infer(self, window: Window) -> None:
+    def _take(self) -> tuple[Window, int] | None:
+        """The next window and its sequence number, or None after a timeout or once stopped."""
+        with self._take_lock:
+            window = self.queue.get(timeout=0.1)
+            if window is None or self._stop.is_set():
+                return None
+            # Time stepped back (a looped bag, a restarted driver): the automatic threshold's
+            # history belongs to the old stream. Checked as windows are taken, in order, so the
+            # reset falls exactly between the old stream's windows and the new one's.
+            tracker = getattr(self.model, 'threshold_tracker', None)
+            stamp = window.frame.stamp_ns
+            if tracker is not None and self._last_stamp_ns is not None:
+                if stamp < self._last_stamp_ns:
+                    tracker.reset()
+            self._last_stamp_ns = stamp
+            seq, self._taken = self._taken, self._taken + 1
+            return window, seq
+
+    def _wait_turn(self, seq: int) -> bool:
+        """Block until window ``seq`` may publish (every earlier one has published or failed);
+        False once the node stops."""
+        with self._turn:
+            while self._publish_next != seq:
+                if self._stop.is_set():
+                    return False
+                self._turn.wait(0.1)
+        return not self._stop.is_set()
+
+    def _end_turn(self, seq: int) -> None:
+        """Window ``seq`` is done (published, skipped or failed): the next one's turn."""
+        if not self._wait_turn(seq):
+            return
+        with self._turn:
+            self._publish_next = seq + 1
+            self._turn.notify_all()
+
+    def _infer(self, window: Window, seq: int) -> None:
         p, frame = self.params, window.frame
         start = time.monotonic()
-        # Time stepped back (a looped bag, a restarted driver): the automatic threshold's history
-        # belongs to the old stream. Checked here, in the one thread that deblurs, so the reset
-        # falls exactly between the old stream's windows and the new one's.
-        tracker = getattr(self.model, 'threshold_tracker', None)
-        if tracker is not None and self._last_stamp_ns is not None:
-            if frame.stamp_ns < self._last_stamp_ns:
-                tracker.reset()
-        self._last_stamp_ns = frame.stamp_ns
         try:
             events = self.inputs.prepare(window)
             sharp = self.model.deblur(
@@ -382,10 +429,17 @@ class DeblurNode(Node):
         self.inference_s.add(time.monotonic() - start)
         info = self.camera_info
         scaled = scale_camera_info(info, p.scale, 0, frame.frame_id) if info is not None else None
-        for stamp_ns, image in zip(window.output_stamps_ns.tolist(), sharp, strict=True):
-            msg = make_image(
-                luminance_to_fields(image, p.output_encoding), stamp_ns, frame.frame_id
+        messages = [
+            make_image(fields, stamp_ns, frame.frame_id)
+            for stamp_ns, fields in zip(
+                window.output_stamps_ns.tolist(),
+                luminance_stack_to_fields(sharp, p.output_encoding),
+                strict=True,
             )
+        ]
+        if not self._wait_turn(seq):
+            return
+        for stamp_ns, msg in zip(window.output_stamps_ns.tolist(), messages, strict=True):
             with self._publish_lock:  # never publish on a destroyed node
                 if self._stop.is_set():
                     return
@@ -508,7 +562,9 @@ class DeblurNode(Node):
         """
         self._stop.set()
         self.queue.close()
-        self._worker.join(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        for worker in self._workers:
+            worker.join(max(0.0, deadline - time.monotonic()))
         with self._publish_lock:
             self.destroy_node()
 

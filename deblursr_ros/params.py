@@ -286,7 +286,19 @@ class NodeParams:
         choices=('fp32', 'bf16'),
     )
     num_threads: int = _p(
-        0, 'torch intra-op threads for inference (0 = torch default)', low=0, high=256
+        0,
+        'torch intra-op threads for inference, in each inference worker (0 = torch default: '
+        'one per core, divided between the inference workers)',
+        low=0,
+        high=256,
+    )
+    inference_workers: int = _p(
+        1,
+        'windows deblurred at once, each in its own thread (with num_threads torch threads '
+        'each); sharp frames are still published in window order. 2 where a second core is '
+        'free of the camera driver and other nodes',
+        low=1,
+        high=16,
     )
     executor: str = _p(
         'events',

@@ -4,7 +4,8 @@ At inference on a CPU the `fast` model's full-resolution work is memory traffic 
 transcendentals, not arithmetic. The sub-pixel head lays the (H, W, 2m) event tensor out as
 (H/s, W/s, s*s*2m) cells (a strided copy, 2.3 M values at 260 x 346) and takes log1p of every
 cell, which torch's CPU kernel computes at about 1.7 ns a value and numba's (libm, one call a
-value) at about 11; numpy's float32 log1p is vectorized (about 0.4 ns). ``space_to_depth_log1p``
+value) at about 11; numpy's float32 log1p is vectorized on AVX-512 CPUs (about 0.4 ns; about 5
+on AVX2 ones). ``space_to_depth_log1p``
 therefore copies in one compiled pass and takes numpy's log1p in place: 2.8 ms instead of 5.8.
 
 ``sparse_log1p_product`` goes further for the head's event group: most cells are empty, so
@@ -17,8 +18,9 @@ cells (a dense window) it answers None and the dense path runs.
 ``pooled_backbone_input`` makes the backbone's input the same way: one compiled pass for the
 s x s mean of the blurry frame and of every event channel (``avg_pool2d(ceil_mode=True)``: a block
 cut by the border is the mean of its pixels inside), concatenated pixel-last and replicate-padded
-to the backbone's multiple, then log1p(max(mean, 0)) of the event channels in place; torch makes a
-pooled copy of each, a clamp, a log1p, a concatenation and a padded copy.
+to the backbone's multiple, with log1p(max(mean, 0)) of the event channels taken in the same pass
+for the non-empty means only; torch makes a pooled copy of each, a clamp, a log1p, a
+concatenation and a padded copy.
 
 Both give what the torch ops give up to float32 rounding (the means are summed in float64 here;
 ``test/core/network/test_layout_cpu.py`` compares them). The torch path stays for training, CUDA
@@ -26,6 +28,8 @@ and tensors in other layouts.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -87,7 +91,11 @@ def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
                         sums[c] += src[y, x, c]
             out[hb, wb, 0] = np.float32(frame / count)
             for c in range(channels):
-                out[hb, wb, 1 + c] = np.float32(max(sums[c] / count, 0.0))
+                # log1p(max(mean, 0)) here, of the non-empty means only (about 1 in 10):
+                # numpy's float32 log1p is vectorized only with AVX-512 (about 5 ns a value on
+                # an AVX2 CPU, 2.8 ms over the 585 k means at 260 x 346)
+                mean = sums[c] / count
+                out[hb, wb, 1 + c] = np.float32(math.log1p(mean)) if mean > 0.0 else 0.0
         for wb in range(wb_count, out.shape[1]):  # replicate padding on the right
             for c in range(channels + 1):
                 out[hb, wb, c] = out[hb, wb_count - 1, c]
@@ -207,8 +215,6 @@ def pooled_backbone_input(
     hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
     out = np.empty((hp, wp, 1 + c), np.float32)
     _pooled(blurry[0, 0].numpy(), src, scale, out)
-    events = out[..., 1:]
-    np.log1p(events, out=events)
     return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
 
 

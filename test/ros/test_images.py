@@ -17,6 +17,7 @@ from deblursr_ros.images import (
     INPUT_ENCODINGS,
     ImageError,
     image_to_luminance,
+    luminance_stack_to_fields,
     luminance_to_fields,
 )
 
@@ -116,6 +117,29 @@ def test_output_mono8_rounds_to_the_nearest_level() -> None:
         np.array([[0.0, 0.5 / 255 - 1e-4, 0.5 / 255 + 1e-4, 1.0]]), 'mono8'
     )
     assert list(fields.data) == [0, 0, 1, 255]
+
+
+@pytest.mark.parametrize('encoding', ['mono8', 'mono16', '32FC1'])
+def test_a_stack_converts_as_each_of_its_frames_does(encoding: str) -> None:
+    rng = np.random.default_rng(3)
+    frames = rng.uniform(-0.2, 1.2, (4, 5, 7)).astype(np.float32)
+    frames[0, 0, 0], frames[2, 1, 3], frames[3, 4, 6] = np.nan, np.inf, -np.inf
+    stack = luminance_stack_to_fields(frames, encoding)
+    assert [f.data for f in stack] == [luminance_to_fields(f, encoding).data for f in frames]
+    assert {(f.height, f.width, f.encoding) for f in stack} == {(5, 7, encoding)}
+    first = np.frombuffer(stack[0].data, _OUT_DTYPES[encoding]).reshape(5, 7)
+    assert first[0, 0] == 0  # NaN -> 0
+    assert np.frombuffer(stack[2].data, _OUT_DTYPES[encoding]).reshape(5, 7)[1, 3] == (
+        1.0 if encoding == '32FC1' else np.iinfo(_OUT_DTYPES[encoding]).max
+    )
+
+
+_OUT_DTYPES = {'mono8': np.uint8, 'mono16': np.dtype('<u2'), '32FC1': np.dtype('<f4')}
+
+
+def test_a_stack_of_the_wrong_shape_is_refused() -> None:
+    with pytest.raises(ImageError, match=r'expected a non-empty \(N, H, W\) stack'):
+        luminance_stack_to_fields(np.zeros((3, 3)), 'mono8')
 
 
 def test_every_input_encoding_is_accepted() -> None:

@@ -5,10 +5,12 @@ survives bad input and overload and reports them.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
 import pytest
+import torch
 
 from deblursr_core import EDI
 from deblursr_core.events import EVENT_DTYPE
@@ -299,6 +301,70 @@ def test_a_model_slower_than_the_frames_drops_the_oldest_windows_and_keeps_laten
     (expected_stamp,), (expected,) = expected_frames(pixels, events, stamp, 5000, 1)
     assert stamp_ns(last) == expected_stamp == T_BASE + (frames - 1) * 10 * MS
     np.testing.assert_array_equal(as_float(last), expected)
+
+
+class RendezvousEDI(EDI):
+    """EDI whose deblur of the window starting at ``first_t0`` waits until another window's
+    deblur has started (10 s at most): with two inference workers that window finishes last.
+    Counts the deblurs running at once."""
+
+    def __init__(self, first_t0: int) -> None:
+        super().__init__()
+        self.first_t0 = first_t0
+        self.other_started = threading.Event()
+        self.lock = threading.Lock()
+        self.running = self.most_running = 0
+
+    def deblur(self, blurry, events, exposure, *args, **kwargs):
+        with self.lock:
+            self.running += 1
+            self.most_running = max(self.most_running, self.running)
+        try:
+            if exposure[0] == self.first_t0:
+                self.other_started.wait(10.0)
+            else:
+                self.other_started.set()
+            return super().deblur(blurry, events, exposure, *args, **kwargs)
+        finally:
+            with self.lock:
+                self.running -= 1
+
+
+def test_two_inference_workers_deblur_two_windows_at_once_and_publish_in_window_order(
+    node_harness, request
+) -> None:
+    threads = torch.get_num_threads()  # two workers split torch's threads between them
+    request.addfinalizer(lambda: torch.set_num_threads(threads))
+    stamps_in = [T_BASE, T_BASE + 10 * MS]
+    first_t0 = exposure_window(T_BASE, 5000 * 1000, 'mid')[0]
+    model = RendezvousEDI(first_t0)
+    harness = node_harness(
+        {
+            'model': 'edi',
+            'frames_per_exposure': 2,
+            'inference_workers': 2,
+            'window_timeout_s': 10.0,
+            'output_encoding': '32FC1',
+        },
+        model=model,
+    )
+    scenes = [scene(stamp, seed=k, n=400, span_ns=10 * MS) for k, stamp in enumerate(stamps_in)]
+    for (pixels, events), stamp in zip(scenes, stamps_in, strict=True):
+        feed(harness, pixels, events, stamp, packets=1)
+    harness.publish_events(scene(T_BASE + 20 * MS, n=100)[1], width=W, height=H)
+    harness.wait_for(lambda: len(harness.received()) == 4, 30, 'both windows published')
+    # The first window finished last (it waited for the second to start) and still went first.
+    assert model.most_running == 2
+    got = harness.received()
+    expected_stamps, expected = [], []
+    for (pixels, events), stamp in zip(scenes, stamps_in, strict=True):
+        ts, frames = expected_frames(pixels, events, stamp, 5000, 2)
+        expected_stamps += ts.tolist()
+        expected += list(frames)
+    assert [stamp_ns(m) for m in got] == expected_stamps
+    for msg, frame in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(as_float(msg), frame)
+    assert harness.node.windows_processed == 2
 
 
 def test_an_event_flood_keeps_the_buffer_bounded(node_harness) -> None:
