@@ -27,7 +27,7 @@
     threshold_interval: 4
     precision: 'fp32'
     num_threads: 0
-    inference_workers: 1
+    inference_workers: 2
     executor: 'events'
     window_timeout_s: 0.5
     max_buffer_events: 5000000

@@ -293,10 +293,10 @@ class NodeParams:
         high=256,
     )
     inference_workers: int = _p(
-        1,
+        2,
         'windows deblurred at once, each in its own thread (with num_threads torch threads '
-        'each); sharp frames are still published in window order. 2 where a second core is '
-        'free of the camera driver and other nodes',
+        'each); sharp frames are still published in window order. 1 on a single core, or where '
+        'the camera driver and other nodes keep the second core busy',
         low=1,
         high=16,
     )
