@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,12 +12,30 @@ import numpy as np
 __all__ = ['machine_info']
 
 
+def cpu_model() -> tuple[str, list[str]]:
+    """The CPU's model name and the vector extensions that change the float kernels (AVX2,
+    AVX-512 and its BF16, AMX) from /proc/cpuinfo; ('', []) where there is none."""
+    try:
+        text = Path('/proc/cpuinfo').read_text()
+    except OSError:
+        return '', []
+    name = next((ln.split(':', 1)[1].strip() for ln in text.splitlines() if 'model name' in ln), '')
+    flags_line = next((ln for ln in text.splitlines() if ln.startswith('flags')), '')
+    flags = set(flags_line.split(':', 1)[-1].split())
+    wanted = ('avx2', 'avx512f', 'avx512_bf16', 'amx_tile')
+    return name, [f for f in wanted if f in flags]
+
+
 def machine_info(**extra: Any) -> dict[str, Any]:
-    """Cores, processor, versions, OMP_NUM_THREADS and the 1-minute load average now, plus
-    `extra` (bench-specific entries such as torch threads or device)."""
+    """Cores, processor (model name and vector extensions), versions, OMP_NUM_THREADS and the
+    1-minute load average now, plus `extra` (bench-specific entries such as torch threads or
+    device)."""
+    name, vector = cpu_model()
     return dict(
         cpu_count=os.cpu_count(),
         processor=platform.processor() or platform.machine(),
+        cpu_model=name,
+        cpu_vector_extensions=vector,
         python=platform.python_version(),
         numpy=np.__version__,
         omp_num_threads=os.environ.get('OMP_NUM_THREADS'),
