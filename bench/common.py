@@ -19,7 +19,9 @@ def cpu_model() -> tuple[str, list[str]]:
         text = Path('/proc/cpuinfo').read_text()
     except OSError:
         return '', []
-    name = next((ln.split(':', 1)[1].strip() for ln in text.splitlines() if 'model name' in ln), '')
+    name = next(
+        (ln.split(':', 1)[1].strip() for ln in text.splitlines() if 'model name' in ln), ''
+    )
     flags_line = next((ln for ln in text.splitlines() if ln.startswith('flags')), '')
     flags = set(flags_line.split(':', 1)[-1].split())
     wanted = ('avx2', 'avx512f', 'avx512_bf16', 'amx_tile')
