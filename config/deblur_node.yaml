@@ -29,6 +29,7 @@
     num_threads: 0
     inference_workers: 2
     executor: 'events'
+    static_frames: true
     window_timeout_s: 0.5
     max_buffer_events: 5000000
     max_buffer_duration_s: 2.0

@@ -62,6 +62,7 @@ class DiagnosticsSnapshot:
     header_minus_event_ns: int | None = None
     frames_minus_events_ns: int | None = None
     windows_processed: int = 0
+    windows_static: int = 0  # processed without the model: no events in the exposure
     frames_published: int = 0
     pending_frames: int = 0
     buffered_events: int = 0
@@ -138,6 +139,7 @@ def build_statuses(s: DiagnosticsSnapshot) -> tuple[list[StatusEntry], dict[str,
     }
     window_values: dict[str, object] = {
         'windows_processed': s.windows_processed,
+        'windows_static': s.windows_static,
         'frames_published': s.frames_published,
         'windows_dropped': sum(s.dropped.values()),
         **{f'dropped_{k}': v for k, v in sorted(s.dropped.items())},

@@ -48,7 +48,7 @@ from deblursr_ros.model_loading import (
     threshold_report,
 )
 from deblursr_ros.params import NodeParams, ParamError, param_specs, unknown_parameters_message
-from deblursr_ros.pipeline import InputPipeline, header_stamp_ns
+from deblursr_ros.pipeline import InputPipeline, deblur_window, header_stamp_ns
 from deblursr_ros.ros_msgs import (
     make_diagnostics,
     make_image,
@@ -152,6 +152,7 @@ class DeblurNode(Node):
         self.faults: collections.Counter[str] = collections.Counter()
         self.dropped: collections.Counter[str] = collections.Counter()
         self.windows_processed = 0
+        self.windows_static = 0  # of them, answered without the model (no events: pipeline.py)
         self.frames_published = 0
         self._last_logged: dict[str, float] = {}
         self._suppressed: collections.Counter[str] = collections.Counter()
@@ -412,13 +413,7 @@ class DeblurNode(Node):
         start = time.monotonic()
         try:
             events = self.inputs.prepare(window)
-            sharp = self.model.deblur(
-                frame.image,
-                events,
-                exposure=(frame.t0_ns, frame.t1_ns),
-                timestamps=window.timestamps_ns,
-                scale=p.scale,
-            )
+            sharp, static = deblur_window(self.model, window, events, p.scale)
         except Exception as error:  # noqa: BLE001 - a bad window or a model failure: skip it
             self._note(
                 'inference_error',
@@ -426,7 +421,8 @@ class DeblurNode(Node):
                 dropped=True,
             )
             return
-        self.inference_s.add(time.monotonic() - start)
+        if not static:  # the model's time: a static window takes none of it
+            self.inference_s.add(time.monotonic() - start)
         info = self.camera_info
         scaled = scale_camera_info(info, p.scale, 0, frame.frame_id) if info is not None else None
         messages = [
@@ -450,6 +446,7 @@ class DeblurNode(Node):
         self.latency_s.add(time.monotonic() - frame.arrival_s)
         with self._lock:
             self.windows_processed += 1
+            self.windows_static += static
             self.frames_published += len(window.timestamps_ns)
 
     # -- faults, logs, diagnostics ----------------------------------------------------------------
@@ -487,6 +484,7 @@ class DeblurNode(Node):
         inputs, p = self.inputs, self.params
         with self._lock:
             processed, published = self.windows_processed, self.frames_published
+            static = self.windows_static
             lost_in_transport = self.frames_lost_in_transport
         return DiagnosticsSnapshot(
             now_s=now,
@@ -513,6 +511,7 @@ class DeblurNode(Node):
             header_minus_event_ns=inputs.clock.delay_ns,
             frames_minus_events_ns=inputs.windower.last_clock_gap_ns,
             windows_processed=processed,
+            windows_static=static,
             frames_published=published,
             pending_frames=inputs.waiting_frames,
             buffered_events=len(inputs.windower.buffer),

@@ -307,6 +307,12 @@ class NodeParams:
         '(SingleThreadedExecutor)',
         choices=('events', 'single'),
     )
+    static_frames: bool = _p(
+        True,
+        'a frame whose exposure holds no events while the event stream went on past it: publish '
+        'it at every render instant (nothing changed by a contrast threshold; after the '
+        "model's read-noise filter, bicubic above scale 1) instead of skipping it",
+    )
     # Bounds and timing
     window_timeout_s: float = _p(
         0.5,
@@ -387,6 +393,7 @@ class NodeParams:
             max_pending=self.max_pending_frames,
             timeout_s=self.window_timeout_s,
             time_jump_ns=round(self.time_jump_s * 1e9),
+            static_frames=self.static_frames,
         )
 
 

@@ -38,7 +38,14 @@ from deblursr_ros.window import (
     exposure_window,
 )
 
-__all__ = ['FrameGaps', 'HeldFrame', 'InputPipeline', 'header_stamp_ns']
+__all__ = [
+    'FrameGaps',
+    'HeldFrame',
+    'InputPipeline',
+    'deblur_window',
+    'header_stamp_ns',
+    'static_frames',
+]
 
 
 def header_stamp_ns(msg: Any) -> int:
@@ -374,3 +381,49 @@ class InputPipeline:
     def _drop(self, kind: str, message: str) -> Report:
         self.dropped[kind] += 1
         return Report(kind, message, True)
+
+
+def deblur_window(model: Any, window: Window, events: NDArray, scale: int) -> tuple[NDArray, bool]:
+    """The window's sharp frames (N, H * scale, W * scale) from ``model`` and its ``events`` (in
+    the frame's grid), and whether they are static: a window without events (its stream went on
+    past the exposure, or the frame grid's mapping left none) is answered by ``static_frames``
+    without running the model."""
+    frame = window.frame
+    if events.size == 0:
+        return static_frames(model, frame.image, len(window.timestamps_ns), scale), True
+    sharp = model.deblur(
+        frame.image,
+        events,
+        exposure=(frame.t0_ns, frame.t1_ns),
+        timestamps=window.timestamps_ns,
+        scale=scale,
+    )
+    return sharp, False
+
+
+def static_frames(model: Any, image: NDArray, count: int, scale: int) -> NDArray[np.float32]:
+    """``count`` copies of the blurry frame for an exposure with no events: no pixel's log
+    intensity changed by a contrast threshold, so the frame is the best estimate of every instant.
+    Taken after the model's read-noise filter (frame_noise.denoise_frame, the target its other
+    windows are normalized to, so the output does not flicker between filtered and raw frames)
+    and upsampled bicubically above scale 1. A scale the model does not render raises its error,
+    as its deblur would."""
+    import torch
+    import torch.nn.functional as F
+
+    from deblursr_core.frame_noise import denoise_frame
+
+    chosen = model.for_scale(scale) if hasattr(model, 'for_scale') else model
+    frame = np.asarray(image, np.float32)
+    noise = getattr(chosen, 'frame_noise', 0.0)
+    if noise:
+        frame = denoise_frame(frame, noise)
+    if scale > 1:
+        up = F.interpolate(
+            torch.from_numpy(np.ascontiguousarray(frame))[None, None],
+            scale_factor=int(scale),
+            mode='bicubic',
+            align_corners=False,
+        )
+        frame = up[0, 0].clamp_(0.0, 1.0).numpy()
+    return np.repeat(frame[None], count, axis=0)

@@ -311,6 +311,8 @@ class WindowConfig:
     max_pending: int = 8  # frames waiting for their events
     timeout_s: float = 0.5  # wall time a frame waits for events past its end
     time_jump_ns: int = 1_000_000_000  # a step forwards larger than this is reported
+    # a window with no events whose stream went on past it is served (static), not dropped
+    static_frames: bool = True
     # A step backwards larger than this resets the stream (a looped bag, a restarted driver);
     # smaller ones are packets out of order, merged in time order.
     reorder_ns: int = REORDER_NS
@@ -512,7 +514,7 @@ class Windower:
         events = self.buffer.slice(frame.t0_ns, frame.t1_ns)
         if self._last_taken_t1 is None or frame.t1_ns > self._last_taken_t1:
             self._last_taken_t1 = frame.t1_ns
-        if len(events) == 0:
+        if len(events) == 0 and not (self.config.static_frames and not timed_out):
             why = (
                 'no events arrived within window_timeout_s (is the event topic connected?)'
                 if timed_out

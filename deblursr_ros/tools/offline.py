@@ -105,6 +105,7 @@ def choose_topics(
 class OfflineResult:
     frames_in: int = 0
     windows: int = 0
+    static_windows: int = 0  # of them, without events: the frame itself (pipeline.static_frames)
     sharp_frames: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
@@ -239,17 +240,13 @@ class OfflineRun:
 
     def _deblur(self, window: Any) -> None:
         from deblursr_ros.images import luminance_to_fields
+        from deblursr_ros.pipeline import deblur_window
 
         frame, params = window.frame, self.params
         started = time.monotonic()
         events = self.inputs.prepare(window)  # in the frame's grid
-        sharp = self.model.deblur(
-            frame.image,
-            events,
-            (frame.t0_ns, frame.t1_ns),
-            window.timestamps_ns,
-            scale=params.scale,
-        )
+        sharp, static = deblur_window(self.model, window, events, params.scale)
+        self.result.static_windows += static
         self.result.model_seconds += time.monotonic() - started
         for image, t_ns in zip(sharp, window.output_stamps_ns, strict=True):
             fields = luminance_to_fields(image, params.output_encoding)
@@ -455,7 +452,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'deblur_bag: error: {args.bag}: {describe_error(error)}', file=sys.stderr)
         return 2
     print(
-        f'deblur_bag: {result.frames_in} frames -> {result.windows} windows, '
+        f'deblur_bag: {result.frames_in} frames -> {result.windows} windows '
+        f'({result.static_windows} static), '
         f'{result.sharp_frames} sharp frames in {result.seconds:.1f} s '
         f'(model {result.model_seconds:.1f} s); dropped {result.dropped}'
     )

@@ -202,15 +202,22 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     faults, dropped = harness.node.counts()
     assert faults['unknown_encoding'] == 1 and faults['bad_event_packet'] == 1
     assert dropped['bad_image'] == 3 and dropped['frame_size_mismatch'] == 1
-    assert dropped['no_events'] == 1
-    harness.wait_for(lambda: 'dropped_no_events' in diag_values(harness), 5, 'diagnostics')
+    # The frame without events in its exposure, while the events went on past it: published as
+    # it is at each of its instants (static_frames), not dropped.
+    assert 'no_events' not in dropped and harness.node.windows_static == 1
+    quiet = bad + 50 * MS
+    static = [m for m in harness.received() if abs(stamp_ns(m) - quiet) <= 3 * MS]
+    assert len(static) == 4
+    for msg in static:
+        np.testing.assert_array_equal(as_float(msg), image_to_luminance(_Img(pixels)))
+    harness.wait_for(lambda: 'dropped_bad_image' in diag_values(harness), 5, 'diagnostics')
     values = diag_values(harness)
     for key in (
         'fault_unknown_encoding',
         'fault_bad_event_packet',
         'dropped_bad_image',
         'dropped_frame_size_mismatch',
-        'dropped_no_events',
+        'windows_static',
     ):
         assert int(values[key]) >= 1, key
 

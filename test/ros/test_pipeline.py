@@ -194,3 +194,49 @@ def test_a_bad_exposure_value_is_ignored(value: int) -> None:
     pipe = InputPipeline(NodeParams())
     assert [r.kind for r in pipe.on_exposure(value)] == ['bad_exposure']
     assert pipe.exposure_topic_us is None
+
+
+# -- windows without events ------------------------------------------------------------------------
+def _quiet_window(image: np.ndarray, count: int = 3):
+    from deblursr_ros.window import PendingFrame, Window
+
+    frame = PendingFrame(image, 0, 2_000_000, 1_000_000, 'cam', 0.0)
+    stamps = render_timestamps(0, 2_000_000, count)
+    return Window(frame, np.empty(0, EVENT_DTYPE), stamps, False, 0.0)
+
+
+def test_a_window_without_events_gets_the_frame_at_every_instant_without_the_model() -> None:
+    from deblursr_core import EDI
+    from deblursr_ros.pipeline import deblur_window
+
+    class Refuses(EDI):
+        def deblur(self, *args, **kwargs):  # the static path must not run the model
+            raise AssertionError('the model ran on a window without events')
+
+    image = np.random.default_rng(0).uniform(0.1, 0.9, (12, 16)).astype(np.float32)
+    window = _quiet_window(image)
+    frames, static = deblur_window(Refuses(), window, window.events, 1)
+    assert static and frames.shape == (3, 12, 16)
+    np.testing.assert_array_equal(frames, np.repeat(image[None], 3, axis=0))
+    # Above scale 1: what EDI itself gives for an exposure without events (bicubic).
+    up, _ = deblur_window(Refuses(), window, window.events, 2)
+    expected = EDI().deblur(image, window.events, (0, 2_000_000), window.timestamps_ns, scale=2)
+    np.testing.assert_allclose(up, expected, atol=1e-6)
+
+
+def test_a_static_window_is_filtered_as_the_models_other_windows_and_keeps_its_scale_errors() -> (
+    None
+):
+    from deblursr_core import Deblurrer
+    from deblursr_core.errors import InputError
+    from deblursr_core.frame_noise import denoise_frame
+    from deblursr_ros.pipeline import static_frames
+
+    model = Deblurrer.load('fast', frame_noise=0.02)
+    rng = np.random.default_rng(1)
+    image = np.clip(0.5 + rng.normal(0.0, 0.02, (24, 32)), 0, 1).astype(np.float32)
+    frames = static_frames(model, image, 2, 1)
+    np.testing.assert_array_equal(frames[0], denoise_frame(image, 0.02))
+    assert not np.array_equal(frames[0], image)
+    with pytest.raises(InputError, match='scale'):
+        static_frames(model, image, 2, 3)  # no shipped model renders x3: the same error

@@ -174,8 +174,17 @@ def test_a_window_without_events_past_its_end_is_served_after_the_timeout_with_a
     assert windower.faults['window_timeout'] == 1
 
 
-def test_a_frame_with_no_events_is_skipped_and_counted() -> None:
+def test_a_frame_with_no_events_while_the_stream_goes_on_is_served_as_a_static_window() -> None:
     windower = Windower(WindowConfig(timeout_s=0.5))
+    windower.add_frame(make_frame(100, 200, arrival_s=0.0), now_s=0.0)
+    windower.add_events(make_events([50, 250]), now_s=0.1)
+    ready, reports = windower.pop_ready(0.1)
+    assert len(ready) == 1 and ready[0].events.size == 0 and not ready[0].timed_out
+    assert reports == [] and not windower.dropped
+
+
+def test_without_static_frames_a_frame_with_no_events_is_skipped_and_counted() -> None:
+    windower = Windower(WindowConfig(timeout_s=0.5, static_frames=False))
     windower.add_frame(make_frame(100, 200, arrival_s=0.0), now_s=0.0)
     windower.add_events(make_events([50, 250]), now_s=0.1)
     ready, reports = windower.pop_ready(0.1)
