@@ -425,13 +425,14 @@ class DeblurNode(Node):
             self.inference_s.add(time.monotonic() - start)
         info = self.camera_info
         scaled = scale_camera_info(info, p.scale, 0, frame.frame_id) if info is not None else None
+        stamps = window.output_stamps_ns.tolist()
+        if static:  # the same frame at every instant: converted once
+            converted = luminance_stack_to_fields(sharp[:1], p.output_encoding) * len(stamps)
+        else:
+            converted = luminance_stack_to_fields(sharp, p.output_encoding)
         messages = [
             make_image(fields, stamp_ns, frame.frame_id)
-            for stamp_ns, fields in zip(
-                window.output_stamps_ns.tolist(),
-                luminance_stack_to_fields(sharp, p.output_encoding),
-                strict=True,
-            )
+            for stamp_ns, fields in zip(stamps, converted, strict=True)
         ]
         if not self._wait_turn(seq):
             return

@@ -407,7 +407,7 @@ def static_frames(model: Any, image: NDArray, count: int, scale: int) -> NDArray
     Taken after the model's read-noise filter (frame_noise.denoise_frame, the target its other
     windows are normalized to, so the output does not flicker between filtered and raw frames)
     and upsampled bicubically above scale 1. A scale the model does not render raises its error,
-    as its deblur would."""
+    as its deblur would. The result is a read-only view: one frame seen ``count`` times."""
     import torch
     import torch.nn.functional as F
 
@@ -426,4 +426,4 @@ def static_frames(model: Any, image: NDArray, count: int, scale: int) -> NDArray
             align_corners=False,
         )
         frame = up[0, 0].clamp_(0.0, 1.0).numpy()
-    return np.repeat(frame[None], count, axis=0)
+    return np.broadcast_to(frame, (count, *frame.shape))
