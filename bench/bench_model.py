@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import os
 import platform
 import statistics
@@ -77,10 +78,11 @@ def _random_head(net: DeblurSRNet) -> None:
 
 
 def parse_spec(spec: str) -> tuple[str, dict]:
-    """'fast' or 'fast:backbone_scale=1,n_segments=8' -> (preset, overrides)."""
+    """'fast' or 'fast:backbone_scale=1,n_segments=8,unet_widths=[12,24,48]' -> (preset,
+    overrides); commas inside brackets belong to a list."""
     name, _, rest = spec.partition(':')
     changes = {}
-    for item in filter(None, rest.split(',')):
+    for item in filter(None, re.split(r',(?![^\[]*\])', rest)):
         key, _, value = item.partition('=')
         try:
             changes[key] = json.loads(value)  # numbers, true/false, lists

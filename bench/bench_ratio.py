@@ -21,6 +21,14 @@ model) and ``default_c`` <= 3; ``default_bf16_c`` (``precision='bf16'``, given t
 estimate alone) <= 0.1; ``thresholds`` (the models' ON/OFF estimate,
 ``threshold.estimate_thresholds``: included in ``fast`` and ``default``) <= 0.1. Prints a table,
 writes bench/results/ratio.json.
+
+``--designs`` adds candidate network designs, measured before anyone trains them: each a preset
+with overrides as bench_model.py reads them ('fast:head_hidden=32,unet_widths=[12,24,48]'), random
+weights (the cost does not depend on them), threshold-aware and given the threshold, the frame's
+read noise estimated (as the shipped models run), against the ``fast_c`` target.
+
+    tools/run.sh .venv/bin/python bench/bench_ratio.py --threads 1 --cases fast_c \
+        --designs fast 'fast:head_hidden=32' --out bench/results/ratio_designs.json
 """
 
 from __future__ import annotations
@@ -105,6 +113,8 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
             cases[name] = lambda m=model, c=given: m.deblur(
                 blurry, events, window, stamps, contrast_threshold=c
             )
+        elif name.startswith('design:'):
+            cases[name] = _design_case(name.partition(':')[2], blurry, events, window, stamps)
         elif name == 'edi':
             cases[name] = lambda: EDI().deblur(blurry, events, window, stamps)
         elif name == 'threshold':
@@ -112,6 +122,25 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
         elif name == 'thresholds':
             cases[name] = lambda: estimate_thresholds(frame, inside, t0, t1)
     return cases
+
+
+def _design_case(spec: str, blurry, events, window, stamps) -> Callable:
+    """A candidate design (bench_model.py's spec), random weights, given the threshold."""
+    from bench_model import _random_head, parse_spec
+
+    from deblursr_core.network import DeblurSRNet, ModelConfig
+
+    preset, changes = parse_spec(spec)
+    # as the shipped models run: threshold-aware, the frame's read noise estimated and filtered
+    changes.setdefault('threshold_reference', THRESHOLD)
+    cfg = ModelConfig.preset(preset, **changes)
+    torch.manual_seed(0)
+    net = DeblurSRNet(cfg)
+    _random_head(net)
+    model = Deblurrer.from_model(net, cfg, frame_noise='auto')
+    model.warm_up()
+    given = THRESHOLD if model.takes_threshold else None
+    return lambda: model.deblur(blurry, events, window, stamps, contrast_threshold=given)
 
 
 def _stream_case(blurry, events, window, stamps) -> Callable:
@@ -177,7 +206,7 @@ def measure(cases: dict[str, Callable], threads: list[int], rounds: int) -> list
                     'ms_median': statistics.median(ms),
                     'ms_min': min(ms),
                     'ratio_median': ratio,
-                    'target_ratio': TARGETS.get(name),
+                    'target_ratio': TARGETS.get('fast_c' if name.startswith('design:') else name),
                     'goal_ratio': GOALS.get(name),
                 }
             )
@@ -194,24 +223,31 @@ def _check(row: dict) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--cases', nargs='+', choices=CASES, default=list(DEFAULT_CASES))
+    parser.add_argument(
+        '--designs',
+        nargs='*',
+        default=[],
+        help="candidate designs, e.g. 'fast:head_hidden=32' (random weights, given c)",
+    )
     parser.add_argument('--threads', nargs='+', type=int, default=[2, 1])
     parser.add_argument('--rounds', type=int, default=5)
     parser.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'ratio.json'))
     args = parser.parse_args(argv)
     load_before = os.getloadavg()[0]
     sample = exposure()
-    cases = make_cases(sample, args.cases)
+    cases = make_cases(sample, [*args.cases, *(f'design:{d}' for d in args.designs)])
     rows = measure(cases, args.threads, args.rounds)
     print(
         f'{HEIGHT}x{WIDTH}, {FRAMES} frames, {sample["events"].size:,} events; '
         f'{args.rounds} rounds; load average {load_before:.1f} before, '
         f'{os.getloadavg()[0]:.1f} after'
     )
-    print(f'{"case":>14} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
+    width = max([14, *(len(row['case']) for row in rows)])
+    print(f'{"case":>{width}} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
     for row in rows:
         target = f'<= {row["target_ratio"]:g}' if row['target_ratio'] else ''
         print(
-            f'{row["case"]:>14} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
+            f'{row["case"]:>{width}} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
             f'{row["ms_min"]:>8.1f} {row["ratio_median"]:>7.3f} {target:>7} {_check(row)}'
         )
     result = {
