@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import os
 import platform
+import re
 import statistics
 import time
 from pathlib import Path

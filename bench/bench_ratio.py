@@ -243,7 +243,9 @@ def main(argv: list[str] | None = None) -> None:
         f'{os.getloadavg()[0]:.1f} after'
     )
     width = max([14, *(len(row['case']) for row in rows)])
-    print(f'{"case":>{width}} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check')
+    print(
+        f'{"case":>{width}} {"threads":>7} {"ms":>8} {"min ms":>8} {"ratio":>7} {"target":>7} check'
+    )
     for row in rows:
         target = f'<= {row["target_ratio"]:g}' if row['target_ratio'] else ''
         print(
