@@ -7,9 +7,9 @@ trigger exposures, the ``Windower``), image conversions (images.py), the diagnos
 and hand ready windows to a bounded ``DropOldestQueue``; ``inference_workers`` threads take them
 in turn, map the events into the frame grid, run the model and publish in window order, so
 subscriptions never stall and a slow model drops the oldest windows (counted) instead of
-building latency. Bad input never raises out of a
-callback: it is logged (throttled per kind), counted on /diagnostics, and only the affected
-window is lost. See docs/NODE.md for topics, parameters, QoS, diagnostics and the failure table.
+building latency. Bad input never raises out of a callback: it is logged (throttled per kind),
+counted on /diagnostics, and only the affected window is lost. See docs/NODE.md for topics,
+parameters, QoS, diagnostics and the failure table.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ class DeblurNode(Node):
         decoder_warm_up()  # compile the decoders before the first packet, not on it
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
         self.camera_info: CameraInfo | None = None
-        # Counters shared with the worker thread (under _lock); the pipeline has its own,
+        # Counters shared with the worker threads (under _lock); the pipeline has its own,
         # touched only by the callbacks of _inputs (mutually exclusive).
         self._lock = threading.Lock()
         # Windows are taken from the queue one at a time under _take_lock, each with the next
@@ -353,7 +353,7 @@ class DeblurNode(Node):
                     dropped=True,
                 )
 
-    # -- worker thread ----------------------------------------------------------------------------
+    # -- worker threads ---------------------------------------------------------------------------
     def _work(self) -> None:
         while not self._stop.is_set():
             taken = self._take()
@@ -556,8 +556,8 @@ class DeblurNode(Node):
 
     # -- lifecycle --------------------------------------------------------------------------------
     def close(self, timeout_s: float = 0.3) -> None:
-        """Stop the worker and destroy the node. A running inference is not waited for beyond
-        ``timeout_s`` (the worker is a daemon thread and publishes nothing once stopped), so
+        """Stop the workers and destroy the node. A running inference is not waited for beyond
+        ``timeout_s`` (the workers are daemon threads and publish nothing once stopped), so
         shutdown stays well within 2 s.
         """
         self._stop.set()
@@ -569,7 +569,7 @@ class DeblurNode(Node):
             self.destroy_node()
 
 
-# The inference worker shares the GIL with the executor's callback threads. Every torch call
+# The inference workers share the GIL with the executor's callback threads. Every torch call
 # inside one deblur releases and retakes it, and each retake can wait a whole switch interval
 # while a callback runs Python: with the default 5 ms, a 260 x 346 deblur beside one busy Python
 # thread took 491 ms instead of 72 ms (median of 15); with 0.2 ms, 89 ms.

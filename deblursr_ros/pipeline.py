@@ -18,6 +18,7 @@ Everything dropped or odd is counted by kind and returned as ``Report``s for the
 from __future__ import annotations
 
 import collections
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -111,9 +112,10 @@ class InputPipeline:
         self.dropped: collections.Counter[str] = collections.Counter()
         self.frames_received = 0
         self.frames_lost = 0
-        # written by the inference worker only (prepare)
+        # written by the inference workers only (prepare, under _prepare_lock)
         self.events_outside_frame = 0
         self.events_unsampled = 0
+        self._prepare_lock = threading.Lock()
         self._held: list[HeldFrame] = []
         self._gaps = FrameGaps()
         self._last_stamp_ns: int | None = None
@@ -219,12 +221,13 @@ class InputPipeline:
         return windows, reports
 
     def prepare(self, window: Window) -> NDArray:
-        """The window's events in the frame's pixel grid (the inference worker calls this)."""
+        """The window's events in the frame's pixel grid (the inference workers call this)."""
         if self.mapper.is_identity:
             return window.events
         mapped = self.mapper.map(window.events, window.frame.image.shape, self.sensor_size)
-        self.events_outside_frame += mapped.n_outside
-        self.events_unsampled += mapped.n_unsampled
+        with self._prepare_lock:
+            self.events_outside_frame += mapped.n_outside
+            self.events_unsampled += mapped.n_unsampled
         return mapped.events
 
     def exposure_us(self) -> int | str:
