@@ -177,8 +177,15 @@ def _loss(
 # ModelConfig fields a fine-tune (--init) may change: they change what the network is given or how
 # its training gradient flows, not the shapes of its weights (e.g. count -> bilinear event voxels).
 # sr_scale: a deblurring checkpoint (sr_scale 1) starts a super-resolution model of the same
-# design, its residuals on the finer grid at zero (_super_resolution_weights).
-INIT_MAY_CHANGE = ('voxel_mode', 'keypoint_softness', 'threshold_reference', 'sr_scale')
+# design, its residuals on the finer grid at zero (_super_resolution_weights). backbone_scale: a
+# sub-pixel model starts one on a coarser backbone grid (_coarser_grid_weights).
+INIT_MAY_CHANGE = (
+    'voxel_mode',
+    'keypoint_softness',
+    'threshold_reference',
+    'sr_scale',
+    'backbone_scale',
+)
 
 
 def _super_resolution_weights(
@@ -197,6 +204,36 @@ def _super_resolution_weights(
     return {**state, **{k: v for k, v in fresh.items() if k.startswith('head.fine.')}}
 
 
+def _coarser_grid_weights(
+    state: dict[str, torch.Tensor], source: ModelConfig, target: ModelConfig, name: str
+) -> dict[str, torch.Tensor]:
+    """The weights of a sub-pixel model whose backbone pixel covers s x s output pixels for one
+    whose backbone pixel covers S x S (S a multiple of s): the backbone as it is (its input is
+    the same means, over larger blocks), the head's layers as they are but the two that read
+    and write the sub-pixel positions. Output pixel (Y, X) of an S x S block is read and written
+    with the weights of position (Y % s, X % s) of the s x s block, its input weight divided by
+    (S / s)^2: at the start each S x S block renders the mean of its s x s blocks' raw
+    parameters, each pixel with its own frame value and (through the renderer) its own slopes."""
+    s, big = source.backbone_scale, target.backbone_scale
+    if source.head_grid != 'subpixel' or target.head_grid != 'subpixel' or big % s:
+        raise ConfigError(
+            f'--init {name}: a backbone_scale {s} checkpoint starts only a sub-pixel model whose '
+            f'backbone_scale is a multiple of it, not {big} (head_grid {target.head_grid!r})'
+        )
+    positions = torch.arange(big)
+    old = ((positions[:, None] % s) * s + positions[None, :] % s).reshape(-1)  # (S*S,)
+    state = dict(state)
+    w_in = state['head.inputs.weight']  # (hidden, s*s*C, 1, 1)
+    c = w_in.shape[1] // (s * s)
+    w_in = w_in.reshape(w_in.shape[0], s * s, c, 1, 1)[:, old] / (big // s) ** 2
+    state['head.inputs.weight'] = w_in.reshape(w_in.shape[0], big * big * c, 1, 1)
+    for key in ('head.out.weight', 'head.out.bias'):
+        w = state[key]  # (s*s*P, hidden, 1, 1) / (s*s*P,)
+        p = w.shape[0] // (s * s)
+        state[key] = w.reshape(s * s, p, *w.shape[1:])[old].reshape(big * big * p, *w.shape[1:])
+    return state
+
+
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
     """Copy the weights of a checkpoint ('fast'/'default': the shipped ones) into ``model``."""
     from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
@@ -212,6 +249,8 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
             f'{", ".join(INIT_MAY_CHANGE)} may differ)'
         )
     state = source.state_dict()
+    if 'backbone_scale' in diff:
+        state = _coarser_grid_weights(state, source_cfg, model_cfg, name)
     if 'sr_scale' in diff:
         state = _super_resolution_weights(state, source_cfg, model_cfg, name)
     model.load_state_dict(state)

@@ -182,3 +182,37 @@ def test_the_shipped_x2_checkpoint_is_the_fast_design_trained_for_x2(scene) -> N
     assert not np.allclose(interpolated, bicubic.clamp(0, 1).numpy(), atol=1e-3)
     x4 = _run(fast, scene, 4)
     assert x4.shape == (3, 160, 192) and x4.min() >= 0.0 and x4.max() <= 1.0
+
+
+def test_a_subpixel_checkpoint_starts_a_coarser_backbone_grid_with_each_block_its_means(
+    tmp_path,
+) -> None:
+    from deblursr_core.train import _coarser_grid_weights
+
+    cfg2 = ModelConfig.preset('fast')
+    cfg4 = ModelConfig.preset('fast', backbone_scale=4)
+    source = _perturbed(cfg2, 5).eval()
+    state = _coarser_grid_weights(source.state_dict(), cfg2, cfg4, 'fast')
+    target = DeblurSRNet(cfg4)
+    target.load_state_dict(state)  # every shape fits
+    target.eval()
+    # The heads alone, on an input whose 4 x 4 blocks are one 2 x 2 pattern repeated and on
+    # backbone features equal over each 4 x 4 block: the coarse head gives each pixel what the
+    # fine one gives the pixel at the same place in its 2 x 2 block.
+    torch.manual_seed(3)
+    feats4 = torch.randn(1, cfg4.feature_dim, 2, 3)
+    feats2 = feats4.repeat_interleave(2, -2).repeat_interleave(2, -1)
+    pattern = torch.rand(1, 1, 2, 2)
+    blurry = pattern.repeat(1, 1, 4, 6)
+    events = torch.poisson(torch.full((1, 26, 2, 2), 0.7)).repeat(1, 1, 4, 6)
+    groups = [(blurry, 'replicate', False), (events, 'constant', True)]
+    with torch.no_grad():
+        fine = source.head(feats2, groups)  # (1, 4, 6, 2, 2, P)
+        coarse = target.head(feats4, groups)  # (1, 2, 3, 4, 4, P)
+    fine_px = fine.permute(0, 1, 3, 2, 4, 5).reshape(1, 8, 12, -1)
+    coarse_px = coarse.permute(0, 1, 3, 2, 4, 5).reshape(1, 8, 12, -1)
+    torch.testing.assert_close(coarse_px, fine_px, atol=1e-5, rtol=1e-5)
+    with pytest.raises(Exception, match='multiple'):
+        _coarser_grid_weights(
+            source.state_dict(), cfg2, ModelConfig.preset('fast', backbone_scale=3), 'x'
+        )
