@@ -91,6 +91,17 @@ def parse_spec(spec: str) -> tuple[str, dict]:
     return name, changes
 
 
+def random_deblurrer(spec: str, defaults: dict | None = None, **options) -> Deblurrer:
+    """A Deblurrer of the design ``spec`` ('fast:head_hidden=32'; ``defaults`` fills in fields the
+    spec leaves out) with random weights: the cost does not depend on them. ``options`` go to
+    ``Deblurrer.from_model``."""
+    name, changes = parse_spec(spec)
+    cfg = ModelConfig.preset(name, **{**(defaults or {}), **changes})
+    net = DeblurSRNet(cfg)
+    _random_head(net)
+    return Deblurrer.from_model(net, cfg, **options)
+
+
 def bench_preset(
     spec: str,
     h: int,
@@ -104,14 +115,9 @@ def bench_preset(
     the shipped checkpoint itself (``Deblurrer.load(NAME)``)."""
     if spec.startswith('shipped:'):
         deblurrer = Deblurrer.load(spec.partition(':')[2], device=device, precision=precision)
-        cfg, net = deblurrer.cfg, deblurrer.model
     else:
-        name, changes = parse_spec(spec)
-        cfg = ModelConfig.preset(name, **changes)
-        net = DeblurSRNet(cfg)
-        _random_head(net)
-        deblurrer = Deblurrer.from_model(net, cfg, device=device, precision=precision)
-    model = deblurrer.model
+        deblurrer = random_deblurrer(spec, device=device, precision=precision)
+    cfg, model = deblurrer.cfg, deblurrer.model
     blurry, events = _scene(h, w, n_events)
     voxel = voxelize_events(events, T0, T1, h, w, cfg.bins, cfg.voxel_mode)
     memory = torch.channels_last if device.type == 'cpu' else torch.contiguous_format
@@ -139,7 +145,7 @@ def bench_preset(
         'preset': spec,
         'height': h,
         'width': w,
-        'params': net.parameter_count,
+        'params': model.parameter_count,
         'predict_ms': predict_ms,
         'render14_ms': render[14],
         'render120_ms': render[120],

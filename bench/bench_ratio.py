@@ -126,18 +126,11 @@ def make_cases(sample: dict, names: list[str]) -> dict[str, Callable]:
 
 def _design_case(spec: str, blurry, events, window, stamps) -> Callable:
     """A candidate design (bench_model.py's spec), random weights, given the threshold."""
-    from bench_model import _random_head, parse_spec
+    from bench_model import random_deblurrer
 
-    from deblursr_core.network import DeblurSRNet, ModelConfig
-
-    preset, changes = parse_spec(spec)
-    # as the shipped models run: threshold-aware, the frame's read noise estimated and filtered
-    changes.setdefault('threshold_reference', THRESHOLD)
-    cfg = ModelConfig.preset(preset, **changes)
     torch.manual_seed(0)
-    net = DeblurSRNet(cfg)
-    _random_head(net)
-    model = Deblurrer.from_model(net, cfg, frame_noise='auto')
+    # as the shipped models run: threshold-aware, the frame's read noise estimated and filtered
+    model = random_deblurrer(spec, {'threshold_reference': THRESHOLD}, frame_noise='auto')
     model.warm_up()
     given = THRESHOLD if model.takes_threshold else None
     return lambda: model.deblur(blurry, events, window, stamps, contrast_threshold=given)

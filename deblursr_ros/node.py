@@ -436,7 +436,7 @@ class DeblurNode(Node):
         ]
         if not self._wait_turn(seq):
             return
-        for stamp_ns, msg in zip(window.output_stamps_ns.tolist(), messages, strict=True):
+        for stamp_ns, msg in zip(stamps, messages, strict=True):
             with self._publish_lock:  # never publish on a destroyed node
                 if self._stop.is_set():
                     return
