@@ -3,20 +3,22 @@
 ``spiking.render_spikes`` (torch) is the reference and the training path: it decodes the raw
 parameters into keypoints, slopes and intercepts planes, contracts the kernel taps, adds the
 integral constant and gathers every (timestamp, pixel)'s segment, each step a pass over memory.
-On a CPU at inference those passes, not arithmetic, are the cost; this module does all of it per
-pixel while the pixel's parameters sit in registers, compiled by numba, and writes each output
-value once:
+On a CPU at inference those passes, not arithmetic, are the cost; this module does all of it in
+one pass over the rows, compiled by numba, and writes each output value once:
 
     softmax(width logits) -> keypoints -> k x k taps . neighbourhood -> c (exact IN)
-    -> for every timestamp: its segment, intercept + slope * tau -> (discrete IN) -> clip [0, 1]
+    -> for every timestamp: its segment (a select per keypoint), intercept + slope * tau
+    -> (discrete IN) -> clip [0, 1]
 
-The width logits' exponentials come in precomputed (``exps``: numpy's vectorized float32 exp over
-all of them, 0.3 ms at 260 x 346 against 3 ms for one libm call per value inside the kernel);
-softmax(l)_i = exp(l_i) / sum_j exp(l_j) is what exp(l_i - max) / sum exp(l_j - max) is, and a
-pixel whose exponentials overflow or all underflow takes the max-shifted form in the kernel.
+A row's parameters are laid out as one plane per parameter and every step is a loop over the
+row's pixels in float32, which LLVM vectorizes (8 lanes with AVX2), the softmax's exponential
+included (``_exp_row``). At 260 x 346, 14 timestamps, n = 6, one thread on an AVX2 CPU, `fast`'s
+parameters: 4.9 ms, where a pixel at a time in float64, with a segment search per timestamp and
+numpy's exp beforehand, took 9.6 ms.
 
-Same mathematics, same order of operations as the torch path (float32 storage, float64
-arithmetic inside a pixel); ``test/core/test_render_cpu.py`` checks them against each other.
+Same mathematics as the torch path, which is float32 too; ``test/core/test_render_cpu.py``
+checks them against each other. A timestamp within float32 rounding of a keypoint can fall on
+either side of it in the two paths (one value in 1.3 M, measured on `fast`'s parameters).
 Rows are spread over numba's threads (``numba.set_num_threads``).
 """
 
@@ -35,102 +37,217 @@ NORMALIZATION_CODES = {'exact': 0, 'discrete': 1, 'none': 2}
 AVAILABLE = numba is not None
 
 
-def _render_kernel(
-    cells, exps, blurry, tau, n, k, normalization, ascending, out
-):  # pragma: no cover
+# expf as Cephes computes it (relative error about 1e-7), written for LLVM to vectorize: numba
+# calls libm's exp once per value, and numpy's float32 exp is vectorized only with AVX-512.
+_LOG2E = np.float32(1.44269504088896341)
+_LN2_HIGH = np.float32(0.693359375)
+_LN2_LOW = np.float32(-2.12194440e-4)
+_EXP_POLY = tuple(
+    np.float32(v)
+    for v in (
+        1.9875691500e-4,
+        1.3981999507e-3,
+        8.3334519073e-3,
+        4.1665795894e-2,
+        1.6666665459e-1,
+        5.0000001201e-1,
+    )
+)
+_EXP_FLOOR = np.float32(-87.0)  # exp(-87) ~ 1.6e-38: the smallest normal float32's range
+
+
+def _exp_row(values, shift, out, bits, scales):  # pragma: no cover - compiled
+    """out = exp(values - shift) for values <= shift (float32 rows); ``bits`` is int32 scratch
+    and ``scales`` the same memory as float32: the power of two is made from its exponent bits."""
+    p0, p1, p2, p3, p4, p5 = _EXP_POLY
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    for x in range(values.size):
+        z = max(values[x] - shift[x], _EXP_FLOOR)
+        whole = np.floor(z * _LOG2E + half)
+        r = z - whole * _LN2_HIGH - whole * _LN2_LOW
+        poly = ((((p0 * r + p1) * r + p2) * r + p3) * r + p4) * r + p5
+        out[x] = poly * r * r + r + one
+        bits[x] = (np.int32(whole) + np.int32(127)) << np.int32(23)
+    for x in range(values.size):
+        out[x] *= scales[x]
+
+
+def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pragma: no cover
     height, width = blurry.shape
     s = cells.shape[2]
+    params = cells.shape[4]
     taps = k * k
     radius = k // 2
     centre = taps // 2
     frames = tau.shape[0]
-    for y in numba.prange(height):
-        keypoints = np.empty(n + 1, np.float64)
-        slope = np.empty(n, np.float64)
-        intercept = np.empty(n, np.float64)
-        neighbourhood = np.empty(taps, np.float64)
-        values = np.empty(frames, np.float64)
-        yb = y // s
-        dy_cell = y - yb * s
-        xb = 0
-        dx_cell = 0
-        for x in range(width):
-            # the pixel's cell, counted along the row (an integer division per pixel cost more
-            # than the rest of its keypoints)
-            raw = cells[yb, xb, dy_cell, dx_cell]
-            exp = exps[yb, xb, dy_cell, dx_cell]
-            dx_cell += 1
-            if dx_cell == s:
-                dx_cell = 0
-                xb += 1
-            # Keypoints (spiking.keypoints_from_logits): widths = 2 softmax(logits).
-            total = 0.0
-            for i in range(n):
-                keypoints[i + 1] = exp[i]  # the unnormalized widths, for now
-                total += keypoints[i + 1]
-            if not (0.0 < total < np.inf):  # overflow or all underflow: shift by the max
-                top = raw[0]
-                for i in range(1, n):
-                    top = max(top, raw[i])
-                total = 0.0
-                for i in range(n):
-                    keypoints[i + 1] = np.exp(raw[i] - top)
-                    total += keypoints[i + 1]
-            keypoints[0] = -1.0
-            edge = -1.0
+    zero = np.float32(0.0)
+    one_ = np.float32(1.0)
+    two = np.float32(2.0)
+    half = np.float32(0.5)
+    # A row's parameters are laid out as one plane per parameter, so that every step below is
+    # a loop over the row's pixels that LLVM vectorizes (rows of C-contiguous arrays: a view
+    # with a stride is not vectorized), and each timestamp's value is chosen among the n
+    # segments by a select per keypoint (the last one at or before it), not a search per pixel.
+    # One scratch per chunk of rows, allocated here, on the calling thread: allocated inside
+    # the parallel loop it came from the worker threads' own malloc arenas, fresh pages every
+    # call (a page fault costs microseconds on a VM).
+    chunks = max(1, min(height, chunks))
+    per_chunk = (height + chunks - 1) // chunks
+    raws = np.empty((chunks, params, width), np.float32)
+    widthss = np.empty((chunks, n, width), np.float32)
+    keypointss = np.empty((chunks, n + 1, width), np.float32)
+    slopes = np.empty((chunks, n, width), np.float32)
+    intercepts = np.empty((chunks, n, width), np.float32)
+    rowss = np.empty((chunks, 4, width), np.float32)
+    valuess = np.empty((chunks, frames if normalization == 1 else 1, width), np.float32)
+    lines = np.empty((chunks, width + 2 * radius), np.float32)  # a blurry row, replicate-padded
+    exponents = np.empty((chunks, width), np.int32)
+    for chunk in numba.prange(chunks):
+        raw = raws[chunk]
+        widths = widthss[chunk]
+        keypoints = keypointss[chunk]
+        slope = slopes[chunk]
+        intercept = intercepts[chunk]
+        total = rowss[chunk, 0]
+        pixel = rowss[chunk, 1]
+        value = rowss[chunk, 2]
+        mean = rowss[chunk, 3]
+        values = valuess[chunk]
+        line = lines[chunk]
+        bits = exponents[chunk]
+        scales = bits.view(np.float32)  # 2^n, built from its bits
+        for y in range(chunk * per_chunk, min(height, (chunk + 1) * per_chunk)):
+            yb = y // s
+            dy_cell = y - yb * s
+            xb = 0
+            dx_cell = 0
+            for x in range(width):
+                # the pixel's cell, counted along the row (an integer division per pixel cost
+                # more than the rest of its keypoints)
+                src = cells[yb, xb, dy_cell, dx_cell]
+                for q in range(params):
+                    raw[q, x] = src[q]
+                dx_cell += 1
+                if dx_cell == s:
+                    dx_cell = 0
+                    xb += 1
+            # softmax(width logits), shifted by the pixel's largest logit (as torch.softmax):
+            # exp(l - max) <= 1, the sum >= 1
+            top = total
+            top[:] = raw[0]
             for i in range(1, n):
-                edge += 2.0 * keypoints[i] / total
-                keypoints[i] = min(max(edge, -1.0), 1.0)
-            keypoints[n] = 1.0
-            pixel = np.float64(blurry[y, x])
-            if taps == 1:  # one tap: the pixel itself (the same products as the loop below)
+                row = raw[i]
+                for x in range(width):
+                    top[x] = max(top[x], row[x])
+            for i in range(n):
+                _exp_row(raw[i], top, widths[i], bits, scales)
+            total[:] = zero
+            for i in range(n):
+                row = widths[i]
+                for x in range(width):
+                    total[x] += row[x]
+            # Keypoints (spiking.keypoints_from_logits): widths = 2 softmax(logits), summed.
+            edge = value
+            edge[:] = -one_
+            keypoints[0] = -one_
+            keypoints[n] = one_
+            for i in range(1, n):
+                row = keypoints[i]
+                e = widths[i - 1]
+                for x in range(width):
+                    edge[x] += two * e[x] / total[x]
+                    row[x] = min(max(edge[x], -one_), one_)
+            src = blurry[y]
+            for x in range(width):
+                pixel[x] = src[x]
+            if taps == 1:  # one tap: the pixel itself (the same products as the taps below)
                 for i in range(n):
-                    slope[i] = raw[n + i] * pixel
-                    intercept[i] = (raw[2 * n + i] + 1.0) * pixel
+                    rs = raw[n + i]
+                    ri = raw[2 * n + i]
+                    m = slope[i]
+                    b = intercept[i]
+                    for x in range(width):
+                        m[x] = rs[x] * pixel[x]
+                        b[x] = (ri[x] + one_) * pixel[x]
             else:
-                # The k x k neighbourhood of the blurry frame, replicate padding, row-major taps.
+                # Segment coefficients: the k x k taps (row-major, replicate padding) contracted
+                # with the neighbourhood; the intercepts are residual to the identity kernel
+                # (centre tap + 1).
+                slope[:] = 0.0
+                intercept[:] = 0.0
                 for dy in range(k):
-                    yy = min(max(y + dy - radius, 0), height - 1)
+                    src = blurry[min(max(y + dy - radius, 0), height - 1)]
+                    for x in range(width):
+                        line[radius + x] = src[x]
+                    for q in range(radius):
+                        line[q] = src[0]
+                        line[radius + width + q] = src[width - 1]
                     for dx in range(k):
-                        xx = min(max(x + dx - radius, 0), width - 1)
-                        neighbourhood[dy * k + dx] = blurry[yy, xx]
-                # Segment coefficients: taps contracted with the neighbourhood; the intercepts
-                # are residual to the identity kernel (centre tap + 1).
-                for i in range(n):
-                    m = 0.0
-                    b = 0.0
-                    for tap in range(taps):
-                        m += raw[n + i * taps + tap] * neighbourhood[tap]
-                        w = raw[n + n * taps + i * taps + tap]
-                        if tap == centre:
-                            w += 1.0
-                        b += w * neighbourhood[tap]
-                    slope[i] = m
-                    intercept[i] = b
+                        tap = dy * k + dx
+                        near = line[dx : dx + width]
+                        one = one_ if tap == centre else zero
+                        for i in range(n):
+                            rs = raw[n + i * taps + tap]
+                            ri = raw[n + n * taps + i * taps + tap]
+                            m = slope[i]
+                            b = intercept[i]
+                            for x in range(width):
+                                m[x] += rs[x] * near[x]
+                                b[x] += (ri[x] + one) * near[x]
             if normalization == 0:  # exact IN: the exposure mean of L equals the blurry pixel
-                area = 0.0
+                area = value
+                area[:] = zero
                 for i in range(n):
-                    t0 = keypoints[i]
-                    t1 = keypoints[i + 1]
-                    area += slope[i] * (t1 * t1 - t0 * t0) * 0.5 + intercept[i] * (t1 - t0)
-                c = pixel - area / 2.0
+                    k0 = keypoints[i]
+                    k1 = keypoints[i + 1]
+                    m = slope[i]
+                    b = intercept[i]
+                    for x in range(width):
+                        area[x] += m[x] * (k1[x] * k1[x] - k0[x] * k0[x]) * half + b[x] * (
+                            k1[x] - k0[x]
+                        )
+                for x in range(width):
+                    area[x] = pixel[x] - area[x] / two
                 for i in range(n):
-                    intercept[i] += c
-            mean = 0.0
-            segment = 0
+                    b = intercept[i]
+                    for x in range(width):
+                        b[x] += area[x]
             for j in range(frames):
                 t = tau[j]
-                if not ascending:  # else the segment only moves forward: carry it
-                    segment = 0
-                while segment < n - 1 and t >= keypoints[segment + 1]:
-                    segment += 1
-                values[j] = intercept[segment] + slope[segment] * t
-                mean += values[j]
-            shift = pixel - mean / frames if normalization == 1 else 0.0
-            for j in range(frames):
-                out[j, y, x] = min(max(values[j] + shift, 0.0), 1.0)
+                here = values[j] if normalization == 1 else value
+                m = slope[0]
+                b = intercept[0]
+                for x in range(width):
+                    here[x] = b[x] + m[x] * t
+                for i in range(1, n):
+                    m = slope[i]
+                    b = intercept[i]
+                    start = keypoints[i]
+                    for x in range(width):
+                        later = b[x] + m[x] * t
+                        here[x] = later if t >= start[x] else here[x]
+                if normalization != 1:
+                    dst = out[j, y]
+                    for x in range(width):
+                        dst[x] = min(max(here[x], zero), one_)
+            if normalization == 1:  # discrete IN: the mean over the timestamps is the pixel
+                mean[:] = 0.0
+                for j in range(frames):
+                    here = values[j]
+                    for x in range(width):
+                        mean[x] += here[x]
+                for x in range(width):
+                    mean[x] = pixel[x] - mean[x] / frames
+                for j in range(frames):
+                    here = values[j]
+                    dst = out[j, y]
+                    for x in range(width):
+                        dst[x] = min(max(here[x] + mean[x], zero), one_)
 
 
+if AVAILABLE:
+    _exp_row = numba.njit(cache=True, nogil=True, inline='always')(_exp_row)
 _kernel = ParallelKernel(_render_kernel, cache=True, nogil=True) if AVAILABLE else None
 
 
@@ -171,17 +288,14 @@ def render_cells(
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     out = np.empty((tau.shape[0], height, width), dtype=np.float32)
     tau = np.ascontiguousarray(tau, dtype=np.float32)
-    with np.errstate(over='ignore', under='ignore'):  # the kernel redoes those pixels
-        exps = np.exp(cells[..., :n_segments])
     _kernel(
         cells,
-        exps,
         np.ascontiguousarray(blurry, dtype=np.float32),
         tau,
         n_segments,
         kernel_size,
         NORMALIZATION_CODES[normalization],
-        bool(np.all(tau[1:] >= tau[:-1])),  # the usual, ascending timestamps
+        numba.get_num_threads(),
         out,
     )
     return out
