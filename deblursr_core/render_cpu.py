@@ -12,7 +12,7 @@ one pass over the rows, compiled by numba, and writes each output value once:
 
 A row's parameters are laid out as one plane per parameter and every step is a loop over the
 row's pixels in float32, which LLVM vectorizes (8 lanes with AVX2), the softmax's exponential
-included (``_exp_row``). At 260 x 346, 14 timestamps, n = 6, one thread on an AVX2 CPU, `fast`'s
+included (``vector_math.exp_shifted``). At 260 x 346, 14 timestamps, n = 6, one thread on an AVX2 CPU, `fast`'s
 parameters: 4.9 ms, where a pixel at a time in float64, with a segment search per timestamp and
 numpy's exp beforehand, took 9.6 ms.
 
@@ -29,48 +29,13 @@ from numpy.typing import NDArray
 
 from deblursr_core.compiled import ParallelKernel, numba  # the workqueue threading layer
 from deblursr_core.errors import InputError
+from deblursr_core.vector_math import exp_shifted
 
 __all__ = ['AVAILABLE', 'NORMALIZATION_CODES', 'render_cells']
 
 NORMALIZATION_CODES = {'exact': 0, 'discrete': 1, 'none': 2}
 
 AVAILABLE = numba is not None
-
-
-# expf as Cephes computes it (relative error about 1e-7), written for LLVM to vectorize: numba
-# calls libm's exp once per value, and numpy's float32 exp is vectorized only with AVX-512.
-_LOG2E = np.float32(1.44269504088896341)
-_LN2_HIGH = np.float32(0.693359375)
-_LN2_LOW = np.float32(-2.12194440e-4)
-_EXP_POLY = tuple(
-    np.float32(v)
-    for v in (
-        1.9875691500e-4,
-        1.3981999507e-3,
-        8.3334519073e-3,
-        4.1665795894e-2,
-        1.6666665459e-1,
-        5.0000001201e-1,
-    )
-)
-_EXP_FLOOR = np.float32(-87.0)  # exp(-87) ~ 1.6e-38: the smallest normal float32's range
-
-
-def _exp_row(values, shift, out, bits, scales):  # pragma: no cover - compiled
-    """out = exp(values - shift) for values <= shift (float32 rows); ``bits`` is int32 scratch
-    and ``scales`` the same memory as float32: the power of two is made from its exponent bits."""
-    p0, p1, p2, p3, p4, p5 = _EXP_POLY
-    half = np.float32(0.5)
-    one = np.float32(1.0)
-    for x in range(values.size):
-        z = max(values[x] - shift[x], _EXP_FLOOR)
-        whole = np.floor(z * _LOG2E + half)
-        r = z - whole * _LN2_HIGH - whole * _LN2_LOW
-        poly = ((((p0 * r + p1) * r + p2) * r + p3) * r + p4) * r + p5
-        out[x] = poly * r * r + r + one
-        bits[x] = (np.int32(whole) + np.int32(127)) << np.int32(23)
-    for x in range(values.size):
-        out[x] *= scales[x]
 
 
 def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pragma: no cover
@@ -116,7 +81,6 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pra
         values = valuess[chunk]
         line = lines[chunk]
         bits = exponents[chunk]
-        scales = bits.view(np.float32)  # 2^n, built from its bits
         for y in range(chunk * per_chunk, min(height, (chunk + 1) * per_chunk)):
             yb = y // s
             dy_cell = y - yb * s
@@ -141,7 +105,7 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pra
                 for x in range(width):
                     top[x] = max(top[x], row[x])
             for i in range(n):
-                _exp_row(raw[i], top, widths[i], bits, scales)
+                exp_shifted(raw[i], top, widths[i], bits)
             total[:] = zero
             for i in range(n):
                 row = widths[i]
@@ -246,9 +210,13 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pra
                         dst[x] = min(max(here[x] + mean[x], zero), one_)
 
 
-if AVAILABLE:
-    _exp_row = numba.njit(cache=True, nogil=True, inline='always')(_exp_row)
-_kernel = ParallelKernel(_render_kernel, cache=True, nogil=True) if AVAILABLE else None
+# error_model='numpy': a float division is not checked for a zero divisor (a branch that stops
+# the loops from vectorizing; every divisor here is >= 1)
+_kernel = (
+    ParallelKernel(_render_kernel, cache=True, nogil=True, error_model='numpy')
+    if AVAILABLE
+    else None
+)
 
 
 def render_cells(

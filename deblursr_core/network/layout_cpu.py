@@ -3,15 +3,15 @@
 At inference on a CPU the `fast` model's full-resolution work is memory traffic and
 transcendentals, not arithmetic. The sub-pixel head lays the (H, W, 2m) event tensor out as
 (H/s, W/s, s*s*2m) cells (a strided copy, 2.3 M values at 260 x 346) and takes log1p of every
-cell, which torch's CPU kernel computes at about 1.7 ns a value and numba's (libm, one call a
-value) at about 11; numpy's float32 log1p is vectorized on AVX-512 CPUs (about 0.4 ns; about 5
-on AVX2 ones). ``space_to_depth_log1p``
-therefore copies in one compiled pass and takes numpy's log1p in place: 2.8 ms instead of 5.8.
+cell. numpy's float32 log1p is vectorized only on AVX-512 CPUs (about 0.4 ns a value there, about
+20 on an AVX2 one, measured over 200 k values), numba's calls libm once a value (about 11 ns), so
+the log1p is ``vector_math.log1p_in_place`` (about 2 ns on AVX2). ``space_to_depth_log1p``
+copies in one compiled pass and takes it in place.
 
 ``sparse_log1p_product`` goes further for the head's event group: most cells are empty, so
 instead of the laid-out copy and a dense GEMM over it (K = s*s*2m = 104 columns per backbone
-pixel), one compiled pass gathers each backbone pixel's non-empty cells (column, value), numpy
-takes their log1p, and a second pass adds value * weight row for each of them to the pixel's
+pixel), one compiled pass gathers each backbone pixel's non-empty cells (column, value), their
+log1p is taken, and a second pass adds value * weight row for each of them to the pixel's
 hidden vector: the work follows the events, not the tensor. Above ``SPARSE_LIMIT`` non-empty
 cells (a dense window) it answers None and the dense path runs.
 
@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from deblursr_core.compiled import numba
+from deblursr_core.vector_math import log1p_in_place
 
 __all__ = [
     'AVAILABLE',
@@ -144,17 +145,19 @@ def _gather_kernel(
 
 
 def _accumulate_kernel(pointers, columns, values, weight_t, relu, x):  # pragma: no cover
+    # Row views, not x[p, d] / weight_t[row, d]: numba checks an index computed from data for a
+    # negative value, and that check per element kept LLVM from vectorizing the inner loop.
     pixels, hidden = x.shape
     for p in range(pixels):
+        out = x[p]
         for j in range(pointers[p], pointers[p + 1]):
             value = values[j]
-            row = columns[j]
+            row = weight_t[columns[j]]
             for d in range(hidden):
-                x[p, d] += value * weight_t[row, d]
+                out[d] += value * row[d]
         if relu:
             for d in range(hidden):
-                if x[p, d] < 0.0:
-                    x[p, d] = 0.0
+                out[d] = max(out[d], np.float32(0.0))
 
 
 if AVAILABLE:
@@ -195,7 +198,9 @@ def space_to_depth_log1p(x: torch.Tensor, scale: int) -> torch.Tensor | None:
     h, w, c = src.shape
     out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
     _s2d(src, scale, out)
-    np.log1p(out, out=out)  # log1p(0) = 0: the padding stays zero
+    flat = out.reshape(-1)
+    # log1p(0) = 0: the padding stays zero
+    log1p_in_place(flat, np.empty(flat.size, np.float32), np.empty(flat.size, np.int32))
     return torch.from_numpy(out)[None]
 
 
@@ -249,7 +254,7 @@ def sparse_log1p_product(
     if count < 0:
         return None
     values = values[:count]
-    np.log1p(values, out=values)
+    log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
     weight_t = weight.detach().t().contiguous().numpy()
     _accumulate(pointers, columns, values, weight_t, relu, add.numpy().reshape(hb * wb, hidden))
     return add

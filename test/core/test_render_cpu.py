@@ -129,23 +129,3 @@ def test_bad_cells_are_refused_with_the_reason() -> None:
         render_cpu.render_cells(np.zeros((2, 4, 1, 1, 3), np.float32), blurry, tau, 1, 1)
     with pytest.raises(InputError, match='normalization must be one of'):
         render_cpu.render_cells(np.zeros((4, 4, 1, 1, 3), np.float32), blurry, tau, 1, 1, 'x')
-
-
-def test_the_vectorized_exponential_is_within_float32_rounding_of_exp() -> None:
-    values = np.linspace(-87.0, 0.0, 200_001, dtype=np.float32)
-    shift = np.full_like(values, 3.5)
-    out = np.empty_like(values)
-    bits = np.empty(values.size, np.int32)
-    render_cpu._exp_row(values + 3.5, shift, out, bits, bits.view(np.float32))
-    exact = np.exp(values.astype(np.float64))
-    assert np.max(np.abs(out - exact) / exact) < 3e-7
-    # below float32's normal range it holds exp(-87), not a denormal or 0: a softmax term
-    # that small is 1e-38 of its sum, whose largest term is 1
-    render_cpu._exp_row(
-        np.array([-200.0], np.float32),
-        np.zeros(1, np.float32),
-        out[:1],
-        bits[:1],
-        bits[:1].view(np.float32),
-    )
-    assert 0 < out[0] < 2e-38
