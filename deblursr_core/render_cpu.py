@@ -12,9 +12,9 @@ one pass over the rows, compiled by numba, and writes each output value once:
 
 A row's parameters are laid out as one plane per parameter and every step is a loop over the
 row's pixels in float32, which LLVM vectorizes (8 lanes with AVX2), the softmax's exponential
-included (``vector_math.exp_shifted``). At 260 x 346, 14 timestamps, n = 6, one thread on an AVX2 CPU, `fast`'s
-parameters: 4.9 ms, where a pixel at a time in float64, with a segment search per timestamp and
-numpy's exp beforehand, took 9.6 ms.
+included (``vector_math.exp_shifted``). At 260 x 346, 14 timestamps, n = 6, one thread on an AVX2
+CPU, `fast`'s parameters: 4.9 ms, where a pixel at a time in float64, with a segment search per
+timestamp and numpy's exp beforehand, took 9.6 ms.
 
 Same mathematics as the torch path, which is float32 too; ``test/core/test_render_cpu.py``
 checks them against each other. A timestamp within float32 rounding of a keypoint can fall on
