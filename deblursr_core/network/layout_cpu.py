@@ -22,14 +22,11 @@ to the backbone's multiple, with log1p(max(mean, 0)) of the event channels taken
 for the non-empty means only; torch makes a pooled copy of each, a clamp, a log1p, a
 concatenation and a padded copy.
 
-Both give what the torch ops give up to float32 rounding (the means are summed in float64 here;
-``test/core/network/test_layout_cpu.py`` compares them). The torch path stays for training, CUDA
-and tensors in other layouts.
+Both give what the torch ops give up to float32 rounding (``test/core/network/test_layout_cpu.py``
+compares them). The torch path stays for training, CUDA and tensors in other layouts.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import torch
@@ -71,35 +68,53 @@ def _s2d_kernel(src, s, out):  # pragma: no cover (compiled)
 
 
 def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
+    # A row of cells at a time: the block sums (float32, at most s * s terms each) as loops over
+    # the channels that LLVM vectorizes, then log1p(max(mean, 0)) of the non-empty means only
+    # (about 1 in 10), compacted and taken by vector_math's log1p: a libm log1p per mean, in
+    # the loop, took longer than the sums.
     height, width, channels = src.shape
     hb_count = (height + s - 1) // s
     wb_count = (width + s - 1) // s
-    sums = np.empty(channels, np.float64)
+    zero = np.float32(0.0)
+    stride = out.shape[2]
+    places = np.empty(wb_count * channels, np.int64)
+    values = np.empty(wb_count * channels, np.float32)
+    scratch = np.empty(wb_count * channels, np.float32)
+    bits = np.empty(wb_count * channels, np.int32)
     for hb in range(hb_count):
         y0 = hb * s
         y1 = min(y0 + s, height)
+        row_out = out[hb]
+        flat = row_out.reshape(-1)
         for wb in range(wb_count):
-            x0 = wb * s
-            x1 = min(x0 + s, width)
-            count = (y1 - y0) * (x1 - x0)
-            frame = 0.0
-            for c in range(channels):
-                sums[c] = 0.0
-            for y in range(y0, y1):
-                for x in range(x0, x1):
-                    frame += blurry[y, x]
+            row_out[wb][:] = zero
+        for y in range(y0, y1):
+            src_row = src[y]
+            frame_row = blurry[y]
+            for wb in range(wb_count):
+                cell = row_out[wb]
+                for x in range(wb * s, min(wb * s + s, width)):
+                    pixel = src_row[x]
+                    cell[0] += frame_row[x]
                     for c in range(channels):
-                        sums[c] += src[y, x, c]
-            out[hb, wb, 0] = np.float32(frame / count)
-            for c in range(channels):
-                # log1p(max(mean, 0)) here, of the non-empty means only (about 1 in 10):
-                # numpy's float32 log1p is vectorized only with AVX-512 (about 5 ns a value on
-                # an AVX2 CPU, 2.8 ms over the 585 k means at 260 x 346)
-                mean = sums[c] / count
-                out[hb, wb, 1 + c] = np.float32(math.log1p(mean)) if mean > 0.0 else 0.0
+                        cell[1 + c] += pixel[c]
+        n = 0
+        for wb in range(wb_count):
+            cell = row_out[wb]
+            inv = np.float32(1.0) / np.float32((y1 - y0) * (min(wb * s + s, width) - wb * s))
+            cell[0] *= inv
+            for c in range(1, channels + 1):
+                mean = max(cell[c] * inv, zero)
+                cell[c] = mean  # log1p(0) = 0
+                places[n] = wb * stride + c  # written at n, kept where the mean is not 0
+                values[n] = mean
+                n += mean > zero
+        log1p_in_place(values[:n], scratch[:n], bits[:n])
+        for k in range(n):
+            flat[places[k]] = values[k]
         for wb in range(wb_count, out.shape[1]):  # replicate padding on the right
             for c in range(channels + 1):
-                out[hb, wb, c] = out[hb, wb_count - 1, c]
+                row_out[wb, c] = row_out[wb_count - 1, c]
     for hb in range(hb_count, out.shape[0]):  # and at the bottom
         for wb in range(out.shape[1]):
             for c in range(channels + 1):
@@ -164,7 +179,7 @@ if AVAILABLE:
     _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
     _accumulate = numba.njit(cache=True, nogil=True)(_accumulate_kernel)
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
-    _pooled = numba.njit(cache=True, nogil=True)(_pooled_kernel)
+    _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
 
 
 def _pixel_last(x: torch.Tensor) -> np.ndarray | None:
