@@ -33,7 +33,16 @@ class ResidualBlock(nn.Module):
 
 class _Up(nn.Module):
     """x2 upsampling: a transposed conv (the authors') or nearest resize + conv (no checkerboard,
-    cheaper on a CPU)."""
+    cheaper on a CPU), then ReLU, then the skip concatenated.
+
+    At inference on a CPU the resize + 3x3 conv runs as one 2x2 conv on the input grid with four
+    times the outputs: output pixel (2i + a, 2j + b) of a 3x3 conv over the nearest-upsampled y
+    sees y's rows i - 1, i, i (a = 0) or i, i, i + 1 (a = 1), and the same for columns, so each
+    of the four phases (a, b) is a 2x2 conv of y whose taps are sums of the 3x3 ones; zero
+    padding of the upsampled grid is zero padding of y. The same sums in another order, 0.44x
+    the arithmetic and no upsampled copy: `fast`'s two larger levels took 1.7 + 3.6 ms and take
+    0.9 + 1.9 (260 x 346 input, one thread, AVX2).
+    """
 
     def __init__(self, cin: int, cout: int, kernel: int, mode: str) -> None:
         super().__init__()
@@ -44,11 +53,67 @@ class _Up(nn.Module):
             )
         else:
             self.conv = nn.Conv2d(cin, cout, kernel, padding=kernel // 2)
+        self._phases: tuple | None = None  # (weight version, data pointer, weight, bias)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, skip: torch.Tensor | None = None) -> torch.Tensor:
+        if (
+            self.mode != 'transpose'
+            and self.conv.kernel_size == (3, 3)
+            and not torch.is_grad_enabled()
+            and x.device.type == 'cpu'
+        ):
+            return self._phased(x, skip)
         if self.mode != 'transpose':
             x = F.interpolate(x, scale_factor=2.0, mode='nearest')
-        return torch.relu(self.conv(x))
+        y = torch.relu(self.conv(x))
+        return y if skip is None else torch.cat([y, skip], 1)
+
+    def _phase_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (4 cout, cin, 2, 2) phase kernels, phase 2a + b, and their bias; remade when the
+        3x3 weights change (a new version counter or storage)."""
+        weight, bias = self.conv.weight, self.conv.bias
+        key = (weight._version, weight.data_ptr())
+        if self._phases is None or self._phases[:2] != key:
+            w = weight.detach()
+            # taps over the upsampled grid's offsets -1, 0, +1 -> over y's: (a = 0) y[i - 1]
+            # gets tap -1, y[i] taps 0 and +1; (a = 1) y[i] gets taps -1 and 0, y[i + 1] tap +1
+            rows = (
+                torch.stack([w[:, :, 0], w[:, :, 1] + w[:, :, 2]], 2),
+                torch.stack([w[:, :, 0] + w[:, :, 1], w[:, :, 2]], 2),
+            )
+            phases = [
+                torch.stack(
+                    [r[..., 0], r[..., 1] + r[..., 2]]
+                    if b == 0
+                    else [r[..., 0] + r[..., 1], r[..., 2]],
+                    3,
+                )
+                for r in rows
+                for b in (0, 1)
+            ]
+            bias4 = None if bias is None else bias.detach().repeat(4)
+            self._phases = (*key, torch.cat(phases, 0).contiguous(), bias4)
+        return self._phases[2], self._phases[3]
+
+    def _phased(self, x: torch.Tensor, skip: torch.Tensor | None) -> torch.Tensor:
+        """relu(conv(upsample(x))) [+ skip] through the phase kernels, channels-last out."""
+        weight, bias = self._phase_weights()
+        b, _, h, w = x.shape
+        cout = self.conv.out_channels
+        # padding 1 on a 2x2 kernel: (h + 1) x (w + 1) outputs; phase a starts at row a
+        grid = F.conv2d(x, weight, bias, padding=1).relu_().permute(0, 2, 3, 1)
+        total = cout + (0 if skip is None else skip.shape[1])
+        out = torch.empty((b, h, 2, w, 2, total), dtype=grid.dtype, device=x.device)
+        for a in (0, 1):
+            for c in (0, 1):
+                phase = 2 * a + c
+                out[:, :, a, :, c, :cout] = grid[
+                    :, a : a + h, c : c + w, phase * cout : (phase + 1) * cout
+                ]
+        flat = out.view(b, 2 * h, 2 * w, total)
+        if skip is not None:
+            flat[..., cout:] = skip.permute(0, 2, 3, 1)
+        return flat.permute(0, 3, 1, 2)
 
 
 class UNet(nn.Module):
@@ -97,9 +162,7 @@ class UNet(nn.Module):
         y = self.bottleneck(y)
         skips = skips[:-1][::-1]
         for j, up in enumerate(self.decoder):
-            y = up(y)
-            if j < len(skips):
-                y = torch.cat([y, skips[j]], 1)
+            y = up(y, skips[j] if j < len(skips) else None)
         return self._project(y, padded)[..., :h, :w]
 
     def _project(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,53 @@
+"""The UNet's inference path for resize upsampling (four phase kernels on the coarse grid)
+against the training path (nearest upsampling, then the 3x3 conv)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from deblursr_core.network.unet import UNet
+
+
+def _unet() -> UNet:
+    torch.manual_seed(0)
+    net = UNet(5, 8, widths=(8, 16, 32), kernel=3, res_blocks=1, up='resize', decoder_out=8)
+    return net.eval()
+
+
+@pytest.mark.parametrize('channels_last', [True, False])
+@pytest.mark.parametrize('size', [(24, 40), (19, 33)])  # a multiple of 8, and padded inside
+def test_the_phase_kernels_give_what_upsampling_then_the_conv_gives(channels_last, size) -> None:
+    net = _unet()
+    x = torch.randn(1, 5, *size)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        phased = net(x)
+    with torch.enable_grad():  # the training path
+        plain = net(x).detach()
+    assert phased.shape == plain.shape == (1, 8, *size)
+    torch.testing.assert_close(phased, plain, rtol=1e-5, atol=1e-5)
+
+
+def test_the_phase_kernels_follow_new_weights() -> None:
+    net = _unet()
+    x = torch.randn(1, 5, 16, 16)
+    with torch.no_grad():
+        net(x)  # the phase kernels made from the first weights
+        for up in net.decoder:
+            up.conv.weight.mul_(-2.0)  # in place: the same storage, a new version
+        phased = net(x)
+        net.load_state_dict({k: v.clone() for k, v in net.state_dict().items()})  # copied in
+        reloaded = net(x)
+    with torch.enable_grad():
+        plain = net(x).detach()
+    torch.testing.assert_close(phased, plain, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(reloaded, plain, rtol=1e-5, atol=1e-5)
+
+
+def test_a_transposed_upsampling_and_training_keep_their_own_path() -> None:
+    net = UNet(5, 8, widths=(8, 16), kernel=3, res_blocks=1, up='transpose', decoder_out=8)
+    x = torch.randn(2, 5, 16, 16, requires_grad=True)
+    net(x).sum().backward()  # the training path has gradients
+    assert x.grad is not None and all(up._phases is None for up in net.decoder)
