@@ -38,6 +38,7 @@ __all__ = [
     'AVAILABLE',
     'SPARSE_LIMIT',
     'pooled_backbone_input',
+    'space_to_depth',
     'space_to_depth_log1p',
     'sparse_log1p_product',
     'usable',
@@ -49,7 +50,7 @@ AVAILABLE = numba is not None
 SPARSE_LIMIT = 0.2
 
 
-def _s2d_kernel(src, s, out):  # pragma: no cover (compiled)
+def _s2d_kernel(src, s, replicate, out):  # pragma: no cover (compiled)
     height, width, channels = src.shape
     hb_count, wb_count = out.shape[0], out.shape[1]
     for hb in range(hb_count):
@@ -62,7 +63,11 @@ def _s2d_kernel(src, s, out):  # pragma: no cover (compiled)
                     if y < height and x < width:
                         for c in range(channels):
                             out[hb, wb, base + c] = src[y, x, c]
-                    else:  # the zero padding at the bottom and right
+                    elif replicate:  # the padding at the bottom and right: the edge pixel
+                        edge = src[min(y, height - 1), min(x, width - 1)]
+                        for c in range(channels):
+                            out[hb, wb, base + c] = edge[c]
+                    else:  # zeros
                         for c in range(channels):
                             out[hb, wb, base + c] = 0.0
 
@@ -212,10 +217,23 @@ def space_to_depth_log1p(x: torch.Tensor, scale: int) -> torch.Tensor | None:
         return None
     h, w, c = src.shape
     out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
-    _s2d(src, scale, out)
+    _s2d(src, scale, False, out)
     flat = out.reshape(-1)
     # log1p(0) = 0: the padding stays zero
     log1p_in_place(flat, np.empty(flat.size, np.float32), np.empty(flat.size, np.int32))
+    return torch.from_numpy(out)[None]
+
+
+def space_to_depth(x: torch.Tensor, scale: int, mode: str) -> torch.Tensor | None:
+    """``subpixel.space_to_depth_last(x, scale, mode)`` ('constant' or 'replicate') for a
+    channels-last (1, C, H, W) tensor in one compiled pass (torch's copy through the 6-d
+    permutation took 0.6 ms for a 260 x 346 frame); None where the layout does not apply."""
+    src = _pixel_last(x) if usable(x) else None
+    if src is None or mode not in ('constant', 'replicate'):
+        return None
+    h, w, c = src.shape
+    out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
+    _s2d(src, scale, mode == 'replicate', out)
     return torch.from_numpy(out)[None]
 
 

@@ -131,6 +131,8 @@ class SubpixelHead(nn.Module):
                 if log1p and mode == 'constant'
                 else None
             )
+            if cells is None and not log1p:  # the frame group on a CPU: one compiled pass
+                cells = layout_cpu.space_to_depth(tensor, s, mode)
             if cells is None:
                 cells = space_to_depth_last(tensor, s, mode)
                 if log1p:  # in place on the laid-out copy (s > 1 always copies)

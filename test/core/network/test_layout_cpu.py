@@ -33,6 +33,21 @@ def test_space_to_depth_log1p_equals_the_torch_layout_and_log(size) -> None:
     torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.parametrize('mode', ['constant', 'replicate'])
+@pytest.mark.parametrize(
+    ('size', 'channels', 'scale'),
+    [((8, 8), 1, 2), ((9, 11), 1, 2), ((31, 17), 3, 2), ((10, 13), 2, 4)],
+)
+def test_space_to_depth_equals_the_torch_layout(mode, size, channels, scale) -> None:
+    # the frame group: one channel, stored (1, 1, H, W), padded at the edges when H or W is odd
+    x = torch.rand(1, channels, *size).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        got = layout_cpu.space_to_depth(x, scale, mode)
+        expected = space_to_depth_last(x, scale, mode)
+    assert got.shape == expected.shape
+    torch.testing.assert_close(got, expected, atol=0, rtol=0)
+
+
 @pytest.mark.parametrize(('size', 'multiple'), [((16, 16), 8), ((9, 11), 4), ((33, 47), 8)])
 def test_the_pooled_backbone_input_equals_pool_log_cat_and_replicate_padding(
     size, multiple
