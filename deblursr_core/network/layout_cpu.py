@@ -37,6 +37,7 @@ from deblursr_core.vector_math import log1p_in_place
 __all__ = [
     'AVAILABLE',
     'SPARSE_LIMIT',
+    'interleave_phases',
     'pooled_backbone_input',
     'space_to_depth',
     'space_to_depth_log1p',
@@ -126,6 +127,27 @@ def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
                 out[hb, wb, c] = out[hb_count - 1, wb, c]
 
 
+def _phases_kernel(grid, skip, cout, out):  # pragma: no cover (compiled)
+    # out[y, x] = [relu(grid[y // 2 + a, x // 2 + b, phase (a, b)]), skip[y, x]], a = y % 2, b = x % 2
+    height, width, total = out.shape
+    zero = np.float32(0.0)
+    for y in range(height):
+        a = y & 1
+        src_row = grid[(y >> 1) + a]
+        out_row = out[y]
+        skip_row = skip[y]
+        for x in range(width):
+            b = x & 1
+            start = (2 * a + b) * cout
+            src = src_row[(x >> 1) + b]
+            dst = out_row[x]
+            for c in range(cout):
+                dst[c] = max(src[start + c], zero)
+            near = skip_row[x]
+            for c in range(total - cout):
+                dst[cout + c] = near[c]
+
+
 def _gather_kernel(
     src, bits, s, hb_count, wb_count, pointers, columns, values
 ):  # pragma: no cover
@@ -184,6 +206,7 @@ if AVAILABLE:
     _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
     _accumulate = numba.njit(cache=True, nogil=True)(_accumulate_kernel)
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
+    _phases = numba.njit(cache=True, nogil=True)(_phases_kernel)
     _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
 
 
@@ -235,6 +258,26 @@ def space_to_depth(x: torch.Tensor, scale: int, mode: str) -> torch.Tensor | Non
     out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
     _s2d(src, scale, mode == 'replicate', out)
     return torch.from_numpy(out)[None]
+
+
+def interleave_phases(
+    grid: torch.Tensor, skip: torch.Tensor | None, cout: int
+) -> torch.Tensor | None:
+    """The upsampled map from the four phase outputs of ``unet._Up`` (``grid``: (1, 4 cout,
+    H + 1, W + 1), phase 2a + b's channels at [(2a + b) cout, (2a + b + 1) cout)), after ReLU,
+    with ``skip`` (1, C_s, 2H, 2W) after it in the channels: (1, cout + C_s, 2H, 2W) stored
+    channels-last, in one compiled pass; None where the layout does not apply."""
+    tensors = (grid,) if skip is None else (grid, skip)
+    src = _pixel_last(grid) if usable(*tensors) else None
+    near = None if skip is None else _pixel_last(skip)
+    if src is None or (skip is not None and near is None):
+        return None
+    h, w = src.shape[0] - 1, src.shape[1] - 1
+    if near is None:
+        near = np.empty((2 * h, 2 * w, 0), np.float32)
+    out = np.empty((2 * h, 2 * w, cout + near.shape[2]), np.float32)
+    _phases(src, near, cout, out)
+    return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
 
 
 def pooled_backbone_input(

@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from deblursr_core.network import layout_cpu
 from deblursr_core.network.linear import matmul_last
 
 __all__ = ['ResidualBlock', 'UNet']
@@ -101,7 +102,11 @@ class _Up(nn.Module):
         b, _, h, w = x.shape
         cout = self.conv.out_channels
         # padding 1 on a 2x2 kernel: (h + 1) x (w + 1) outputs; phase a starts at row a
-        grid = F.conv2d(x, weight, bias, padding=1).relu_().permute(0, 2, 3, 1)
+        grid = F.conv2d(x, weight, bias, padding=1)
+        interleaved = layout_cpu.interleave_phases(grid, skip, cout)  # ReLU in the same pass
+        if interleaved is not None:
+            return interleaved
+        grid = grid.relu_().permute(0, 2, 3, 1)
         total = cout + (0 if skip is None else skip.shape[1])
         out = torch.empty((b, h, 2, w, 2, total), dtype=grid.dtype, device=x.device)
         for a in (0, 1):

@@ -15,18 +15,21 @@ def _unet() -> UNet:
     return net.eval()
 
 
-@pytest.mark.parametrize('channels_last', [True, False])
+# channels-last batch 1: the compiled interleave (layout_cpu); otherwise torch's copies
+@pytest.mark.parametrize(('channels_last', 'batch'), [(True, 1), (False, 1), (True, 2)])
 @pytest.mark.parametrize('size', [(24, 40), (19, 33)])  # a multiple of 8, and padded inside
-def test_the_phase_kernels_give_what_upsampling_then_the_conv_gives(channels_last, size) -> None:
+def test_the_phase_kernels_give_what_upsampling_then_the_conv_gives(
+    channels_last, batch, size
+) -> None:
     net = _unet()
-    x = torch.randn(1, 5, *size)
+    x = torch.randn(batch, 5, *size)
     if channels_last:
         x = x.contiguous(memory_format=torch.channels_last)
     with torch.no_grad():
         phased = net(x)
     with torch.enable_grad():  # the training path
         plain = net(x).detach()
-    assert phased.shape == plain.shape == (1, 8, *size)
+    assert phased.shape == plain.shape == (batch, 8, *size)
     torch.testing.assert_close(phased, plain, rtol=1e-5, atol=1e-5)
 
 
