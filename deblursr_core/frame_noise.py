@@ -56,6 +56,21 @@ _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], dtype=np.float32)
 _IMMERKAER_EDGE_QUANTILE = 0.9  # responses above this quantile are image edges, not noise
 
 
+def _quantile(values: NDArray[np.float32], q: float) -> float:
+    """``np.quantile(values, q)`` (its 'linear' method) from two order statistics found by one
+    ``np.partition`` at one index (at two, [low, high], it took 0.7 ms for a 260 x 346 frame's
+    responses; np.quantile 0.95 ms; this, 0.1 ms and a minimum over the values above)."""
+    index = q * (values.size - 1)
+    low = int(np.floor(index))
+    part = np.partition(values, low)
+    a = part[low]
+    b = part[low + 1 :].min() if low + 1 < values.size else a
+    t = np.asarray(index - low, dtype=values.dtype)  # numpy's lerp, in the values' precision,
+    # from the nearer end, so that t = 1 gives b exactly
+    one = np.ones_like(t)
+    return float(b - (b - a) * (one - t) if t >= 0.5 else a + (b - a) * t)
+
+
 def estimate_frame_noise(frame: NDArray[np.float32]) -> float:
     """The std of additive white noise in ``frame`` (H, W) in [0, 1], from the frame alone.
 
@@ -76,7 +91,7 @@ def estimate_frame_noise(frame: NDArray[np.float32]) -> float:
         - 2 * f[1:-1, :-2] + 4 * f[1:-1, 1:-1] - 2 * f[1:-1, 2:]
         + f[2:, :-2] - 2 * f[2:, 1:-1] + f[2:, 2:]
     ).ravel()  # fmt: skip
-    cut = np.quantile(response, _IMMERKAER_EDGE_QUANTILE)
+    cut = _quantile(response, _IMMERKAER_EDGE_QUANTILE)
     kept = response[response <= cut]
     # E|X| of a half-normal truncated at its 90th percentile over E|X| untruncated:
     # 2 (phi(0) - phi(1.645)) / 0.9 / sqrt(2 / pi) = 0.8237

@@ -8,7 +8,12 @@ import torch
 
 from deblursr_core import EVENT_DTYPE, Deblurrer
 from deblursr_core.errors import InputError
-from deblursr_core.frame_noise import check_frame_noise, denoise_frame, estimate_frame_noise
+from deblursr_core.frame_noise import (
+    _quantile,
+    check_frame_noise,
+    denoise_frame,
+    estimate_frame_noise,
+)
 from deblursr_core.network import DeblurSRNet, ModelConfig
 
 TINY = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
@@ -91,3 +96,14 @@ def test_auto_filters_with_the_estimated_noise() -> None:
     assert np.sqrt(np.mean((auto - clean) ** 2)) < 0.6 * 0.02
     with pytest.raises(InputError, match="'auto' or a number"):
         check_frame_noise('automatic')
+
+
+def test_the_edge_quantile_is_numpys_linear_quantile() -> None:
+    rng = np.random.default_rng(1)
+    for i in range(100):
+        values = np.abs(rng.standard_normal(int(rng.integers(1, 3000)))).astype(np.float32)
+        if i % 2:
+            values = np.round(values * 20) / 20  # ties, as 8-bit frames give
+        for q in (0.0, 0.1, 0.5, 0.9, 1.0):
+            # the same order statistics; the interpolation within float32 rounding of numpy's
+            assert _quantile(values, q) == pytest.approx(float(np.quantile(values, q)), rel=1e-6)
