@@ -113,13 +113,16 @@ class SubpixelHead(nn.Module):
         each group is laid out and multiplied on its own, so the input is never concatenated at
         full resolution."""
         s = self.scale
-        x = linear_last(features.permute(0, 2, 3, 1), self.features)
-        start, bias = 0, self.inputs.bias
+        # both layers' biases with the features' product: every input group then adds its
+        # product to x in place
+        bias = self.features.bias + self.inputs.bias
+        x = matmul_last(features.permute(0, 2, 3, 1), self.features.weight.flatten(1), bias)
+        start = 0
         for i, (tensor, mode, log1p) in enumerate(groups):
             stop = start + tensor.shape[1]
             last = i == len(groups) - 1
             weight = self._input_weight(start, stop)
-            if log1p and mode == 'constant' and bias is None:
+            if log1p and mode == 'constant':
                 # the event group at inference on a CPU: one update per non-empty cell
                 summed = layout_cpu.sparse_log1p_product(tensor, s, weight, x, relu=last)
                 if summed is not None:
@@ -137,8 +140,8 @@ class SubpixelHead(nn.Module):
                 cells = space_to_depth_last(tensor, s, mode)
                 if log1p:  # in place on the laid-out copy (s > 1 always copies)
                     cells = cells.log1p_() if s > 1 and not cells.requires_grad else cells.log1p()
-            x = matmul_last(cells, weight, bias, relu=last, add=x)
-            start, bias = stop, None
+            x = matmul_last(cells, weight, relu=last, add=x, in_place=True)
+            start = stop
         for block in self.blocks:
             x = block(x)
         cells = linear_last(x, self.out).unflatten(-1, (s, s, -1))
