@@ -3,7 +3,7 @@
 numba's OpenMP threading layer spins its idle threads, and beside torch's own OpenMP pool that
 made every torch call in the process 20-30x slower (measured: a 96 x 128 deblur 0.29 s instead of
 0.010 s). The workqueue layer sleeps when idle, so the parallel kernels (``render_cpu``, the
-threshold's gradients) use it; NUMBA_THREADING_LAYER, if set, still wins.
+threshold's) use it; NUMBA_THREADING_LAYER, if set, still wins.
 
 The workqueue layer runs one parallel kernel at a time per process: a second thread launching one
 meanwhile aborts the whole process ("Concurrent access has been detected"). Two deblurs at once

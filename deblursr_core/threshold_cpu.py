@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deblursr_core.compiled import ParallelKernel, numba  # the workqueue threading layer
+from deblursr_core.compiled import numba  # the workqueue threading layer
 
 __all__ = [
     'AVAILABLE',
@@ -32,78 +32,60 @@ __all__ = [
 AVAILABLE = numba is not None
 
 
-def _reflect(i, n):  # pragma: no cover - compiled
-    """scipy.ndimage's 'reflect' boundary: d c b a | a b c d | d c b a."""
-    while i < 0 or i >= n:
-        i = -i - 1 if i < 0 else 2 * n - i - 1
-    return i
-
-
-def _gradient_at_kernel(image, weights, at, out_x, out_y, vertical, smooth):  # pragma: no cover
+def gradients_at(stack, weights, at, out):
     """np.gradient(gaussian_filter(image, sigma)) (scipy's 'reflect' mode) at the flat indices
-    ``at`` of the padded image: a vertical and a horizontal pass over the rows into ``smooth``
-    (H + 2, W + 2), whose border continues each row and column linearly (f[-1] = 2 f[0] - f[1]),
-    so that np.gradient's one-sided differences at the image's borders are central ones there
-    too; then the differences at ``at`` only. ``vertical`` (W + 2r,) is scratch."""
-    h, w = image.shape
-    r = weights.size // 2
-    # Views, not offset indices: numba checks i + r for a negative index, which stops LLVM from
-    # vectorizing the loop (10x slower).
-    middle = vertical[r : r + w]
-    for yy in range(h):
-        middle[:] = 0
-        for k in range(2 * r + 1):
-            wk = weights[k]
-            src = image[_reflect(yy + k - r, h)]
-            for xx in range(w):
-                middle[xx] += wk * src[xx]
-        for k in range(r):
-            vertical[k] = vertical[r + _reflect(k - r, w)]
-            vertical[w + r + k] = vertical[r + _reflect(w + k, w)]
-        out = smooth[yy + 1, 1 : w + 1]
-        out[:] = 0
-        for k in range(2 * r + 1):
-            wk = weights[k]
-            shifted = vertical[k : k + w]
-            for xx in range(w):
-                out[xx] += wk * shifted[xx]
-    two = np.float32(2.0)
-    for yy in range(1, h + 1):
-        row = smooth[yy]
-        if w == 1:
-            row[0] = row[2] = row[1]
-        else:
-            row[0] = two * row[1] - row[2]
-            row[w + 1] = two * row[w] - row[w - 1]
-    if h == 1:
-        smooth[0] = smooth[1]
-        smooth[2] = smooth[1]
-    else:
-        top, first, second = smooth[0], smooth[1], smooth[2]
-        bottom, last, before = smooth[h + 1], smooth[h], smooth[h - 1]
-        for xx in range(w + 2):
-            top[xx] = two * first[xx] - second[xx]
-            bottom[xx] = two * last[xx] - before[xx]
-    flat = smooth.reshape(-1)
-    stride = w + 2
-    half = np.float32(0.5)
-    for k in range(at.size):
-        i = at[k]
-        out_x[k] = half * (flat[i + 1] - flat[i - 1])
-        out_y[k] = half * (flat[i + stride] - flat[i - stride])
+    ``at`` of the padded image (H + 2, W + 2), for each image of a (C, H, W) float32 stack, into
+    out (2, C, M) (x, then y). The smoothing is OpenCV's separable filter (its 'reflect' border
+    is scipy's), written into the middle of (H + 2, W + 2) buffers: 0.14 ms an image at
+    260 x 346 against 0.3 for numba's loops, which LLVM vectorizes less well; then one compiled
+    pass continues each buffer's rows and columns linearly and takes the differences."""
+    import cv2  # opencv-python-headless: a requirement
 
-
-def _gradients_at_kernel(stack, weights, at, out):  # pragma: no cover - compiled
-    """``_gradient_at`` for each image of a (C, H, W) stack into out (2, C, M), the images
-    spread over numba's threads."""
     channels, h, w = stack.shape
-    # Scratch for every channel, allocated here, on the calling thread: allocated inside the
-    # parallel loop it came from the worker threads' own malloc arenas, fresh pages every call
-    # (a page fault costs microseconds on a VM).
-    vertical = np.zeros((channels, w + weights.size), np.float32)
     smooth = np.empty((channels, h + 2, w + 2), np.float32)
-    for c in numba.prange(channels):
-        _gradient_at(stack[c], weights, at, out[0, c], out[1, c], vertical[c], smooth[c])
+    kernel = np.ascontiguousarray(weights, dtype=np.float32)
+    for c in range(channels):
+        cv2.sepFilter2D(
+            np.ascontiguousarray(stack[c], dtype=np.float32), cv2.CV_32F, kernel, kernel,
+            dst=smooth[c, 1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
+        )  # fmt: skip
+    _border_gradients(smooth, at, out)
+
+
+def _border_gradients_kernel(smooth, at, out):  # pragma: no cover - compiled
+    """Each (H + 2, W + 2) buffer's border continues its rows and columns linearly
+    (f[-1] = 2 f[0] - f[1]), so that np.gradient's one-sided differences at the image's borders
+    are central ones there too; then the central differences at ``at``."""
+    channels = smooth.shape[0]
+    h, w = smooth.shape[1] - 2, smooth.shape[2] - 2
+    two = np.float32(2.0)
+    half = np.float32(0.5)
+    stride = w + 2
+    for c in range(channels):
+        image = smooth[c]
+        for yy in range(1, h + 1):
+            row = image[yy]
+            if w == 1:
+                row[0] = row[2] = row[1]
+            else:
+                row[0] = two * row[1] - row[2]
+                row[w + 1] = two * row[w] - row[w - 1]
+        if h == 1:
+            image[0] = image[1]
+            image[2] = image[1]
+        else:
+            top, first, second = image[0], image[1], image[2]
+            bottom, last, before = image[h + 1], image[h], image[h - 1]
+            for xx in range(w + 2):
+                top[xx] = two * first[xx] - second[xx]
+                bottom[xx] = two * last[xx] - before[xx]
+        flat = image.reshape(-1)
+        out_x = out[0, c]
+        out_y = out[1, c]
+        for k in range(at.size):
+            i = at[k]
+            out_x[k] = half * (flat[i + 1] - flat[i - 1])
+            out_y[k] = half * (flat[i + stride] - flat[i - stride])
 
 
 def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cover - compiled
@@ -373,9 +355,7 @@ def polarity_keep(x, y, p, width, height, thin_on, fraction):  # pragma: no cove
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
-    _reflect = _jit(_reflect)
-    _gradient_at = _fast(_gradient_at_kernel)
-    gradients_at = ParallelKernel(_gradients_at_kernel, cache=True, nogil=True, fastmath=True)
+    _border_gradients = _fast(_border_gradients_kernel)
     pixel_pass = _jit(_pixel_pass_kernel)
     polarity_keep = _jit(polarity_keep)
     dilated_masks = _fast(_masks_kernel)
