@@ -1,0 +1,119 @@
+"""Where a deblur's time goes: each stage of a shipped model's ``Deblurrer.deblur`` timed per call.
+
+    tools/run.sh .venv/bin/python bench/bench_stages.py                       # fast, given c
+    tools/run.sh .venv/bin/python bench/bench_stages.py --model fast --estimate  # c estimated
+
+The ratio bench's input (one simulated 260 x 346 exposure, 89 k events, 14 timestamps; c = 0.27
+given unless ``--estimate``), one torch and numba thread by default. Each stage is a module-level
+function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
+call); a stage called inside another is counted in both (the head includes its sparse event
+input, the frame filter its noise estimate). Prints a table and writes
+bench/results/stages.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_ratio import FRAMES, exposure
+from common import machine_info
+
+import deblursr_core.deblurrer as deblurrer_module
+from deblursr_core import frame_noise, voxel
+from deblursr_core.compiled import numba
+from deblursr_core.network import layout_cpu, subpixel, unet
+
+# (label, owner, attribute): where each stage's function lives when deblur calls it
+STAGES = [
+    ('event tensor (Voxelizer)', voxel.Voxelizer, '__call__'),
+    ('threshold scaling of the event tensor', deblurrer_module, 'scale_event_tensor'),
+    ('ON/OFF threshold estimate', deblurrer_module, 'estimate_thresholds'),
+    ('frame read-noise filter (with its estimate)', deblurrer_module, 'denoise_frame'),
+    ('  frame read-noise estimate', frame_noise, 'estimate_frame_noise'),
+    ('backbone input pooling', layout_cpu, 'pooled_backbone_input'),
+    ('UNet backbone', unet.UNet, 'forward'),
+    ('sub-pixel head (with its sparse event input)', subpixel.SubpixelHead, 'forward'),
+    ('  sparse event input', layout_cpu, 'sparse_log1p_product'),
+    ('fused renderer', deblurrer_module.render_cpu, 'render_cells'),
+]
+
+
+def _wrap(owner: object, name: str, label: str, times: dict[str, list[float]]) -> Callable:
+    original = getattr(owner, name)
+
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            times[label].append(time.perf_counter() - start)
+
+    setattr(owner, name, timed)
+    return lambda: setattr(owner, name, original)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
+    parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
+    parser.add_argument('--threads', type=int, default=1)
+    parser.add_argument('--calls', type=int, default=30)
+    parser.add_argument('--out', default='bench/results/stages.json')
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if numba is not None:
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    sample = exposure()
+    window = tuple(int(t) for t in sample['exposure_ns'])
+    stamps = np.linspace(*window, FRAMES).astype(np.int64)
+    c = None if args.estimate else 0.27
+    model = deblurrer_module.Deblurrer.load(args.model)
+    model.warm_up()
+
+    def call() -> None:
+        model.deblur(sample['blurry'], sample['events'], window, stamps, contrast_threshold=c)
+
+    for _ in range(3):
+        call()
+    times: dict[str, list[float]] = collections.defaultdict(list)
+    undo = [_wrap(owner, name, label, times) for label, owner, name in STAGES]
+    totals = []
+    try:
+        for _ in range(args.calls):
+            start = time.perf_counter()
+            call()
+            totals.append(time.perf_counter() - start)
+    finally:
+        for restore in reversed(undo):
+            restore()
+    rows = [{'stage': 'the whole deblur', 'ms': statistics.median(totals) * 1e3, 'calls': 1.0}]
+    for label, _, _ in STAGES:
+        if times[label]:
+            per_call = len(times[label]) / args.calls
+            rows.append({
+                'stage': label,
+                'ms': statistics.median(times[label]) * 1e3 * per_call,
+                'calls': per_call,
+            })  # fmt: skip
+    print(f'{args.model}, 260x346, {FRAMES} frames, {args.threads} thread(s), '
+          f"c {'estimated' if args.estimate else 'given'}; median of {args.calls} calls")  # fmt: skip
+    print(f'{"stage":>48} {"ms":>7}')
+    for row in rows:
+        print(f'{row["stage"]:<48} {row["ms"]:7.2f}')
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    record = machine_info(model=args.model, estimate=args.estimate, threads=args.threads)
+    out.write_text(json.dumps({**record, 'rows': rows}, indent=2) + '\n')
+    print(f'wrote {out}')
+
+
+if __name__ == '__main__':
+    main()
