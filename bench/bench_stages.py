@@ -105,7 +105,7 @@ def main() -> None:
             })  # fmt: skip
     print(f'{args.model}, 260x346, {FRAMES} frames, {args.threads} thread(s), '
           f"c {'estimated' if args.estimate else 'given'}; median of {args.calls} calls")  # fmt: skip
-    print(f'{"stage":>48} {"ms":>7}')
+    print(f'{"stage":<48} {"ms":>7}')
     for row in rows:
         print(f'{row["stage"]:<48} {row["ms"]:7.2f}')
     out = Path(args.out)
