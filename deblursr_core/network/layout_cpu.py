@@ -267,8 +267,9 @@ def interleave_phases(
     H + 1, W + 1), phase 2a + b's channels at [(2a + b) cout, (2a + b + 1) cout)), after ReLU,
     with ``skip`` (1, C_s, 2H, 2W) after it in the channels: (1, cout + C_s, 2H, 2W) stored
     channels-last, in one compiled pass; None where the layout does not apply."""
-    tensors = (grid,) if skip is None else (grid, skip)
-    src = _pixel_last(grid) if usable(*tensors) else None
+    if not usable(*((grid,) if skip is None else (grid, skip))):
+        return None
+    src = _pixel_last(grid)
     near = None if skip is None else _pixel_last(skip)
     if src is None or (skip is not None and near is None):
         return None

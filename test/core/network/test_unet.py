@@ -54,3 +54,14 @@ def test_a_transposed_upsampling_and_training_keep_their_own_path() -> None:
     x = torch.randn(2, 5, 16, 16, requires_grad=True)
     net(x).sum().backward()  # the training path has gradients
     assert x.grad is not None and all(up._phases is None for up in net.decoder)
+
+
+def test_the_phase_kernels_under_bfloat16_autocast_take_torchs_copies() -> None:
+    # autocast gives the convs bfloat16 outputs: the compiled interleave (float32) steps aside
+    net = _unet()
+    x = torch.randn(1, 5, 24, 40).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad(), torch.autocast('cpu', dtype=torch.bfloat16):
+        phased = net(x).float()
+    with torch.enable_grad(), torch.autocast('cpu', dtype=torch.bfloat16):
+        plain = net(x).detach().float()
+    torch.testing.assert_close(phased, plain, rtol=0.05, atol=0.05)
