@@ -7,7 +7,7 @@ The ratio bench's input (one simulated 260 x 346 exposure, 89 k events, 14 times
 given unless ``--estimate``), one torch and numba thread by default. Each stage is a module-level
 function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
 call); a stage called inside another is counted in both (the head includes its sparse event
-input, the frame filter its noise estimate). Prints a table and writes
+input, the frame filter its noise estimate, the threshold estimate its kernels). Prints a table and writes
 bench/results/stages.json.
 """
 
@@ -27,7 +27,7 @@ from bench_ratio import FRAMES, exposure
 from common import machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
-from deblursr_core import frame_noise, voxel
+from deblursr_core import frame_noise, threshold_cpu, voxel
 from deblursr_core.compiled import numba
 from deblursr_core.network import layout_cpu, subpixel, unet
 
@@ -36,6 +36,14 @@ STAGES = [
     ('event tensor (Voxelizer)', voxel.Voxelizer, '__call__'),
     ('threshold scaling of the event tensor', deblurrer_module, 'scale_event_tensor'),
     ('ON/OFF threshold estimate', deblurrer_module, 'estimate_thresholds'),
+    ('  pass 1 over the events (pixel_pass)', threshold_cpu, 'pixel_pass'),
+    ("  the moving box's tables (box_tables)", threshold_cpu, 'box_tables'),
+    ('  pass 2 over the events (reference_stack)', threshold_cpu, 'reference_stack'),
+    ('  gradient images (gradients_at)', threshold_cpu, 'gradients_at'),
+    ('  level sums (level_sums)', threshold_cpu, 'level_sums'),
+    ('  basis values (basis_values)', threshold_cpu, 'basis_values'),
+    ('  basis images (basis_stack)', threshold_cpu, 'basis_stack'),
+    ('  energy evaluations (energy)', threshold_cpu, 'energy'),
     ('frame read-noise filter (with its estimate)', deblurrer_module, 'denoise_frame'),
     ('  frame read-noise estimate', frame_noise, 'estimate_frame_noise'),
     ('backbone input pooling', layout_cpu, 'pooled_backbone_input'),
