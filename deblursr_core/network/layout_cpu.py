@@ -22,8 +22,12 @@ to the backbone's multiple, with log1p(max(mean, 0)) of the event channels taken
 for the non-empty means only; torch makes a pooled copy of each, a clamp, a log1p, a
 concatenation and a padded copy.
 
-Both give what the torch ops give up to float32 rounding (``test/core/network/test_layout_cpu.py``
-compares them). The torch path stays for training, CUDA and tensors in other layouts.
+``space_to_depth`` is the frame group's layout (no log1p; zero or replicate padding), and
+``interleave_phases`` assembles the UNet decoder's upsampled map from its four phase outputs
+(``unet._Up``), with the ReLU and the skip concatenation in the same pass.
+
+All give what the torch ops give up to float32 rounding (``test/core/network/test_layout_cpu.py``
+and ``test_unet.py`` compare them). The torch path stays for training, CUDA and tensors in other layouts.
 """
 
 from __future__ import annotations
