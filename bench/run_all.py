@@ -39,6 +39,8 @@ BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     'model': ('bench_model.py', ['--threads', '2'], ['--threads', '2', '--repeats', '15']),
     # ratios to a ResNet-18 forward pass, 2 threads and 1 interleaved: the real-time targets
     'ratio': ('bench_ratio.py', ['--rounds', '5'], ['--rounds', '11']),
+    # where a deblur of the shipped fast model spends its time, 1 thread
+    'stages': ('bench_stages.py', [], ['--calls', '60']),
     'scaling': ('bench_scaling.py', ['--quick'], []),
     'train': (
         'bench_train.py',
@@ -153,6 +155,14 @@ def rows_ratio(d: dict) -> list[Row]:
     return out
 
 
+def rows_stages(d: dict) -> list[Row]:
+    c = 'c estimated' if d.get('estimate') else 'c given'
+    head = f'{d.get("model", "fast")}, {c}, {d.get("threads", 1)} thread(s)'
+    return [
+        ('stages', f'{head}: {r["stage"].strip()}', r['ms'], 'ms', '') for r in d.get('rows', [])
+    ]
+
+
 def rows_scaling(d: dict) -> list[Row]:
     out = []
     for r in d.get('rows', []):
@@ -214,6 +224,7 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'voxel': ('voxel.json', rows_voxel),
     'model': ('model.json', rows_model),
     'ratio': ('ratio.json', rows_ratio),
+    'stages': ('stages.json', rows_stages),
     'scaling': ('scaling.json', rows_scaling),
     'train': ('train.json', rows_train),
     'node': ('node.json', rows_node),
