@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import gc
 import os
 import sys
 import threading
@@ -576,6 +577,19 @@ class DeblurNode(Node):
 GIL_SWITCH_INTERVAL_S = 0.0002
 
 
+def freeze_startup_heap() -> None:
+    """Move every object alive after start-up out of the garbage collector's reach. A loaded
+    model, torch, numba and rclpy leave about 260 k tracked objects; a full collection over them
+    took 112-147 ms, with every thread stopped at the GIL. The collector starts one when the
+    long-lived objects have grown by a quarter (rare once running: none in 40 s of
+    `bags/davis346_cars` at 25 Hz, two during start-up), and a long run churns enough for one
+    now and then. After ``gc.freeze()`` a full collection visits only what was made since (under
+    0.01 ms after start-up). Frozen objects are still freed by reference counting; only their
+    reference cycles stay."""
+    gc.collect()
+    gc.freeze()
+
+
 def make_executor(kind: str, context: Any) -> Any:
     """The node's executor. 'events': rclpy's EventsExecutor (experimental in Jazzy, C++). The
     SingleThreadedExecutor rebuilds its wait set in Python on every wake-up; py-spy found that
@@ -618,6 +632,7 @@ def main(args: list[str] | None = None) -> int:
             # threads contending for the GIL with the inference worker). See make_executor.
             executor = make_executor(node.params.executor, node.context)
             executor.add_node(node)
+            freeze_startup_heap()  # the model is loaded and warm: no full collection over it
             spin_until_shutdown(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -16,6 +16,7 @@ the replay waits for the last frame's answers the same way.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import signal
 import sys
@@ -457,6 +458,11 @@ def _run_ros(
             selected = passes.pop() if passes else read_bag(args.bag)[1]
             return (m for m in selected if m.topic in publishers)
 
+        # the bag's messages and rclpy out of the collector's reach (deblursr_ros.node's
+        # freeze_startup_heap): a full collection over them stalled the replay for 40 ms once in
+        # a 40 s replay of bags/davis346_cars, a burst of late frames for the node
+        gc.collect()
+        gc.freeze()
         stats = replay(
             messages,
             publish,

@@ -634,3 +634,17 @@ def test_a_scale_no_shipped_model_renders_is_named_and_the_node_stays_up(node_ha
         lambda: harness.node.counts()[1].get('inference_error') == 2, 20, 'two skipped windows'
     )
     assert harness.received() == [] and harness.node.windows_processed == 0
+
+
+def test_the_startup_heap_is_moved_out_of_the_collectors_reach() -> None:
+    import gc
+
+    from deblursr_ros.node import freeze_startup_heap
+
+    before = gc.get_freeze_count()
+    alive = [[i] for i in range(1000)]  # tracked containers, alive at start-up
+    try:
+        freeze_startup_heap()
+        assert gc.get_freeze_count() >= before + len(alive)
+    finally:
+        gc.unfreeze()  # the rest of the test session collects as usual
