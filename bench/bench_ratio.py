@@ -7,8 +7,8 @@ Milliseconds move with the machine and with whatever else runs on it; a ratio to
 yardstick measured beside it moves far less. The yardstick: ResNet-18 (torchvision layout,
 random weights, eval, batch 1, 224 x 224, plain torch; bench/resnet18.py). Each round runs, for
 each torch thread count in turn, the yardstick and then every case once; a case's ratio is the
-median over the rounds of (case / the yardstick of its round). numba's kernels get the same
-thread count. The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the
+median over the rounds of (case / the yardstick of its round). numba's kernels and OpenCV's
+filters get the same thread count. The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the
 same seed every run) with 14 timestamps across it.
 
 Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames, estimating the
@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from common import machine_info
@@ -159,9 +160,11 @@ def _stream_case(blurry, events, window, stamps) -> Callable:
 
 
 def set_threads(threads: int) -> None:
+    """torch's, numba's and OpenCV's threads (OpenCV's filters take one per core unless told)."""
     torch.set_num_threads(threads)
     if numba is not None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    cv2.setNumThreads(threads)
 
 
 def measure(cases: dict[str, Callable], threads: list[int], rounds: int) -> list[dict]:

@@ -4,8 +4,8 @@
     tools/run.sh .venv/bin/python bench/bench_stages.py --model fast --estimate  # c estimated
 
 The ratio bench's input (one simulated 260 x 346 exposure, 89 k events, 14 timestamps; c = 0.27
-given unless ``--estimate``), one torch and numba thread by default. Each stage is a module-level
-function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
+given unless ``--estimate``), one torch, numba and OpenCV thread by default. Each stage is a
+module-level function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
 call); a stage called inside another is counted in both (the head includes its sparse event
 input, the frame filter its noise estimate, the threshold estimate its kernels). Prints a table and writes
 bench/results/stages.json.
@@ -22,13 +22,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
-from bench_ratio import FRAMES, exposure
+from bench_ratio import FRAMES, exposure, set_threads
 from common import machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
 from deblursr_core import frame_noise, threshold_cpu, voxel
-from deblursr_core.compiled import numba
 from deblursr_core.network import layout_cpu, subpixel, unet
 
 # (label, owner, attribute): where each stage's function lives when deblur calls it
@@ -76,9 +74,7 @@ def main() -> None:
     parser.add_argument('--calls', type=int, default=30)
     parser.add_argument('--out', default='bench/results/stages.json')
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    if numba is not None:
-        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    set_threads(args.threads)
     sample = exposure()
     window = tuple(int(t) for t in sample['exposure_ns'])
     stamps = np.linspace(*window, FRAMES).astype(np.int64)

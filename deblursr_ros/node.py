@@ -121,7 +121,13 @@ class DeblurNode(Node):
             # num_threads 0 with several workers: torch's default (one per core) split between
             # them, so that two workers on 2 cores do not run 4 threads
             per_worker = torch.get_num_threads() // p.inference_workers
-            torch.set_num_threads(p.num_threads if p.num_threads > 0 else max(1, per_worker))
+            threads = p.num_threads if p.num_threads > 0 else max(1, per_worker)
+            torch.set_num_threads(threads)
+            # OpenCV's filters (the frame's read-noise filter, the threshold estimate's Gaussian)
+            # run on a pool of their own, one thread per core unless told: the same count
+            import cv2
+
+            cv2.setNumThreads(threads)
         self.model = model if model is not None else load_model_for(p)
         # The model of the output scale now, not on the first window. Where none renders it the
         # node says so and stays up: every window is then skipped with the same error.
