@@ -287,8 +287,9 @@ class NodeParams:
     )
     num_threads: int = _p(
         0,
-        'torch intra-op threads for inference, in each inference worker (0 = torch default: '
-        'one per core, divided between the inference workers)',
+        'torch intra-op threads for inference, in each inference worker, and as many for '
+        "OpenCV's filters (0 = torch default: one per core, divided between the inference "
+        'workers)',
         low=0,
         high=256,
     )
