@@ -191,24 +191,46 @@ def _gather_kernel(
 
 
 def _accumulate_kernel(pointers, columns, values, weight_t, relu, x):  # pragma: no cover
-    # Row views, not x[p, d] / weight_t[row, d]: numba checks an index computed from data for a
-    # negative value, and that check per element kept LLVM from vectorizing the inner loop.
+    # Each pixel's hidden vector summed in a scratch row, two cells a pass (one load and store of
+    # the row per two weight rows): 1.6 -> 0.8 ms for `fast`'s 122 k cells. Row views, not
+    # x[p, d] / weight_t[row, d]: numba checks an index computed from data for a negative value,
+    # and that check per element kept LLVM from vectorizing the inner loops.
     pixels, hidden = x.shape
+    acc = np.empty(hidden, np.float32)
+    zero = np.float32(0.0)
     for p in range(pixels):
+        lo = pointers[p]
+        hi = pointers[p + 1]
+        if lo == hi and not relu:
+            continue
         out = x[p]
-        for j in range(pointers[p], pointers[p + 1]):
-            value = values[j]
-            row = weight_t[columns[j]]
+        for d in range(hidden):
+            acc[d] = out[d]
+        j = lo
+        while j + 1 < hi:
+            v0 = values[j]
+            v1 = values[j + 1]
+            r0 = weight_t[columns[j]]
+            r1 = weight_t[columns[j + 1]]
             for d in range(hidden):
-                out[d] += value * row[d]
+                acc[d] += v0 * r0[d] + v1 * r1[d]
+            j += 2
+        if j < hi:
+            v0 = values[j]
+            r0 = weight_t[columns[j]]
+            for d in range(hidden):
+                acc[d] += v0 * r0[d]
         if relu:
             for d in range(hidden):
-                out[d] = max(out[d], np.float32(0.0))
+                out[d] = max(acc[d], zero)
+        else:
+            for d in range(hidden):
+                out[d] = acc[d]
 
 
 if AVAILABLE:
     _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
-    _accumulate = numba.njit(cache=True, nogil=True)(_accumulate_kernel)
+    _accumulate = numba.njit(cache=True, nogil=True, error_model='numpy')(_accumulate_kernel)
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
     _phases = numba.njit(cache=True, nogil=True)(_phases_kernel)
     _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
