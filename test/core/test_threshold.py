@@ -51,17 +51,19 @@ def _exact(c_pos: float, c_neg: float, index: int) -> float:
     return energy_threshold(*_sample(c_pos, c_neg, index))
 
 
+@pytest.mark.parametrize('sigma', [SMOOTHING, threshold.SENSOR_SMOOTHING])
 @pytest.mark.parametrize('shape', [(1, 1), (1, 6), (5, 1), (2, 3), (9, 7), (40, 50)])
-def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape) -> None:
+def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigma) -> None:
+    # the sensor's sigma reaches 5 pixels: past the border of the smaller images, reflected again
     rng = np.random.default_rng(0)
     image = rng.random(shape, dtype=np.float32)
     h, w = shape
     yy, xx = np.mgrid[:h, :w]
     at = ((yy + 1) * (w + 2) + xx + 1).ravel().astype(np.int32)  # the padded box's indices
     out = np.empty((2, 1, at.size), np.float32)
-    weights = threshold.gaussian_weights(SMOOTHING).astype(np.float32)
+    weights = threshold.gaussian_weights(sigma).astype(np.float32)
     threshold_cpu.gradients_at(image[None], weights, at, out)
-    smooth = gaussian_filter(image.astype(np.float64), SMOOTHING)
+    smooth = gaussian_filter(image.astype(np.float64), sigma)
     gx = np.gradient(smooth, axis=1) if w > 1 else np.zeros_like(smooth)
     gy = np.gradient(smooth, axis=0) if h > 1 else np.zeros_like(smooth)
     np.testing.assert_allclose(out[0, 0], gx.ravel(), atol=1e-6)
