@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_core.compiled import numba
+
 __all__ = [
     'INPUT_ENCODINGS',
     'LUMA_WEIGHTS',
@@ -130,6 +132,48 @@ def image_to_luminance(msg: Any) -> NDArray[np.float32]:
     return np.clip(lum / np.float32(full_scale), 0.0, 1.0).astype(np.float32, copy=False)
 
 
+def _quantize_numpy(arr: NDArray, dtype_str: str, full_scale: float) -> NDArray:
+    """[0, 1] clipped (NaN -> 0), times ``full_scale`` and rounded to the nearest level (half to
+    even) where it is not 1, as ``dtype_str``: the reference of the compiled pass."""
+    # fmax / fmin return the number where the other operand is NaN: NaN becomes 0 in one pass
+    values = np.fmax(arr.astype(np.float32, copy=False), np.float32(0.0))
+    np.fmin(values, np.float32(1.0), out=values)
+    if full_scale != 1.0:
+        values *= np.float32(full_scale)
+        np.rint(values, out=values)
+    return values.astype(dtype_str)
+
+
+def _quantize_kernel(src, full_scale, out):  # pragma: no cover - compiled
+    flat = src.reshape(-1)
+    dst = out.reshape(-1)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    for i in range(flat.size):
+        value = flat[i]
+        value = min(value if value > zero else zero, one)  # NaN fails the test: 0
+        if full_scale != one:
+            value = np.rint(value * full_scale)
+        dst[i] = value
+
+
+_quantize_compiled = (
+    numba.njit(cache=True, nogil=True)(_quantize_kernel) if numba is not None else None
+)
+
+
+def _quantize(arr: NDArray, dtype_str: str, full_scale: float) -> NDArray:
+    """``_quantize_numpy`` in one compiled pass where numba is there (a window's 14 frames at
+    346 x 260: numpy's five passes took 1.8 ms)."""
+    dtype = np.dtype(dtype_str)
+    if _quantize_compiled is None or not dtype.isnative:
+        return _quantize_numpy(arr, dtype_str, full_scale)
+    src = np.ascontiguousarray(arr, dtype=np.float32)
+    out = np.empty(src.shape, dtype)
+    _quantize_compiled(src, np.float32(full_scale), out)
+    return out
+
+
 def luminance_to_fields(image: NDArray[np.floating], encoding: str) -> ImageFields:
     """Convert (H, W) luminance in [0, 1] to Image fields in mono8, mono16 or 32FC1
     (little-endian).
@@ -143,8 +187,8 @@ def luminance_to_fields(image: NDArray[np.floating], encoding: str) -> ImageFiel
 
 
 def luminance_stack_to_fields(frames: NDArray[np.floating], encoding: str) -> list[ImageFields]:
-    """``luminance_to_fields`` of every frame of an (N, H, W) stack, converted in one pass
-    (a window's 14 frames: about half the time of 14 separate conversions)."""
+    """``luminance_to_fields`` of every frame of an (N, H, W) stack, converted in one pass (a
+    window's 14 frames at 346 x 260, mono8: 0.25 ms compiled, 1.8 with numpy's passes)."""
     if encoding not in _OUTPUT:
         raise ImageError(
             f'unsupported output encoding {encoding!r}: expected one of '
@@ -154,13 +198,7 @@ def luminance_stack_to_fields(frames: NDArray[np.floating], encoding: str) -> li
     if arr.ndim != 3 or arr.size == 0:
         raise ImageError(f'expected a non-empty (N, H, W) stack of images, got shape {arr.shape}')
     dtype_str, full_scale = _OUTPUT[encoding]
-    # fmax / fmin return the number where the other operand is NaN: NaN becomes 0 in one pass
-    values = np.fmax(arr.astype(np.float32, copy=False), np.float32(0.0))
-    np.fmin(values, np.float32(1.0), out=values)
-    if full_scale != 1.0:
-        values *= np.float32(full_scale)
-        np.rint(values, out=values)
-    pixels = values.astype(dtype_str)
+    pixels = _quantize(arr, dtype_str, full_scale)
     _, height, width = pixels.shape
     return [
         ImageFields(

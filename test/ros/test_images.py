@@ -200,3 +200,28 @@ def test_an_rclpy_image_message_converts_the_same_as_a_plain_object(gray8: np.nd
     )
     msg.data = plain.data
     np.testing.assert_array_equal(image_to_luminance(msg), image_to_luminance(plain))
+
+
+@pytest.mark.parametrize('encoding', ['mono8', 'mono16', '32FC1'])
+def test_the_compiled_conversion_is_byte_equal_to_numpys(encoding: str) -> None:
+    from deblursr_ros import images
+
+    if images._quantize_compiled is None:
+        pytest.skip('numba is not installed')
+    rng = np.random.default_rng(5)
+    frames = rng.uniform(-0.2, 1.2, (3, 40, 64)).astype(np.float32)
+    # values that land on a half level after scaling (ties go to the even level), and the
+    # non-finite ones
+    levels = np.arange(0, 255, dtype=np.float32)
+    halves = ((levels + np.float32(0.5)) / np.float32(255))[::5]
+    frames[0, 0, : halves.size] = halves
+    frames[1, 0, :3] = np.nan, np.inf, -np.inf
+    dtype_str, full_scale = images._OUTPUT[encoding]
+    compiled = images._quantize(frames, dtype_str, full_scale)
+    expected = images._quantize_numpy(frames, dtype_str, full_scale)
+    assert compiled.dtype == expected.dtype
+    assert compiled.tobytes() == expected.tobytes()
+    # float64 input: converted to float32 first, as the numpy path does
+    assert images._quantize(frames.astype(np.float64), dtype_str, full_scale).tobytes() == (
+        expected.tobytes()
+    )
