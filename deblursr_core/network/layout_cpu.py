@@ -258,21 +258,6 @@ def usable(*tensors: torch.Tensor) -> bool:
     )
 
 
-def space_to_depth_log1p(x: torch.Tensor, scale: int) -> torch.Tensor | None:
-    """log1p of ``space_to_depth_last(x, scale)`` (zero padding) for a channels-last (1, C, H, W)
-    tensor, as (1, ceil(H/s), ceil(W/s), s*s*C); None where the layout does not apply."""
-    src = _pixel_last(x) if usable(x) else None
-    if src is None:
-        return None
-    h, w, c = src.shape
-    out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
-    _s2d(src, scale, False, out)
-    flat = out.reshape(-1)
-    # log1p(0) = 0: the padding stays zero
-    log1p_in_place(flat, np.empty(flat.size, np.float32), np.empty(flat.size, np.int32))
-    return torch.from_numpy(out)[None]
-
-
 def space_to_depth(x: torch.Tensor, scale: int, mode: str) -> torch.Tensor | None:
     """``subpixel.space_to_depth_last(x, scale, mode)`` ('constant' or 'replicate') for a
     channels-last (1, C, H, W) tensor in one compiled pass (torch's copy through the 6-d
@@ -284,6 +269,18 @@ def space_to_depth(x: torch.Tensor, scale: int, mode: str) -> torch.Tensor | Non
     out = np.empty((-(-h // scale), -(-w // scale), scale * scale * c), np.float32)
     _s2d(src, scale, mode == 'replicate', out)
     return torch.from_numpy(out)[None]
+
+
+def space_to_depth_log1p(x: torch.Tensor, scale: int) -> torch.Tensor | None:
+    """log1p of ``space_to_depth_last(x, scale)`` (zero padding) for a channels-last (1, C, H, W)
+    tensor, as (1, ceil(H/s), ceil(W/s), s*s*C); None where the layout does not apply."""
+    cells = space_to_depth(x, scale, 'constant')
+    if cells is None:
+        return None
+    flat = cells.numpy().reshape(-1)
+    # log1p(0) = 0: the padding stays zero
+    log1p_in_place(flat, np.empty(flat.size, np.float32), np.empty(flat.size, np.int32))
+    return cells
 
 
 def interleave_phases(
