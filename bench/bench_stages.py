@@ -38,7 +38,7 @@ STAGES = [
     ("  the moving box's tables (box_tables)", threshold_cpu, 'box_tables'),
     ('  pass 2 over the events (reference_stack)', threshold_cpu, 'reference_stack'),
     ('  gradient images (gradients_at)', threshold_cpu, 'gradients_at'),
-    ('  level sums (level_sums)', threshold_cpu, 'level_sums'),
+    ('  level sums and their logs (log_level_sums)', threshold_cpu, 'log_level_sums'),
     ('  basis values (basis_values)', threshold_cpu, 'basis_values'),
     ('  basis images (basis_stack)', threshold_cpu, 'basis_stack'),
     ('  energy evaluations (energy)', threshold_cpu, 'energy'),

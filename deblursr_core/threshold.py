@@ -19,7 +19,10 @@ of exp(c n) and a multiply-add per level, not an exp per event. All of it on the
 bounding box; the kernels are in ``threshold_cpu.py``.
 
 The search is EDI's: a grid in log c, then golden-section steps between the best value's
-neighbours (phi interpolated, cubic in log c, between the grid's values).
+neighbours (phi interpolated, cubic in log c, between the grid's values). The models' estimate
+(``estimate_thresholds``: a wider Gaussian for a real sensor's noise) sums its energy over a
+quarter of the moving pixels and cuts its Gaussian shorter (``SENSOR_ENERGY_STEP``,
+``SENSOR_TRUNCATE``): 0.7x the time, the same accuracy on a validation grid.
 
 Agreement with the exact energy search, measured on simulated exposures (thresholds 0.1-0.5,
 ON != OFF): the same c within 1-2 % in the median; they part by up to about 25 % where a dark
@@ -41,7 +44,9 @@ from deblursr_core.events import time_index
 
 __all__ = [
     'C_RANGE',
+    'SENSOR_ENERGY_STEP',
     'SENSOR_SMOOTHING',
+    'SENSOR_TRUNCATE',
     'balance_polarities',
     'estimate_contrast_threshold',
     'estimate_thresholds',
@@ -67,6 +72,18 @@ REFINEMENTS = 4  # golden-section steps between the grid neighbours of the best 
 # then the parabola through the best three points
 INTERPOLATION_POINTS = 4  # grid values of phi(c) in its Lagrange interpolation (cubic in log c)
 RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, the exact one)
+# The sensor estimate's energy sums run over the moving pixels on every SENSOR_ENERGY_STEP-th row
+# and column of the frame: its gradients, smoothed over 1.2 pixels, vary slowly enough that a
+# quarter of the pixels estimates the sums' ratio as well as all of them (measured on a validation
+# grid of 11 sensor and motion conditions, 66 exposures: rms log error of the models' estimate
+# 0.197 on every 2nd, 0.196 on all; bench/threshold_accuracy.py) for a quarter of the energy's and
+# the gradients' sampling. EDI's sigma of 0.7 does not: on every 2nd pixel its estimate moved by
+# over 2 % on exact scenes, so EDI's search takes every pixel.
+SENSOR_ENERGY_STEP = 2
+# and its Gaussian is cut at 2.5 sigma (7 taps at 1.2 instead of scipy's 11 at 4 sigma: the taps
+# left out hold 0.3 % of its weight; the same rms log error, 0.197, on that grid), a third less
+# filtering for each of its 14 images
+SENSOR_TRUNCATE = 2.5
 MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
 # c_off / c_on from the event counts: ratios within this factor of 1 are read as 1 (scenes that
 # darken or brighten during an exposure tilt the counts by up to about 1.4 on symmetric sensors:
@@ -76,9 +93,9 @@ POLARITY_RATIO_RANGE = (1.0 / 3.0, 3.0)
 MIN_EVENTS_PER_POLARITY = 100
 
 
-def gaussian_weights(sigma: float) -> NDArray[np.float64]:
-    """scipy.ndimage.gaussian_filter's 1-D kernel (truncate 4)."""
-    radius = int(4.0 * sigma + 0.5)
+def gaussian_weights(sigma: float, truncate: float = 4.0) -> NDArray[np.float64]:
+    """scipy.ndimage.gaussian_filter's 1-D kernel (its default truncate: 4 sigma)."""
+    radius = int(truncate * sigma + 0.5)
     x = np.arange(-radius, radius + 1, dtype=np.float64)
     weights = np.exp(-0.5 * x * x / (sigma * sigma))
     return weights / weights.sum()
@@ -86,7 +103,8 @@ def gaussian_weights(sigma: float) -> NDArray[np.float64]:
 
 class _Problem:
     """The c-independent parts of the energy, on the moving pixels' bounding box: the M moving
-    pixels (``padded``: flat indices in the box padded by one pixel) with their reference bits,
+    pixels on every ``step``-th row and column (``padded``: flat indices in the box padded by
+    one pixel) with their reference bits,
     A and D_r (R, M) there; the P pixels of the box with events (box-flat ``local``): beta, top
     level, histogram (``hist[offset[k]:offset[k + 1]]``: levels top - extent + 1 .. top)."""
 
@@ -98,13 +116,15 @@ class _Problem:
         t1: int,
         references: int,
         smoothing: float = SMOOTHING,
+        step: int = 1,
+        truncate: float = 4.0,
     ):
         h, w = frame.shape
         t, x, y, p = window['t'], window['x'], window['y'], window['p']
         snap, win_lo, win_hi = _reference_indices(t, references)
         state = kernels.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
         grown = kernels.dilated_masks(state, h, w, MASK_MARGIN)
-        self.weights = gaussian_weights(smoothing).astype(np.float32)
+        self.weights = gaussian_weights(smoothing, truncate).astype(np.float32)
         moving_rows = np.flatnonzero((grown >> 15).any(axis=1))
         self.padded = np.empty(0, np.int32)
         if moving_rows.size == 0:
@@ -116,7 +136,7 @@ class _Problem:
         x0, x1 = max(moving_cols[0] - reach, 0), min(moving_cols[-1] + 1 + reach, w)
         self.shape = (int(y1 - y0), int(x1 - x0))
         box = np.array([y0, y1, x0, x1], np.int64)
-        tables = kernels.box_tables(state, grown, frame, box, LOG_EPS)
+        tables = kernels.box_tables(state, grown, frame, box, LOG_EPS, step)
         self.padded, self.bits, self.local, pixel_of, self.beta, self.top, start = tables[:7]
         self.offset, cursor = tables[7:]
         log_frame = np.log(frame[y0:y1, x0:x1] + np.float32(LOG_EPS))
@@ -135,7 +155,7 @@ class _Problem:
         nearly of low rank; its leading singular vectors give the weights, the pixels'
         coordinates on them the images whose smoothed gradients are the basis."""
         cs = np.ascontiguousarray(cs, np.float64)
-        log_sums = np.log(kernels.level_sums(self.hist, self.offset, cs))  # numpy: vectorized
+        log_sums = kernels.log_level_sums(self.hist, self.offset, cs)
         values, gram = kernels.basis_values(log_sums, cs, self.beta, self.top)
         _, vectors = np.linalg.eigh(gram)  # ascending
         weights = np.ascontiguousarray(vectors[:, ::-1][:, : min(rank, cs.size)])  # (C, Q)
@@ -196,6 +216,8 @@ def estimate_contrast_threshold(
     references: int = REFERENCES,
     refinements: int = REFINEMENTS,
     smoothing: float = SMOOTHING,
+    energy_step: int = 1,
+    truncate: float = 4.0,
 ) -> float:
     """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
 
@@ -203,8 +225,10 @@ def estimate_contrast_threshold(
     (EVENT_DTYPE, inside [t0_ns, t1_ns], validated). The search: ``candidates`` log-spaced
     values over ``c_range``, then ``refinements`` golden-section steps between the best one's
     neighbours, on ``references`` latent frames, the energy's Gaussian of ``smoothing`` pixels
-    (EDI's; ``SENSOR_SMOOTHING`` for a real sensor's noise). Where nothing moves every c gives the blurry
-    frame: then the geometric mean of ``c_range``. Without numba: the exact energy search
+    (EDI's; ``SENSOR_SMOOTHING`` for a real sensor's noise) cut at ``truncate`` sigmas, its
+    sums over the moving pixels on every ``energy_step``-th row and column
+    (``SENSOR_TRUNCATE`` and ``SENSOR_ENERGY_STEP`` with the sensor's sigma). Where nothing moves every c gives the blurry frame: then the geometric mean of
+    ``c_range``. Without numba: the exact energy search
     (``edi.energy_threshold``, about 100x slower)."""
     low, high = c_range
     if not 0 < low < high:
@@ -225,6 +249,10 @@ def estimate_contrast_threshold(
         )
     if not smoothing > 0:
         raise InputError(f'smoothing must be a positive sigma in pixels, got {smoothing!r}')
+    if not (isinstance(energy_step, int) and energy_step >= 1):
+        raise InputError(f'energy_step must be an integer >= 1, got {energy_step!r}')
+    if not truncate > 0:
+        raise InputError(f'truncate must be a positive number of sigmas, got {truncate!r}')
     problem = _Problem(
         np.ascontiguousarray(frame, np.float32),
         window,
@@ -232,6 +260,8 @@ def estimate_contrast_threshold(
         int(t1_ns),
         references,
         smoothing,
+        energy_step,
+        truncate,
     )
     if problem.padded.size == 0:
         return neutral
@@ -305,6 +335,8 @@ def estimate_thresholds(
     t0_ns: int,
     t1_ns: int,
     smoothing: float = SENSOR_SMOOTHING,
+    energy_step: int = SENSOR_ENERGY_STEP,
+    truncate: float = SENSOR_TRUNCATE,
     **search: Any,
 ) -> tuple[float, float]:
     """(c_on, c_off) for this exposure: their ratio from the event counts (``polarity_ratio``),
@@ -313,7 +345,16 @@ def estimate_thresholds(
     the thinned polarity's kept events. With a ratio of 1 this is the symmetric estimate."""
     ratio = polarity_ratio(window)
     balanced = balance_polarities(window, ratio, frame.shape)
-    c = estimate_contrast_threshold(frame, balanced, t0_ns, t1_ns, smoothing=smoothing, **search)
+    c = estimate_contrast_threshold(
+        frame,
+        balanced,
+        t0_ns,
+        t1_ns,
+        smoothing=smoothing,
+        energy_step=energy_step,
+        truncate=truncate,
+        **search,
+    )
     if ratio > 1.0:  # ON thinned: c is c_off
         return c / ratio, c
     return c, c * ratio

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from deblursr_core.compiled import numba  # the workqueue threading layer
+from deblursr_core.vector_math import log_in_place
 
 __all__ = [
     'AVAILABLE',
@@ -23,7 +24,7 @@ __all__ = [
     'dilated_masks',
     'energy',
     'gradients_at',
-    'level_sums',
+    'log_level_sums',
     'pixel_pass',
     'polarity_keep',
     'reference_stack',
@@ -142,9 +143,10 @@ def _masks_kernel(state, height, width, margin):  # pragma: no cover - compiled
     return grown
 
 
-def _box_tables_kernel(state, grown, frame, box, eps):  # pragma: no cover - compiled
-    """Inside the box (y0, y1, x0, x1): the moving pixels (flat indices in the box padded by one
-    pixel) and their window bits; the pixels with events (box-flat and frame-flat indices),
+def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover - compiled
+    """Inside the box (y0, y1, x0, x1): the moving pixels on the frame's lattice of every
+    ``step``-th row and column (flat indices in the box padded by one pixel) and their window
+    bits; the pixels with events (box-flat and frame-flat indices),
     their beta = B / (B + eps), top level, histogram slots (``offset``) and the slot of level
     0; the frame-wide ``cursor`` (that slot; -1 outside the box)."""
     h, w = frame.shape
@@ -152,9 +154,14 @@ def _box_tables_kernel(state, grown, frame, box, eps):  # pragma: no cover - com
     bw = x1 - x0
     m = 0
     events = 0
+    on_column = np.zeros(x1 - x0, np.bool_)  # the lattice's columns, without a division a pixel
+    for xx in range(x0 + (step - x0 % step) % step, x1, step):
+        on_column[xx - x0] = True
     for yy in range(y0, y1):
+        on_row = yy % step == 0
         for xx in range(x0, x1):
-            m += np.int64(grown[yy, xx] >> 15)
+            if on_row and on_column[xx - x0]:
+                m += np.int64(grown[yy, xx] >> 15)
             events += np.int64(state[yy * w + xx, 3] & 3 > 0)
     padded = np.empty(m, np.int32)  # moving pixels, flat in the (bh + 2, bw + 2) padded box
     bits = np.empty(m, np.uint16)
@@ -169,9 +176,10 @@ def _box_tables_kernel(state, grown, frame, box, eps):  # pragma: no cover - com
     i = 0
     k = 0
     for yy in range(y0, y1):
+        on_row = yy % step == 0
         for xx in range(x0, x1):
             here = (yy - y0) * bw + (xx - x0)
-            if grown[yy, xx] >> 15:
+            if on_row and on_column[xx - x0] and grown[yy, xx] >> 15:
                 bits[i] = grown[yy, xx] & np.uint16(0x7FFF)
                 padded[i] = (yy - y0 + 1) * (bw + 2) + (xx - x0 + 1)
                 i += 1
@@ -238,9 +246,9 @@ def _reference_stack_kernel(
     return hist, stack
 
 
-def _sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
-    """(C, P): sum over pixel k's levels l of h_l exp(c (l - top_k)) for each c, m_c without its
-    largest factor exp(c top) (every term is <= 1)."""
+def _log_sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
+    """(C, P): the log of the sum over pixel k's levels l of h_l exp(c (l - top_k)) for each c,
+    log m_c without its largest term c top (every term of the sum is <= 1)."""
     count = cs.size
     span = 1
     for k in range(offset.size - 1):
@@ -261,6 +269,10 @@ def _sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
                 acc[i] += share * row[i]
         for i in range(count):
             sums[i, k] = max(acc[i], 1e-37)
+    scratch = np.empty(offset.size - 1, np.float32)
+    bits = np.empty(offset.size - 1, np.int32)
+    for i in range(count):
+        log_in_place(sums[i], scratch, bits)
     return sums
 
 
@@ -362,7 +374,7 @@ if AVAILABLE:
     box_tables = _jit(_box_tables_kernel)
     _level_pass = _jit(_level_pass_kernel)
     reference_stack = _jit(_reference_stack_kernel)
-    level_sums = _fast(_sums_kernel)
+    log_level_sums = _fast(_log_sums_kernel)
     basis_values = _fast(_values_kernel)
     basis_stack = _fast(_project_kernel)
     energy = _fast(_energy_kernel)

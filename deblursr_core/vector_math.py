@@ -1,7 +1,7 @@
-"""exp and log1p over float32 arrays, written for LLVM to vectorize inside numba kernels.
+"""exp, log and log1p over float32 arrays, written for LLVM to vectorize inside numba kernels.
 
 numba calls libm once per value for ``np.exp`` / ``math.log1p`` (10-20 ns each), and numpy's
-float32 exp and log1p are vectorized only with AVX-512 (about 3 and 5 ns a value on an AVX2
+float32 exp, log and log1p are vectorized only with AVX-512 (about 3 and 5 ns a value on an AVX2
 CPU). These are Cephes' expf and logf (S. L. Moshier, Cephes Math Library: polynomial
 coefficients from ``expf.c`` and ``logf.c``), relative error about 1e-7, each as plain loops of
 arithmetic: the power of two and the exponent are made and read through an int32 view of float32
@@ -16,7 +16,7 @@ import numpy as np
 
 from deblursr_core.compiled import numba
 
-__all__ = ['AVAILABLE', 'exp_shifted', 'log1p_in_place']
+__all__ = ['AVAILABLE', 'exp_shifted', 'log1p_in_place', 'log_in_place']
 
 AVAILABLE = numba is not None
 
@@ -57,21 +57,18 @@ def _exp_shifted(values, shift, out, bits):  # pragma: no cover - compiled
         out[x] *= scales[x]
 
 
-def _log1p_in_place(values, scratch, bits):  # pragma: no cover - compiled
-    """values = log1p(values) for finite float32 values >= 0. ``scratch`` (float32) and ``bits``
-    (int32) of the same length. Goldberg's form, log(u) x / (u - 1) with u = 1 + x rounded,
-    keeps the small values' relative accuracy that log(1 + x) loses."""
+def _log_of_bits(bits, scratch):  # pragma: no cover - compiled
+    """The float32 values that ``bits`` (int32) holds, positive and normal, replaced by their
+    natural logs; ``scratch``: float32 of the same length."""
     q0, q1, q2, q3, q4, q5, q6, q7, q8 = _LOG_POLY
     one = np.float32(1.0)
     half = np.float32(0.5)
     mantissa = bits.view(np.float32)
-    for i in range(values.size):
-        mantissa[i] = values[i] + one  # u, read back as its bits below
-    for i in range(values.size):
+    for i in range(bits.size):
         word = bits[i]
         scratch[i] = np.float32((word >> np.int32(23)) - np.int32(127))  # the exponent
         bits[i] = (word & np.int32(0x007FFFFF)) | np.int32(0x3F800000)  # mantissa in [1, 2)
-    for i in range(values.size):
+    for i in range(bits.size):
         m = mantissa[i]
         e = scratch[i]
         low = m < _SQRT_HALF + _SQRT_HALF  # m in [1, sqrt 2): keep, else halve it
@@ -83,19 +80,49 @@ def _log1p_in_place(values, scratch, bits):  # pragma: no cover - compiled
             ((((((q0 * f + q1) * f + q2) * f + q3) * f + q4) * f + q5) * f + q6) * f + q7
         ) * f + q8
         y = y * f * z + e * _LN2_LOW - half * z
-        log_u = f + y + e * _LN2_HIGH
+        mantissa[i] = f + y + e * _LN2_HIGH
+
+
+def _log_in_place(values, scratch, bits):  # pragma: no cover - compiled
+    """values = log(values) for positive normal float32 values (>= 1.2e-38). ``scratch``
+    (float32) and ``bits`` (int32) of the same length."""
+    logs = bits.view(np.float32)
+    for i in range(values.size):
+        logs[i] = values[i]
+    _log_of_bits(bits, scratch)
+    for i in range(values.size):
+        values[i] = logs[i]
+
+
+def _log1p_in_place(values, scratch, bits):  # pragma: no cover - compiled
+    """values = log1p(values) for finite float32 values >= 0. ``scratch`` (float32) and ``bits``
+    (int32) of the same length. Goldberg's form, log(u) x / (u - 1) with u = 1 + x rounded,
+    keeps the small values' relative accuracy that log(1 + x) loses."""
+    one = np.float32(1.0)
+    logs = bits.view(np.float32)
+    for i in range(values.size):
+        logs[i] = values[i] + one  # u, read back as its bits
+    _log_of_bits(bits, scratch)
+    for i in range(values.size):
         x = values[i]
         u = x + one
-        values[i] = x if u == one else log_u * (x / (u - one))
+        values[i] = x if u == one else logs[i] * (x / (u - one))
 
 
 if AVAILABLE:
     exp_shifted = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
         _exp_shifted
     )
+    _log_of_bits = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
+        _log_of_bits
+    )
+    log_in_place = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
+        _log_in_place
+    )
     log1p_in_place = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
         _log1p_in_place
     )
 else:  # the callers are compiled kernels: without numba they are not called
     exp_shifted = _exp_shifted
+    log_in_place = _log_in_place
     log1p_in_place = _log1p_in_place

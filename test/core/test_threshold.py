@@ -51,9 +51,16 @@ def _exact(c_pos: float, c_neg: float, index: int) -> float:
     return energy_threshold(*_sample(c_pos, c_neg, index))
 
 
-@pytest.mark.parametrize('sigma', [SMOOTHING, threshold.SENSOR_SMOOTHING])
+@pytest.mark.parametrize(
+    ('sigma', 'truncate'),
+    [
+        (SMOOTHING, 4.0),
+        (threshold.SENSOR_SMOOTHING, 4.0),
+        (threshold.SENSOR_SMOOTHING, threshold.SENSOR_TRUNCATE),
+    ],
+)
 @pytest.mark.parametrize('shape', [(1, 1), (1, 6), (5, 1), (2, 3), (9, 7), (40, 50)])
-def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigma) -> None:
+def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigma, truncate):
     # the sensor's sigma reaches 5 pixels: past the border of the smaller images, reflected again
     rng = np.random.default_rng(0)
     image = rng.random(shape, dtype=np.float32)
@@ -61,9 +68,9 @@ def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigm
     yy, xx = np.mgrid[:h, :w]
     at = ((yy + 1) * (w + 2) + xx + 1).ravel().astype(np.int32)  # the padded box's indices
     out = np.empty((2, 1, at.size), np.float32)
-    weights = threshold.gaussian_weights(sigma).astype(np.float32)
+    weights = threshold.gaussian_weights(sigma, truncate).astype(np.float32)
     threshold_cpu.gradients_at(image[None], weights, at, out)
-    smooth = gaussian_filter(image.astype(np.float64), sigma)
+    smooth = gaussian_filter(image.astype(np.float64), sigma, truncate=truncate)
     gx = np.gradient(smooth, axis=1) if w > 1 else np.zeros_like(smooth)
     gy = np.gradient(smooth, axis=0) if h > 1 else np.zeros_like(smooth)
     np.testing.assert_allclose(out[0, 0], gx.ravel(), atol=1e-6)
@@ -83,8 +90,8 @@ def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
     frame = rng.random((h, w), dtype=np.float32)
     problem = threshold._Problem(frame, events, t0, t1, references=4)
     cs = np.array([0.05, 0.3, 1.0])
-    sums = threshold_cpu.level_sums(problem.hist, problem.offset, cs)
-    log_m = cs[:, None] * problem.top[None] + np.log(sums.astype(np.float64))
+    log_sums = threshold_cpu.log_level_sums(problem.hist, problem.offset, cs)
+    log_m = cs[:, None] * problem.top[None] + log_sums.astype(np.float64)
     integrals = EventIntegrals.from_events(events, t0, t1, h, w)
     assert problem.shape == (h, w)  # every pixel moves: the box is the frame
     for i, c in enumerate(cs):
@@ -92,9 +99,10 @@ def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
         np.testing.assert_allclose(log_m[i], exact, rtol=1e-5, atol=1e-5)
 
 
-def _first_order_energy(frame, window, t0, t1, c, references) -> float:
+def _first_order_energy(frame, window, t0, t1, c, references, step=1, sigma=SMOOTHING) -> float:
     """The reference: edi_energy's formula on log(B + eps) + beta (c S_r - log m_c), float64,
-    with scipy's filter and numpy's gradient on the whole frame."""
+    with scipy's filter and numpy's gradient on the whole frame, summed over the pixels on every
+    ``step``-th row and column."""
     h, w = frame.shape
     integrals = EventIntegrals.from_events(window, t0, t1, h, w)
     times, active, moving = reference_windows(integrals.events, references, h, w)
@@ -102,9 +110,11 @@ def _first_order_energy(frame, window, t0, t1, c, references) -> float:
     frame = frame.astype(np.float64)
     beta = frame / (frame + LOG_EPS)
     z = c * counts - np.log(integrals.mean_exp(c)).reshape(1, h, w)
-    logs = gaussian_filter(np.log(frame + LOG_EPS) + beta * z, (0, SMOOTHING, SMOOTHING))
+    logs = gaussian_filter(np.log(frame + LOG_EPS) + beta * z, (0, sigma, sigma))
     _, gy, gx = np.gradient(logs)
-    edges = np.hypot(gx, gy) * moving
+    lattice = np.zeros((h, w), bool)
+    lattice[::step, ::step] = True
+    edges = np.hypot(gx, gy) * (moving & lattice)
     off = (edges * ~active).sum(axis=(1, 2))
     return float((off / np.sqrt(edges.sum(axis=(1, 2)))).mean())
 
@@ -118,6 +128,20 @@ def test_the_compiled_energy_equals_the_first_order_energy_in_numpy() -> None:
     for i, c in enumerate(cs):
         expected = _first_order_energy(frame, window, t0, t1, c, references)
         assert problem.energy(float(c), phis[i], basis) == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize('step', [2, 3])
+def test_the_energy_on_a_lattice_sums_over_its_pixels_only(step: int) -> None:
+    frame, window, t0, t1 = _sample(0.3, 0.3, 0)
+    sigma = threshold.SENSOR_SMOOTHING
+    every = threshold._Problem(frame, window, t0, t1, 8, sigma)
+    problem = threshold._Problem(frame, window, t0, t1, 8, sigma, step)
+    assert 0 < problem.padded.size < every.padded.size / (step * step) * 1.3
+    cs = np.exp(np.linspace(np.log(0.05), 0.0, 6))
+    phis, basis = problem.basis(cs, rank=cs.size)
+    for i in (1, 4):
+        expected = _first_order_energy(frame, window, t0, t1, cs[i], 8, step, sigma)
+        assert problem.energy(float(cs[i]), phis[i], basis) == pytest.approx(expected, rel=1e-4)
 
 
 @pytest.mark.parametrize(
@@ -165,6 +189,12 @@ def test_without_events_or_motion_the_estimate_is_the_middle_of_the_range() -> N
 
 
 def test_the_estimate_rejects_bad_search_settings() -> None:
+    frame, window, t0, t1 = _sample(0.2, 0.2, 0)
+    for step in (0, 1.5):
+        with pytest.raises(InputError, match='energy_step'):
+            estimate_contrast_threshold(frame, window, t0, t1, energy_step=step)
+    with pytest.raises(InputError, match='truncate'):
+        estimate_contrast_threshold(frame, window, t0, t1, truncate=0.0)
     frame = np.zeros((4, 4), np.float32)
     empty = make_events([], [], [], [])
     with pytest.raises(InputError, match=r'c_range must be \(low, high\) with 0 < low < high'):
@@ -250,7 +280,15 @@ def test_the_pair_estimate_separates_on_from_off(c_pos: float, c_neg: float) -> 
 def test_on_a_symmetric_sensor_the_pair_estimate_is_the_single_estimate() -> None:
     frame, window, t0, t1 = _sample(0.2, 0.2, 0)
     assert polarity_ratio(window) == 1.0
-    c = estimate_contrast_threshold(frame, window, t0, t1, smoothing=threshold.SENSOR_SMOOTHING)
+    c = estimate_contrast_threshold(
+        frame,
+        window,
+        t0,
+        t1,
+        smoothing=threshold.SENSOR_SMOOTHING,
+        energy_step=threshold.SENSOR_ENERGY_STEP,
+        truncate=threshold.SENSOR_TRUNCATE,
+    )
     assert estimate_thresholds(frame, window, t0, t1) == (c, c)
 
 

@@ -1,4 +1,4 @@
-"""The vectorizable exp and log1p (vector_math.py) against numpy's float64 functions."""
+"""The vectorizable exp, log and log1p (vector_math.py) against numpy's float64 functions."""
 
 from __future__ import annotations
 
@@ -39,3 +39,16 @@ def test_log1p_in_place_is_within_float32_rounding_of_log1p() -> None:
     exact = np.log1p(x.astype(np.float64))
     assert values[0] == 0.0
     assert np.max(np.abs(values[1:] - exact[1:]) / exact[1:]) < 3e-7
+
+
+def test_log_in_place_is_within_float32_rounding_of_log() -> None:
+    x = np.concatenate([
+        np.geomspace(1.2e-38, 3e38, 20_001),  # every exponent, past sqrt 2 in each octave
+        np.linspace(0.5, 2.0, 100_001),  # near 1, where log is near 0
+    ]).astype(np.float32)  # fmt: skip
+    values = x.copy()
+    vector_math.log_in_place(values, np.empty_like(values), np.empty(x.size, np.int32))
+    exact = np.log(x.astype(np.float64))
+    error = np.abs(values - exact)
+    # relative where the log is away from 0, absolute near 1 (the float32 input's own rounding)
+    assert np.max(error / np.maximum(np.abs(exact), 1.0)) < 3e-7
