@@ -27,7 +27,7 @@ from common import machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
 from deblursr_core import frame_noise, threshold_cpu, voxel
-from deblursr_core.network import layout_cpu, subpixel, unet
+from deblursr_core.network import head, layout_cpu, subpixel, unet
 
 # (label, owner, attribute): where each stage's function lives when deblur calls it
 STAGES = [
@@ -47,6 +47,7 @@ STAGES = [
     ('backbone input pooling', layout_cpu, 'pooled_backbone_input'),
     ('UNet backbone', unet.UNet, 'forward'),
     ('sub-pixel head (with its sparse event input)', subpixel.SubpixelHead, 'forward'),
+    ('per-pixel head', head.PixelHead, 'forward'),
     ('  sparse event input', layout_cpu, 'sparse_log1p_product'),
     ('fused renderer', deblurrer_module.render_cpu, 'render_cells'),
 ]

@@ -1,4 +1,6 @@
-"""What every bench records about the machine it ran on (the JSON's `machine` entry)."""
+"""What every bench records about the machine it ran on (the JSON's `machine` entry), and the
+process set-up every bench shares: glibc's malloc tuned as the node and the CLI tune it
+(``deblursr_core.allocator``), so a bench measures what they run."""
 
 from __future__ import annotations
 
@@ -9,7 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from deblursr_core.allocator import tune_allocator
+
 __all__ = ['machine_info']
+
+ALLOCATOR_TUNED = tune_allocator()
 
 
 def cpu_model() -> tuple[str, list[str]]:
@@ -42,5 +48,6 @@ def machine_info(**extra: Any) -> dict[str, Any]:
         numpy=np.__version__,
         omp_num_threads=os.environ.get('OMP_NUM_THREADS'),
         load_average_1min=os.getloadavg()[0],
+        allocator_tuned=ALLOCATOR_TUNED,
         **extra,
     )

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from deblursr_core.allocator import tune_allocator
 from deblursr_core.errors import (
     CheckpointError,
     ConfigError,
@@ -55,6 +56,7 @@ __all__ = [
     'make_events',
     'normalized_time',
     'slice_window',
+    'tune_allocator',
     'validate_events',
     *sorted(_LAZY),
 ]

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from deblursr_core.allocator import tune_allocator
+
 __all__ = ['main']
 
 
@@ -472,6 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    tune_allocator()  # training steps and deblurs reuse their tensors' memory (allocator.py)
     args.argv = argv
     return int(args.func(args) or 0)
 

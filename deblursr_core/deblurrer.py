@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import threading
 from collections.abc import Iterator
@@ -34,6 +35,7 @@ from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, val
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame
 from deblursr_core.network.build import Network
 from deblursr_core.network.config import ModelConfig
+from deblursr_core.network.head import padded_width
 from deblursr_core.network.model import autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.threshold import estimate_thresholds
@@ -64,6 +66,9 @@ SHIPPED_SR_SCALES = {'sr_x2': 2}
 # bicubic (docs/RESULTS.md, "Super-resolution at x2" and "at x4"). A super-resolution checkpoint
 # asked for another scale hands it to 'fast', the deblurring model of its design.
 INTERPOLATED_SCALES: tuple[int, ...] = (2, 4)
+# the largest per-pixel head result a Deblurrer keeps for a thread's next deblur (260 x 346:
+# 69 MB; 1280 x 720, 708 MB, is allocated per call)
+HEAD_BUFFER_BYTES = 256 * 1024 * 1024
 _RENDER_CHUNK_PIXELS = 1 << 23  # frames x pixels per render pass: ~25 bytes each at the peak
 
 
@@ -248,6 +253,10 @@ class Deblurrer:
         # concurrent call from another thread gets a fresh tensor.
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
+        # The per-pixel head's result (69 MB for ``default`` at 260 x 346), kept per thread for
+        # the next deblur: above glibc's largest mmap threshold a fresh one is mapped and faulted
+        # in page by page on every call (16.7 k faults; allocator.py). Up to HEAD_BUFFER_BYTES.
+        self._head_buffers = threading.local()
         # The scale ``deblur`` renders when given none; a Deblurrer loaded by a shipped name
         # (``shipped``) runs the shipped model for any other scale asked for (shipped_model_for),
         # loaded on first use with the same settings and kept in ``_by_scale`` (by name).
@@ -535,6 +544,20 @@ class Deblurrer:
             total = out.copy() if total is None else np.add(total, out, out=total)
         return np.multiply(total, 0.25, out=total)
 
+    def _head_buffer(self, hw: tuple[int, int]) -> torch.Tensor | None:
+        """This thread's reused result buffer for the per-pixel head at ``hw`` (None for the
+        sub-pixel head, other precisions, or above HEAD_BUFFER_BYTES: allocated per call)."""
+        cfg = self.cfg
+        if cfg.head_grid != 'output' or self.precision != 'fp32' or self.device.type != 'cpu':
+            return None
+        shape = (1, *hw, padded_width(self.model.head.out.out_channels))
+        if 4 * math.prod(shape) > HEAD_BUFFER_BYTES:
+            return None
+        buffer = getattr(self._head_buffers, 'buffer', None)
+        if buffer is None or tuple(buffer.shape) != shape:
+            buffer = self._head_buffers.buffer = torch.empty(shape)
+        return buffer
+
     def _single_pass(
         self,
         frame: NDArray[np.float32],
@@ -552,7 +575,8 @@ class Deblurrer:
         # 1 and 2 threads since the width logits' exponentials are vectorized)
         fused = self.fused_render
         if fused and scale == 1:
-            cells = self.model.predict_cells(blurry_t, voxel_t)[0].numpy()
+            out = self._head_buffer(blurry_t.shape[-2:])
+            cells = self.model.predict_cells(blurry_t, voxel_t, out=out)[0].numpy()
             return render_cpu.render_cells(
                 cells,
                 target,

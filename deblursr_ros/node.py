@@ -37,6 +37,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Int32
 
+from deblursr_core.allocator import tune_allocator
 from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
 from deblursr_ros.diagnostics import DiagnosticsSnapshot, build_statuses
 from deblursr_ros.images import ImageError, image_to_luminance, luminance_stack_to_fields
@@ -612,6 +613,7 @@ def make_executor(kind: str, context: Any) -> Any:
 def main(args: list[str] | None = None) -> int:
     """The console script. Exits the process itself once ROS is shut down (see ``_exit_now``)."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    tune_allocator()  # each window's tensors reused, not faulted in again (allocator.py)
     try:
         rclpy.init(args=args)
     except _rclpy.UnknownROSArgsError as error:

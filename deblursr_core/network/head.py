@@ -11,6 +11,14 @@ the features are in channels_last memory (as a channels_last model produces them
 pixel-last (B, H, W, P): each pixel's parameters contiguous, as the fused CPU renderer reads them.
 
 The coordinate weights start at zero too (see ``__init__``).
+
+At CPU inference (float32, no autograd, no autocast) the MLP runs a few rows of pixels at a time
+(``_forward_rows``): each chunk's activations stay in the cache through every layer, updated in
+place, and the output layer writes straight into the result. Over whole frames each layer made a
+new (pixels x 64) tensor of 23 MB at 260 x 346, which the allocator maps fresh on every call (a
+page fault every 4 kB: 22 k a call), and the output layer's 190 columns ran 2x slower in the GEMM
+than 192: its weights are padded to a multiple of 16 there. ``default``'s head at 260 x 346, one
+thread: 319 -> 151 ms (113 with a reused output buffer, ``out``).
 """
 
 from __future__ import annotations
@@ -18,9 +26,20 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from deblursr_core.errors import InputError
 from deblursr_core.network.linear import linear_last
 
-__all__ = ['PixelHead', 'ResidualMLP']
+__all__ = ['ROW_PIXELS', 'PixelHead', 'ResidualMLP', 'padded_width']
+
+# pixels a chunk of the row-wise inference holds (whole rows, at least one): 64 channels of 1,536
+# float32 pixels are 384 kB, in a core's L2 with the hidden layer's
+ROW_PIXELS = 1536
+_PAD = 16  # output columns padded to a multiple of this in the row-wise GEMM
+
+
+def padded_width(channels: int) -> int:
+    """The row-wise inference's output width for ``channels`` parameters (``PixelHead(out=)``)."""
+    return -(-channels // _PAD) * _PAD
 
 
 class ResidualMLP(nn.Module):
@@ -52,6 +71,7 @@ class PixelHead(nn.Module):
         # Zero coordinate weights: a model trained only on its feature grid (where 'local'
         # offsets are all 0) super-resolves by interpolating features, not by untrained noise.
         nn.init.zeros_(self.coords.weight)
+        self._packed: tuple | None = None  # (key of the weights, their row-wise layout)
 
     def forward(
         self,
@@ -59,10 +79,20 @@ class PixelHead(nn.Module):
         coords: torch.Tensor,
         skip: torch.Tensor | None = None,
         planes: bool = False,
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``planes``: return (B, P, H, W) instead, the output layer computed channel-first (one
         batched GEMM on the transposed pixel-last activations): no transposing copy of the
-        P-channel output, forward or backward, as permuting (B, H, W, P) would need."""
+        P-channel output, forward or backward, as permuting (B, H, W, P) would need. ``out``: a
+        (B, H, W, padded_width(P)) float32 buffer for the row-wise CPU inference's result (a
+        view of it is returned), pixel-last only."""
+        if (
+            features.device.type == 'cpu'
+            and features.dtype == torch.float32
+            and not torch.is_grad_enabled()
+            and not torch.is_autocast_enabled('cpu')
+        ):
+            return self._forward_rows(features, coords, skip, planes, out)
         x = linear_last(coords.permute(0, 2, 3, 1), self.coords)  # (1 or B, H, W, d)
         x = x + features.permute(0, 2, 3, 1)  # broadcast over the batch; a new tensor
         if skip is not None:
@@ -80,3 +110,81 @@ class PixelHead(nn.Module):
             x.reshape(b, h * w, d).transpose(1, 2),
         )
         return out.view(b, -1, h, w)
+
+    def _packed_weights(self) -> tuple:
+        """Every layer as (in, out) matrices for x @ W, the output layer's padded with zero
+        columns to ``padded_width``; remade when a weight changes (version counter or storage)."""
+        params = [self.coords.weight, self.coords.bias]
+        for block in self.blocks:
+            params += [block.fc1.weight, block.fc1.bias, block.fc2.weight, block.fc2.bias]
+        params += [self.out.weight, self.out.bias]
+        key = tuple((t._version, t.data_ptr()) for t in params)
+        if self._packed is None or self._packed[0] != key:
+            mats = [
+                t.detach().flatten(1).t().contiguous() if t.dim() > 1 else t.detach()
+                for t in params
+            ]
+            out_w, out_b = mats[-2], mats[-1]
+            width = padded_width(out_w.shape[1])
+            padded_w = out_w.new_zeros(out_w.shape[0], width)
+            padded_w[:, : out_w.shape[1]] = out_w
+            padded_b = out_b.new_zeros(width)
+            padded_b[: out_b.shape[0]] = out_b
+            blocks = [tuple(mats[2 + 4 * i : 6 + 4 * i]) for i in range(len(self.blocks))]
+            self._packed = (key, (mats[0], mats[1], blocks, padded_w, padded_b))
+        return self._packed[1]
+
+    def _forward_rows(
+        self,
+        features: torch.Tensor,
+        coords: torch.Tensor,
+        skip: torch.Tensor | None,
+        planes: bool,
+        out: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """``forward`` a chunk of rows at a time (module docstring): the same arithmetic up to
+        float32 rounding (the biases are added in another order)."""
+        coords_w, coords_b, blocks, out_w, out_b = self._packed_weights()
+        b, d, h, w = features.shape
+        channels = self.out.out_channels
+        width = out_w.shape[1]
+        if planes:
+            result = features.new_empty(b, channels, h, w)
+        elif out is None:
+            result = features.new_empty(b, h, w, width)
+        else:
+            if (
+                out.shape != (b, h, w, width)
+                or out.dtype != torch.float32
+                or not out.is_contiguous()
+            ):
+                raise InputError(
+                    f'out must be a contiguous float32 {(b, h, w, width)}, got {tuple(out.shape)}'
+                )
+            result = out
+        rows = max(1, ROW_PIXELS // w)
+        x_buf = features.new_empty(rows * w, d)
+        hidden_buf = features.new_empty(rows * w, d)
+        chunk_out = features.new_empty(rows * w, width) if planes else None
+        feature_last = features.permute(0, 2, 3, 1)
+        coords_last = coords.permute(0, 2, 3, 1)
+        skip_last = None if skip is None else skip.permute(0, 2, 3, 1)
+        for i in range(b):
+            c = min(i, coords_last.shape[0] - 1)  # coordinates broadcast over the batch
+            for r0 in range(0, h, rows):
+                r1 = min(h, r0 + rows)
+                m = (r1 - r0) * w
+                x = x_buf[:m]
+                x.view(r1 - r0, w, d).copy_(feature_last[i, r0:r1])
+                if skip_last is not None:
+                    x.view(r1 - r0, w, d).add_(skip_last[i, r0:r1])
+                x.add_(coords_b).addmm_(coords_last[c, r0:r1].reshape(m, -1), coords_w).relu_()
+                for w1, b1, w2, b2 in blocks:
+                    hidden = torch.addmm(b1, x, w1, out=hidden_buf[:m]).relu_()
+                    x.add_(b2).addmm_(hidden, w2).relu_()
+                if planes:
+                    o = torch.addmm(out_b, x, out_w, out=chunk_out[:m])
+                    result[i, :, r0:r1].copy_(o[:, :channels].t().view(channels, r1 - r0, w))
+                else:
+                    torch.addmm(out_b, x, out_w, out=result[i, r0:r1].view(m, width))
+        return result if planes else result[..., :channels]

@@ -245,11 +245,15 @@ class DeblurSRNet(NetworkBase):
             raw = raw[:, n:]
         return raw, native_hw, keypoints
 
-    def predict_cells(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+    def predict_cells(
+        self, blurry: torch.Tensor, voxel: torch.Tensor, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The raw head output for the input grid (scale 1) before any decoding, as
-        (B, Hb, Wb, s, s, P) cells, each output pixel's P parameters contiguous (s = 1 unless
+        (B, Hb, Wb, s, s, P) cells, each output pixel's P parameters together (s = 1 unless
         head_grid='subpixel'): the input of the fused CPU renderer (render_cpu.py), which decodes
-        and renders them in one pass. ``predict`` = these cells decoded into planes."""
+        and renders them in one pass. ``predict`` = these cells decoded into planes. ``out``:
+        the per-pixel head's result buffer at CPU inference (``PixelHead.forward``; the cells
+        are a view of it), ignored by the sub-pixel head."""
         self._check_inputs(blurry, voxel, 1)
         if self.cfg.sr_scale > 1:
             raise InputError(
@@ -258,15 +262,18 @@ class DeblurSRNet(NetworkBase):
             )
         with self._autocast(blurry.device):
             features = self._backbone(blurry, voxel)
-            cells = self._cells(blurry, voxel, features, 1)
+            cells = self._cells(blurry, voxel, features, 1, out=out)
         return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
     def _backbone(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
         """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)]: the log tames hot
         pixels."""
         cfg = self.cfg
-        if cfg.backbone_scale > 1 and isinstance(self.backbone, UNet):
-            # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one pass
+        if isinstance(self.backbone, UNet):
+            # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one
+            # pass, channels-last (at backbone_scale 1 too: the UNet's last 1x1 conv then takes
+            # its two products instead of a concatenation and torch's slow 1x1 path, 38 -> 9 ms
+            # for `default` at 260 x 346)
             padded = layout_cpu.pooled_backbone_input(
                 blurry, voxel, cfg.backbone_scale, 2**self.backbone.levels
             )
@@ -286,9 +293,11 @@ class DeblurSRNet(NetworkBase):
         features: torch.Tensor,
         scale: int,
         planes: bool = False,
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The head's raw parameters as (B, Hb, Wb, s, s, P) cells; with ``planes`` (the
-        'output' head only) as the (B, P, H, W) planes ``predict`` decodes."""
+        'output' head only) as the (B, P, H, W) planes ``predict`` decodes; ``out``: see
+        ``predict_cells``."""
         if self.cfg.head_grid == 'subpixel':
             return self.head(features, [(blurry, 'replicate', False), (voxel, 'constant', True)])
         h, w = blurry.shape[-2:]
@@ -304,7 +313,7 @@ class DeblurSRNet(NetworkBase):
         coords = coordinate_grid(out_hw, grid_hw, features)
         if planes:
             return self.head(features, coords, skip, planes=True)
-        return self.head(features, coords, skip)[:, :, :, None, None]
+        return self.head(features, coords, skip, out=out)[:, :, :, None, None]
 
     def _input_skip(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
         """The 1x1 projection of the full-resolution input [blurry, log(1 + counts)], without

@@ -23,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+from deblursr_core.allocator import tune_allocator
 from deblursr_ros.closing import Closing
 
 __all__ = [
@@ -448,6 +449,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--frames-per-exposure', type=int, default=14)
     parser.add_argument('--device', default='cpu')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    tune_allocator()  # the x2 panel's deblurs in this process; the node tunes its own
     out = Path(args.out)
 
     def on_sigterm(_signum: int, _frame: Any) -> None:

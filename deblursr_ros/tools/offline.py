@@ -411,6 +411,9 @@ def parse_param(spec: str) -> tuple[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse_args(sys.argv[1:] if argv is None else argv)
+    from deblursr_core.allocator import tune_allocator
+
+    tune_allocator()  # each window's tensors reused, not faulted in again (allocator.py)
     try:
         from deblursr_ros.bagio import open_bag
         from deblursr_ros.params import NodeParams

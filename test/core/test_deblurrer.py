@@ -161,6 +161,39 @@ def test_consecutive_deblurs_reuse_the_event_tensor_without_leaking_a_window(
     np.testing.assert_array_equal(got, expected)
 
 
+def test_the_head_result_buffer_is_reused_per_thread_and_never_leaks_into_a_result(
+    deblurrer, scene
+) -> None:
+    """The per-pixel head writes into a buffer kept per thread (Deblurrer._head_buffer): a
+    result stays what it was after later deblurs, and two threads deblurring different windows
+    at once each get their own window's frames."""
+    import threading
+
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    fresh = Deblurrer.from_model(deblurrer.model, TINY)
+    windows = [scene.events, scene.events[::3]]
+    expected = [fresh.deblur(scene.blurry, e, scene.exposure, ts) for e in windows]
+    first = deblurrer.deblur(scene.blurry, windows[0], scene.exposure, ts)
+    buffer = deblurrer._head_buffers.buffer
+    deblurrer.deblur(scene.blurry, windows[1], scene.exposure, ts)
+    assert deblurrer._head_buffers.buffer is buffer  # reused, not made again
+    np.testing.assert_array_equal(first, expected[0])
+    got: dict[int, list] = {0: [], 1: []}
+
+    def work(k: int) -> None:
+        for _ in range(4):
+            got[k].append(deblurrer.deblur(scene.blurry, windows[k], scene.exposure, ts))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for k in (0, 1):
+        for frames in got[k]:
+            np.testing.assert_array_equal(frames, expected[k])
+
+
 @pytest.mark.parametrize('fused', [True, False])
 def test_bf16_precision_runs_the_network_under_autocast_and_stays_close_to_fp32(
     scene, fused

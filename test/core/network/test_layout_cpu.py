@@ -48,18 +48,20 @@ def test_space_to_depth_equals_the_torch_layout(mode, size, channels, scale) -> 
     torch.testing.assert_close(got, expected, atol=0, rtol=0)
 
 
+@pytest.mark.parametrize('scale', [1, 2])
 @pytest.mark.parametrize(('size', 'multiple'), [((16, 16), 8), ((9, 11), 4), ((33, 47), 8)])
 def test_the_pooled_backbone_input_equals_pool_log_cat_and_replicate_padding(
-    size, multiple
+    size, multiple, scale
 ) -> None:
+    # scale 1: no pooling, the layout, log and padding only (backbone_scale 1, `default`)
     voxel = _sparse_voxel(*size, density=0.3)
     blurry = torch.rand(1, 1, *size)
     with torch.inference_mode():
-        got = layout_cpu.pooled_backbone_input(blurry, voxel, 2, multiple)
+        got = layout_cpu.pooled_backbone_input(blurry, voxel, scale, multiple)
         pooled = torch.cat(
             [
-                F.avg_pool2d(blurry, 2, ceil_mode=True),
-                torch.log1p(F.avg_pool2d(voxel, 2, ceil_mode=True).clamp_min(0)),
+                F.avg_pool2d(blurry, scale, ceil_mode=True),
+                torch.log1p(F.avg_pool2d(voxel, scale, ceil_mode=True).clamp_min(0)),
             ],
             1,
         )
