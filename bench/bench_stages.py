@@ -7,7 +7,7 @@ The ratio bench's input (one simulated 260 x 346 exposure, 89 k events, 14 times
 given unless ``--estimate``), one torch, numba and OpenCV thread by default. Each stage is a
 module-level function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
 call); a stage called inside another is counted in both (the head includes its sparse event
-input, the frame filter its noise estimate, the threshold estimate its kernels). Prints a table and writes
+input, the threshold estimate its kernels). Prints a table and writes
 bench/results/stages.json.
 """
 
@@ -26,7 +26,7 @@ from bench_ratio import FRAMES, exposure, set_threads
 from common import machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
-from deblursr_core import frame_noise, threshold_cpu, voxel
+from deblursr_core import threshold_cpu, voxel
 from deblursr_core.network import head, layout_cpu, subpixel, unet
 
 # (label, owner, attribute): where each stage's function lives when deblur calls it
@@ -42,8 +42,8 @@ STAGES = [
     ('  basis values (basis_values)', threshold_cpu, 'basis_values'),
     ('  basis images (basis_stack)', threshold_cpu, 'basis_stack'),
     ('  energy evaluations (energy)', threshold_cpu, 'energy'),
-    ('frame read-noise filter (with its estimate)', deblurrer_module, 'denoise_frame'),
-    ('  frame read-noise estimate', frame_noise, 'estimate_frame_noise'),
+    ('frame read-noise estimate', deblurrer_module, 'estimate_frame_noise'),
+    ('frame read-noise filter', deblurrer_module, 'denoise_frame'),
     ('backbone input pooling', layout_cpu, 'pooled_backbone_input'),
     ('UNet backbone', unet.UNet, 'forward'),
     ('sub-pixel head (with its sparse event input)', subpixel.SubpixelHead, 'forward'),

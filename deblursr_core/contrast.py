@@ -117,7 +117,9 @@ class ThresholdTracker:
     frame). ``interval`` N > 1: once it holds a value, only every N-th window is estimated
     (``due``) and the others take the value as it stands (``hold``): the estimate is about a
     quarter of the real-time model's window, the sensor's threshold does not change between
-    windows."""
+    windows. ``frame_noise``: the frame read noise estimated on the last estimated window (a
+    Deblurrer with ``frame_noise='auto'``), which the held windows take too; ``reset`` clears
+    both."""
 
     def __init__(
         self,
@@ -139,6 +141,7 @@ class ThresholdTracker:
         self.pair: Thresholds | None = None
         self.updates = 0
         self._held = 0  # windows since the last estimate that took the value as it stood
+        self.frame_noise: float | None = None
 
     def due(self) -> bool:
         """Whether this window needs its own estimate (always before the first value)."""
@@ -179,6 +182,7 @@ class ThresholdTracker:
     def reset(self) -> None:
         """Forget the history (a new recording, a restarted driver, another camera)."""
         self.pair, self.updates, self._held = None, 0, 0
+        self.frame_noise = None
 
 
 def make_threshold_aware(

@@ -32,7 +32,8 @@ from deblursr_core.contrast import (
 )
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
 from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
-from deblursr_core.frame_noise import check_frame_noise, denoise_frame
+from deblursr_core.frame_noise import AUTO as FRAME_NOISE_AUTO
+from deblursr_core.frame_noise import check_frame_noise, denoise_frame, estimate_frame_noise
 from deblursr_core.network.build import Network
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.head import padded_width
@@ -468,12 +469,28 @@ class Deblurrer:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
         used = self.thresholds_for(frame, window, (t0, t1), contrast_threshold)
         self.last_threshold = used
+        noise = self._frame_noise_for(frame, used)
         with self._event_tensor(window, t0, t1, h, w) as voxel_t:
             if used['source'] != 'unused':
                 scale_event_tensor(
                     voxel_t, (used['on'], used['off']), self.cfg.threshold_reference
                 )
-            return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t)
+            return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t, noise)
+
+    def _frame_noise_for(self, frame: NDArray[np.float32], used: dict[str, Any]) -> float:
+        """The read noise this window's frame filter takes: the Deblurrer's, or with 'auto' an
+        estimate from the frame, on a stream only on the windows whose threshold was estimated
+        (``threshold_interval``): a camera's read noise does not change between windows either,
+        and the others take the tracker's (``ThresholdTracker.frame_noise``)."""
+        if self.frame_noise != FRAME_NOISE_AUTO:
+            return float(self.frame_noise)
+        if used['source'] != 'estimated':  # given or no threshold: no stream cadence to follow
+            return estimate_frame_noise(frame)
+        tracker = self.threshold_tracker
+        if 'estimate' not in used and tracker.frame_noise is not None:  # a held window
+            return tracker.frame_noise
+        tracker.frame_noise = estimate_frame_noise(frame)
+        return tracker.frame_noise
 
     @contextlib.contextmanager
     def _event_tensor(
@@ -515,6 +532,7 @@ class Deblurrer:
         ts: NDArray[np.int64],
         scale: int,
         voxel_t: torch.Tensor,
+        noise: float,
     ) -> NDArray[np.float32]:
         """``deblur`` from the event tensor on: the network, then the renderer; with the flip
         self-ensemble, the mean of the four passes on the mirrored inputs, each mirrored back."""
@@ -525,7 +543,7 @@ class Deblurrer:
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
         tau_np = normalized_time(ts, t0, t1).astype(np.float32)
-        target = denoise_frame(frame, self.frame_noise)  # the normalization's; the net sees frame
+        target = denoise_frame(frame, noise)  # the normalization's; the net sees frame
         if self.ensemble == 'none':
             return self._single_pass(frame, target, voxel_t, keypoints, tau_np, scale)
         total = None

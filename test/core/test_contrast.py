@@ -198,6 +198,39 @@ def test_a_deblurrer_with_an_interval_estimates_only_every_nth_window(scene, mon
     assert (held['on'], held['off']) == pytest.approx(d.threshold_tracker.pair)
 
 
+def test_the_frame_noise_is_estimated_on_the_windows_whose_threshold_is(
+    scene, monkeypatch
+) -> None:
+    # frame_noise='auto' on a stream (threshold_interval 3): the read noise estimated with the
+    # threshold, held with it, forgotten with it; every window when the threshold is given
+    import deblursr_core.deblurrer as deblurrer_module
+
+    calls = []
+    real = deblurrer_module.estimate_frame_noise
+
+    def counted(frame):
+        calls.append(1)
+        return real(frame)
+
+    monkeypatch.setattr(deblurrer_module, 'estimate_frame_noise', counted)
+    net, cfg = _threshold_model()
+    ts = np.array(scene.exposure, dtype=np.int64)
+    d = Deblurrer.from_model(net, cfg, frame_noise='auto', threshold_interval=3)
+    held = []
+    for _ in range(4):
+        d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+        held.append(d.threshold_tracker.frame_noise)
+    assert len(calls) == 2  # windows 1 and 4
+    assert held[0] is not None and held[0] == held[1] == held[2] == real(scene.blurry)
+    d.threshold_tracker.reset()
+    assert d.threshold_tracker.frame_noise is None
+    d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert len(calls) == 3  # a reset stream estimates again
+    for _ in range(2):
+        d.deblur(scene.blurry, scene.events, scene.exposure, ts, contrast_threshold=0.3)
+    assert len(calls) == 5
+
+
 def test_a_converted_checkpoint_renders_as_before_at_the_reference_threshold(
     tmp_path, scene
 ) -> None:
