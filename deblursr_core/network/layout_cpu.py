@@ -131,6 +131,46 @@ def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
                 out[hb, wb, c] = out[hb_count - 1, wb, c]
 
 
+def _laid_out_kernel(blurry, src, out):  # pragma: no cover (compiled)
+    # _pooled_kernel at scale 1: [blurry, log1p(max(events, 0))] a row at a time, the log1p of
+    # the row's non-zero values only, compacted (the general kernel's per-cell loops over one
+    # pixel each took 8 ms at 260 x 346 with 26 channels)
+    height, width, channels = src.shape
+    zero = np.float32(0.0)
+    places = np.empty(width * channels, np.int64)
+    values = np.empty(width * channels, np.float32)
+    scratch = np.empty(width * channels, np.float32)
+    bits = np.empty(width * channels, np.int32)
+    for y in range(height):
+        row_out = out[y]
+        flat = row_out.reshape(-1)
+        src_row = src[y].reshape(-1)
+        frame_row = blurry[y]
+        stride = out.shape[2]
+        for x in range(width):
+            row_out[x, 0] = frame_row[x]
+        n = 0
+        for x in range(width):
+            base = x * channels
+            place = x * stride + 1
+            for c in range(channels):
+                v = max(src_row[base + c], zero)
+                flat[place + c] = v  # log1p(0) = 0
+                places[n] = place + c  # written at n, kept where the value is not 0
+                values[n] = v
+                n += v > zero
+        log1p_in_place(values[:n], scratch[:n], bits[:n])
+        for k in range(n):
+            flat[places[k]] = values[k]
+        for x in range(width, out.shape[1]):  # replicate padding on the right
+            for c in range(channels + 1):
+                row_out[x, c] = row_out[width - 1, c]
+    for y in range(height, out.shape[0]):  # and at the bottom
+        for x in range(out.shape[1]):
+            for c in range(channels + 1):
+                out[y, x, c] = out[height - 1, x, c]
+
+
 def _phases_kernel(grid, skip, cout, out):  # pragma: no cover (compiled)
     # out[y, x] = [relu(grid[y // 2 + a, x // 2 + b, phase (a, b)]), skip[y, x]], a = y % 2, b = x % 2
     height, width, total = out.shape
@@ -234,6 +274,7 @@ if AVAILABLE:
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
     _phases = numba.njit(cache=True, nogil=True)(_phases_kernel)
     _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
+    _laid_out = numba.njit(cache=True, nogil=True, error_model='numpy')(_laid_out_kernel)
 
 
 def _pixel_last(x: torch.Tensor) -> np.ndarray | None:
@@ -319,7 +360,10 @@ def pooled_backbone_input(
     hb, wb = -(-h // scale), -(-w // scale)
     hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
     out = np.empty((hp, wp, 1 + c), np.float32)
-    _pooled(blurry[0, 0].numpy(), src, scale, out)
+    if scale == 1:
+        _laid_out(blurry[0, 0].numpy(), src, out)
+    else:
+        _pooled(blurry[0, 0].numpy(), src, scale, out)
     return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
 
 
