@@ -77,6 +77,23 @@ def _s2d_kernel(src, s, replicate, out):  # pragma: no cover (compiled)
                             out[hb, wb, base + c] = 0.0
 
 
+def _log1p_scatter(values, places, n, scratch, bits, flat):  # pragma: no cover (compiled)
+    # flat[places[k]] = log1p(values[k]) for the first n compacted values
+    log1p_in_place(values[:n], scratch[:n], bits[:n])
+    for k in range(n):
+        flat[places[k]] = values[k]
+
+
+def _replicate_padding(out, rows, cols):  # pragma: no cover (compiled)
+    # out's rows and columns past the first (rows, cols) copied from the last ones written
+    for y in range(rows):
+        row_out = out[y]
+        for x in range(cols, out.shape[1]):
+            row_out[x] = row_out[cols - 1]
+    for y in range(rows, out.shape[0]):
+        out[y] = out[rows - 1]
+
+
 def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
     # A row of cells at a time: the block sums (float32, at most s * s terms each) as loops over
     # the channels that LLVM vectorizes, then log1p(max(mean, 0)) of the non-empty means only
@@ -119,16 +136,8 @@ def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
                 places[n] = wb * stride + c  # written at n, kept where the mean is not 0
                 values[n] = mean
                 n += mean > zero
-        log1p_in_place(values[:n], scratch[:n], bits[:n])
-        for k in range(n):
-            flat[places[k]] = values[k]
-        for wb in range(wb_count, out.shape[1]):  # replicate padding on the right
-            for c in range(channels + 1):
-                row_out[wb, c] = row_out[wb_count - 1, c]
-    for hb in range(hb_count, out.shape[0]):  # and at the bottom
-        for wb in range(out.shape[1]):
-            for c in range(channels + 1):
-                out[hb, wb, c] = out[hb_count - 1, wb, c]
+        _log1p_scatter(values, places, n, scratch, bits, flat)
+    _replicate_padding(out, hb_count, wb_count)
 
 
 def _laid_out_kernel(blurry, src, out):  # pragma: no cover (compiled)
@@ -159,16 +168,8 @@ def _laid_out_kernel(blurry, src, out):  # pragma: no cover (compiled)
                 places[n] = place + c  # written at n, kept where the value is not 0
                 values[n] = v
                 n += v > zero
-        log1p_in_place(values[:n], scratch[:n], bits[:n])
-        for k in range(n):
-            flat[places[k]] = values[k]
-        for x in range(width, out.shape[1]):  # replicate padding on the right
-            for c in range(channels + 1):
-                row_out[x, c] = row_out[width - 1, c]
-    for y in range(height, out.shape[0]):  # and at the bottom
-        for x in range(out.shape[1]):
-            for c in range(channels + 1):
-                out[y, x, c] = out[height - 1, x, c]
+        _log1p_scatter(values, places, n, scratch, bits, flat)
+    _replicate_padding(out, height, width)
 
 
 def _phases_kernel(grid, skip, cout, out):  # pragma: no cover (compiled)
@@ -269,6 +270,8 @@ def _accumulate_kernel(pointers, columns, values, weight_t, relu, x):  # pragma:
 
 
 if AVAILABLE:
+    _log1p_scatter = numba.njit(cache=True, nogil=True, inline='always')(_log1p_scatter)
+    _replicate_padding = numba.njit(cache=True, nogil=True, inline='always')(_replicate_padding)
     _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
     _accumulate = numba.njit(cache=True, nogil=True, error_model='numpy')(_accumulate_kernel)
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
