@@ -173,7 +173,9 @@ class UNet(nn.Module):
     def _project(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """The final 1x1 conv over [y, x]. At inference on channels-last tensors (the real-time
         model on a CPU) as two pixel-last products, without making the concatenation: torch's
-        1x1 conv over it took a slow path and a layout copy there."""
+        1x1 conv over it took a slow path and a layout copy there. The second is added into the
+        first's result in place (`default` at 272 x 352: 13.6-16 -> 10 ms for both, against
+        oneDNN's fused add into a new tensor; `fast`'s the same either way)."""
         channels_last = torch.channels_last
         if (
             torch.is_grad_enabled()
@@ -185,5 +187,7 @@ class UNet(nn.Module):
         weight = self.project.weight.flatten(1)
         cy = y.shape[1]
         out = matmul_last(y.permute(0, 2, 3, 1), weight[:, :cy].contiguous(), self.project.bias)
-        out = matmul_last(x.permute(0, 2, 3, 1), weight[:, cy:].contiguous(), add=out)
+        out = matmul_last(
+            x.permute(0, 2, 3, 1), weight[:, cy:].contiguous(), add=out, in_place=True
+        )
         return out.permute(0, 3, 1, 2)
