@@ -273,9 +273,10 @@ class NodeParams:
     )
     threshold_interval: int = _p(
         4,
-        'estimate the automatic threshold on every N-th window only, the others using the '
-        "smoothed value (the estimate is about a quarter of a fast window; a sensor's "
-        'threshold does not change between frames); 1 = every window',
+        'estimate the automatic threshold (and, with frame_noise auto, the read noise) on '
+        'every N-th window only, the others using the smoothed value (the estimate is about a '
+        "quarter of a fast window; a sensor's threshold does not change between frames); "
+        '1 = every window',
         low=1,
         high=1000,
     )
