@@ -255,8 +255,9 @@ class Deblurrer:
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
         # The per-pixel head's result (69 MB for ``default`` at 260 x 346), kept per thread for
-        # the next deblur: above glibc's largest mmap threshold a fresh one is mapped and faulted
-        # in page by page on every call (16.7 k faults; allocator.py). Up to HEAD_BUFFER_BYTES.
+        # the next deblur: a fresh one is above glibc's largest mmap threshold, so in a process
+        # that has not called tune_allocator it is mapped and faulted in page by page on every
+        # call (16.7 k faults; allocator.py). Up to HEAD_BUFFER_BYTES.
         self._head_buffers = threading.local()
         # The scale ``deblur`` renders when given none; a Deblurrer loaded by a shipped name
         # (``shipped``) runs the shipped model for any other scale asked for (shipped_model_for),

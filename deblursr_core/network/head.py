@@ -18,7 +18,7 @@ place, and the output layer writes straight into the result. Over whole frames e
 new (pixels x 64) tensor of 23 MB at 260 x 346, which the allocator maps fresh on every call (a
 page fault every 4 kB: 22 k a call), and the output layer's 190 columns ran 2x slower in the GEMM
 than 192: its weights are padded to a multiple of 16 there. ``default``'s head at 260 x 346, one
-thread: 319 -> 151 ms (113 with a reused output buffer, ``out``).
+thread, on the network's own features: 167 -> 100 ms (paired, docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
