@@ -68,6 +68,7 @@ class Traffic:
     exposure_us: list[tuple[float, int]] = field(default_factory=list)
     diagnostics: dict[str, str] = field(default_factory=dict)
     diagnostics_rx: float = 0.0  # when the latest /diagnostics arrived
+    overloads: list[tuple[float, int]] = field(default_factory=list)  # (rx, new overload drops)
     listened_events: bool = False  # packets recorded (--listen-events)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -213,6 +214,10 @@ class Listener:
         values = {kv.key: kv.value for s in msg.status if s.hardware_id for kv in s.values}
         if any(s.name.startswith('deblur_node') for s in msg.status):
             with self.traffic.lock:
+                before = float(self.traffic.diagnostics.get('dropped_overload', 0) or 0)
+                now = float(values.get('dropped_overload', 0) or 0)
+                if now > before:
+                    self.traffic.overloads.append((time.monotonic(), int(now - before)))
                 self.traffic.diagnostics = values
                 self.traffic.diagnostics_rx = time.monotonic()
 
@@ -382,6 +387,11 @@ def run_one(
         node_rss_second_half_max_mb=max((m for _, m in rss[half:]), default=float('nan')),
         node_rss_slope_mb_per_min=slope,
         rss_samples=rss if args.keep_samples else None,
+        # when the overload drops came (s after the replay's first message; the node reports
+        # every 0.5 s): at the start, a warm-up; spread over the run, the machine's hiccups
+        overload_drops_at_s=[
+            [round(rx - start, 1), n] for rx, n in traffic.overloads if rx - start <= wall + 2
+        ],
     )
 
 
@@ -407,6 +417,9 @@ def print_row(r: dict) -> None:
         f'{r["node_rss_max_mb"]:>7.1f} {r["node_rss_slope_mb_per_min"]:>+7.2f}',
         flush=True,
     )
+    if r['overload_drops_at_s']:
+        at = ', '.join(f'{n} at {t:g} s' for t, n in r['overload_drops_at_s'])
+        print(f'    overload drops: {at}', flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -31,7 +31,13 @@ from deblursr_core.contrast import (
     scale_event_tensor,
 )
 from deblursr_core.errors import ConfigError, InputError, ModelNotAvailableError
-from deblursr_core.events import EVENT_DTYPE, normalized_time, slice_window, validate_events
+from deblursr_core.events import (
+    EVENT_DTYPE,
+    make_events,
+    normalized_time,
+    slice_window,
+    validate_events,
+)
 from deblursr_core.frame_noise import AUTO as FRAME_NOISE_AUTO
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame, estimate_frame_noise
 from deblursr_core.network.build import Network
@@ -426,11 +432,30 @@ class Deblurrer:
         return {'on': on, 'off': off, 'source': 'estimated', 'estimate': estimate}
 
     def warm_up(self) -> None:
-        """Run one tiny deblur so that nothing is compiled or first touched on the first real
-        frame: the fused CPU renderer compiles on first use (a few seconds the first time on a
-        machine, then cached). The ROS node calls this at start-up."""
+        """Run tiny deblurs so that nothing is compiled or first loaded on the first real frame:
+        the compiled kernels compile on first use (seconds the first time on a machine), and
+        even from numba's cache each loads on its first call: the threshold estimate's ten
+        took a stream's first 260 x 346 window from about 45 to 200 ms, and the node dropped
+        the windows queued behind it. So one window without events and one with (a moving
+        edge: every kernel of the estimate runs), on a throwaway threshold tracker: the
+        Deblurrer's own history and ``last_threshold`` stay as they were. The ROS node calls
+        this at start-up."""
         empty = np.empty(0, dtype=EVENT_DTYPE)
-        self.deblur(np.zeros((16, 16), np.float32), empty, (0, 1000), np.array([0, 500, 1000]))
+        stamps = np.array([0, 500_000, 1_000_000])
+        h, w = 24, 32
+        frame = np.tile(np.linspace(0.2, 0.8, w, dtype=np.float32), (h, 1))
+        rng = np.random.default_rng(0)
+        n = 4000
+        t = np.sort(rng.integers(0, 1_000_001, n))
+        x = np.clip((t * (w // 2) // 1_000_000 + rng.integers(0, 4, n)), 0, w - 1)
+        edge = make_events(t, x, rng.integers(0, h, n), np.where(rng.random(n) < 0.5, 1, -1))
+        tracker, last = self.threshold_tracker, self.last_threshold
+        self.threshold_tracker = ThresholdTracker(interval=1)
+        try:
+            self.deblur(np.zeros((16, 16), np.float32), empty, (0, 1000), np.array([0, 500, 1000]))
+            self.deblur(frame, edge, (0, 1_000_000), stamps)
+        finally:
+            self.threshold_tracker, self.last_threshold = tracker, last
 
     def prepare(
         self, blurry: ArrayLike, events: NDArray, exposure: Any

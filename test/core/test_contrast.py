@@ -257,3 +257,29 @@ def test_a_converted_checkpoint_renders_as_before_at_the_reference_threshold(
         make_threshold_aware(tmp_path / 'aware.pt', tmp_path / 'again.pt', 0.3)
     with pytest.raises(InputError, match='reference threshold must be a positive'):
         make_threshold_aware(tmp_path / 'raw.pt', tmp_path / 'bad.pt', 0.0)
+
+
+def test_warm_up_runs_the_threshold_estimate_and_leaves_the_stream_as_it_was(
+    scene, monkeypatch
+) -> None:
+    # the estimate's kernels load on their first call (about 150 ms for a stream's first window
+    # otherwise); the warm-up's windows must not enter the stream's smoothed threshold
+    import deblursr_core.deblurrer as deblurrer_module
+
+    calls = []
+    real = deblurrer_module.estimate_thresholds
+
+    def counted(frame, window, *args, **kwargs):
+        calls.append(window.size)
+        return real(frame, window, *args, **kwargs)
+
+    monkeypatch.setattr(deblurrer_module, 'estimate_thresholds', counted)
+    net, cfg = _threshold_model()
+    d = Deblurrer.from_model(net, cfg, threshold_smoothing=0.5, threshold_interval=3)
+    ts = np.array(scene.exposure, dtype=np.int64)
+    d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    tracker, pair, last = d.threshold_tracker, d.threshold_tracker.pair, d.last_threshold
+    d.warm_up()
+    assert calls[-1] >= 1000  # the warm-up's window with events was estimated
+    assert d.threshold_tracker is tracker and tracker.pair == pair and tracker.updates == 1
+    assert d.last_threshold is last
