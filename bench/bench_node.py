@@ -54,6 +54,8 @@ from deblursr_ros.params import NodeParams
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.prefix) / 'lib' / 'deblursr_ros'
 BAGS = {'davis346_cars': ROOT / 'bags' / 'davis346_cars', 'synthetic': ROOT / 'bags' / 'synthetic'}
+# each bag's frame size, the node's warm_up_size (as a user sets it for the camera)
+FRAME_SIZES = {'davis346_cars': '260x346', 'synthetic': '128x160'}
 CAMERA = '/event_camera'
 SHARP = '/deblur_node/sharp/image_raw'
 
@@ -276,6 +278,8 @@ def run_one(
             f'threshold_interval:={args.threshold_interval}',
             '-p',
             f'inference_workers:={args.workers}',
+            '-p',
+            f'warm_up_size:={FRAME_SIZES.get(bag.name, "")}',
             '-p',
             'diagnostics_period_s:=0.5',
             '-p',

@@ -20,6 +20,7 @@
     scale: 1
     model: 'fast'
     device: 'cpu'
+    warm_up_size: ''
     frame_noise: -1.0
     contrast_threshold: 0.0
     contrast_threshold_off: 0.0

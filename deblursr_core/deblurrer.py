@@ -178,6 +178,18 @@ def check_timestamps(timestamps: ArrayLike, t0: int, t1: int) -> NDArray[np.int6
     return ts
 
 
+def _moving_edge(h: int, w: int) -> tuple[NDArray[np.float32], NDArray, tuple[int, int], NDArray]:
+    """A warm-up window for ``Deblurrer.warm_up``: an (h, w) ramp and 4 events a pixel (at
+    least 4,000) along an edge that crosses half the frame in 1 ms, both polarities; 3 stamps."""
+    frame = np.tile(np.linspace(0.2, 0.8, w, dtype=np.float32), (h, 1))
+    rng = np.random.default_rng(0)
+    n = max(4000, 4 * h * w)
+    t = np.sort(rng.integers(0, 1_000_001, n))
+    x = np.clip(t * (w // 2) // 1_000_000 + rng.integers(0, 4, n), 0, w - 1)
+    edge = make_events(t, x, rng.integers(0, h, n), np.where(rng.random(n) < 0.5, 1, -1))
+    return frame, edge, (0, 1_000_000), np.array([0, 500_000, 1_000_000])
+
+
 def prepare_inputs(
     blurry: ArrayLike, events: NDArray, exposure: Any
 ) -> tuple[NDArray[np.float32], NDArray, tuple[int, int]]:
@@ -431,31 +443,32 @@ class Deblurrer:
         on, off = tracker.update(estimate, int(window.size))
         return {'on': on, 'off': off, 'source': 'estimated', 'estimate': estimate}
 
-    def warm_up(self) -> None:
+    def warm_up(self, size: tuple[int, int] | None = None) -> None:
         """Run tiny deblurs so that nothing is compiled or first loaded on the first real frame:
         the compiled kernels compile on first use (seconds the first time on a machine), and
         even from numba's cache each loads on its first call: the threshold estimate's ten
         took a stream's first 260 x 346 window from about 45 to 200 ms, and the node dropped
         the windows queued behind it. So one window without events and one with (a moving
         edge: every kernel of the estimate runs), on a throwaway threshold tracker: the
-        Deblurrer's own history and ``last_threshold`` stay as they were. The ROS node calls
-        this at start-up."""
+        Deblurrer's own history and ``last_threshold`` stay as they were. ``size``: (H, W) of
+        the frames to come, warmed too: oneDNN builds its kernels per input shape (a first
+        260 x 346 window of ``fast`` took 65 instead of 37 ms after the small warm-up), and the
+        event tensor's buffer is made at that size. The ROS node calls this at start-up
+        (``warm_up_size``)."""
         empty = np.empty(0, dtype=EVENT_DTYPE)
-        stamps = np.array([0, 500_000, 1_000_000])
-        h, w = 24, 32
-        frame = np.tile(np.linspace(0.2, 0.8, w, dtype=np.float32), (h, 1))
-        rng = np.random.default_rng(0)
-        n = 4000
-        t = np.sort(rng.integers(0, 1_000_001, n))
-        x = np.clip((t * (w // 2) // 1_000_000 + rng.integers(0, 4, n)), 0, w - 1)
-        edge = make_events(t, x, rng.integers(0, h, n), np.where(rng.random(n) < 0.5, 1, -1))
-        tracker, last = self.threshold_tracker, self.last_threshold
-        self.threshold_tracker = ThresholdTracker(interval=1)
+        # the model that renders the default scale too (for_scale): it shares the tracker
+        models = list({id(m): m for m in (self, self.for_scale(self.scale))}.values())
+        kept = [(m.threshold_tracker, m.last_threshold) for m in models]
+        for m in models:
+            m.threshold_tracker = ThresholdTracker(interval=1)
         try:
             self.deblur(np.zeros((16, 16), np.float32), empty, (0, 1000), np.array([0, 500, 1000]))
-            self.deblur(frame, edge, (0, 1_000_000), stamps)
+            self.deblur(*_moving_edge(24, 32))
+            if size is not None:
+                self.deblur(*_moving_edge(*size))
         finally:
-            self.threshold_tracker, self.last_threshold = tracker, last
+            for m, (tracker, last) in zip(models, kept, strict=True):
+                m.threshold_tracker, m.last_threshold = tracker, last
 
     def prepare(
         self, blurry: ArrayLike, events: NDArray, exposure: Any

@@ -125,6 +125,19 @@ def _p(
     )
 
 
+def parse_size(text: str) -> tuple[int, int] | None:
+    """The parameter warm_up_size: 'HxW' -> (H, W), '' -> None."""
+    if not text:
+        return None
+    h, sep, w = text.strip().lower().partition('x')
+    if sep and h.isdigit() and w.isdigit() and 0 < int(h) <= 8192 and 0 < int(w) <= 8192:
+        return int(h), int(w)
+    raise ParamError(
+        f"parameter warm_up_size must be 'HxW' (two whole numbers in 1-8192, e.g. 260x346) or "
+        f"'', got {text!r}"
+    )
+
+
 @dataclass(frozen=True)
 class NodeParams:
     # Inputs
@@ -239,6 +252,13 @@ class NodeParams:
         'path',
     )
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
+    warm_up_size: str = _p(
+        '',
+        "HxW of the camera's frames (260x346 for a DAVIS346): the model is also run once at that "
+        'size at start-up, so that the first window does not build the per-size kernels '
+        "(oneDNN's; a first 260 x 346 window of fast took 65 instead of 37 ms, and a stream's "
+        "first windows queued behind it); '' = only the small warm-up",
+    )
     frame_noise: float = _p(
         -1.0,
         "read-noise std of the camera's frames (0-1 units): the integral normalization targets "
@@ -371,6 +391,7 @@ class NodeParams:
             check_homography(self.event_to_frame_homography)
         except HomographyError as error:
             raise ParamError(f'parameter event_to_frame_homography: {error}') from None
+        parse_size(self.warm_up_size)  # raises a ParamError that names it
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> NodeParams:

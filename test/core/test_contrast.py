@@ -283,3 +283,11 @@ def test_warm_up_runs_the_threshold_estimate_and_leaves_the_stream_as_it_was(
     assert calls[-1] >= 1000  # the warm-up's window with events was estimated
     assert d.threshold_tracker is tracker and tracker.pair == pair and tracker.updates == 1
     assert d.last_threshold is last
+
+
+def test_warm_up_at_a_size_runs_a_window_of_that_size() -> None:
+    net, cfg = _threshold_model()
+    d = Deblurrer.from_model(net, cfg, threshold_interval=4)
+    d.warm_up((40, 56))
+    assert (d._voxelizer.height, d._voxelizer.width) == (40, 56)  # the event tensor's buffer
+    assert d.threshold_tracker.pair is None and d.last_threshold is None

@@ -103,3 +103,16 @@ def test_ros_descriptors_carry_the_description_and_the_range() -> None:
         parameter_descriptor(specs['event_qos']).additional_constraints
         == 'one of: best_effort, reliable'
     )
+
+
+def test_the_warm_up_size_is_hxw_or_empty() -> None:
+    from deblursr_ros.params import parse_size
+
+    assert NodeParams().warm_up_size == '' and parse_size('') is None
+    assert parse_size(NodeParams.from_mapping({'warm_up_size': '260x346'}).warm_up_size) == (
+        260,
+        346,
+    )
+    for bad in ('346', '260x', 'x346', '0x346', '260x346x2', '-1x5', 'axb', '9000x10'):
+        with pytest.raises(ParamError, match="warm_up_size must be 'HxW'"):
+            NodeParams.from_mapping({'warm_up_size': bad})
