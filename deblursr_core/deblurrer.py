@@ -470,6 +470,17 @@ class Deblurrer:
             for m, (tracker, last) in zip(models, kept, strict=True):
                 m.threshold_tracker, m.last_threshold = tracker, last
 
+    def warm_up_thread(self, size: tuple[int, int] | None = None) -> None:
+        """One deblur on the calling thread, for a thread that will deblur (the node's inference
+        workers): a thread's first deblur took 60 instead of 26 ms at 260 x 346 after the
+        process's ``warm_up`` (its own malloc arena to fill, torch's and oneDNN's per-thread
+        state). At ``size`` (default a small one), with the threshold given, so that no
+        threshold history is read or written: safe on several threads at once. It leaves
+        ``last_threshold`` to the warm-up's window."""
+        given = self.cfg.threshold_reference if self.takes_threshold else None
+        frame, events, exposure, stamps = _moving_edge(*(size or (24, 32)))
+        self.deblur(frame, events, exposure, stamps, contrast_threshold=given)
+
     def prepare(
         self, blurry: ArrayLike, events: NDArray, exposure: Any
     ) -> tuple[NDArray[np.float32], NDArray, tuple[int, int]]:

@@ -49,7 +49,13 @@ from deblursr_ros.model_loading import (
     prepare_scale,
     threshold_report,
 )
-from deblursr_ros.params import NodeParams, ParamError, param_specs, unknown_parameters_message
+from deblursr_ros.params import (
+    NodeParams,
+    ParamError,
+    param_specs,
+    parse_size,
+    unknown_parameters_message,
+)
 from deblursr_ros.pipeline import InputPipeline, deblur_window, header_stamp_ns
 from deblursr_ros.ros_msgs import (
     make_diagnostics,
@@ -227,12 +233,17 @@ class DeblurNode(Node):
 
         self._stop = threading.Event()
         self._publish_lock = threading.Lock()
+        self._warm = [threading.Event() for _ in range(p.inference_workers)]
         self._workers = [
-            threading.Thread(target=self._work, name=f'deblur_worker_{i}', daemon=True)
+            threading.Thread(target=self._work, args=(i,), name=f'deblur_worker_{i}', daemon=True)
             for i in range(p.inference_workers)
         ]
         for worker in self._workers:
             worker.start()
+        for warm in self._warm:  # each worker's first deblur before the first frame (_work)
+            warm.wait(timeout=WORKER_WARM_UP_TIMEOUT_S)
+        if hasattr(self.model, 'last_threshold'):
+            self.model.last_threshold = None  # the warm-ups' windows are not the stream's
         self.get_logger().info(
             f'deblurring ~/events ({p.event_msg_type}, {p.event_qos}) + ~/image_raw '
             f'({p.image_qos}) with model {p.model!r} on {p.device}: '
@@ -362,7 +373,15 @@ class DeblurNode(Node):
                 )
 
     # -- worker threads ---------------------------------------------------------------------------
-    def _work(self) -> None:
+    def _work(self, index: int) -> None:
+        try:
+            warm_up_thread = getattr(self.model, 'warm_up_thread', None)
+            if warm_up_thread is not None:
+                warm_up_thread(parse_size(self.params.warm_up_size))
+        except Exception as error:  # noqa: BLE001 - a cold worker still works
+            self.get_logger().warning(f'inference worker {index} could not warm up: {error}')
+        finally:
+            self._warm[index].set()
         while not self._stop.is_set():
             taken = self._take()
             if taken is None:
@@ -582,6 +601,8 @@ class DeblurNode(Node):
 # while a callback runs Python: with the default 5 ms, a 260 x 346 deblur beside one busy Python
 # thread took 491 ms instead of 72 ms (median of 15); with 0.2 ms, 89 ms.
 GIL_SWITCH_INTERVAL_S = 0.0002
+# the longest the node waits at start-up for each inference worker's warm-up deblur
+WORKER_WARM_UP_TIMEOUT_S = 60.0
 
 
 def freeze_startup_heap() -> None:

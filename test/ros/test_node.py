@@ -648,3 +648,27 @@ def test_the_startup_heap_is_moved_out_of_the_collectors_reach() -> None:
         assert gc.get_freeze_count() >= before + len(alive)
     finally:
         gc.unfreeze()  # the rest of the test session collects as usual
+
+
+class WarmingEDI(EDI):
+    """EDI with a ``warm_up_thread`` that records the thread and size it ran with."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.warmed: list[tuple[str, object]] = []
+        self.lock = threading.Lock()
+
+    def warm_up_thread(self, size=None) -> None:
+        with self.lock:
+            self.warmed.append((threading.current_thread().name, size))
+
+
+def test_each_inference_worker_warms_up_on_its_thread_before_the_node_is_built(
+    node_harness, request
+) -> None:
+    threads = torch.get_num_threads()
+    request.addfinalizer(lambda: torch.set_num_threads(threads))
+    model = WarmingEDI()
+    node_harness({'model': 'edi', 'inference_workers': 2, 'warm_up_size': '40x56'}, model=model)
+    # the node's constructor waited for both (its workers' first deblurs are not on a frame)
+    assert sorted(model.warmed) == [('deblur_worker_0', (40, 56)), ('deblur_worker_1', (40, 56))]
