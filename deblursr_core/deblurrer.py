@@ -453,8 +453,8 @@ class Deblurrer:
         Deblurrer's own history and ``last_threshold`` stay as they were. ``size``: (H, W) of
         the frames to come, warmed too: oneDNN builds its kernels per input shape (a first
         260 x 346 window of ``fast`` took 65 instead of 37 ms after the small warm-up), and the
-        event tensor's buffer is made at that size. The ROS node calls this at start-up
-        (``warm_up_size``)."""
+        event tensor's buffer is made at that size. The ROS node calls this at start-up, and
+        its inference workers ``warm_up_thread`` at the camera's size (``warm_up_size``)."""
         empty = np.empty(0, dtype=EVENT_DTYPE)
         # the model that renders the default scale too (for_scale): it shares the tracker
         models = list({id(m): m for m in (self, self.for_scale(self.scale))}.values())

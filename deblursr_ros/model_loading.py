@@ -6,8 +6,6 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from deblursr_ros.params import parse_size
-
 __all__ = [
     'Model',
     'ModelLoadError',
@@ -39,15 +37,14 @@ def load_model(
     contrast_threshold_off: float = 0.0,
     threshold_smoothing: float = 0.0,
     threshold_interval: int = 1,
-    warm_up_size: tuple[int, int] | None = None,
 ) -> Model:
     """'edi' (no weights), 'fast', 'default' or a checkpoint path, on ``device`` (``precision``:
     the network's, 'fp32' or 'bf16'; ``frame_noise``: the frames' read noise for the
     normalization target, < 0 = the checkpoint's record; EDI has neither).
     ``contrast_threshold`` (and ``contrast_threshold_off`` where OFF differs): the sensor's
     thresholds, 0 = estimated per window and smoothed with ``threshold_smoothing`` (on every
-    ``threshold_interval``-th window only). ``warm_up_size``: (H, W) of the frames to come, the
-    model also warmed at that size (``Deblurrer.warm_up``)."""
+    ``threshold_interval``-th window only). The node's inference workers warm the model at
+    the camera's size on their own threads (``Deblurrer.warm_up_thread``, ``warm_up_size``)."""
     thresholds = None
     if contrast_threshold > 0:
         thresholds = (contrast_threshold, contrast_threshold_off or contrast_threshold)
@@ -68,7 +65,7 @@ def load_model(
             threshold_smoothing=threshold_smoothing,
             threshold_interval=threshold_interval,
         )
-        deblurrer.warm_up(warm_up_size)  # compile before the first frame, not on it
+        deblurrer.warm_up()  # compile before the first frame, not on it
         return deblurrer
     except Exception as error:  # any failure to load is fatal at start, with its reason
         raise ModelLoadError(
@@ -89,7 +86,6 @@ def load_model_for(params: Any) -> Model:
         params.contrast_threshold_off,
         params.threshold_smoothing,
         params.threshold_interval,
-        parse_size(params.warm_up_size),
     )
 
 

@@ -254,10 +254,10 @@ class NodeParams:
     device: str = _p('cpu', 'torch device for inference: cpu, cuda or cuda:N')
     warm_up_size: str = _p(
         '',
-        "HxW of the camera's frames (260x346 for a DAVIS346): the model is also run once at that "
-        'size at start-up, so that the first window does not build the per-size kernels '
-        "(oneDNN's; a first 260 x 346 window of fast took 65 instead of 37 ms, and a stream's "
-        "first windows queued behind it); '' = only the small warm-up",
+        "HxW of the camera's frames (260x346 for a DAVIS346): each inference worker runs the "
+        'model once at that size at start-up, so that the first window does not build the '
+        "per-size kernels (oneDNN's; a first 260 x 346 window of fast took 65 instead of 37 ms, "
+        "and a stream's first windows queued behind it); '' = a small size",
     )
     frame_noise: float = _p(
         -1.0,
