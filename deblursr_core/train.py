@@ -248,6 +248,15 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
             'train with the same --preset and --set values (only '
             f'{", ".join(INIT_MAY_CHANGE)} may differ)'
         )
+    if source_cfg.threshold_reference > 0 and model_cfg.threshold_reference == 0:
+        # The same weights, trained on raw counts again: exact at the reference threshold, and
+        # no longer correct at any other: what the threshold input was made to end. A preset's
+        # default of 0 did this to a fine-tune that forgot --set (its test split looked better).
+        raise ConfigError(
+            f'--init {name}: the checkpoint is threshold-aware (threshold_reference '
+            f'{source_cfg.threshold_reference:g}) and this run would train it on raw counts; '
+            f'add --set threshold_reference={source_cfg.threshold_reference:g}'
+        )
     state = source.state_dict()
     if 'backbone_scale' in diff:
         state = _coarser_grid_weights(state, source_cfg, model_cfg, name)

@@ -201,6 +201,21 @@ def test_init_fine_tunes_from_a_checkpoint_and_refuses_another_model(split, tmp_
     }
 
 
+def test_init_refuses_to_train_a_threshold_aware_checkpoint_on_raw_counts(split, tmp_path):
+    aware = (*TINY_MODEL, ('threshold_reference', 0.27))
+    train(_cfg(split, tmp_path / 'a', model_overrides=aware))
+    source = str(tmp_path / 'a' / 'model.pt')
+    # a run that does not set the reference (a preset's 0: raw counts) is refused, by name
+    with pytest.raises(ConfigError, match=r'threshold-aware.*--set threshold_reference=0\.27'):
+        train(_cfg(split, tmp_path / 'b', init=source, steps=1))
+    train(_cfg(split, tmp_path / 'c', init=source, steps=1, model_overrides=aware))
+    assert load_checkpoint(tmp_path / 'c' / 'model.pt')[1].threshold_reference == 0.27
+    # the other way (raw counts -> threshold-aware, the conversion's fine-tune) stays allowed
+    train(_cfg(split, tmp_path / 'd'))
+    raw = str(tmp_path / 'd' / 'model.pt')
+    train(_cfg(split, tmp_path / 'e', init=raw, steps=1, model_overrides=aware))
+
+
 def test_ema_writes_the_weight_average_and_resumes_exactly(split, tmp_path):
     straight = train(_cfg(split, tmp_path / 'a', ema=0.9, loss='mse'))
     train(_cfg(split, tmp_path / 'b', ema=0.9, loss='mse'), stop_after=4)
