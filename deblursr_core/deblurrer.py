@@ -68,7 +68,9 @@ SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt
 # The shipped super-resolution checkpoints and the one scale each renders.
 SHIPPED_SR_SCALES = {'sr_x2': 2}
 # The scales above 1 a shipped deblurring model ('default', 'fast') renders itself, its parameters
-# on the finer grid (the paper's LR supervision): measured ahead of the checkpoints trained here
+# on the finer grid: 'default' through its per-pixel head at the finer pixels' coordinates (its
+# last stage trained with x2 truth, the paper's HR supervision), 'fast' by interpolating its
+# sub-pixel parameters (LR supervision). Both measured ahead of the fast-based checkpoints trained
 # with high-resolution truth ('sr_x2', loadable by name; an x4 one not shipped) and of EDI +
 # bicubic (docs/RESULTS.md, "Super-resolution at x2" and "at x4"). A super-resolution checkpoint
 # asked for another scale hands it to 'fast', the deblurring model of its design.

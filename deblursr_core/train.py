@@ -234,6 +234,19 @@ def _coarser_grid_weights(
     return state
 
 
+# what a fine-tune's record (meta['init_from']) keeps of the checkpoint it started from: its own
+# training record, chained, and where a threshold-aware conversion made its weights from
+INIT_RECORD = (
+    'steps',
+    'wall_time_s',
+    'command',
+    'machine',
+    'init_from',
+    'frame_noise',
+    'threshold_aware_from',
+)
+
+
 def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> dict[str, Any]:
     """Copy the weights of a checkpoint ('fast'/'default': the shipped ones) into ``model``."""
     from deblursr_core.deblurrer import MODELS_DIR, SHIPPED_MODELS
@@ -263,11 +276,7 @@ def _init_weights(name: str, model: torch.nn.Module, model_cfg: ModelConfig) -> 
     if 'sr_scale' in diff:
         state = _super_resolution_weights(state, source_cfg, model_cfg, name)
     model.load_state_dict(state)
-    record = {
-        k: v
-        for k, v in meta.items()
-        if k in ('steps', 'wall_time_s', 'command', 'machine', 'init_from', 'frame_noise')
-    }
+    record = {k: v for k, v in meta.items() if k in INIT_RECORD}
     changed = {k: {'checkpoint': a, 'run': b} for k, (a, b) in diff.items()}
     # a shipped model is named by its place in the package, not this machine's path to it
     where = f'deblursr_core/models/{SHIPPED_MODELS[name]}' if name in SHIPPED_MODELS else str(path)

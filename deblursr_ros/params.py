@@ -239,9 +239,10 @@ class NodeParams:
     scale: int = _p(
         1,
         'super-resolution factor of the output (1 = sensor size); with a shipped model name, 2 '
-        'and 4 are rendered by that model itself, its parameters on the finer grid (model:=sr_x2 '
-        'with 2 runs the x2 checkpoint), and a scale no shipped model renders is logged and every '
-        'window skipped; edi and other checkpoints render any scale',
+        'and 4 are rendered by that model itself, its parameters on the finer grid (model:=default '
+        'was trained with x2 ground truth for it; model:=sr_x2 with 2 runs the x2 checkpoint), and '
+        'a scale no shipped model renders is logged and every window skipped; edi and other '
+        'checkpoints render any scale',
         low=1,
         high=8,
     )

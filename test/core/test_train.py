@@ -216,6 +216,19 @@ def test_init_refuses_to_train_a_threshold_aware_checkpoint_on_raw_counts(split,
     train(_cfg(split, tmp_path / 'e', init=raw, steps=1, model_overrides=aware))
 
 
+def test_a_fine_tune_of_a_converted_checkpoint_keeps_where_its_weights_came_from(split, tmp_path):
+    from deblursr_core.contrast import make_threshold_aware
+
+    train(_cfg(split, tmp_path / 'a'))
+    converted = tmp_path / 'aware.pt'
+    made = make_threshold_aware(tmp_path / 'a' / 'model.pt', converted, 0.27)
+    aware = (*TINY_MODEL, ('threshold_reference', 0.27))
+    train(_cfg(split, tmp_path / 'b', init=str(converted), steps=1, model_overrides=aware))
+    record = load_checkpoint(tmp_path / 'b' / 'model.pt')[2]['init_from']
+    assert record['threshold_aware_from'] == made['threshold_aware_from']
+    assert record['threshold_aware_from']['steps'] == 8
+
+
 def test_ema_writes_the_weight_average_and_resumes_exactly(split, tmp_path):
     straight = train(_cfg(split, tmp_path / 'a', ema=0.9, loss='mse'))
     train(_cfg(split, tmp_path / 'b', ema=0.9, loss='mse'), stop_after=4)
