@@ -595,23 +595,25 @@ def test_frames_lost_before_the_node_show_in_the_diagnostics(node_harness) -> No
     assert diag_values(harness)['frames_received'] == '10'
 
 
-def test_scale_runs_the_shipped_model_of_that_scale(node_harness) -> None:
+@pytest.mark.parametrize('name', ['fast', 'default'])
+def test_scale_runs_the_shipped_model_of_that_scale(node_harness, name) -> None:
     from deblursr_core import Deblurrer
 
-    model = Deblurrer.load('fast')
+    model = Deblurrer.load(name)
     harness = node_harness(
-        {'model': 'fast', 'frames_per_exposure': 3, 'output_encoding': '32FC1', 'scale': 2},
+        {'model': name, 'frames_per_exposure': 3, 'output_encoding': '32FC1', 'scale': 2},
         model=model,
     )
     assert harness.node.scale_error is None
-    assert model.for_scale(2) is model  # 'fast' renders x2 itself (INTERPOLATED_SCALES)
+    # each renders x2 itself (INTERPOLATED_SCALES); 'default' is the one trained with x2 truth
+    assert model.for_scale(2) is model
     pixels, events = scene(T_BASE, seed=2)
     feed(harness, pixels, events, T_BASE)
     harness.wait_for(lambda: len(harness.received()) == 3, 30, 'three x2 frames')
     t0, t1 = exposure_window(T_BASE, 5_000_000, 'mid')
     stamps = render_timestamps(t0, t1, 3)
     lum = image_to_luminance(_Img(pixels))
-    expected = Deblurrer.load('fast').deblur(lum, events, (t0, t1), stamps, scale=2)
+    expected = Deblurrer.load(name).deblur(lum, events, (t0, t1), stamps, scale=2)
     for msg, frame in zip(harness.received(), expected, strict=True):
         assert (msg.width, msg.height) == (2 * W, 2 * H)
         np.testing.assert_allclose(as_float(msg), frame, atol=1e-5, rtol=0)
