@@ -64,16 +64,13 @@ __all__ = [
 ]
 
 MODELS_DIR = Path(__file__).resolve().parent / 'models'
-SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt', 'sr_x2': 'sr_x2.pt'}
-# The shipped super-resolution checkpoints and the one scale each renders.
-SHIPPED_SR_SCALES = {'sr_x2': 2}
+SHIPPED_MODELS = {'default': 'default.pt', 'fast': 'fast.pt'}
 # The scales above 1 a shipped deblurring model ('default', 'fast') renders itself, its parameters
 # on the finer grid: 'default' through its per-pixel head at the finer pixels' coordinates (its
 # last stage trained with x2 truth, the paper's HR supervision), 'fast' by interpolating its
-# sub-pixel parameters (LR supervision). Both measured ahead of the fast-based checkpoints trained
-# with high-resolution truth ('sr_x2', loadable by name; an x4 one not shipped) and of EDI +
-# bicubic (docs/RESULTS.md, "Super-resolution at x2" and "at x4"). A super-resolution checkpoint
-# asked for another scale hands it to 'fast', the deblurring model of its design.
+# sub-pixel parameters (LR supervision). Both measured ahead of EDI + bicubic and of the
+# fast-based checkpoints trained with high-resolution truth (an x2 and an x4 one, not shipped:
+# docs/RESULTS.md, "Super-resolution at x2" and "at x4").
 INTERPOLATED_SCALES: tuple[int, ...] = (2, 4)
 # the largest per-pixel head result a Deblurrer keeps for a thread's next deblur (260 x 346:
 # 69 MB; 1280 x 720, 708 MB, is allocated per call)
@@ -102,14 +99,11 @@ def check_scale(scale: Any) -> int:
 
 
 def shipped_model_for(name: str, scale: int) -> str:
-    """The shipped model that renders ``scale`` for a shipped ``name``: a super-resolution
-    checkpoint itself at its own scale and 'fast' at the others; a deblurring model itself at 1
+    """The shipped model that renders ``scale`` for a shipped ``name``: the model itself at 1
     and at INTERPOLATED_SCALES; an InputError naming the shipped scales where none renders it."""
     scale = check_scale(scale)
-    if SHIPPED_SR_SCALES.get(name) == scale:
-        return name  # a super-resolution checkpoint asked for its own scale
     if scale == 1 or scale in INTERPOLATED_SCALES:
-        return 'fast' if name in SHIPPED_SR_SCALES else name
+        return name
     scales = ', '.join(str(s) for s in shipped_scales())
     raise InputError(
         f'no shipped model renders scale {scale}: the shipped scales are {scales} (pass the '
@@ -279,14 +273,10 @@ class Deblurrer:
         # that has not called tune_allocator it is mapped and faulted in page by page on every
         # call (16.7 k faults; allocator.py). Up to HEAD_BUFFER_BYTES.
         self._head_buffers = threading.local()
-        # The scale ``deblur`` renders when given none; a Deblurrer loaded by a shipped name
-        # (``shipped``) runs the shipped model for any other scale asked for (shipped_model_for),
-        # loaded on first use with the same settings and kept in ``_by_scale`` (by name).
+        # The scale ``deblur`` renders when given none; ``shipped``: the shipped name it was
+        # loaded by (its scales are the shipped ones, shipped_scales).
         self.scale = 1 if cfg.sr_scale == 1 else cfg.sr_scale
         self.shipped: str | None = None
-        self._options: dict[str, Any] = {}
-        self._by_scale: dict[str, Deblurrer] = {}
-        self._by_scale_lock = threading.Lock()
 
     @classmethod
     def load(
@@ -301,12 +291,10 @@ class Deblurrer:
         scale: int | None = None,
         threshold_interval: int = 1,
     ) -> Deblurrer:
-        """'default' | 'fast' | 'sr_x2' (the shipped models) or the path of any checkpoint;
-        ``scale`` the output scale ``deblur`` renders by default (None: the model's own, 1 but
-        for a super-resolution model): with a shipped name, the shipped model for that scale (a
-        deblurring model renders 2 and 4 itself, INTERPOLATED_SCALES; an InputError naming the
-        shipped scales for any other), and a later ``deblur(scale=)`` runs the shipped model of
-        that scale; ``precision``
+        """'default' | 'fast' (the shipped models) or the path of any checkpoint; ``scale`` the
+        output scale ``deblur`` renders by default (None: the model's own, 1 but for a
+        super-resolution checkpoint): a shipped model renders 2 and 4 itself (INTERPOLATED_SCALES;
+        an InputError naming the shipped scales for any other); ``precision``
         'fp32' or 'bf16' (the network under bfloat16 autocast); ``ensemble`` 'none' or 'flips'
         (the mean over the input's four mirror images, 4x the compute); ``frame_noise`` the
         blurry frame's read-noise std for the normalization target, or 'auto' (estimated per
@@ -340,53 +328,42 @@ class Deblurrer:
         net, cfg, meta = load_checkpoint(path, device=resolve_device(device))
         deblurrer = cls(net, cfg, meta=meta, **options)
         if name in SHIPPED_MODELS:
-            deblurrer.shipped, deblurrer._options = name, options
+            deblurrer.shipped = name
         if scale is not None:
-            deblurrer._native(scale)  # a checkpoint for another scale: the error now, not later
+            deblurrer._check_renders(
+                scale
+            )  # a checkpoint for another scale: the error now, not later
             deblurrer.scale = scale
         return deblurrer
 
     @property
     def scales(self) -> tuple[int, ...] | None:
-        """The scales this Deblurrer renders: its super-resolution model's one scale, 1 for a
-        shipped deblurring model, None (any: the parameters interpolated) for any other, and a
-        shipped model's the shipped scales (shipped_scales)."""
+        """The scales this Deblurrer renders: a shipped model's the shipped scales
+        (shipped_scales), a super-resolution checkpoint's its one scale, None (any: the
+        parameters interpolated) for any other checkpoint."""
         if self.shipped is not None:
             return shipped_scales()
         return (self.cfg.sr_scale,) if self.cfg.sr_scale > 1 else None
 
-    def _native(self, scale: int) -> bool:
-        """Whether this Deblurrer's own network renders ``scale``; False where another shipped
-        model does (one loaded by a shipped name); an InputError naming the scales it renders
-        where none does."""
+    def _check_renders(self, scale: int) -> None:
+        """An InputError naming the scales this Deblurrer renders where it does not render
+        ``scale``."""
         own = self.cfg.sr_scale
         if self.shipped is not None:  # shipped_model_for raises for a scale nothing ships
-            return shipped_model_for(self.shipped, scale) == self.shipped
-        if own > 1 and scale != own:
+            shipped_model_for(self.shipped, scale)
+        elif own > 1 and scale != own:
             raise InputError(
                 f'this is an x{own} super-resolution model: it renders scale {own} only, asked '
-                f'for {scale} (Deblurrer.load of a shipped name picks the model for a scale: '
-                f'shipped scales {", ".join(str(s) for s in shipped_scales())})'
+                f'for {scale} (the shipped models render '
+                f'{", ".join(str(s) for s in shipped_scales())})'
             )
-        return True
 
     def for_scale(self, scale: int) -> Deblurrer:
-        """The Deblurrer that renders ``scale``: this one, or (loaded by a shipped name) the
-        shipped model of that scale with the same settings, sharing the threshold tracker;
-        loaded once. An InputError naming the supported scales where none renders it. The node
-        calls it at start-up, so the first window does not load a model."""
-        scale = check_scale(scale)
-        if self._native(scale):
-            return self
-        assert self.shipped is not None  # _native is False only for a shipped model
-        name = shipped_model_for(self.shipped, scale)
-        with self._by_scale_lock:  # keyed by model: 'fast' serves an x2 checkpoint's 1 and 4
-            other = self._by_scale.get(name)
-            if other is None:
-                other = Deblurrer.load(name, **self._options)
-                other.threshold_tracker = self.threshold_tracker
-                self._by_scale[name] = other
-            return other
+        """The Deblurrer that renders ``scale``: this one (every model renders its scales
+        itself); an InputError naming the scales it renders where it does not. The node calls
+        it at start-up, so a scale nothing renders is refused before the first window."""
+        self._check_renders(check_scale(scale))
+        return self
 
     @classmethod
     def from_model(
@@ -458,19 +435,15 @@ class Deblurrer:
         event tensor's buffer is made at that size. The ROS node calls this at start-up, and
         its inference workers ``warm_up_thread`` at the camera's size (``warm_up_size``)."""
         empty = np.empty(0, dtype=EVENT_DTYPE)
-        # the model that renders the default scale too (for_scale): it shares the tracker
-        models = list({id(m): m for m in (self, self.for_scale(self.scale))}.values())
-        kept = [(m.threshold_tracker, m.last_threshold) for m in models]
-        for m in models:
-            m.threshold_tracker = ThresholdTracker(interval=1)
+        kept = self.threshold_tracker, self.last_threshold
+        self.threshold_tracker = ThresholdTracker(interval=1)
         try:
             self.deblur(np.zeros((16, 16), np.float32), empty, (0, 1000), np.array([0, 500, 1000]))
             self.deblur(*_moving_edge(24, 32))
             if size is not None:
                 self.deblur(*_moving_edge(*size))
         finally:
-            for m, (tracker, last) in zip(models, kept, strict=True):
-                m.threshold_tracker, m.last_threshold = tracker, last
+            self.threshold_tracker, self.last_threshold = kept
 
     def warm_up_thread(self, size: tuple[int, int] | None = None) -> None:
         """One deblur on the calling thread, for a thread that will deblur (the node's inference
@@ -501,19 +474,11 @@ class Deblurrer:
     ) -> NDArray[np.float32]:
         """Sharp frames (N, H*scale, W*scale) float32 in [0, 1] at ``timestamps`` (int64 ns in the
         closed exposure); events outside the exposure are ignored. ``scale``: None = the
-        Deblurrer's (``scale`` of ``load``, else 1); a Deblurrer loaded by a shipped name runs the
-        shipped model of that scale (``for_scale``). ``contrast_threshold``: this window's (ON,
-        OFF) thresholds or one for both (None: the Deblurrer's, else estimated);
-        ``last_threshold`` records what was used."""
+        Deblurrer's (``scale`` of ``load``, else 1); an InputError naming the scales it renders
+        for another. ``contrast_threshold``: this window's (ON, OFF) thresholds or one for both
+        (None: the Deblurrer's, else estimated); ``last_threshold`` records what was used."""
         scale = check_scale(self.scale if scale is None else scale)
-        model = self.for_scale(scale)
-        if model is not self:
-            try:
-                return model.deblur(
-                    blurry, events, exposure, timestamps, scale, contrast_threshold
-                )
-            finally:
-                self.last_threshold = model.last_threshold
+        self._check_renders(scale)
         frame, window, (t0, t1) = self.prepare(blurry, events, exposure)
         ts = check_timestamps(timestamps, t0, t1)
         h, w = frame.shape

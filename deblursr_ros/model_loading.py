@@ -90,9 +90,8 @@ def load_model_for(params: Any) -> Model:
 
 
 def prepare_scale(model: Model, scale: int) -> str:
-    """Load, before the first window, what renders ``scale`` and say what that is: a shipped
-    model's name runs the shipped model of that scale (Deblurrer.for_scale: a deblurring
-    model itself at 2 and 4), EDI upsamples bicubically. Raises the InputError that names the
+    """Check, before the first window, what renders ``scale`` and say what that is: a shipped
+    model renders 2 and 4 itself (Deblurrer.for_scale), EDI upsamples bicubically. Raises the InputError that names the
     supported scales where nothing renders it: the node logs it and stays up (every window is
     then skipped with that error), ``deblur_bag`` stops with it."""
     for_scale = getattr(model, 'for_scale', None)

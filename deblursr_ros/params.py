@@ -240,9 +240,9 @@ class NodeParams:
         1,
         'super-resolution factor of the output (1 = sensor size); with a shipped model name, 2 '
         'and 4 are rendered by that model itself, its parameters on the finer grid (model:=default '
-        'was trained with x2 ground truth for it; model:=sr_x2 with 2 runs the x2 checkpoint), and '
-        'a scale no shipped model renders is logged and every window skipped; edi and other '
-        'checkpoints render any scale',
+        'was trained with x2 ground truth for it), and a scale no shipped model renders is logged '
+        'and every window skipped; edi and other checkpoints render any scale (a '
+        'super-resolution checkpoint its own)',
         low=1,
         high=8,
     )

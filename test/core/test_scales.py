@@ -1,7 +1,6 @@
-"""The output scale picks the model: a shipped deblurring model renders 2 and 4 itself
-(INTERPOLATED_SCALES), the shipped x2 checkpoint renders its own scale and hands the others to
-'fast', any other super-resolution checkpoint renders its own scale only, and a scale no shipped
-model renders is an InputError that names the shipped scales."""
+"""Output scales: a shipped model renders 2 and 4 itself (INTERPOLATED_SCALES), a
+super-resolution checkpoint its own scale only, any other checkpoint any scale, and a scale no
+shipped model renders is an InputError that names the shipped scales."""
 
 from __future__ import annotations
 
@@ -44,8 +43,8 @@ def _perturbed(cfg: ModelConfig, seed: int) -> DeblurSRNet:
 
 @pytest.fixture
 def shipped(tmp_path, monkeypatch):
-    """A models directory with a deblurring 'fast' and 'default' and an x2 'sr_x2'."""
-    for name, cfg, seed in (('fast', SUB, 1), ('default', SUB, 2), ('sr_x2', SR, 3)):
+    """A models directory with a 'fast' and a 'default', and an x2 checkpoint beside them."""
+    for name, cfg, seed in (('fast', SUB, 1), ('default', SUB, 2), ('x2', SR, 3)):
         save_checkpoint(tmp_path / f'{name}.pt', _perturbed(cfg, seed), cfg, note=name)
     monkeypatch.setattr(deblurrer_module, 'MODELS_DIR', tmp_path)
     return tmp_path
@@ -69,30 +68,18 @@ def test_a_shipped_name_loads_the_model_of_the_scale_asked_for(shipped, scene) -
             direct = _run(Deblurrer.load(shipped / f'{name}.pt'), scene, scale)
             np.testing.assert_allclose(frames, direct, atol=1e-6, rtol=0)
     assert Deblurrer.load('default').scale == 1
-    # the x2 checkpoint, by its name: its own frames at x2, 'fast' at the other scales
-    sr = Deblurrer.load('sr_x2')
-    assert sr.meta['note'] == 'sr_x2' and sr.scale == 2 and sr.scales == (1, 2, 4)
-    own = _run(sr, scene)
-    np.testing.assert_allclose(own, _run(Deblurrer.load(shipped / 'sr_x2.pt'), scene), atol=1e-6)
-    fast_x2 = _run(Deblurrer.load('fast'), scene, 2)
-    assert not np.allclose(own, fast_x2, atol=1e-3)
-    fast_x4 = _run(Deblurrer.load('fast'), scene, 4)
-    np.testing.assert_allclose(_run(sr, scene, 4), fast_x4, atol=1e-6, rtol=0)
-    assert Deblurrer.load('sr_x2', scale=1).meta['note'] == 'fast'
 
 
-def test_deblur_at_another_scale_runs_that_scale_s_shipped_model(shipped, scene) -> None:
-    d = Deblurrer.load('sr_x2', contrast_threshold=0.3)
-    assert d.meta['note'] == 'sr_x2'
-    high = _run(d, scene)
-    low = _run(d, scene, 1)
+def test_deblur_at_another_scale_runs_the_same_model(shipped, scene) -> None:
+    d = Deblurrer.load('fast', contrast_threshold=0.3)
+    low = _run(d, scene)
+    high = _run(d, scene, 2)
     assert low.shape == (3, 40, 48) and high.shape == (3, 80, 96)
-    fast = d.for_scale(1)
-    assert fast is d.for_scale(1) and fast is d.for_scale(4) and fast.meta['note'] == 'fast'
-    assert fast.contrast_threshold == (0.3, 0.3) and fast.threshold_tracker is d.threshold_tracker
-    assert d.last_threshold == fast.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
-    np.testing.assert_allclose(low, _run(Deblurrer.load('fast'), scene), atol=1e-6, rtol=0)
-    # a deblurring model renders the other scales itself
+    assert d.for_scale(1) is d and d.for_scale(2) is d and d.for_scale(4) is d
+    assert d.last_threshold == {'on': 0.2, 'off': 0.2, 'source': 'given'}
+    np.testing.assert_allclose(
+        high, _run(Deblurrer.load(shipped / 'fast.pt'), scene, 2), atol=1e-6
+    )
     default = Deblurrer.load('default')
     assert default.for_scale(2) is default and default.for_scale(4) is default
     # (the fused and the torch renderer agree to float rounding)
@@ -118,8 +105,9 @@ def test_a_scale_no_shipped_model_renders_is_an_error_naming_the_shipped_scales(
 
 def test_a_super_resolution_checkpoint_renders_its_own_scale_only(shipped, scene) -> None:
     with pytest.raises(InputError, match='x2 super-resolution model: it renders scale 2 only'):
-        Deblurrer.load(shipped / 'sr_x2.pt', scale=4)
-    d = Deblurrer.load(shipped / 'sr_x2.pt')
+        Deblurrer.load(shipped / 'x2.pt', scale=4)
+    d = Deblurrer.load(shipped / 'x2.pt')
+    assert d.scales == (2,) and d.for_scale(2) is d and _run(d, scene).shape == (3, 80, 96)
     with pytest.raises(InputError, match='renders scale 2 only, asked for 1'):
         _run(d, scene, 1)
     # any other checkpoint renders any scale (its parameters interpolated), as before
@@ -159,29 +147,38 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_inter
     assert float((video_high - video_low).abs().mean()) < 2e-3
 
 
-def test_the_shipped_x2_checkpoint_is_the_fast_design_trained_for_x2(scene) -> None:
-    from deblursr_core.deblurrer import INTERPOLATED_SCALES, MODELS_DIR
+def _trained_with_hr_truth(meta: dict) -> bool:
+    """Whether a checkpoint's training record, or any record it chains, had HR supervision."""
+    while meta:
+        if (meta.get('train_config') or {}).get('hr_supervision') or ' --hr-supervision' in str(
+            meta.get('command', '')
+        ):
+            return True
+        meta = meta.get('init_from') or {}
+    return False
 
-    assert INTERPOLATED_SCALES == (2, 4)
-    path = MODELS_DIR / 'sr_x2.pt'
-    assert path.stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
-    d = Deblurrer.load('sr_x2')
+
+def test_the_shipped_default_was_trained_with_x2_truth_and_renders_x2_and_x4(scene) -> None:
+    from deblursr_core.deblurrer import INTERPOLATED_SCALES, MODELS_DIR, SHIPPED_MODELS
+
+    assert INTERPOLATED_SCALES == (2, 4) and set(SHIPPED_MODELS) == {'default', 'fast'}
+    assert (MODELS_DIR / 'default.pt').stat().st_size <= 20 * 1024 * 1024  # the checkpoint limit
+    d = Deblurrer.load('default')
+    assert d.cfg.head_grid == 'output' and d.cfg.threshold_reference == 0.27
+    assert _trained_with_hr_truth(d.meta)
+    assert 'threshold_aware_from' in d.meta['init_from']  # the conversion's record, chained
     fast = Deblurrer.load('fast')
-    assert d.cfg == fast.cfg.replace(sr_scale=2)  # threshold-aware, reference 0.27
-    assert d.meta['train_config']['hr_supervision'] and d.meta['init_from']['checkpoint'].endswith(
-        'fast.pt'
-    )
-    frames = _run(d, scene)
-    assert frames.shape == (3, 80, 96) and frames.min() >= 0.0 and frames.max() <= 1.0
-    interpolated = _run(fast, scene, 2)  # what scale=2 runs
-    assert interpolated.shape == (3, 80, 96)
-    assert not np.allclose(frames, interpolated, atol=1e-3)
+    assert not _trained_with_hr_truth(fast.meta)
+    one = _run(d, scene)
     bicubic = torch.nn.functional.interpolate(
-        torch.from_numpy(_run(fast, scene))[:, None], scale_factor=2, mode='bicubic'
+        torch.from_numpy(one)[:, None], scale_factor=2, mode='bicubic'
     )[:, 0]
-    assert not np.allclose(interpolated, bicubic.clamp(0, 1).numpy(), atol=1e-3)
-    x4 = _run(fast, scene, 4)
-    assert x4.shape == (3, 160, 192) and x4.min() >= 0.0 and x4.max() <= 1.0
+    for scale in (2, 4):
+        frames = _run(d, scene, scale)
+        assert frames.shape == (3, 40 * scale, 48 * scale)
+        assert frames.min() >= 0.0 and frames.max() <= 1.0
+    # the x2 rendering is the head's own, not the scale-1 frames upsampled
+    assert not np.allclose(_run(d, scene, 2), bicubic.clamp(0, 1).numpy(), atol=1e-3)
 
 
 def test_a_subpixel_checkpoint_starts_a_coarser_backbone_grid_with_each_block_its_means(

@@ -209,7 +209,7 @@ def test_the_input_skip_needs_the_head_per_output_pixel() -> None:
         ModelConfig.preset('fast', input_skip=True)
 
 
-@pytest.mark.parametrize('name', ['default', 'fast', 'sr_x2'])
+@pytest.mark.parametrize('name', ['default', 'fast'])
 def test_the_shipped_checkpoints_load_and_use_no_retired_switch(name: str) -> None:
     from deblursr_core.checkpoint import load_checkpoint
     from deblursr_core.deblurrer import MODELS_DIR
