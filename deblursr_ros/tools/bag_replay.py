@@ -82,6 +82,15 @@ class ReplayStats:
     answers: int = 0
     step_timeouts: int = 0
     stopped: bool = False
+    first_publish_s: float | None = None  # time.monotonic() of the first and the last publish
+    last_publish_s: float | None = None
+
+    @property
+    def publish_span_s(self) -> float:
+        """Seconds from the first message published to the last (0 for fewer than two)."""
+        if self.first_publish_s is None or self.last_publish_s is None:
+            return 0.0
+        return self.last_publish_s - self.first_publish_s
 
 
 def parse_remap(spec: str) -> tuple[str, str]:
@@ -247,6 +256,9 @@ def replay(
                 baseline[0] = answers()
                 waiting[0] = options.step
             publish(message)
+            stats.last_publish_s = time.monotonic()
+            if stats.first_publish_s is None:
+                stats.first_publish_s = stats.last_publish_s
             stats.published += 1
             if message.topic == frame_topic:
                 stats.frames += 1
@@ -477,7 +489,8 @@ def _run_ros(
             for publisher in publishers.values():  # let reliable readers take the tail of the bag
                 publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
         node.get_logger().info(
-            f'published {stats.published} messages ({stats.frames} frames, '
+            f'published {stats.published} messages in {stats.publish_span_s:.3f} s '
+            f'({stats.frames} frames, '
             f'{stats.answers} answers, '
             f'{stats.step_timeouts} step timeouts){" - stopped" if stats.stopped else ""}'
         )

@@ -3,6 +3,7 @@ choice, /clock, stopping on signals, and bad bags."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import signal
 import subprocess
@@ -99,11 +100,15 @@ def test_rate_factor_divides_the_recorded_gaps() -> None:
             recorder.messages['/event_camera/events'], [raw for _t, _s, raw in recorded]
         )
     # Paced, not as fast as possible: no message goes out before its time (record time / rate
-    # after the first), so a load can only stretch the span; half of the expected 0.495 s leaves
-    # room for the first message arriving late. The arithmetic of the factor is checked against a
-    # fake clock (test_bag_replay.py); an unpaced replay takes milliseconds.
-    replayed_s = arrivals[-1] - arrivals[0]
-    assert replayed_s > span_s / 4, replayed_s
+    # after the first), so a load can only stretch the span the replay reports from its own
+    # publish times (an unpaced replay takes milliseconds). The arrivals at a subscriber are no
+    # measure of it: a reader that matched the writer late takes the first messages in one burst
+    # (0.23 s of arrivals for the 0.495 s once). The factor's arithmetic is checked against a fake
+    # clock (test_bag_replay.py).
+    reported = re.search(r'published (\d+) messages in ([0-9.]+) s', done.stderr + done.stdout)
+    assert reported is not None, done.stderr
+    assert int(reported[1]) == len(recorded) == len(arrivals)
+    assert float(reported[2]) >= 0.99 * span_s / 2, reported[0]
 
 
 def test_topic_selection_remap_and_clock() -> None:
