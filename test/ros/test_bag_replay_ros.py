@@ -102,9 +102,9 @@ def test_rate_factor_divides_the_recorded_gaps() -> None:
     # Paced, not as fast as possible: no message goes out before its time (record time / rate
     # after the first), so a load can only stretch the span the replay reports from its own
     # publish times (an unpaced replay takes milliseconds). The arrivals at a subscriber are no
-    # measure of it: a reader that matched the writer late takes the first messages in one burst
-    # (0.23 s of arrivals for the 0.495 s once). The factor's arithmetic is checked against a fake
-    # clock (test_bag_replay.py).
+    # measure of it: they spanned 0.23 s for the 0.495 s once (a reader that matched the writer
+    # late would take the first messages in one burst). The factor's arithmetic is checked
+    # against a fake clock (test_bag_replay.py).
     reported = re.search(r'published (\d+) messages in ([0-9.]+) s', done.stderr + done.stdout)
     assert reported is not None, done.stderr
     assert int(reported[1]) == len(recorded) == len(arrivals)
