@@ -315,7 +315,6 @@ class Deblurrer:
             'threshold_interval': threshold_interval,
         }
         if name in SHIPPED_MODELS:
-            name = name if scale is None else shipped_model_for(name, scale)
             path = MODELS_DIR / SHIPPED_MODELS[name]
             if not path.is_file():
                 raise ModelNotAvailableError(
@@ -330,9 +329,8 @@ class Deblurrer:
         if name in SHIPPED_MODELS:
             deblurrer.shipped = name
         if scale is not None:
-            deblurrer._check_renders(
-                scale
-            )  # a checkpoint for another scale: the error now, not later
+            # a scale the model does not render: the error now, not at the first deblur
+            deblurrer._check_renders(scale)
             deblurrer.scale = scale
         return deblurrer
 

@@ -91,9 +91,9 @@ def load_model_for(params: Any) -> Model:
 
 def prepare_scale(model: Model, scale: int) -> str:
     """Check, before the first window, what renders ``scale`` and say what that is: a shipped
-    model renders 2 and 4 itself (Deblurrer.for_scale), EDI upsamples bicubically. Raises the InputError that names the
-    supported scales where nothing renders it: the node logs it and stays up (every window is
-    then skipped with that error), ``deblur_bag`` stops with it."""
+    model renders 2 and 4 itself (Deblurrer.for_scale), EDI upsamples bicubically. Raises the
+    InputError that names the supported scales where nothing renders it: the node logs it and
+    stays up (every window is then skipped with that error), ``deblur_bag`` stops with it."""
     for_scale = getattr(model, 'for_scale', None)
     if for_scale is None:
         return f'scale {scale}: {type(model).__name__}' + (' + bicubic' if scale > 1 else '')
