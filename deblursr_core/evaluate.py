@@ -89,6 +89,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         'over the four mirror images of the input, 4x the compute)',
     )
     p.add_argument(
+        '--model-bf16',
+        type=_labelled,
+        action='append',
+        default=[],
+        metavar='LABEL=CKPT',
+        help="Table 1 and --grid rows run under bfloat16 autocast (Deblurrer precision='bf16': "
+        'the faster inference on CPUs with AVX512-BF16 or AMX; emulated, and slow, elsewhere)',
+    )
+    p.add_argument(
         '--ablation',
         type=_labelled,
         action='append',
@@ -342,6 +351,10 @@ def run_evaluation(args: argparse.Namespace) -> dict[str, Any]:
     models.update(
         (label, Deblurrer.load(path, device=device, ensemble='flips', frame_noise=noise))
         for label, path in args.model_flips
+    )
+    models.update(
+        (label, Deblurrer.load(path, device=device, precision='bf16', frame_noise=noise))
+        for label, path in args.model_bf16
     )
     for label, deblurrer in models.items():
         res, preds = evaluate_method(label, model_predictor(deblurrer), samples)

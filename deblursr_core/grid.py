@@ -202,6 +202,10 @@ def run_grid(args: argparse.Namespace) -> dict[str, Any]:
     scale = int(getattr(args, 'grid_scale', 1))
     device = _device(args.device)
     models = {label: Deblurrer.load(path, device=device) for label, path in args.model}
+    models.update(
+        (label, Deblurrer.load(path, device=device, precision='bf16'))
+        for label, path in args.model_bf16
+    )
     rows: list[dict[str, Any]] = []
     for name in args.grid_conditions:
         condition = _BY_NAME[name]
@@ -243,7 +247,12 @@ def run_grid(args: argparse.Namespace) -> dict[str, Any]:
         )
         line = ', '.join(f'{k} {v["psnr"]:.2f}' for k, v in results.items())
         print(f'[grid] {condition.description}: {line}', flush=True)
-    out = {'grid': rows, 'scale': scale, 'models': {label: path for label, path in args.model}}
+    out = {
+        'grid': rows,
+        'scale': scale,
+        'models': {label: path for label, path in args.model},
+        'models_bf16': {label: path for label, path in args.model_bf16},
+    }
     md = grid_markdown(rows, args)
     out_md = Path(args.out)
     out_md.parent.mkdir(parents=True, exist_ok=True)

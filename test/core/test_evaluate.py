@@ -225,3 +225,24 @@ def test_a_flip_ensemble_row_is_the_mean_over_the_four_mirror_images(setup, tmp_
     )  # fmt: skip
     assert rows['flips']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
     assert rows['flips']['psnr'] != rows['plain']['psnr']
+
+
+def test_a_bf16_row_runs_the_checkpoint_under_bfloat16_autocast(setup, tmp_path):
+    from deblursr_core.deblurrer import Deblurrer
+    from deblursr_core.evaluate import evaluate_method, model_predictor
+
+    _root, test, _sr_test, ckpts = setup
+    md = tmp_path / 'bf16.md'
+    argv = ['evaluate', '--data', str(test), '--model', f'fp32={ckpts["spike"]}']
+    argv += ['--model-bf16', f'bf16={ckpts["spike"]}', '--out', str(md), '--device', 'cpu']
+    assert cli_main(argv) == 0
+    rows = {
+        r['label']: r for r in json.loads(md.with_suffix('.json').read_text())['tables']['table1']
+    }
+    samples = load_samples(test)
+    direct, _ = evaluate_method(
+        'x', model_predictor(Deblurrer.load(ckpts['spike'], precision='bf16')), samples,
+        progress=False,
+    )  # fmt: skip
+    assert rows['bf16']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
+    assert rows['bf16']['psnr'] == pytest.approx(rows['fp32']['psnr'], abs=0.5)

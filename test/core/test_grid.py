@@ -80,6 +80,33 @@ def test_evaluate_grid_prints_one_row_per_condition_and_method(tmp_path, capsys)
     assert f'| **worst** | {worst:+.2f} |' in margins
 
 
+def test_grid_bf16_rows_load_the_model_under_bfloat16(tmp_path, monkeypatch) -> None:
+    from deblursr_core.deblurrer import Deblurrer
+
+    loads = []
+    original = Deblurrer.load.__func__
+
+    def spy(cls, *args, **kwargs):
+        loads.append(kwargs.get('precision', 'fp32'))
+        return original(cls, *args, **kwargs)
+
+    monkeypatch.setattr(Deblurrer, 'load', classmethod(spy))
+    out = tmp_path / 'GRID.md'
+    code = main([
+        'evaluate', '--grid', '--grid-conditions', 'c0.10', '--grid-samples', '1',
+        '--grid-sizes', '24x32', '--grid-dir', str(tmp_path / 'grid'), '--model', 'fast=fast',
+        '--model-bf16', 'fast, bf16=fast', '--out', str(out),
+    ])  # fmt: skip
+    assert code == 0
+    assert sorted(loads) == ['bf16', 'fp32']
+    saved = json.loads(out.with_suffix('.json').read_text())
+    assert saved['models_bf16'] == {'fast, bf16': 'fast'}
+    results = saved['grid'][0]['results']
+    assert {'fast', 'fast (true c)', 'fast, bf16', 'fast, bf16 (true c)'} <= set(results)
+    assert abs(results['fast, bf16']['psnr'] - results['fast']['psnr']) < 0.5
+    assert '| fast, bf16 |' in out.read_text().split('PSNR minus EDI (true c) (dB):')[1]
+
+
 def test_a_super_resolution_grid_scores_the_models_at_the_scale_against_finer_truth(
     tmp_path,
 ) -> None:
