@@ -273,6 +273,8 @@ def _budget(deblurrer: Deblurrer) -> dict[str, Any]:
         'preset': tc.get('preset'),
         'overrides': tc.get('model_overrides'),
         'hr_supervision': tc.get('hr_supervision'),
+        # how the row ran, not how it was trained
+        'inference': {'precision': deblurrer.precision, 'ensemble': deblurrer.ensemble},
     }
 
 

@@ -206,43 +206,31 @@ def test_a_fine_tuned_checkpoint_reports_every_stage_of_its_training() -> None:
     assert training_stages({}) == []
 
 
-def test_a_flip_ensemble_row_is_the_mean_over_the_four_mirror_images(setup, tmp_path):
+@pytest.mark.parametrize(
+    ('flag', 'options'),
+    [('--model-flips', {'ensemble': 'flips'}), ('--model-bf16', {'precision': 'bf16'})],
+)
+def test_a_variant_row_is_the_checkpoint_run_with_that_option(setup, tmp_path, flag, options):
+    """--model-flips: the mean over the four mirror images; --model-bf16: bfloat16 autocast."""
     from deblursr_core.deblurrer import Deblurrer
     from deblursr_core.evaluate import evaluate_method, model_predictor
 
     _root, test, _sr_test, ckpts = setup
-    md = tmp_path / 'flips.md'
+    md = tmp_path / 'variant.md'
     argv = ['evaluate', '--data', str(test), '--model', f'plain={ckpts["spike"]}']
-    argv += ['--model-flips', f'flips={ckpts["spike"]}', '--out', str(md), '--device', 'cpu']
+    argv += [flag, f'variant={ckpts["spike"]}', '--out', str(md), '--device', 'cpu']
     assert cli_main(argv) == 0
     rows = {
         r['label']: r for r in json.loads(md.with_suffix('.json').read_text())['tables']['table1']
     }
     samples = load_samples(test)
     direct, _ = evaluate_method(
-        'x', model_predictor(Deblurrer.load(ckpts['spike'], ensemble='flips')), samples,
-        progress=False,
-    )  # fmt: skip
-    assert rows['flips']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
-    assert rows['flips']['psnr'] != rows['plain']['psnr']
-
-
-def test_a_bf16_row_runs_the_checkpoint_under_bfloat16_autocast(setup, tmp_path):
-    from deblursr_core.deblurrer import Deblurrer
-    from deblursr_core.evaluate import evaluate_method, model_predictor
-
-    _root, test, _sr_test, ckpts = setup
-    md = tmp_path / 'bf16.md'
-    argv = ['evaluate', '--data', str(test), '--model', f'fp32={ckpts["spike"]}']
-    argv += ['--model-bf16', f'bf16={ckpts["spike"]}', '--out', str(md), '--device', 'cpu']
-    assert cli_main(argv) == 0
-    rows = {
-        r['label']: r for r in json.loads(md.with_suffix('.json').read_text())['tables']['table1']
-    }
-    samples = load_samples(test)
-    direct, _ = evaluate_method(
-        'x', model_predictor(Deblurrer.load(ckpts['spike'], precision='bf16')), samples,
-        progress=False,
-    )  # fmt: skip
-    assert rows['bf16']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
-    assert rows['bf16']['psnr'] == pytest.approx(rows['fp32']['psnr'], abs=0.5)
+        'x', model_predictor(Deblurrer.load(ckpts['spike'], **options)), samples, progress=False
+    )
+    assert rows['variant']['psnr'] == pytest.approx(direct.psnr, abs=1e-9)
+    assert (
+        rows['variant']['budget']['inference']
+        == {'precision': 'fp32', 'ensemble': 'none'} | options
+    )
+    assert rows['plain']['budget']['inference'] == {'precision': 'fp32', 'ensemble': 'none'}
+    assert rows['variant']['psnr'] == pytest.approx(rows['plain']['psnr'], abs=0.5)
