@@ -2,13 +2,14 @@
 
     tools/run.sh .venv/bin/python bench/bench_stages.py                       # fast, given c
     tools/run.sh .venv/bin/python bench/bench_stages.py --model fast --estimate  # c estimated
+    tools/run.sh .venv/bin/python bench/bench_stages.py --model default          # stages_default.json
 
 The ratio bench's input (one simulated 260 x 346 exposure, 89 k events, 14 timestamps; c = 0.27
 given unless ``--estimate``), one torch, numba and OpenCV thread by default. Each stage is a
 module-level function or method wrapped with a timer for the run (the wrapping costs about a microsecond a
 call); a stage called inside another is counted in both (the head includes its sparse event
-input, the threshold estimate its kernels). Prints a table and writes
-bench/results/stages.json.
+input, the threshold estimate its kernels). Prints a table and writes bench/results/stages.json
+(stages_estimate.json with --estimate, stages_MODEL.json for another model: ``default_out``).
 """
 
 from __future__ import annotations
@@ -67,13 +68,25 @@ def _wrap(owner: object, name: str, label: str, times: dict[str, list[float]]) -
     return lambda: setattr(owner, name, original)
 
 
+def default_out(model: str, estimate: bool) -> Path:
+    """Where a run writes unless told: one file per model and threshold mode, as
+    docs/PERFORMANCE.md cites them."""
+    name = 'stages' + ('' if model == 'fast' else f'_{Path(model).stem}')
+    return Path('bench/results') / (name + ('_estimate' if estimate else '') + '.json')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
     parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
     parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--calls', type=int, default=30)
-    parser.add_argument('--out', default='bench/results/stages.json')
+    parser.add_argument(
+        '--out',
+        default=None,
+        help='JSON (default: bench/results/stages.json for fast given c, stages_estimate.json '
+        'with --estimate, stages_MODEL.json for another model)',
+    )
     args = parser.parse_args()
     set_threads(args.threads)
     sample = exposure()
@@ -113,7 +126,7 @@ def main() -> None:
     print(f'{"stage":<48} {"ms":>7}')
     for row in rows:
         print(f'{row["stage"]:<48} {row["ms"]:7.2f}')
-    out = Path(args.out)
+    out = Path(args.out) if args.out else default_out(args.model, args.estimate)
     out.parent.mkdir(parents=True, exist_ok=True)
     record = machine_info(model=args.model, estimate=args.estimate, threads=args.threads)
     out.write_text(json.dumps({**record, 'rows': rows}, indent=2) + '\n')
