@@ -20,7 +20,10 @@ s x s mean of the blurry frame and of every event channel (``avg_pool2d(ceil_mod
 cut by the border is the mean of its pixels inside), concatenated pixel-last and replicate-padded
 to the backbone's multiple, with log1p(max(mean, 0)) of the event channels taken in the same pass
 for the non-empty means only; torch makes a pooled copy of each, a clamp, a log1p, a
-concatenation and a padded copy.
+concatenation and a padded copy. ``pooled_input_and_cells`` also lays out the sub-pixel head's
+non-empty event cells in that pass (``EventCells``, in the gather's order, so the head's sums are
+the same): a second pass over the event tensor, the head's own gather, cost what the pooling did
+(`fast` at 260 x 346: the whole deblur 0.96x, paired).
 
 ``space_to_depth`` is the frame group's layout (no log1p; zero or replicate padding), and
 ``interleave_phases`` assembles the UNet decoder's upsampled map from its four phase outputs
@@ -32,6 +35,8 @@ and ``test_unet.py`` compare them). The torch path stays for training, CUDA and 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
@@ -41,8 +46,10 @@ from deblursr_core.vector_math import log1p_in_place
 __all__ = [
     'AVAILABLE',
     'SPARSE_LIMIT',
+    'EventCells',
     'interleave_phases',
     'pooled_backbone_input',
+    'pooled_input_and_cells',
     'space_to_depth',
     'space_to_depth_log1p',
     'sparse_log1p_product',
@@ -94,38 +101,65 @@ def _replicate_padding(out, rows, cols):  # pragma: no cover (compiled)
         out[y] = out[rows - 1]
 
 
-def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
+def _pooled_kernel(
+    blurry, src, bits, s, gather, out, pointers, columns, values
+):  # pragma: no cover (compiled)
     # A row of cells at a time: the block sums (float32, at most s * s terms each) as loops over
     # the channels that LLVM vectorizes, then log1p(max(mean, 0)) of the non-empty means only
     # (about 1 in 10), compacted and taken by vector_math's log1p: a libm log1p per mean, in
-    # the loop, took longer than the sums.
+    # the loop, took longer than the sums. A cell's pixels are visited row by row (the block
+    # sums' order); a pixel whose event bits are all zero (most of them) adds nothing and is
+    # skipped after an OR over its bits. With ``gather`` the same visit lays out the sparse
+    # event input (``_gather_kernel``'s cells, in its order) and returns their count, -1 past
+    # the capacity of ``values`` (then the dense path runs); a separate pass over the event
+    # tensor cost what the pooling does.
     height, width, channels = src.shape
     hb_count = (height + s - 1) // s
     wb_count = (width + s - 1) // s
     zero = np.float32(0.0)
     stride = out.shape[2]
     places = np.empty(wb_count * channels, np.int64)
-    values = np.empty(wb_count * channels, np.float32)
+    means = np.empty(wb_count * channels, np.float32)
     scratch = np.empty(wb_count * channels, np.float32)
-    bits = np.empty(wb_count * channels, np.int32)
+    scratch_bits = np.empty(wb_count * channels, np.int32)
+    capacity = values.shape[0]
+    n = 0
     for hb in range(hb_count):
         y0 = hb * s
         y1 = min(y0 + s, height)
         row_out = out[hb]
         flat = row_out.reshape(-1)
         for wb in range(wb_count):
-            row_out[wb][:] = zero
-        for y in range(y0, y1):
-            src_row = src[y]
-            frame_row = blurry[y]
-            for wb in range(wb_count):
-                cell = row_out[wb]
+            cell = row_out[wb]
+            cell[:] = zero
+            if gather:
+                pointers[hb * wb_count + wb] = n
+                if n + s * s * channels > capacity:
+                    gather = False  # too dense: the pooling goes on, the cells are dropped
+                    n = -1
+            for y in range(y0, y1):
+                src_row = src[y]
+                bits_row = bits[y]
+                frame_row = blurry[y]
                 for x in range(wb * s, min(wb * s + s, width)):
-                    pixel = src_row[x]
                     cell[0] += frame_row[x]
+                    pixel_bits = bits_row[x]
+                    any_set = np.uint32(0)
+                    for c in range(channels):
+                        any_set |= pixel_bits[c]
+                    if any_set == 0:
+                        continue
+                    pixel = src_row[x]
                     for c in range(channels):
                         cell[1 + c] += pixel[c]
-        n = 0
+                    if gather:
+                        base = ((y - y0) * s + x - wb * s) * channels
+                        for c in range(channels):
+                            value = pixel[c]
+                            columns[n] = base + c
+                            values[n] = value
+                            n += value != 0.0
+        k = 0
         for wb in range(wb_count):
             cell = row_out[wb]
             inv = np.float32(1.0) / np.float32((y1 - y0) * (min(wb * s + s, width) - wb * s))
@@ -133,11 +167,14 @@ def _pooled_kernel(blurry, src, s, out):  # pragma: no cover (compiled)
             for c in range(1, channels + 1):
                 mean = max(cell[c] * inv, zero)
                 cell[c] = mean  # log1p(0) = 0
-                places[n] = wb * stride + c  # written at n, kept where the mean is not 0
-                values[n] = mean
-                n += mean > zero
-        _log1p_scatter(values, places, n, scratch, bits, flat)
+                places[k] = wb * stride + c  # written at k, kept where the mean is not 0
+                means[k] = mean
+                k += mean > zero
+        _log1p_scatter(means, places, k, scratch, scratch_bits, flat)
+    if gather:
+        pointers[hb_count * wb_count] = n
     _replicate_padding(out, hb_count, wb_count)
+    return n
 
 
 def _laid_out_kernel(blurry, src, out):  # pragma: no cover (compiled)
@@ -348,12 +385,49 @@ def interleave_phases(
     return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
 
 
+@dataclass(frozen=True)
+class EventCells:
+    """An event tensor's non-empty space-to-depth cells (``sparse_log1p_product``'s layout):
+    backbone pixel p's cells are ``columns[pointers[p]:pointers[p + 1]]`` (index
+    (dy * s + dx) * C + c) with log1p(value) in ``values``; ``source``: the (1, C, H, W) tensor
+    they were read from, ``scale``: s."""
+
+    pointers: np.ndarray
+    columns: np.ndarray
+    values: np.ndarray
+    source: torch.Tensor
+    scale: int
+
+    def belong_to(self, x_in: torch.Tensor, scale: int) -> bool:
+        """Whether these are the cells of ``x_in`` at ``scale``: the same tensor object. They are
+        made and used within one forward pass (``DeblurSRNet._backbone`` to its head), where
+        nothing writes the event tensor; an inference-mode tensor keeps no version counter to
+        tell a change by."""
+        return x_in is self.source and scale == self.scale
+
+
 def pooled_backbone_input(
     blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int
 ) -> torch.Tensor | None:
     """[avg_pool(blurry), log1p(avg_pool(voxel).clamp_min(0))] (``avg_pool2d(scale,
     ceil_mode=True)``), replicate-padded at the bottom and right to a multiple of ``multiple``:
     (1, 1 + C, Hp, Wp) stored channels-last; None where the layout does not apply."""
+    made = _pooled_input(blurry, voxel, scale, multiple, gather=False)
+    return None if made is None else made[0]
+
+
+def pooled_input_and_cells(
+    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int
+) -> tuple[torch.Tensor, EventCells | None] | None:
+    """``pooled_backbone_input`` (scale > 1) and, from the same pass over the event tensor, its
+    non-empty cells at ``scale`` for the sub-pixel head's event input (``EventCells``; None
+    above ``SPARSE_LIMIT``); None where the layout does not apply."""
+    return _pooled_input(blurry, voxel, scale, multiple, gather=scale > 1)
+
+
+def _pooled_input(
+    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int, gather: bool
+) -> tuple[torch.Tensor, EventCells | None] | None:
     if not usable(blurry, voxel):
         return None
     src = _pixel_last(voxel)
@@ -363,19 +437,37 @@ def pooled_backbone_input(
     hb, wb = -(-h // scale), -(-w // scale)
     hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
     out = np.empty((hp, wp, 1 + c), np.float32)
+    padded = torch.from_numpy(out)[None].permute(0, 3, 1, 2)
     if scale == 1:
         _laid_out(blurry[0, 0].numpy(), src, out)
-    else:
-        _pooled(blurry[0, 0].numpy(), src, scale, out)
-    return torch.from_numpy(out)[None].permute(0, 3, 1, 2)
+        return padded, None
+    capacity = max(1, int(SPARSE_LIMIT * h * w * c)) if gather else 0
+    pointers = np.empty(hb * wb + 1 if gather else 0, np.int64)
+    columns = np.empty(capacity, np.int32)
+    values = np.empty(capacity, np.float32)
+    count = _pooled(
+        blurry[0, 0].numpy(), src, src.view(np.uint32), scale, gather, out, pointers, columns,
+        values,
+    )  # fmt: skip
+    if not gather or count < 0:
+        return padded, None
+    values = values[:count]
+    log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
+    return padded, EventCells(pointers, columns[:count], values, voxel, scale)
 
 
 def sparse_log1p_product(
-    x_in: torch.Tensor, scale: int, weight: torch.Tensor, add: torch.Tensor, relu: bool
+    x_in: torch.Tensor,
+    scale: int,
+    weight: torch.Tensor,
+    add: torch.Tensor,
+    relu: bool,
+    cells: EventCells | None = None,
 ) -> torch.Tensor | None:
     """relu?(log1p(space_to_depth_last(x_in, scale)) @ weight.T + add) for a channels-last
     (1, C, H, W) ``x_in`` and a (D, s*s*C) ``weight``, ``add`` (1, Hb, Wb, D) contiguous: updated
-    in place and returned; None where the layout does not apply or the cells are dense."""
+    in place and returned; None where the layout does not apply or the cells are dense.
+    ``cells``: ``x_in``'s cells already laid out (``pooled_input_and_cells``), else gathered."""
     src = _pixel_last(x_in) if usable(x_in) else None
     if (
         src is None
@@ -393,15 +485,18 @@ def sparse_log1p_product(
         scale * scale * c,
     ):
         return None
-    capacity = max(1, int(SPARSE_LIMIT * h * w * c))
-    pointers = np.empty(hb * wb + 1, np.int64)
-    columns = np.empty(capacity, np.int32)
-    values = np.empty(capacity, np.float32)
-    count = _gather(src, src.view(np.uint32), scale, hb, wb, pointers, columns, values)
-    if count < 0:
-        return None
-    values = values[:count]
-    log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
+    if cells is not None and cells.belong_to(x_in, scale):
+        pointers, columns, values = cells.pointers, cells.columns, cells.values
+    else:
+        capacity = max(1, int(SPARSE_LIMIT * h * w * c))
+        pointers = np.empty(hb * wb + 1, np.int64)
+        columns = np.empty(capacity, np.int32)
+        values = np.empty(capacity, np.float32)
+        count = _gather(src, src.view(np.uint32), scale, hb, wb, pointers, columns, values)
+        if count < 0:
+            return None
+        values = values[:count]
+        log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
     weight_t = weight.detach().t().contiguous().numpy()
     _accumulate(pointers, columns, values, weight_t, relu, add.numpy().reshape(hb * wb, hidden))
     return add

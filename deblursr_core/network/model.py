@@ -218,12 +218,12 @@ class DeblurSRNet(NetworkBase):
         cfg = self.cfg
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
-        features = self._backbone(blurry, voxel)
+        features, event_cells = self._backbone(blurry, voxel)
         if cfg.head_grid == 'output':
             return self._cells(blurry, voxel, features, scale, planes=True), out_hw, keypoints
         # 'subpixel': parameters on the input grid, from the coarse one; a super-resolution model
         # adds its residuals on the sr_scale x finer grid to them, interpolated there
-        cells = self._cells(blurry, voxel, features, 1)
+        cells = self._cells(blurry, voxel, features, 1, event_cells=event_cells)
         native_hw = (h, w)
         if cfg.sr_scale > 1:
             cells, fine = cells
@@ -261,30 +261,40 @@ class DeblurSRNet(NetworkBase):
                 'super-resolution model: use predict'
             )
         with self._autocast(blurry.device):
-            features = self._backbone(blurry, voxel)
-            cells = self._cells(blurry, voxel, features, 1, out=out)
+            features, event_cells = self._backbone(blurry, voxel)
+            cells = self._cells(blurry, voxel, features, 1, out=out, event_cells=event_cells)
         return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
-    def _backbone(self, blurry: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
-        """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)]: the log tames hot
-        pixels."""
+    def _backbone(
+        self, blurry: torch.Tensor, voxel: torch.Tensor
+    ) -> tuple[torch.Tensor, layout_cpu.EventCells | None]:
+        """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)] (the log tames hot
+        pixels), and where the CPU inference layout read them on the way, the event tensor's
+        non-empty cells for the sub-pixel head's event input (else None)."""
         cfg = self.cfg
         if isinstance(self.backbone, UNet):
             # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one
             # pass, channels-last (at backbone_scale 1 too: the UNet's last 1x1 conv then takes
             # its two products instead of a concatenation and torch's slow 1x1 path, 38 -> 9 ms
-            # for `default` at 260 x 346)
-            padded = layout_cpu.pooled_backbone_input(
-                blurry, voxel, cfg.backbone_scale, 2**self.backbone.levels
-            )
-            if padded is not None:
+            # for `default` at 260 x 346); the sub-pixel head's event cells in the same pass
+            multiple = 2**self.backbone.levels
+            if cfg.head_grid == 'subpixel':
+                made = layout_cpu.pooled_input_and_cells(
+                    blurry, voxel, cfg.backbone_scale, multiple
+                )
+            else:
+                padded = layout_cpu.pooled_backbone_input(
+                    blurry, voxel, cfg.backbone_scale, multiple
+                )
+                made = None if padded is None else (padded, None)
+            if made is not None:
                 h, w = (-(-n // cfg.backbone_scale) for n in blurry.shape[-2:])
-                return self.backbone(padded)[..., :h, :w]
+                return self.backbone(made[0])[..., :h, :w], made[1]
         if cfg.backbone_scale > 1:  # pool first: the concatenation and the log see fewer pixels
             blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
             voxel = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
         events = torch.log1p(voxel.clamp_min(0))
-        return self.backbone(torch.cat([blurry, events], 1))
+        return self.backbone(torch.cat([blurry, events], 1)), None
 
     def _cells(
         self,
@@ -294,12 +304,14 @@ class DeblurSRNet(NetworkBase):
         scale: int,
         planes: bool = False,
         out: torch.Tensor | None = None,
+        event_cells: layout_cpu.EventCells | None = None,
     ) -> torch.Tensor:
         """The head's raw parameters as (B, Hb, Wb, s, s, P) cells; with ``planes`` (the
         'output' head only) as the (B, P, H, W) planes ``predict`` decodes; ``out``: see
-        ``predict_cells``."""
+        ``predict_cells``; ``event_cells``: ``voxel``'s, from ``_backbone``."""
         if self.cfg.head_grid == 'subpixel':
-            return self.head(features, [(blurry, 'replicate', False), (voxel, 'constant', True)])
+            groups = [(blurry, 'replicate', False), (voxel, 'constant', True)]
+            return self.head(features, groups, event_cells=event_cells)
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
         grid_hw = tuple(features.shape[-2:])

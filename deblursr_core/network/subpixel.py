@@ -107,11 +107,13 @@ class SubpixelHead(nn.Module):
         self,
         features: torch.Tensor,
         groups: list[tuple[torch.Tensor, str, bool]],
+        event_cells: layout_cpu.EventCells | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """``groups``: the full-resolution input split as (B, C_g, H, W) tensors in input channel
         order, each with its padding mode and whether log1p applies (done on the laid-out copy);
         each group is laid out and multiplied on its own, so the input is never concatenated at
-        full resolution."""
+        full resolution. ``event_cells``: a log1p group's non-empty cells already laid out at
+        CPU inference (``layout_cpu.pooled_input_and_cells``), used where they are its own."""
         s = self.scale
         # both layers' biases with the features' product: every input group then adds its
         # product to x in place
@@ -124,7 +126,9 @@ class SubpixelHead(nn.Module):
             weight = self._input_weight(start, stop)
             if log1p and mode == 'constant':
                 # the event group at inference on a CPU: one update per non-empty cell
-                summed = layout_cpu.sparse_log1p_product(tensor, s, weight, x, relu=last)
+                summed = layout_cpu.sparse_log1p_product(
+                    tensor, s, weight, x, relu=last, cells=event_cells
+                )
                 if summed is not None:
                     x, start = summed, stop
                     continue

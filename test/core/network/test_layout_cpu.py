@@ -72,6 +72,42 @@ def test_the_pooled_backbone_input_equals_pool_log_cat_and_replicate_padding(
     torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.parametrize(('size', 'scale'), [((16, 16), 2), ((9, 11), 2), ((33, 47), 4)])
+def test_the_pooling_pass_lays_out_the_event_cells_the_head_would_gather(size, scale) -> None:
+    voxel = _sparse_voxel(*size, density=0.05, seed=4)
+    blurry = torch.rand(1, 1, *size)
+    hidden = 12
+    weight = torch.randn(hidden, scale * scale * 26)
+    hb, wb = -(-size[0] // scale), -(-size[1] // scale)
+    add = torch.randn(1, hb, wb, hidden)
+    with torch.inference_mode():
+        padded, cells = layout_cpu.pooled_input_and_cells(blurry, voxel, scale, 8)
+        assert torch.equal(padded, layout_cpu.pooled_backbone_input(blurry, voxel, scale, 8))
+        assert cells is not None and cells.belong_to(voxel, scale)
+        assert cells.values.size == int((voxel != 0).sum())
+        gathered = layout_cpu.sparse_log1p_product(voxel, scale, weight, add.clone(), True)
+        given = layout_cpu.sparse_log1p_product(voxel, scale, weight, add.clone(), True, cells)
+    assert torch.equal(given, gathered)  # the same cells in the same order: the same sums
+
+
+def test_event_cells_are_used_only_for_their_own_tensor_and_not_past_the_sparse_limit() -> None:
+    voxel, other = _sparse_voxel(10, 12, seed=1), _sparse_voxel(10, 12, seed=2)
+    blurry = torch.rand(1, 1, 10, 12)
+    weight, add = torch.randn(8, 4 * 26), torch.randn(1, 5, 6, 8)
+    with torch.inference_mode():
+        _, cells = layout_cpu.pooled_input_and_cells(blurry, voxel, 2, 8)
+        assert not cells.belong_to(other, 2) and not cells.belong_to(voxel, 4)
+        expected = layout_cpu.sparse_log1p_product(other, 2, weight, add.clone(), False)
+        got = layout_cpu.sparse_log1p_product(other, 2, weight, add.clone(), False, cells)
+        assert torch.equal(got, expected)
+        dense = _sparse_voxel(10, 12, density=1.0)
+        padded, none = layout_cpu.pooled_input_and_cells(blurry, dense, 2, 8)
+        assert none is None  # above SPARSE_LIMIT: the head takes the dense path
+        assert torch.equal(padded, layout_cpu.pooled_backbone_input(blurry, dense, 2, 8))
+        # backbone_scale 1 (`default`): the input laid out, no cells (its head reads no cells)
+        assert layout_cpu.pooled_input_and_cells(blurry, voxel, 1, 8)[1] is None
+
+
 @pytest.mark.parametrize('relu', [False, True])
 def test_the_sparse_product_equals_the_dense_gemm_over_the_laid_out_cells(relu) -> None:
     voxel = _sparse_voxel(13, 21)
