@@ -377,6 +377,7 @@ def run_one(
         node_latency_p50_ms=float(diag.get('latency_p50_ms', 'nan') or 'nan'),
         node_latency_p99_ms=float(diag.get('latency_p99_ms', 'nan') or 'nan'),
         inference_p50_ms=float(diag.get('inference_p50_ms', 'nan') or 'nan'),
+        inference_p99_ms=float(diag.get('inference_p99_ms', 'nan') or 'nan'),
         events_per_s=(count('events_total', diag) - count('events_total', diag0)) / wall,
         windows_processed=count('windows_processed', diag) - count('windows_processed', diag0),
         dropped_overload=count('dropped_overload', diag) - count('dropped_overload', diag0),
@@ -415,7 +416,8 @@ def print_row(r: dict) -> None:
         f'{r["output_fps"]:>7.1f} {r["windows_per_s"]:>6.1f} {r["latency_p50_ms"]:>7.1f} '
         f'{r["latency_p99_ms"]:>7.1f} '
         f'{r["node_latency_p50_ms"]:>7.1f} {r["node_latency_p99_ms"]:>7.1f} '
-        f'{r["inference_p50_ms"]:>7.1f} {r["dropped_overload"]:>5} {r["windows_dropped"]:>5} '
+        f'{r["inference_p50_ms"]:>7.1f} {r.get("inference_p99_ms", float("nan")):>7.1f} '
+        f'{r["dropped_overload"]:>5} {r["windows_dropped"]:>5} '
         f'{r["frames_lost_in_queue"]:>5} {r["event_packets_lost"]:>5} '
         f'{r["node_cpu_percent"]:>5.0f} {r["replay_cpu_percent"]:>5.0f} '
         f'{r["node_rss_max_mb"]:>7.1f} {r["node_rss_slope_mb_per_min"]:>+7.2f}',
@@ -479,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(
             f'{"bag":<14} {"rate":>6} {"s":>5} {"in fps":>7} {"out fps":>7} {"win/s":>6} '
-            f'{"lat p50":>7} {"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} '
+            f'{"lat p50":>7} {"lat p99":>7} {"node50":>7} {"node99":>7} {"inf p50":>7} {"inf p99":>7} '
             f'{"overl":>5} {"drop":>5} {"fLost":>5} {"pLost":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
         )
         listener = Listener(listen_events=args.listen_events)
