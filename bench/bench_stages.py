@@ -45,8 +45,11 @@ STAGES = [
     ('  energy evaluations (energy)', threshold_cpu, 'energy'),
     ('frame read-noise estimate', deblurrer_module, 'estimate_frame_noise'),
     ('frame read-noise filter', deblurrer_module, 'denoise_frame'),
-    ('backbone input pooling', layout_cpu, 'pooled_backbone_input'),
-    ('backbone input pooling + the event cells', layout_cpu, 'pooled_input_and_cells'),
+    (
+        'backbone input (+ event cells)',
+        layout_cpu,
+        'pooled_input_and_cells',
+    ),
     ('UNet backbone', unet.UNet, 'forward'),
     ('sub-pixel head (with its sparse event input)', subpixel.SubpixelHead, 'forward'),
     ('per-pixel head', head.PixelHead, 'forward'),

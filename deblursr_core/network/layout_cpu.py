@@ -412,22 +412,17 @@ def pooled_backbone_input(
     """[avg_pool(blurry), log1p(avg_pool(voxel).clamp_min(0))] (``avg_pool2d(scale,
     ceil_mode=True)``), replicate-padded at the bottom and right to a multiple of ``multiple``:
     (1, 1 + C, Hp, Wp) stored channels-last; None where the layout does not apply."""
-    made = _pooled_input(blurry, voxel, scale, multiple, gather=False)
+    made = pooled_input_and_cells(blurry, voxel, scale, multiple, cells=False)
     return None if made is None else made[0]
 
 
 def pooled_input_and_cells(
-    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int
+    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int, cells: bool = True
 ) -> tuple[torch.Tensor, EventCells | None] | None:
-    """``pooled_backbone_input`` (scale > 1) and, from the same pass over the event tensor, its
-    non-empty cells at ``scale`` for the sub-pixel head's event input (``EventCells``; None
-    above ``SPARSE_LIMIT``); None where the layout does not apply."""
-    return _pooled_input(blurry, voxel, scale, multiple, gather=scale > 1)
-
-
-def _pooled_input(
-    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int, gather: bool
-) -> tuple[torch.Tensor, EventCells | None] | None:
+    """``pooled_backbone_input`` and, with ``cells`` at scale > 1, from the same pass over the
+    event tensor its non-empty cells at ``scale`` for the sub-pixel head's event input
+    (``EventCells``; None above ``SPARSE_LIMIT`` or without ``cells``); None where the layout
+    does not apply."""
     if not usable(blurry, voxel):
         return None
     src = _pixel_last(voxel)
@@ -441,19 +436,33 @@ def _pooled_input(
     if scale == 1:
         _laid_out(blurry[0, 0].numpy(), src, out)
         return padded, None
-    capacity = max(1, int(SPARSE_LIMIT * h * w * c)) if gather else 0
-    pointers = np.empty(hb * wb + 1 if gather else 0, np.int64)
-    columns = np.empty(capacity, np.int32)
-    values = np.empty(capacity, np.float32)
+    gather = cells
+    pointers, columns, values = _cell_buffers(hb * wb, h * w * c if gather else 0)
     count = _pooled(
         blurry[0, 0].numpy(), src, src.view(np.uint32), scale, gather, out, pointers, columns,
         values,
     )  # fmt: skip
     if not gather or count < 0:
         return padded, None
+    columns, values = _logged_cells(columns, values, count)
+    return padded, EventCells(pointers, columns, values, voxel, scale)
+
+
+def _cell_buffers(pixels: int, values: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR buffers for the non-empty cells of an event tensor of ``values`` values over
+    ``pixels`` backbone pixels: room for ``SPARSE_LIMIT`` of them (no room for none)."""
+    capacity = max(1, int(SPARSE_LIMIT * values)) if values else 0
+    pointers = np.empty(pixels + 1 if values else 0, np.int64)
+    return pointers, np.empty(capacity, np.int32), np.empty(capacity, np.float32)
+
+
+def _logged_cells(
+    columns: np.ndarray, values: np.ndarray, count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The first ``count`` cells, their values replaced by their log1p."""
     values = values[:count]
     log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
-    return padded, EventCells(pointers, columns[:count], values, voxel, scale)
+    return columns[:count], values
 
 
 def sparse_log1p_product(
@@ -488,15 +497,11 @@ def sparse_log1p_product(
     if cells is not None and cells.belong_to(x_in, scale):
         pointers, columns, values = cells.pointers, cells.columns, cells.values
     else:
-        capacity = max(1, int(SPARSE_LIMIT * h * w * c))
-        pointers = np.empty(hb * wb + 1, np.int64)
-        columns = np.empty(capacity, np.int32)
-        values = np.empty(capacity, np.float32)
+        pointers, columns, values = _cell_buffers(hb * wb, h * w * c)
         count = _gather(src, src.view(np.uint32), scale, hb, wb, pointers, columns, values)
         if count < 0:
             return None
-        values = values[:count]
-        log1p_in_place(values, np.empty(count, np.float32), np.empty(count, np.int32))
+        columns, values = _logged_cells(columns, values, count)
     weight_t = weight.detach().t().contiguous().numpy()
     _accumulate(pointers, columns, values, weight_t, relu, add.numpy().reshape(hb * wb, hidden))
     return add

@@ -277,16 +277,13 @@ class DeblurSRNet(NetworkBase):
             # pass, channels-last (at backbone_scale 1 too: the UNet's last 1x1 conv then takes
             # its two products instead of a concatenation and torch's slow 1x1 path, 38 -> 9 ms
             # for `default` at 260 x 346); the sub-pixel head's event cells in the same pass
-            multiple = 2**self.backbone.levels
-            if cfg.head_grid == 'subpixel':
-                made = layout_cpu.pooled_input_and_cells(
-                    blurry, voxel, cfg.backbone_scale, multiple
-                )
-            else:
-                padded = layout_cpu.pooled_backbone_input(
-                    blurry, voxel, cfg.backbone_scale, multiple
-                )
-                made = None if padded is None else (padded, None)
+            made = layout_cpu.pooled_input_and_cells(
+                blurry,
+                voxel,
+                cfg.backbone_scale,
+                2**self.backbone.levels,
+                cells=cfg.head_grid == 'subpixel',
+            )
             if made is not None:
                 h, w = (-(-n // cfg.backbone_scale) for n in blurry.shape[-2:])
                 return self.backbone(made[0])[..., :h, :w], made[1]
