@@ -11,6 +11,11 @@ on a shared machine the median mostly measures the other jobs.
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import json
 import os

@@ -33,6 +33,11 @@ read noise estimated (as the shipped models run), against the ``fast_c`` target.
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import json
 import os

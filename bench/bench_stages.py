@@ -14,6 +14,11 @@ input, the threshold estimate its kernels). Prints a table and writes bench/resu
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import collections
 import json

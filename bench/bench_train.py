@@ -12,6 +12,11 @@ rounds, so drift of a shared machine's load falls on every case alike.
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import json
 import statistics

@@ -25,6 +25,11 @@ can be compared in one quiet run each.
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import itertools
 import json

@@ -16,6 +16,11 @@ bench/results/threshold_accuracy.json.
 
 from __future__ import annotations
 
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
 import argparse
 import json
 from pathlib import Path

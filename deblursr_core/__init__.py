@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from deblursr_core import openmp  # noqa: F401 - first, before anything loads torch (openmp.py)
 from deblursr_core.allocator import tune_allocator
 from deblursr_core.errors import (
     CheckpointError,

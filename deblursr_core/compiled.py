@@ -1,25 +1,23 @@
-"""numba for the library's compiled CPU kernels, configured once (``None`` where not installed).
+"""numba for the library's compiled CPU kernels (``None`` where not installed), and the thread
+pool that runs them on several threads at once.
 
-numba's OpenMP threading layer spins its idle threads, and beside torch's own OpenMP pool that
-made every torch call in the process 20-30x slower (measured: a 96 x 128 deblur 0.29 s instead of
-0.010 s). The workqueue layer sleeps when idle, so the parallel kernels (``render_cpu``, the
-threshold's) use it; NUMBA_THREADING_LAYER, if set, still wins.
-
-The workqueue layer runs one parallel kernel at a time per process: a second thread launching one
-meanwhile aborts the whole process ("Concurrent access has been detected"). Two deblurs at once
-(two nodes in one component container, a user's thread pool, a pipelined node) are normal, so
-every parallel kernel is a ``ParallelKernel``: compiled parallel and serial, the parallel one run
-by one thread at a time (``PARALLEL_LOCK``), any other caller, and any thread with one numba
-thread, running the serial one at once.
+The kernels are compiled serial and release the GIL (``nogil=True``); a pass that takes several
+threads splits its work into independent parts (bands of rows, chunks of events) and hands them
+to ``run_parallel``, which runs the first on the calling thread and the others on one shared
+pool. numba's own parallel kernels (``prange``) are not used: its workqueue threading layer gave
+no speed-up at 2 threads on a 2-vCPU AMD EPYC VM (the renderer 4.08 ms against 4.20 on one
+thread, where two bands on this pool took 2.46), aborts the process when two threads launch
+parallel kernels at once ("Concurrent access has been detected"), and its OpenMP layer spins its
+idle threads beside torch's (every torch call 20-30x slower). The workqueue layer is still
+configured, for any caller's own parallel kernels; NUMBA_THREADING_LAYER, if set, wins.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-import types
 from collections.abc import Callable
-from typing import Any
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 
 try:
     import numba
@@ -29,39 +27,71 @@ else:
     if 'NUMBA_THREADING_LAYER' not in os.environ:
         numba.config.THREADING_LAYER = 'workqueue'
 
-__all__ = ['PARALLEL_LOCK', 'ParallelKernel', 'numba']
-
-PARALLEL_LOCK = threading.Lock()  # held while a parallel kernel runs: one per process
+__all__ = ['numba', 'row_bands', 'run_parallel', 'start']
 
 
-class ParallelKernel:
-    """``fn`` (with ``numba.prange`` loops) compiled twice with ``options``: parallel=True and
-    serial (prange runs as range). A call takes the parallel one where the calling thread's numba
-    thread count is above 1 and no other parallel kernel is running, else the serial one, so
-    calls from several threads never meet in the threading layer and none waits for another."""
+class _Pool:
+    """One thread pool for every split pass of the process, grown to the most workers asked."""
 
-    def __init__(self, fn: Callable[..., Any], **options: Any) -> None:
-        self.parallel = numba.njit(parallel=True, **options)(fn)
-        self.serial = numba.njit(**options)(_renamed(fn, '_serial'))
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._workers = 0
+        self._executor: ThreadPoolExecutor | None = None
 
-    def __call__(self, *args: Any) -> Any:
-        if numba.get_num_threads() > 1 and PARALLEL_LOCK.acquire(blocking=False):
-            try:
-                return self.parallel(*args)
-            finally:
-                PARALLEL_LOCK.release()
-        return self.serial(*args)
+    def get(self, workers: int) -> ThreadPoolExecutor:
+        with self._lock:
+            if self._executor is None or self._workers < workers:
+                old, self._workers = self._executor, workers
+                self._executor = ThreadPoolExecutor(workers, thread_name_prefix='deblursr')
+                if old is not None:
+                    old.shutdown(wait=False)  # its running calls finish; it takes no new ones
+            return self._executor
+
+    def forget(self) -> None:
+        """In a forked child: the parent's worker threads do not exist there; start afresh."""
+        self._lock = threading.Lock()
+        self._workers, self._executor = 0, None
 
 
-def _renamed(fn: Callable[..., Any], suffix: str) -> Callable[..., Any]:
-    """The same function under another name, for the serial build: numba's on-disk cache finds
-    a function's machine code by its qualified name and signature, and under the one name the
-    serial build ran the cached parallel code (measured: it still aborted beside a parallel
-    kernel)."""
-    copy = types.FunctionType(
-        fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__
-    )
-    copy.__qualname__ = fn.__qualname__ + suffix
-    copy.__module__ = fn.__module__
-    copy.__doc__ = fn.__doc__
-    return copy
+_POOL = _Pool()
+os.register_at_fork(after_in_child=_POOL.forget)
+
+
+def run_parallel(calls: list[tuple[Callable[..., object], tuple]]) -> None:
+    """Run ``fn(*args)`` for each call, the first on this thread and the rest on the shared pool
+    (GIL-free kernels), and return when all have finished; an error is raised after that. Any
+    number of threads may call at once: their parts queue on the pool."""
+    fn, args = calls[0]
+    if len(calls) == 1:
+        fn(*args)
+        return
+    pool = _POOL.get(len(calls) - 1)
+    futures = [pool.submit(f, *a) for f, a in calls[1:]]
+    try:
+        fn(*args)
+    finally:
+        wait(futures)
+    for future in futures:
+        future.result()
+
+
+def start(fn: Callable[..., object], *args: object, beside: bool = True) -> Future:
+    """``fn(*args)`` started on the shared pool, to run beside the caller's own work (GIL-free
+    kernels); with ``beside`` False (one thread) it runs here, now. The Future holds its result
+    or error."""
+    if beside:
+        return _POOL.get(1).submit(fn, *args)
+    done: Future = Future()
+    try:
+        done.set_result(fn(*args))
+    except BaseException as error:  # noqa: BLE001 - handed to the caller through the Future
+        done.set_exception(error)
+    return done
+
+
+def row_bands(rows: int, parts: int, least: int = 1) -> list[tuple[int, int]]:
+    """``rows`` split into at most ``parts`` contiguous (first, last) bands of near-equal size,
+    each of at least ``least`` rows where there are more than one (one band for ``rows`` <
+    2 * ``least`` or ``parts`` <= 1)."""
+    parts = max(1, min(int(parts), rows // max(1, least)))
+    return [(rows * k // parts, rows * (k + 1) // parts) for k in range(parts)]

@@ -15,6 +15,7 @@ import math
 import os
 import threading
 from collections.abc import Iterator
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from deblursr_core import render_cpu
+from deblursr_core import compiled, render_cpu
 from deblursr_core.checkpoint import load_checkpoint
 from deblursr_core.contrast import (
     ThresholdSpec,
@@ -484,13 +485,27 @@ class Deblurrer:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
         used = self.thresholds_for(frame, window, (t0, t1), contrast_threshold)
         self.last_threshold = used
-        noise = self._frame_noise_for(frame, used)
+        # the normalization's target (the frame's read noise, its filter) is made beside the
+        # event tensor and the network, on a second thread where the Deblurrer has two
+        target = compiled.start(self._normalization_target, frame, used, beside=self._beside())
         with self._event_tensor(window, t0, t1, h, w) as voxel_t:
             if used['source'] != 'unused':
                 scale_event_tensor(
                     voxel_t, (used['on'], used['off']), self.cfg.threshold_reference
                 )
-            return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t, noise)
+            return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t, target)
+
+    def _beside(self) -> bool:
+        """Whether work of a deblur's may run on a second thread (``compiled.start``): on the
+        CPU with more than one torch thread."""
+        return self.device.type == 'cpu' and torch.get_num_threads() > 1
+
+    def _normalization_target(
+        self, frame: NDArray[np.float32], used: dict[str, Any]
+    ) -> NDArray[np.float32]:
+        """The frame the renderer's integral normalization targets: after the read-noise filter
+        (frame_noise.py) for this window's read noise; ``frame`` itself with none."""
+        return denoise_frame(frame, self._frame_noise_for(frame, used))
 
     def _frame_noise_for(self, frame: NDArray[np.float32], used: dict[str, Any]) -> float:
         """The read noise this window's frame filter takes: the Deblurrer's, or with 'auto' an
@@ -547,10 +562,11 @@ class Deblurrer:
         ts: NDArray[np.int64],
         scale: int,
         voxel_t: torch.Tensor,
-        noise: float,
+        target: Future,
     ) -> NDArray[np.float32]:
-        """``deblur`` from the event tensor on: the network, then the renderer; with the flip
-        self-ensemble, the mean of the four passes on the mirrored inputs, each mirrored back."""
+        """``deblur`` from the event tensor on: the network, then the renderer, normalizing to
+        ``target`` (``_normalization_target``, being made); with the flip self-ensemble, the
+        mean of the four passes on the mirrored inputs, each mirrored back."""
         cfg = self.cfg
         (t0, t1), (h, w) = exposure, frame.shape
         keypoints = None
@@ -558,9 +574,9 @@ class Deblurrer:
             kp = heuristic_keypoints(window, t0, t1, h, w, cfg.n_segments)
             keypoints = torch.from_numpy(kp)[None].to(self.device)
         tau_np = normalized_time(ts, t0, t1).astype(np.float32)
-        target = denoise_frame(frame, noise)  # the normalization's; the net sees frame
         if self.ensemble == 'none':
             return self._single_pass(frame, target, voxel_t, keypoints, tau_np, scale)
+        target = target.result()
         total = None
         # The event tensor is per pixel, so mirroring it is mirroring the events' coordinates.
         for dims in ((), (-1,), (-2,), (-2, -1)):  # the last axes: W, H, both (any layout)
@@ -594,13 +610,14 @@ class Deblurrer:
     def _single_pass(
         self,
         frame: NDArray[np.float32],
-        target: NDArray[np.float32],
+        target: NDArray[np.float32] | Future,
         voxel_t: torch.Tensor,
         keypoints: torch.Tensor | None,
         tau_np: NDArray[np.float32],
         scale: int,
     ) -> NDArray[np.float32]:
-        """One pass: the network on ``frame``, the renderer normalizing to ``target``."""
+        """One pass: the network on ``frame``, the renderer normalizing to ``target`` (or the
+        Future of it, waited for after the network)."""
         cfg = self.cfg
         h, w = frame.shape
         blurry_t = torch.from_numpy(frame)[None, None].to(self.device)
@@ -610,6 +627,7 @@ class Deblurrer:
         if fused and scale == 1:
             out = self._head_buffer(blurry_t.shape[-2:])
             cells = self.model.predict_cells(blurry_t, voxel_t, out=out)[0].numpy()
+            target = target.result() if isinstance(target, Future) else target
             return render_cpu.render_cells(
                 cells,
                 target,
@@ -620,6 +638,7 @@ class Deblurrer:
                 threads=torch.get_num_threads(),
             )
         rep = self.model.predict(blurry_t, voxel_t, scale=scale, keypoints=keypoints)
+        target = target.result() if isinstance(target, Future) else target
         if target is not frame:
             target_t = torch.from_numpy(target)[None, None].to(self.device)
             target_t = self.model.output_frame(target_t, scale)

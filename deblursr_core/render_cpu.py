@@ -19,7 +19,7 @@ timestamp and numpy's exp beforehand, took 9.6 ms.
 Same mathematics as the torch path, which is float32 too; ``test/core/test_render_cpu.py``
 checks them against each other. A timestamp within float32 rounding of a keypoint can fall on
 either side of it in the two paths (one value in 1.3 M, measured on `fast`'s parameters).
-Rows are spread over numba's threads (``numba.set_num_threads``).
+Bands of rows run on several threads at once (``threads``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_core.compiled import ParallelKernel, numba  # the workqueue threading layer
+from deblursr_core.compiled import numba, row_bands, run_parallel
 from deblursr_core.errors import InputError
 from deblursr_core.vector_math import exp_shifted
 
@@ -38,7 +38,8 @@ NORMALIZATION_CODES = {'exact': 0, 'discrete': 1, 'none': 2}
 AVAILABLE = numba is not None
 
 
-def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pragma: no cover
+def _render_kernel(cells, blurry, tau, n, k, normalization, first, last, out):  # pragma: no cover
+    # Rows first to last - 1: render_cells runs bands of rows on several threads at once.
     height, width = blurry.shape
     s = cells.shape[2]
     params = cells.shape[4]
@@ -54,168 +55,152 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, chunks, out):  # pra
     # a loop over the row's pixels that LLVM vectorizes (rows of C-contiguous arrays: a view
     # with a stride is not vectorized), and each timestamp's value is chosen among the n
     # segments by a select per keypoint (the last one at or before it), not a search per pixel.
-    # One scratch per chunk of rows, allocated here, on the calling thread: allocated inside
-    # the parallel loop it came from the worker threads' own malloc arenas, fresh pages every
-    # call (a page fault costs microseconds on a VM).
-    chunks = max(1, min(height, chunks))
-    per_chunk = (height + chunks - 1) // chunks
-    raws = np.empty((chunks, params, width), np.float32)
-    widthss = np.empty((chunks, n, width), np.float32)
-    keypointss = np.empty((chunks, n + 1, width), np.float32)
-    slopes = np.empty((chunks, n, width), np.float32)
-    intercepts = np.empty((chunks, n, width), np.float32)
-    rowss = np.empty((chunks, 4, width), np.float32)
-    valuess = np.empty((chunks, frames if normalization == 1 else 1, width), np.float32)
-    lines = np.empty((chunks, width + 2 * radius), np.float32)  # a blurry row, replicate-padded
-    exponents = np.empty((chunks, width), np.int32)
-    for chunk in numba.prange(chunks):
-        raw = raws[chunk]
-        widths = widthss[chunk]
-        keypoints = keypointss[chunk]
-        slope = slopes[chunk]
-        intercept = intercepts[chunk]
-        total = rowss[chunk, 0]
-        pixel = rowss[chunk, 1]
-        value = rowss[chunk, 2]
-        mean = rowss[chunk, 3]
-        values = valuess[chunk]
-        line = lines[chunk]
-        bits = exponents[chunk]
-        for y in range(chunk * per_chunk, min(height, (chunk + 1) * per_chunk)):
-            yb = y // s
-            dy_cell = y - yb * s
-            xb = 0
-            dx_cell = 0
+    raw = np.empty((params, width), np.float32)
+    widths = np.empty((n, width), np.float32)
+    keypoints = np.empty((n + 1, width), np.float32)
+    slope = np.empty((n, width), np.float32)
+    intercept = np.empty((n, width), np.float32)
+    rows = np.empty((4, width), np.float32)
+    values = np.empty((frames if normalization == 1 else 1, width), np.float32)
+    line = np.empty(width + 2 * radius, np.float32)  # a blurry row, replicate-padded
+    bits = np.empty(width, np.int32)
+    total = rows[0]
+    pixel = rows[1]
+    value = rows[2]
+    mean = rows[3]
+    for y in range(first, last):
+        yb = y // s
+        dy_cell = y - yb * s
+        xb = 0
+        dx_cell = 0
+        for x in range(width):
+            # the pixel's cell, counted along the row (an integer division per pixel cost
+            # more than the rest of its keypoints)
+            src = cells[yb, xb, dy_cell, dx_cell]
+            for q in range(params):
+                raw[q, x] = src[q]
+            dx_cell += 1
+            if dx_cell == s:
+                dx_cell = 0
+                xb += 1
+        # softmax(width logits), shifted by the pixel's largest logit (as torch.softmax):
+        # exp(l - max) <= 1, the sum >= 1
+        top = total
+        top[:] = raw[0]
+        for i in range(1, n):
+            row = raw[i]
             for x in range(width):
-                # the pixel's cell, counted along the row (an integer division per pixel cost
-                # more than the rest of its keypoints)
-                src = cells[yb, xb, dy_cell, dx_cell]
-                for q in range(params):
-                    raw[q, x] = src[q]
-                dx_cell += 1
-                if dx_cell == s:
-                    dx_cell = 0
-                    xb += 1
-            # softmax(width logits), shifted by the pixel's largest logit (as torch.softmax):
-            # exp(l - max) <= 1, the sum >= 1
-            top = total
-            top[:] = raw[0]
-            for i in range(1, n):
-                row = raw[i]
-                for x in range(width):
-                    top[x] = max(top[x], row[x])
-            for i in range(n):
-                exp_shifted(raw[i], top, widths[i], bits)
-            total[:] = zero
-            for i in range(n):
-                row = widths[i]
-                for x in range(width):
-                    total[x] += row[x]
-            # Keypoints (spiking.keypoints_from_logits): widths = 2 softmax(logits), summed.
-            edge = value
-            edge[:] = -one_
-            keypoints[0] = -one_
-            keypoints[n] = one_
-            for i in range(1, n):
-                row = keypoints[i]
-                e = widths[i - 1]
-                for x in range(width):
-                    edge[x] += two * e[x] / total[x]
-                    row[x] = min(max(edge[x], -one_), one_)
-            src = blurry[y]
+                top[x] = max(top[x], row[x])
+        for i in range(n):
+            exp_shifted(raw[i], top, widths[i], bits)
+        total[:] = zero
+        for i in range(n):
+            row = widths[i]
             for x in range(width):
-                pixel[x] = src[x]
-            if taps == 1:  # one tap: the pixel itself (the same products as the taps below)
-                for i in range(n):
-                    rs = raw[n + i]
-                    ri = raw[2 * n + i]
-                    m = slope[i]
-                    b = intercept[i]
-                    for x in range(width):
-                        m[x] = rs[x] * pixel[x]
-                        b[x] = (ri[x] + one_) * pixel[x]
-            else:
-                # Segment coefficients: the k x k taps (row-major, replicate padding) contracted
-                # with the neighbourhood; the intercepts are residual to the identity kernel
-                # (centre tap + 1).
-                slope[:] = 0.0
-                intercept[:] = 0.0
-                for dy in range(k):
-                    src = blurry[min(max(y + dy - radius, 0), height - 1)]
-                    for x in range(width):
-                        line[radius + x] = src[x]
-                    for q in range(radius):
-                        line[q] = src[0]
-                        line[radius + width + q] = src[width - 1]
-                    for dx in range(k):
-                        tap = dy * k + dx
-                        near = line[dx : dx + width]
-                        one = one_ if tap == centre else zero
-                        for i in range(n):
-                            rs = raw[n + i * taps + tap]
-                            ri = raw[n + n * taps + i * taps + tap]
-                            m = slope[i]
-                            b = intercept[i]
-                            for x in range(width):
-                                m[x] += rs[x] * near[x]
-                                b[x] += (ri[x] + one) * near[x]
-            if normalization == 0:  # exact IN: the exposure mean of L equals the blurry pixel
-                area = value
-                area[:] = zero
-                for i in range(n):
-                    k0 = keypoints[i]
-                    k1 = keypoints[i + 1]
-                    m = slope[i]
-                    b = intercept[i]
-                    for x in range(width):
-                        area[x] += m[x] * (k1[x] * k1[x] - k0[x] * k0[x]) * half + b[x] * (
-                            k1[x] - k0[x]
-                        )
+                total[x] += row[x]
+        # Keypoints (spiking.keypoints_from_logits): widths = 2 softmax(logits), summed.
+        edge = value
+        edge[:] = -one_
+        keypoints[0] = -one_
+        keypoints[n] = one_
+        for i in range(1, n):
+            row = keypoints[i]
+            e = widths[i - 1]
+            for x in range(width):
+                edge[x] += two * e[x] / total[x]
+                row[x] = min(max(edge[x], -one_), one_)
+        src = blurry[y]
+        for x in range(width):
+            pixel[x] = src[x]
+        if taps == 1:  # one tap: the pixel itself (the same products as the taps below)
+            for i in range(n):
+                rs = raw[n + i]
+                ri = raw[2 * n + i]
+                m = slope[i]
+                b = intercept[i]
                 for x in range(width):
-                    area[x] = pixel[x] - area[x] / two
-                for i in range(n):
-                    b = intercept[i]
-                    for x in range(width):
-                        b[x] += area[x]
+                    m[x] = rs[x] * pixel[x]
+                    b[x] = (ri[x] + one_) * pixel[x]
+        else:
+            # Segment coefficients: the k x k taps (row-major, replicate padding) contracted
+            # with the neighbourhood; the intercepts are residual to the identity kernel
+            # (centre tap + 1).
+            slope[:] = 0.0
+            intercept[:] = 0.0
+            for dy in range(k):
+                src = blurry[min(max(y + dy - radius, 0), height - 1)]
+                for x in range(width):
+                    line[radius + x] = src[x]
+                for q in range(radius):
+                    line[q] = src[0]
+                    line[radius + width + q] = src[width - 1]
+                for dx in range(k):
+                    tap = dy * k + dx
+                    near = line[dx : dx + width]
+                    one = one_ if tap == centre else zero
+                    for i in range(n):
+                        rs = raw[n + i * taps + tap]
+                        ri = raw[n + n * taps + i * taps + tap]
+                        m = slope[i]
+                        b = intercept[i]
+                        for x in range(width):
+                            m[x] += rs[x] * near[x]
+                            b[x] += (ri[x] + one) * near[x]
+        if normalization == 0:  # exact IN: the exposure mean of L equals the blurry pixel
+            area = value
+            area[:] = zero
+            for i in range(n):
+                k0 = keypoints[i]
+                k1 = keypoints[i + 1]
+                m = slope[i]
+                b = intercept[i]
+                for x in range(width):
+                    area[x] += m[x] * (k1[x] * k1[x] - k0[x] * k0[x]) * half + b[x] * (
+                        k1[x] - k0[x]
+                    )
+            for x in range(width):
+                area[x] = pixel[x] - area[x] / two
+            for i in range(n):
+                b = intercept[i]
+                for x in range(width):
+                    b[x] += area[x]
+        for j in range(frames):
+            t = tau[j]
+            here = values[j] if normalization == 1 else value
+            m = slope[0]
+            b = intercept[0]
+            for x in range(width):
+                here[x] = b[x] + m[x] * t
+            for i in range(1, n):
+                m = slope[i]
+                b = intercept[i]
+                start = keypoints[i]
+                for x in range(width):
+                    later = b[x] + m[x] * t
+                    here[x] = later if t >= start[x] else here[x]
+            if normalization != 1:
+                dst = out[j, y]
+                for x in range(width):
+                    dst[x] = min(max(here[x], zero), one_)
+        if normalization == 1:  # discrete IN: the mean over the timestamps is the pixel
+            mean[:] = 0.0
             for j in range(frames):
-                t = tau[j]
-                here = values[j] if normalization == 1 else value
-                m = slope[0]
-                b = intercept[0]
+                here = values[j]
                 for x in range(width):
-                    here[x] = b[x] + m[x] * t
-                for i in range(1, n):
-                    m = slope[i]
-                    b = intercept[i]
-                    start = keypoints[i]
-                    for x in range(width):
-                        later = b[x] + m[x] * t
-                        here[x] = later if t >= start[x] else here[x]
-                if normalization != 1:
-                    dst = out[j, y]
-                    for x in range(width):
-                        dst[x] = min(max(here[x], zero), one_)
-            if normalization == 1:  # discrete IN: the mean over the timestamps is the pixel
-                mean[:] = 0.0
-                for j in range(frames):
-                    here = values[j]
-                    for x in range(width):
-                        mean[x] += here[x]
+                    mean[x] += here[x]
+            for x in range(width):
+                mean[x] = pixel[x] - mean[x] / frames
+            for j in range(frames):
+                here = values[j]
+                dst = out[j, y]
                 for x in range(width):
-                    mean[x] = pixel[x] - mean[x] / frames
-                for j in range(frames):
-                    here = values[j]
-                    dst = out[j, y]
-                    for x in range(width):
-                        dst[x] = min(max(here[x] + mean[x], zero), one_)
+                    dst[x] = min(max(here[x] + mean[x], zero), one_)
 
 
 # error_model='numpy': a float division is not checked for a zero divisor (a branch that stops
 # the loops from vectorizing; every divisor here is >= 1)
 _kernel = (
-    ParallelKernel(_render_kernel, cache=True, nogil=True, error_model='numpy')
-    if AVAILABLE
-    else None
+    numba.njit(cache=True, nogil=True, error_model='numpy')(_render_kernel) if AVAILABLE else None
 )
 
 
@@ -233,7 +218,8 @@ def render_cells(
     ``cells``: (Hb, Wb, s, s, P) float32, output pixel (y, x) in cell (y // s, x // s, y % s,
     x % s), with P = n + 2 n k^2 raw values in the order DeblurSRNet decodes them (width logits,
     slopes, residual intercepts); ``blurry``: (H, W); ``tau``: (N,) normalized times in [-1, 1];
-    ``threads``: numba threads over the rows (default: numba's setting).
+    ``threads``: bands of rows rendered at once on that many threads (``compiled.run_parallel``;
+    default: numba's thread count).
     """
     if not AVAILABLE:
         raise InputError('the fused CPU renderer needs numba (pip install numba)')
@@ -252,18 +238,15 @@ def render_cells(
     s = cells.shape[2]
     if cells.shape[0] * s < height or cells.shape[1] * s < width:
         raise InputError(f'cells {cells.shape} do not cover a {height} x {width} frame')
-    if threads is not None:
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     out = np.empty((tau.shape[0], height, width), dtype=np.float32)
-    tau = np.ascontiguousarray(tau, dtype=np.float32)
-    _kernel(
+    args = (
         cells,
         np.ascontiguousarray(blurry, dtype=np.float32),
-        tau,
+        np.ascontiguousarray(tau, dtype=np.float32),
         n_segments,
         kernel_size,
         NORMALIZATION_CODES[normalization],
-        numba.get_num_threads(),
-        out,
     )
+    parts = numba.get_num_threads() if threads is None else threads
+    run_parallel([(_kernel, (*args, lo, hi, out)) for lo, hi in row_bands(height, parts)])
     return out

@@ -32,20 +32,15 @@ order: the tensor is bitwise the same.
 On several threads (``threads``; ``Deblurrer`` passes torch's): the events are counted and sorted
 in contiguous chunks, one a thread, chunk k's slots after chunk k - 1's within every band (the sort
 stays stable), and the threads fill interleaved bands. The kernels release the GIL and run on a
-shared thread pool.
+shared thread pool (``compiled.run_parallel``).
 """
 
 from __future__ import annotations
 
-import os
-import threading
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, wait
-
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_core.compiled import numba
+from deblursr_core.compiled import numba, run_parallel
 
 __all__ = [
     'AVAILABLE',
@@ -306,7 +301,7 @@ def voxelize_banded_into(
     # threads incrementing counters on one line would take it from each other at every event)
     row = -(-bands // 8) * 8 + 8
     counts = np.empty((threads, row), dtype=np.int64)[:, :bands]
-    _parallel(
+    run_parallel(
         [(_band_counts, (events[2], *cuts[k : k + 2], shifted, counts[k])) for k in range(threads)]
     )
     starts = np.zeros(bands + 1, dtype=np.int64)
@@ -317,7 +312,7 @@ def voxelize_banded_into(
     modes = (bool(bilinear), bool(channels_last))
     timing = (np.int64(t0_ns), np.int64(t1_ns - t0_ns), _edges(bins, t1_ns - t0_ns))
     slots = (cells, uppers)
-    _parallel(
+    run_parallel(
         [
             (
                 _band_slots,
@@ -327,51 +322,7 @@ def voxelize_banded_into(
         ]
     )
     fill = (starts, *slots, *sizes, np.int64(channels), *modes, shifted)
-    _parallel([(_band_fill, (grid, k, threads, *fill, bool(clear))) for k in range(threads)])
-
-
-class _Pool:
-    """One thread pool for every banded pass of the process, grown to the most workers asked."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._workers = 0
-        self._executor: ThreadPoolExecutor | None = None
-
-    def get(self, workers: int) -> ThreadPoolExecutor:
-        with self._lock:
-            if self._executor is None or self._workers < workers:
-                old, self._workers = self._executor, workers
-                self._executor = ThreadPoolExecutor(workers, thread_name_prefix='voxel')
-                if old is not None:
-                    old.shutdown(wait=False)  # its running calls finish; it takes no new ones
-            return self._executor
-
-    def forget(self) -> None:
-        """In a forked child: the parent's worker threads do not exist there; start afresh."""
-        self._lock = threading.Lock()
-        self._workers, self._executor = 0, None
-
-
-_POOL = _Pool()
-os.register_at_fork(after_in_child=_POOL.forget)
-
-
-def _parallel(calls: list[tuple[Callable[..., None], tuple]]) -> None:
-    """Run ``fn(*args)`` for each call, the first on this thread and the rest on the shared pool
-    (GIL-free numba kernels), and return when all have finished; an error is raised after that."""
-    fn, args = calls[0]
-    if len(calls) == 1:
-        fn(*args)
-        return
-    pool = _POOL.get(len(calls) - 1)
-    futures = [pool.submit(f, *a) for f, a in calls[1:]]
-    try:
-        fn(*args)
-    finally:
-        wait(futures)
-    for future in futures:
-        future.result()
+    run_parallel([(_band_fill, (grid, k, threads, *fill, bool(clear))) for k in range(threads)])
 
 
 def clear_step(plane: int, bilinear: bool, channels_last: bool) -> int:

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from deblursr_core.compiled import numba
+from deblursr_core.compiled import numba, row_bands, run_parallel
 from deblursr_core.vector_math import log1p_in_place
 
 __all__ = [
@@ -60,6 +60,10 @@ AVAILABLE = numba is not None
 
 # Above this fraction of non-empty cells the dense GEMM is cheaper than one update per cell.
 SPARSE_LIMIT = 0.2
+# The fewest rows of backbone pixels a band of the pooling pass or the sparse product takes on a
+# thread of its own: each band's cells need room for a pixel's worth in its stretch of the
+# buffers, and a thread's start costs tens of microseconds.
+BAND_ROWS = 8
 
 
 def _s2d_kernel(src, s, replicate, out):  # pragma: no cover (compiled)
@@ -102,7 +106,7 @@ def _replicate_padding(out, rows, cols):  # pragma: no cover (compiled)
 
 
 def _pooled_kernel(
-    blurry, src, bits, s, gather, out, pointers, columns, values
+    blurry, src, bits, s, gather, out, pointers, columns, values, first, last
 ):  # pragma: no cover (compiled)
     # A row of cells at a time: the block sums (float32, at most s * s terms each) as loops over
     # the channels that LLVM vectorizes, then log1p(max(mean, 0)) of the non-empty means only
@@ -112,9 +116,10 @@ def _pooled_kernel(
     # skipped after an OR over its bits. With ``gather`` the same visit lays out the sparse
     # event input (``_gather_kernel``'s cells, in its order) and returns their count, -1 past
     # the capacity of ``values`` (then the dense path runs); a separate pass over the event
-    # tensor cost what the pooling does.
+    # tensor cost what the pooling does. Rows of cells first to last - 1 (a band: bands run on
+    # several threads at once, each laying out its cells in its own stretch of the buffers and
+    # counting from 0; the caller joins them and pads the border).
     height, width, channels = src.shape
-    hb_count = (height + s - 1) // s
     wb_count = (width + s - 1) // s
     zero = np.float32(0.0)
     stride = out.shape[2]
@@ -124,7 +129,7 @@ def _pooled_kernel(
     scratch_bits = np.empty(wb_count * channels, np.int32)
     capacity = values.shape[0]
     n = 0
-    for hb in range(hb_count):
+    for hb in range(first, last):
         y0 = hb * s
         y1 = min(y0 + s, height)
         row_out = out[hb]
@@ -171,9 +176,6 @@ def _pooled_kernel(
                 means[k] = mean
                 k += mean > zero
         _log1p_scatter(means, places, k, scratch, scratch_bits, flat)
-    if gather:
-        pointers[hb_count * wb_count] = n
-    _replicate_padding(out, hb_count, wb_count)
     return n
 
 
@@ -438,14 +440,45 @@ def pooled_input_and_cells(
         return padded, None
     gather = cells
     pointers, columns, values = _cell_buffers(hb * wb, h * w * c if gather else 0)
-    count = _pooled(
-        blurry[0, 0].numpy(), src, src.view(np.uint32), scale, gather, out, pointers, columns,
-        values,
-    )  # fmt: skip
-    if not gather or count < 0:
+    bands = row_bands(hb, torch.get_num_threads(), BAND_ROWS)
+    # each band's cells in its own stretch of the buffers, in proportion to its rows
+    starts = [len(values) * lo // hb for lo, _ in bands] + [len(values)]
+    counts = [-1] * len(bands)
+    frame, bits = blurry[0, 0].numpy(), src.view(np.uint32)
+
+    def band(k: int) -> None:
+        lo, hi = bands[k]
+        region = slice(starts[k], starts[k + 1])
+        counts[k] = _pooled(
+            frame, src, bits, scale, gather, out, pointers, columns[region], values[region],
+            lo, hi,
+        )  # fmt: skip
+        if gather and counts[k] > 0:  # the cells' log1p on the band's thread too
+            logged = values[starts[k] : starts[k] + counts[k]]
+            log1p_in_place(logged, np.empty(counts[k], np.float32), np.empty(counts[k], np.int32))
+
+    run_parallel([(band, (k,)) for k in range(len(bands))])
+    _replicate_padding(out, hb, wb)
+    if not gather or min(counts) < 0:
         return padded, None
-    columns, values = _logged_cells(columns, values, count)
-    return padded, EventCells(pointers, columns, values, voxel, scale)
+    count = _join_bands(bands, wb, starts, counts, pointers, columns, values)
+    return padded, EventCells(pointers, columns[:count], values[:count], voxel, scale)
+
+
+def _join_bands(bands, wb, starts, counts, pointers, columns, values) -> int:
+    """The bands' cells moved to follow each other from the buffers' start and their pointers
+    offset to match (CSR over every backbone pixel); returns the cells' count."""
+    total = counts[0]
+    for k in range(1, len(bands)):
+        lo, hi = bands[k]
+        n = counts[k]
+        if starts[k] != total:  # numpy copies overlapping slices as if through a buffer
+            columns[total : total + n] = columns[starts[k] : starts[k] + n]
+            values[total : total + n] = values[starts[k] : starts[k] + n]
+        pointers[lo * wb : hi * wb] += total
+        total += n
+    pointers[-1] = total
+    return total
 
 
 def _cell_buffers(pixels: int, values: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -503,5 +536,22 @@ def sparse_log1p_product(
             return None
         columns, values = _logged_cells(columns, values, count)
     weight_t = weight.detach().t().contiguous().numpy()
-    _accumulate(pointers, columns, values, weight_t, relu, add.numpy().reshape(hb * wb, hidden))
+    x = add.numpy().reshape(hb * wb, hidden)
+    bands = row_bands(hb, torch.get_num_threads(), BAND_ROWS)  # bands of pixel rows
+    run_parallel(
+        [
+            (
+                _accumulate,
+                (
+                    pointers[lo * wb : hi * wb + 1],
+                    columns,
+                    values,
+                    weight_t,
+                    relu,
+                    x[lo * wb : hi * wb],
+                ),
+            )
+            for lo, hi in bands
+        ]
+    )
     return add

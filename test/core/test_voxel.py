@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -206,21 +204,6 @@ def test_bad_thread_counts_are_refused(threads) -> None:
         voxelize_events(make_events([1], [0], [0], [1]), 0, 2, 4, 5, threads=threads)
 
 
-def test_a_failing_worker_call_is_raised_after_every_call_has_finished() -> None:
-    finished = []
-
-    def slow() -> None:
-        time.sleep(0.05)
-        finished.append('slow')
-
-    def failing() -> None:
-        raise RuntimeError('worker failed')
-
-    with pytest.raises(RuntimeError, match='worker failed'):
-        voxel_cpu._parallel([(slow, ()), (failing, ()), (slow, ())])
-    assert finished == ['slow', 'slow']
-
-
 def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
     t0, t1, h, w = 0, 1000, 5, 6
     vox = Voxelizer(h, w, bins=3)
@@ -243,8 +226,8 @@ def test_the_threaded_banded_pass_works_in_a_forked_child(monkeypatch) -> None:
     h, w, bins = 64, 64, 4
     monkeypatch.setattr(voxel_cpu, 'BAND_BYTES', 4 * w * 2 * bins * 4)  # 4 rows a band
     threaded = []
-    real = voxel_cpu._parallel
-    monkeypatch.setattr(voxel_cpu, '_parallel', lambda c: threaded.append(len(c)) or real(c))
+    real = voxel_cpu.run_parallel
+    monkeypatch.setattr(voxel_cpu, 'run_parallel', lambda c: threaded.append(len(c)) or real(c))
     events = np.sort(_random_events(5000, 0, 1000, h, w, seed=3), order='t', kind='stable')
     reference = voxelize_events(events, 0, 1000, h, w, bins, 'bilinear', compiled=False)
     np.testing.assert_array_equal(

@@ -90,6 +90,36 @@ def test_the_pooling_pass_lays_out_the_event_cells_the_head_would_gather(size, s
     assert torch.equal(given, gathered)  # the same cells in the same order: the same sums
 
 
+@pytest.mark.parametrize('threads', [2, 3])
+@pytest.mark.parametrize(('size', 'scale'), [((40, 30), 2), ((65, 81), 2), ((70, 90), 4)])
+def test_bands_on_several_threads_give_one_threads_input_cells_and_sums(size, scale, threads):
+    # the pooling pass and the sparse product run bands of rows on several threads: the input,
+    # the joined cells (pointers, order, values) and the head's sums are one thread's, exactly
+    voxel = _sparse_voxel(*size, density=0.05, seed=5)
+    voxel[..., : size[0] // 2, :] = 0  # an empty top band: its stretch of the buffers unused
+    blurry = torch.rand(1, 1, *size)
+    weight = torch.randn(12, scale * scale * 26)
+    hb, wb = -(-size[0] // scale), -(-size[1] // scale)
+    add = torch.randn(1, hb, wb, 12)
+    kept = torch.get_num_threads()
+    made = []
+    try:
+        for t in (1, threads):
+            torch.set_num_threads(t)
+            with torch.inference_mode():
+                padded, cells = layout_cpu.pooled_input_and_cells(blurry, voxel, scale, 8)
+                summed = layout_cpu.sparse_log1p_product(voxel, scale, weight, add.clone(), True)
+            made.append((padded, cells, summed))
+    finally:
+        torch.set_num_threads(kept)
+    (one, cells_1, sums_1), (many, cells_n, sums_n) = made
+    assert torch.equal(one, many)
+    assert cells_1 is not None and cells_n is not None
+    for name in ('pointers', 'columns', 'values'):
+        np.testing.assert_array_equal(getattr(cells_n, name), getattr(cells_1, name))
+    assert torch.equal(sums_n, sums_1)
+
+
 def test_event_cells_are_used_only_for_their_own_tensor_and_not_past_the_sparse_limit() -> None:
     voxel, other = _sparse_voxel(10, 12, seed=1), _sparse_voxel(10, 12, seed=2)
     blurry = torch.rand(1, 1, 10, 12)
