@@ -35,8 +35,8 @@ def cpu_model() -> tuple[str, list[str]]:
 
 
 def machine_info(**extra: Any) -> dict[str, Any]:
-    """Cores, processor (model name and vector extensions), versions, OMP_NUM_THREADS and
-    OMP_WAIT_POLICY, the 1-minute load average now, plus `extra` (bench-specific entries such
+    """Cores, processor (model name and vector extensions), versions, OMP_NUM_THREADS,
+    OMP_WAIT_POLICY and GOMP_SPINCOUNT, the 1-minute load average now, plus `extra` (bench-specific entries such
     as torch threads or device)."""
     name, vector = cpu_model()
     return dict(
@@ -47,7 +47,8 @@ def machine_info(**extra: Any) -> dict[str, Any]:
         python=platform.python_version(),
         numpy=np.__version__,
         omp_num_threads=os.environ.get('OMP_NUM_THREADS'),
-        omp_wait_policy=os.environ.get('OMP_WAIT_POLICY'),  # deblursr_core/openmp.py
+        omp_wait_policy=os.environ.get('OMP_WAIT_POLICY'),
+        gomp_spincount=os.environ.get('GOMP_SPINCOUNT'),  # deblursr_core/openmp.py
         load_average_1min=os.getloadavg()[0],
         allocator_tuned=ALLOCATOR_TUNED,
         **extra,

@@ -1,5 +1,5 @@
-"""deblursr_core sets OpenMP's passive wait policy on import where it can (openmp.py): torch not
-loaded yet and no policy of the user's in the environment; never over a user's setting."""
+"""deblursr_core sets libgomp's spin count on import where it can (openmp.py): torch not loaded
+yet and no wait policy of the user's in the environment; never over a user's setting."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ PROBE = (
     '{before}\n'
     'import deblursr_core\n'
     'from deblursr_core import openmp\n'
-    "print(os.environ.get('OMP_WAIT_POLICY'), openmp.SET_HERE)\n"
+    "print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'), openmp.SET_HERE)\n"
 )
 
 
@@ -34,13 +34,16 @@ def _probe(before: str = '', **env: str) -> str:
     return done.stdout.strip()
 
 
-def test_the_import_sets_the_passive_policy_before_torch_loads() -> None:
-    assert _probe() == 'PASSIVE True'
+def test_the_import_sets_the_spin_count_before_torch_loads() -> None:
+    assert _probe() == 'None 10000 True'
 
 
 @pytest.mark.parametrize(
     ('env', 'expected'),
-    [({'OMP_WAIT_POLICY': 'ACTIVE'}, 'ACTIVE False'), ({'GOMP_SPINCOUNT': '100'}, 'None False')],
+    [
+        ({'OMP_WAIT_POLICY': 'PASSIVE'}, 'PASSIVE None False'),
+        ({'GOMP_SPINCOUNT': '100'}, 'None 100 False'),
+    ],
 )
 def test_a_users_policy_in_the_environment_wins(env, expected) -> None:
     assert _probe(**env) == expected
@@ -48,4 +51,4 @@ def test_a_users_policy_in_the_environment_wins(env, expected) -> None:
 
 def test_a_process_that_loaded_torch_first_keeps_its_policy() -> None:
     # set now it would describe a policy libgomp never read
-    assert _probe(before='import torch') == 'None False'
+    assert _probe(before='import torch') == 'None None False'
