@@ -483,12 +483,23 @@ class Deblurrer:
         h, w = frame.shape
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
-        used = self.thresholds_for(frame, window, (t0, t1), contrast_threshold)
-        self.last_threshold = used
-        # the normalization's target (the frame's read noise, its filter) is made beside the
-        # event tensor and the network, on a second thread where the Deblurrer has two
-        target = compiled.start(self._normalization_target, frame, used, beside=self._beside())
+        beside = self._beside()
+        # Where the Deblurrer has a second thread: this window's threshold estimate, if it makes
+        # one, runs there beside the event tensor (which does not depend on it), then the
+        # normalization's target (the frame's read noise, its filter) beside the network.
+        estimating = (
+            self.takes_threshold
+            and contrast_threshold is None
+            and self.contrast_threshold is None
+            and self.threshold_tracker.due()
+        )
+        thresholds = compiled.start(
+            self.thresholds_for, frame, window, (t0, t1), contrast_threshold,
+            beside=beside and estimating,
+        )  # fmt: skip
         with self._event_tensor(window, t0, t1, h, w) as voxel_t:
+            used = self.last_threshold = thresholds.result()
+            target = compiled.start(self._normalization_target, frame, used, beside=beside)
             if used['source'] != 'unused':
                 scale_event_tensor(
                     voxel_t, (used['on'], used['off']), self.cfg.threshold_reference

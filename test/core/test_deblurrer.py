@@ -216,3 +216,42 @@ def test_bf16_precision_runs_the_network_under_autocast_and_stays_close_to_fp32(
 def test_a_bad_precision_is_a_clear_error() -> None:
     with pytest.raises(ConfigError, match="precision must be one of \\['bf16', 'fp32'\\]"):
         Deblurrer.load('fast', precision='fp16')
+
+
+def test_two_threads_give_one_threads_frames_and_thresholds(scene, monkeypatch) -> None:
+    """At 2 threads the threshold estimate runs beside the event tensor and the normalization's
+    target beside the network (compiled.start), the compiled passes in bands: the same
+    thresholds, the stream's cadence, and frames within float32 rounding of one thread's."""
+    import threading
+
+    ran_on: list[str] = []
+    real = deblurrer_module.estimate_thresholds
+
+    def recorded(*args, **kwargs):
+        ran_on.append(threading.current_thread().name)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(deblurrer_module, 'estimate_thresholds', recorded)
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    windows = [scene.events, scene.events[::2], scene.events[1::2]]
+    kept = torch.get_num_threads()
+    runs = {}
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            model = Deblurrer.load('fast', threshold_interval=2, frame_noise='auto')
+            frames, used = [], []
+            for events in windows:
+                frames.append(model.deblur(scene.blurry, events, scene.exposure, ts))
+                used.append(model.last_threshold)
+            runs[threads] = frames, used, list(ran_on)
+            ran_on.clear()
+    finally:
+        torch.set_num_threads(kept)
+    (one, used_one, where_one), (two, used_two, where_two) = runs[1], runs[2]
+    assert used_two == used_one
+    assert ['estimate' in u for u in used_two] == [True, False, True]  # every 2nd window
+    assert where_one == [threading.current_thread().name] * 2
+    assert len(where_two) == 2 and all(name.startswith('deblursr') for name in where_two)
+    for a, b in zip(one, two, strict=True):
+        np.testing.assert_allclose(b, a, atol=2e-5)
