@@ -42,7 +42,9 @@ class _Pool:
         with self._lock:
             if self._executor is None or self._workers < workers:
                 old, self._workers = self._executor, workers
-                self._executor = ThreadPoolExecutor(workers, thread_name_prefix='deblursr')
+                self._executor = ThreadPoolExecutor(
+                    workers, thread_name_prefix='deblursr', initializer=_mark_worker
+                )
                 if old is not None:
                     old.shutdown(wait=False)  # its running calls finish; it takes no new ones
             return self._executor
@@ -55,15 +57,23 @@ class _Pool:
 
 _POOL = _Pool()
 os.register_at_fork(after_in_child=_POOL.forget)
+_LOCAL = threading.local()
+
+
+def _mark_worker() -> None:
+    _LOCAL.worker = True
 
 
 def run_parallel(calls: list[tuple[Callable[..., object], tuple]]) -> None:
     """Run ``fn(*args)`` for each call, the first on this thread and the rest on the shared pool
     (GIL-free kernels), and return when all have finished; an error is raised after that. Any
-    number of threads may call at once: their parts queue on the pool."""
+    number of threads may call at once: their parts queue on the pool. Called on a pool thread
+    (inside work handed to ``start``) it runs every part there, one after another: waiting
+    there for parts queued behind that very work could wait forever."""
     fn, args = calls[0]
-    if len(calls) == 1:
-        fn(*args)
+    if len(calls) == 1 or getattr(_LOCAL, 'worker', False):
+        for fn, args in calls:
+            fn(*args)
         return
     pool = _POOL.get(len(calls) - 1)
     futures = [pool.submit(f, *a) for f, a in calls[1:]]

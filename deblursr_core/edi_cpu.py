@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_core.compiled import numba  # configured: the workqueue threading layer
+from deblursr_core.compiled import numba
 from deblursr_core.events import time_index
 
 __all__ = ['AVAILABLE', 'edi_frames']

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deblursr_core.compiled import numba  # the workqueue threading layer
+from deblursr_core.compiled import numba
 from deblursr_core.vector_math import log_in_place
 
 __all__ = [

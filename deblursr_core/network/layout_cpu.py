@@ -25,6 +25,11 @@ non-empty event cells in that pass (``EventCells``, in the gather's order, so th
 the same): a second pass over the event tensor, the head's own gather, cost what the pooling did
 (`fast` at 260 x 346: the whole deblur 0.96x, paired).
 
+At several torch threads the pooling pass and the sparse product run in bands of backbone-pixel
+rows at once (``compiled.run_parallel``): each band of the pooling lays out its cells in its own
+stretch of the buffers (in proportion to its rows), and the bands are joined into one CSR after;
+the cells, their order and the sums are one thread's exactly.
+
 ``space_to_depth`` is the frame group's layout (no log1p; zero or replicate padding), and
 ``interleave_phases`` assembles the UNet decoder's upsampled map from its four phase outputs
 (``unet._Up``), with the ReLU and the skip concatenation in the same pass.

@@ -49,6 +49,32 @@ def test_the_parts_run_at_once_on_separate_threads() -> None:
     assert names.count(threading.current_thread().name) == 1  # the first part ran here
 
 
+def test_work_handed_to_start_may_split_its_own_parts_without_waiting_forever() -> None:
+    # on the pool's one thread, parts queued behind the running work would never start
+    ran = []
+
+    def part(k: int) -> None:
+        ran.append(k)
+
+    def work() -> str:
+        compiled.run_parallel([(part, (k,)) for k in range(3)])
+        return threading.current_thread().name
+
+    name = compiled.start(work).result(timeout=10)
+    assert name.startswith('deblursr') and ran == [0, 1, 2]
+    done = compiled.start(work, beside=False)  # one thread: run here, now
+    assert done.done() and done.result() == threading.current_thread().name
+
+
+def test_an_error_in_work_handed_to_start_is_raised_by_its_result() -> None:
+    def failing() -> None:
+        raise RuntimeError('beside failed')
+
+    for beside in (True, False):
+        with pytest.raises(RuntimeError, match='beside failed'):
+            compiled.start(failing, beside=beside).result(timeout=10)
+
+
 @pytest.mark.parametrize(
     ('rows', 'parts', 'least', 'count'),
     [(10, 1, 1, 1), (10, 2, 1, 2), (10, 3, 1, 3), (2, 4, 1, 2), (1, 2, 1, 1), (0, 2, 1, 1),
