@@ -25,7 +25,9 @@ What is measured, per run:
   ``fault_lost_packets``); the sustained input frame rate is the highest one of the runs with no
   overload drop and no input lost;
 - CPU use of the node and of the replay (psutil, % of one core) and the node's RSS (max, and the
-  slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event rate).
+  slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event rate);
+- the machine's speed then: ResNet-18 on one thread in this process just before and after each
+  run (``resnet18.Yardstick``), and the node's inference p50 / p99 as ratios to it.
 The model: ``--model`` (default: the shipped ``fast`` if present, else a ``fast``-preset
 checkpoint with random weights written to a temporary folder: the same cost, so the same timing).
 """
@@ -48,6 +50,7 @@ from pathlib import Path
 
 import psutil
 from common import machine_info
+from resnet18 import Yardstick
 
 from deblursr_ros.params import NodeParams
 
@@ -410,6 +413,17 @@ def keeps_up(r: dict) -> bool:
     )
 
 
+def measure_machine(row: dict, before_ms: float, after_ms: float) -> None:
+    """The run's yardstick: ResNet-18 on one thread in this process just before and after it
+    (the mean), and the node's inference p50 / p99 as ratios to it: the same windows on a
+    machine or a VM phase twice as slow take twice the milliseconds, not twice the ratio."""
+    yard = (before_ms + after_ms) / 2.0
+    row['yardstick_resnet18_ms'] = {'before': before_ms, 'after': after_ms}
+    row['inference_p50_ratio'] = row['inference_p50_ms'] / yard
+    if row.get('inference_p99_ms') is not None:
+        row['inference_p99_ratio'] = row['inference_p99_ms'] / yard
+
+
 def print_row(r: dict) -> None:
     print(
         f'{r["bag"]:<14} {r["rate"]:>5g}x {r["seconds"]:>5.1f} {r["input_fps"]:>7.1f} '
@@ -423,6 +437,14 @@ def print_row(r: dict) -> None:
         f'{r["node_rss_max_mb"]:>7.1f} {r["node_rss_slope_mb_per_min"]:>+7.2f}',
         flush=True,
     )
+    if 'yardstick_resnet18_ms' in r:
+        yard = r['yardstick_resnet18_ms']
+        print(
+            f'    ResNet-18, 1 thread, before / after: {yard["before"]:.1f} / {yard["after"]:.1f} ms;'
+            f' inference p50 {r["inference_p50_ratio"]:.2f}x, p99 '
+            f'{r.get("inference_p99_ratio", float("nan")):.2f}x of it',
+            flush=True,
+        )
     if r['overload_drops_at_s']:
         at = ', '.join(f'{n} at {t:g} s' for t, n in r['overload_drops_at_s'])
         print(f'    overload drops: {at}', flush=True)
@@ -485,10 +507,13 @@ def main(argv: list[str] | None = None) -> int:
             f'{"overl":>5} {"drop":>5} {"fLost":>5} {"pLost":>5} {"cpu%":>5} {"rcpu%":>5} {"rss MB":>7} {"MB/min":>7}'
         )
         listener = Listener(listen_events=args.listen_events)
+        yardstick = Yardstick()
         try:
             for name in args.bags:
                 for rate in args.rates:
+                    before = yardstick.ms()
                     row = run_one(listener, BAGS[name], rate, args.seconds, model, args, env)
+                    measure_machine(row, before, yardstick.ms())
                     rows.append(row)
                     print_row(row)
             if args.soak:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ['BasicBlock', 'ResNet18', 'resnet18_input']
+__all__ = ['BasicBlock', 'ResNet18', 'Yardstick', 'resnet18_input']
 
 
 class BasicBlock(nn.Module):
@@ -73,3 +73,32 @@ class ResNet18(nn.Module):
 def resnet18_input(seed: int = 0) -> torch.Tensor:
     """The reference input: one random 3 x 224 x 224 image."""
     return torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(seed))
+
+
+class Yardstick:
+    """ResNet-18's forward time on one thread, for a bench whose cases run in other processes
+    (bench_node.py): measured in the bench's process between its runs, so that each run says
+    how fast the machine was then."""
+
+    def __init__(self) -> None:
+        self.net = ResNet18().eval()
+        self.image = resnet18_input()
+
+    def ms(self, passes: int = 15) -> float:
+        """The median of ``passes`` forward passes, after two unmeasured, on one torch thread."""
+        import statistics
+        import time
+
+        kept = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            times = []
+            with torch.inference_mode():
+                for k in range(passes + 2):
+                    start = time.perf_counter()
+                    self.net(self.image)
+                    if k >= 2:
+                        times.append(time.perf_counter() - start)
+            return 1e3 * statistics.median(times)
+        finally:
+            torch.set_num_threads(kept)
