@@ -14,6 +14,7 @@ configured, for any caller's own parallel kernels; NUMBA_THREADING_LAYER, if set
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 from collections.abc import Callable
@@ -27,7 +28,7 @@ else:
     if 'NUMBA_THREADING_LAYER' not in os.environ:
         numba.config.THREADING_LAYER = 'workqueue'
 
-__all__ = ['numba', 'row_bands', 'run_parallel', 'start']
+__all__ = ['BANDS_PER_THREAD', 'numba', 'row_bands', 'run_parallel', 'start', 'thread_bands']
 
 
 class _Pool:
@@ -55,6 +56,9 @@ class _Pool:
         self._workers, self._executor = 0, None
 
 
+# A pass split over several threads takes this many bands a thread, so that a slower thread (a
+# vCPU its host is busy with) takes fewer of them (run_parallel).
+BANDS_PER_THREAD = 4
 _POOL = _Pool()
 os.register_at_fork(after_in_child=_POOL.forget)
 _LOCAL = threading.local()
@@ -64,25 +68,38 @@ def _mark_worker() -> None:
     _LOCAL.worker = True
 
 
-def run_parallel(calls: list[tuple[Callable[..., object], tuple]]) -> None:
-    """Run ``fn(*args)`` for each call, the first on this thread and the rest on the shared pool
-    (GIL-free kernels), and return when all have finished; an error is raised after that. Any
-    number of threads may call at once: their parts queue on the pool. Called on a pool thread
-    (inside work handed to ``start``) it runs every part there, one after another: waiting
-    there for parts queued behind that very work could wait forever."""
-    fn, args = calls[0]
+def run_parallel(calls: list[tuple[Callable[..., object], tuple]], threads: int = 0) -> None:
+    """Run ``fn(*args)`` for each call on this thread and ``threads - 1`` of the shared pool's
+    (default: one thread a call), and return when all have finished; the first error is raised
+    after that. The threads take the calls in order from one list, each its next as it
+    finishes one: more calls than threads balance a slower thread (a vCPU its host is busy
+    with), and where the pool's threads have not started, this one runs every call itself.
+    Any number of threads may call at once. Called on a pool thread (inside work handed to
+    ``start``) it runs every call there: waiting there for helpers queued behind that very
+    work could wait forever."""
     if len(calls) == 1 or getattr(_LOCAL, 'worker', False):
         for fn, args in calls:
             fn(*args)
         return
-    pool = _POOL.get(len(calls) - 1)
-    futures = [pool.submit(f, *a) for f, a in calls[1:]]
-    try:
-        fn(*args)
-    finally:
-        wait(futures)
-    for future in futures:
-        future.result()
+    taken = itertools.count()  # next() is atomic under the GIL: each call is taken once
+    errors: list[BaseException] = []
+
+    def take() -> None:
+        for k in iter(taken.__next__, None):
+            if k >= len(calls):
+                return
+            fn, args = calls[k]
+            try:
+                fn(*args)
+            except BaseException as error:  # noqa: BLE001 - raised by the caller after all
+                errors.append(error)
+
+    helpers = min(threads or len(calls), len(calls)) - 1
+    futures = [_POOL.get(helpers).submit(take) for _ in range(helpers)]
+    take()
+    wait(futures)
+    if errors:
+        raise errors[0]
 
 
 def start(fn: Callable[..., object], *args: object, beside: bool = True) -> Future:
@@ -105,3 +122,9 @@ def row_bands(rows: int, parts: int, least: int = 1) -> list[tuple[int, int]]:
     2 * ``least`` or ``parts`` <= 1)."""
     parts = max(1, min(int(parts), rows // max(1, least)))
     return [(rows * k // parts, rows * (k + 1) // parts) for k in range(parts)]
+
+
+def thread_bands(rows: int, threads: int, least: int = 1) -> list[tuple[int, int]]:
+    """``row_bands`` for a pass on ``threads`` threads: ``BANDS_PER_THREAD`` bands a thread where
+    there are several, one band on one thread."""
+    return row_bands(rows, threads * BANDS_PER_THREAD if threads > 1 else 1, least)

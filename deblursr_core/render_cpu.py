@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from deblursr_core.compiled import numba, row_bands, run_parallel
+from deblursr_core.compiled import numba, run_parallel, thread_bands
 from deblursr_core.errors import InputError
 from deblursr_core.vector_math import exp_shifted
 
@@ -247,6 +247,7 @@ def render_cells(
         kernel_size,
         NORMALIZATION_CODES[normalization],
     )
-    parts = numba.get_num_threads() if threads is None else threads
-    run_parallel([(_kernel, (*args, lo, hi, out)) for lo, hi in row_bands(height, parts)])
+    threads = numba.get_num_threads() if threads is None else max(1, int(threads))
+    bands = thread_bands(height, threads)
+    run_parallel([(_kernel, (*args, lo, hi, out)) for lo, hi in bands], threads)
     return out

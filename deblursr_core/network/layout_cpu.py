@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from deblursr_core.compiled import numba, row_bands, run_parallel
+from deblursr_core.compiled import numba, run_parallel, thread_bands
 from deblursr_core.vector_math import log1p_in_place
 
 __all__ = [
@@ -445,7 +445,8 @@ def pooled_input_and_cells(
         return padded, None
     gather = cells
     pointers, columns, values = _cell_buffers(hb * wb, h * w * c if gather else 0)
-    bands = row_bands(hb, torch.get_num_threads(), BAND_ROWS)
+    threads = torch.get_num_threads()
+    bands = thread_bands(hb, threads, BAND_ROWS)
     # each band's cells in its own stretch of the buffers, in proportion to its rows
     starts = [len(values) * lo // hb for lo, _ in bands] + [len(values)]
     counts = [-1] * len(bands)
@@ -462,7 +463,7 @@ def pooled_input_and_cells(
             logged = values[starts[k] : starts[k] + counts[k]]
             log1p_in_place(logged, np.empty(counts[k], np.float32), np.empty(counts[k], np.int32))
 
-    run_parallel([(band, (k,)) for k in range(len(bands))])
+    run_parallel([(band, (k,)) for k in range(len(bands))], threads)
     _replicate_padding(out, hb, wb)
     if not gather or min(counts) < 0:
         return padded, None
@@ -542,7 +543,8 @@ def sparse_log1p_product(
         columns, values = _logged_cells(columns, values, count)
     weight_t = weight.detach().t().contiguous().numpy()
     x = add.numpy().reshape(hb * wb, hidden)
-    bands = row_bands(hb, torch.get_num_threads(), BAND_ROWS)  # bands of pixel rows
+    threads = torch.get_num_threads()
+    bands = thread_bands(hb, threads, BAND_ROWS)  # bands of backbone-pixel rows
     run_parallel(
         [
             (
@@ -557,6 +559,7 @@ def sparse_log1p_product(
                 ),
             )
             for lo, hi in bands
-        ]
+        ],
+        threads,
     )
     return add
