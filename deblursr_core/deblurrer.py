@@ -194,10 +194,26 @@ def prepare_inputs(
     inside the exposure (a view, validated against the frame size) and (t0, t1)."""
     frame = normalize_frame(blurry)
     t0, t1 = check_exposure(exposure)
-    validate_events(events)
+    if _inside(events, t0, t1):  # the usual window: one scan checks it all (0.16 ms a scan)
+        validate_events(events, *frame.shape)
+        return frame, events, (t0, t1)
+    validate_events(events)  # time-sorted: the slicing's binary search needs it
     window = slice_window(events, t0, t1)
     validate_events(window, *frame.shape)
     return frame, window, (t0, t1)
+
+
+def _inside(events: object, t0: int, t1: int) -> bool:
+    """Whether ``events`` is a non-empty EVENT_DTYPE array whose first and last events lie in
+    [t0, t1]: all of it, once validation has found it time-sorted."""
+    return (
+        isinstance(events, np.ndarray)
+        and events.dtype == EVENT_DTYPE
+        and events.ndim == 1
+        and events.size > 0
+        and t0 <= int(events['t'][0])
+        and int(events['t'][-1]) <= t1
+    )
 
 
 ENSEMBLES = ('none', 'flips')
@@ -560,7 +576,7 @@ class Deblurrer:
                     h, w, cfg.bins, cfg.voxel_mode, channels_last=True
                 )
             vox.threads = torch.get_num_threads()  # the network's threads; the banded pass's too
-            grid = torch.from_numpy(vox(window, t0, t1).transpose(1, 2, 0))  # (H, W, 2m)
+            grid = torch.from_numpy(vox(window, t0, t1, checked=True).transpose(1, 2, 0))
             yield grid.unsqueeze(0).permute(0, 3, 1, 2)
         finally:
             self._voxelizer_lock.release()

@@ -216,12 +216,20 @@ class Voxelizer:
         self._step = voxel_cpu.clear_step(height * width, mode == 'bilinear', channels_last)
         self._scratch = voxel_cpu.BandScratch()
 
-    def __call__(self, events: NDArray, t0_ns: int, t1_ns: int) -> NDArray[np.float32]:
-        """``voxelize_events(events, t0_ns, t1_ns, ...)`` in the reused buffer."""
+    def __call__(
+        self, events: NDArray, t0_ns: int, t1_ns: int, checked: bool = False
+    ) -> NDArray[np.float32]:
+        """``voxelize_events(events, t0_ns, t1_ns, ...)`` in the reused buffer. ``checked``: the
+        events are the exposure's, validated for this size by the caller (``Deblurrer``'s
+        ``prepare_inputs``): not sliced nor scanned again."""
         # validated before the buffer is touched: a rejected window leaves it as it was
-        window = _exposure_events(
-            events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
-        )
+        if checked:
+            _check_args(t0_ns, t1_ns, self.height, self.width, self.bins, self.mode)
+            window = events
+        else:
+            window = _exposure_events(
+                events, t0_ns, t1_ns, self.height, self.width, self.bins, self.mode
+            )
         dense = self.compiled and _banded(len(window), self.mode, self._grid.size)
         if not dense:  # the banded pass zeroes the buffer band by band as it fills it
             self._clear()

@@ -94,6 +94,7 @@ def test_bad_input_raises_value_errors_naming_the_problem(deblurrer, scene, engi
         ((nan, ev, ex, ts), InputError, '1 NaN/inf values'),
         ((b[:20], ev, ex, ts), EventError, r'event y=39 is outside the image \(height 20\)'),
         ((b, ev['t'], ex, ts), EventError, 'must have dtype EVENT_DTYPE'),
+        ((b, ev[::-1], ex, ts), EventError, 'must be sorted by t'),  # both ends inside
         ((b, ev, (ex[1], ex[0]), ts), InputError, 'must be after its start'),
         ((b, ev, (ex[0], ex[0]), ts), InputError, 'must be after its start'),
         ((b, ev, ex, ts - 1), InputError, r'outside the exposure \[1000000, 41000000\]'),

@@ -204,6 +204,18 @@ def test_bad_thread_counts_are_refused(threads) -> None:
         voxelize_events(make_events([1], [0], [0], [1]), 0, 2, 4, 5, threads=threads)
 
 
+def test_a_checked_window_gives_the_same_tensor_without_the_second_check() -> None:
+    # Deblurrer's prepare_inputs has sliced and validated the window: checked=True skips both
+    t0, t1, h, w = 0, 1000, 5, 6
+    events = np.sort(_random_events(60, t0, t1, h, w, seed=4), order='t', kind='stable')
+    window = events[(events['t'] >= t0) & (events['t'] <= t1)]
+    expected = voxelize_events(events, t0, t1, h, w, 3)
+    vox = Voxelizer(h, w, bins=3)
+    np.testing.assert_array_equal(vox(window, t0, t1, checked=True), expected)
+    with pytest.raises(InputError):  # the arguments are still checked
+        vox(window, t1, t0, checked=True)
+
+
 def test_a_bad_window_leaves_a_reused_voxelizer_correct_for_the_next() -> None:
     t0, t1, h, w = 0, 1000, 5, 6
     vox = Voxelizer(h, w, bins=3)
