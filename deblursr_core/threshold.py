@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from deblursr_core import threshold_cpu as kernels
 from deblursr_core.errors import InputError
 from deblursr_core.events import time_index
+from deblursr_core.vector_math import log_in_place
 
 __all__ = [
     'C_RANGE',
@@ -139,7 +140,10 @@ class _Problem:
         tables = kernels.box_tables(state, grown, frame, box, LOG_EPS, step)
         self.padded, self.bits, self.local, pixel_of, self.beta, self.top, start = tables[:7]
         self.offset, cursor = tables[7:]
-        log_frame = np.log(frame[y0:y1, x0:x1] + np.float32(LOG_EPS))
+        # vector_math's log: numpy's float32 log is vectorized only with AVX-512 (0.45 ms here)
+        log_frame = frame[y0:y1, x0:x1] + np.float32(LOG_EPS)
+        flat = log_frame.reshape(-1)
+        log_in_place(flat, np.empty_like(flat), np.empty(flat.size, np.int32))
         self.hist, stack = kernels.reference_stack(
             t, x, y, p, t0, t1, w, snap,
             (self.local, pixel_of, self.beta, start, self.offset, cursor), log_frame,

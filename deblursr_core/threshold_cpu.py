@@ -227,21 +227,17 @@ def _reference_stack_kernel(
     refs = snap.size
     hist = np.zeros(offset[-1], np.float32)
     scale = 1.0 / float(t1 - t0)
-    levels = np.empty((local.size, refs), np.int32)
+    stack = np.zeros((refs + 1, bh, bw), np.float32)
     done = 0
     for j in range(refs):
         _level_pass(t, x, y, p, t0, scale, width, done, snap[j], cursor, hist)
         done = snap[j]
+        flat = stack[j].reshape(-1)  # each pixel's level now, into the stack at once
         for k in range(local.size):
-            levels[k, j] = cursor[pixel_of[k]] - start[k]
+            flat[local[k]] = beta[k] * np.float32(cursor[pixel_of[k]] - start[k])
     _level_pass(t, x, y, p, t0, scale, width, done, t.size, cursor, hist)
     for k in range(local.size):
         hist[cursor[pixel_of[k]]] += np.float32(1.0)  # the last piece ends with the exposure
-    stack = np.zeros((refs + 1, bh, bw), np.float32)
-    for j in range(refs):
-        flat = stack[j].reshape(-1)
-        for k in range(local.size):
-            flat[local[k]] = beta[k] * np.float32(levels[k, j])
     stack[refs] = log_frame
     return hist, stack
 
