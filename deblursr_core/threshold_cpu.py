@@ -94,23 +94,31 @@ def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cove
     events (saturating at 2) | bit (2 + j) where the pixel fires among events win_lo[j]:
     win_hi[j] (the reference windows, in order; empty ones are (0, 0))."""
     refs = win_lo.size
+    n = x.size
     state = np.zeros((size, 4), np.int32)
-    j = 0
-    for i in range(x.size):
-        while j < refs and win_hi[j] <= i:
-            j += 1
+    # The events cut where a window starts or ends: each stretch lies wholly inside or outside
+    # every window, so its bits are found once, not per event (windows may share tied events).
+    cuts = np.empty(2 * refs + 2, np.int64)
+    cuts[0], cuts[1] = 0, n
+    for j in range(refs):
+        cuts[2 + 2 * j] = min(max(win_lo[j], 0), n)
+        cuts[3 + 2 * j] = min(max(win_hi[j], 0), n)
+    cuts.sort()
+    for s in range(cuts.size - 1):
+        lo, hi = cuts[s], cuts[s + 1]
+        if hi <= lo:
+            continue
         bits = 0
-        q = j
-        while q < refs and win_lo[q] <= i:
-            if i < win_hi[q]:
-                bits |= 1 << (q + 2)
-            q += 1
-        row = state[np.int64(y[i]) * width + np.int64(x[i])]
-        level = row[0] + p[i]
-        row[0] = level
-        row[1] = min(row[1], level)
-        row[2] = max(row[2], level)
-        row[3] = (row[3] | bits) + (1 if (row[3] & 3) < 2 else 0)
+        for j in range(refs):
+            if win_lo[j] < win_hi[j] and win_lo[j] <= lo and hi <= win_hi[j]:
+                bits |= 1 << (j + 2)
+        for i in range(lo, hi):
+            row = state[np.int64(y[i]) * width + np.int64(x[i])]
+            level = row[0] + p[i]
+            row[0] = level
+            row[1] = min(row[1], level)
+            row[2] = max(row[2], level)
+            row[3] = (row[3] | bits) + (1 if (row[3] & 3) < 2 else 0)
     return state
 
 

@@ -77,6 +77,31 @@ def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigm
     np.testing.assert_allclose(out[1, 0], gy.ravel(), atol=1e-6)
 
 
+@pytest.mark.skipif(not threshold_cpu.AVAILABLE, reason='needs numba')
+def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_windows() -> None:
+    # windows from tied timestamps share events; a window of no events is (0, 0)
+    rng = np.random.default_rng(3)
+    n, h, w = 400, 6, 7
+    x, y = rng.integers(0, w, n), rng.integers(0, h, n)
+    p = rng.choice(np.array([-1, 1], np.int8), n)
+    win_lo = np.array([0, 40, 95, 0, 200, 260], np.int64)
+    win_hi = np.array([50, 100, 180, 0, 270, 400], np.int64)
+    state = threshold_cpu.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
+    for pixel in range(h * w):
+        mine = np.flatnonzero(y * w + x == pixel)
+        levels = np.cumsum(p[mine].astype(np.int64))
+        bits = 0
+        for j, (lo, hi) in enumerate(zip(win_lo, win_hi, strict=True)):
+            if np.any((mine >= lo) & (mine < hi)):
+                bits |= 1 << (j + 2)
+        expected = (
+            [levels[-1], min(levels.min(), 0), max(levels.max(), 0), bits | min(mine.size, 2)]
+            if mine.size
+            else [0, 0, 0, 0]
+        )
+        assert state[pixel].tolist() == expected, pixel
+
+
 def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
     # Random events on a small sensor, with ties in time, runs of one polarity and pixels that
     # come back to their start level: m_c from the histogram equals EventIntegrals' exact one.
