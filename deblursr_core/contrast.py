@@ -19,8 +19,10 @@ import os
 from collections.abc import Sequence
 from typing import Any, Union
 
+import numpy as np
 import torch
 
+from deblursr_core import voxel_cpu
 from deblursr_core.errors import InputError
 
 __all__ = [
@@ -93,6 +95,14 @@ def scale_event_tensor(
         voxel[:, 1::2].mul_(factors[:, 1].view(-1, 1, 1, 1))
         return voxel
     c_on, c_off = (float(v) for v in thresholds)
+    pixel_last = _pixel_last_grid(voxel)
+    if pixel_last is not None:  # the CPU inference's channels-last tensor: one compiled pass
+        channels = pixel_last.shape[1]
+        factors = np.tile(
+            np.array([c_on, c_off], np.float32) / np.float32(reference), channels // 2
+        )
+        voxel_cpu.scale_channels(pixel_last, factors)
+        return voxel
     if c_on == c_off:
         return voxel.mul_(c_on / reference)
     # One pass in memory order with a factor per channel: multiplying the ON and the OFF
@@ -101,6 +111,24 @@ def scale_event_tensor(
     factors = torch.tensor([c_on / reference, c_off / reference], dtype=voxel.dtype)
     factors = factors.repeat(channels // 2).to(voxel.device).view(channels, 1, 1)
     return voxel.mul_(factors)
+
+
+def _pixel_last_grid(voxel: torch.Tensor) -> np.ndarray | None:
+    """A (1, C, H, W) CPU float32 channels-last ``voxel`` with an even C as the (H * W, C) numpy
+    view of its memory (None for any other tensor, or without numba)."""
+    if (
+        not voxel_cpu.AVAILABLE
+        or voxel.device.type != 'cpu'
+        or voxel.dtype != torch.float32
+        or voxel.dim() != 4
+        or voxel.shape[0] != 1
+        or voxel.shape[1] % 2
+        or voxel.requires_grad
+        or not voxel.is_contiguous(memory_format=torch.channels_last)
+    ):
+        return None
+    _, c, h, w = voxel.shape
+    return voxel.permute(0, 2, 3, 1).numpy().reshape(h * w, c)
 
 
 MIN_EVENTS_FOR_AN_ESTIMATE = 200  # fewer events than this: too little motion to tell c

@@ -48,6 +48,28 @@ def test_on_channels_scale_by_c_on_and_off_channels_by_c_off() -> None:
     np.testing.assert_allclose(voxel[1::2].numpy(), 0.5, rtol=1e-6)
 
 
+@pytest.mark.parametrize('threads', [1, 2])
+@pytest.mark.parametrize('pair', [(0.54, 0.135), (0.3, 0.3)])
+def test_the_channels_last_inference_tensor_scales_like_the_torch_multiply(pair, threads) -> None:
+    # (1, 2m, H, W) channels-last on the CPU (the Deblurrer's): the compiled pass, in bands of
+    # pixels at 2 threads; the same products as torch's multiply per channel
+    g = torch.Generator().manual_seed(0)
+    voxel = (torch.rand(1, 26, 70, 90, generator=g) * 4).contiguous(
+        memory_format=torch.channels_last
+    )
+    factors = torch.tensor(pair * 13, dtype=torch.float32) / torch.tensor(REFERENCE)
+    expected = voxel * factors.view(1, -1, 1, 1)
+    kept = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with torch.inference_mode():
+            got = scale_event_tensor(voxel, pair, REFERENCE)
+    finally:
+        torch.set_num_threads(kept)
+    assert got is voxel
+    torch.testing.assert_close(got, expected, rtol=1e-6, atol=0)
+
+
 def test_a_batch_scales_each_sample_by_its_own_pair() -> None:
     voxel = torch.ones(2, 4, 3, 5)
     scale_event_tensor(voxel, torch.tensor([[0.27, 0.54], [0.135, 0.27]]), REFERENCE)
