@@ -1,0 +1,114 @@
+"""What the split compiled passes give at several threads: one deblur with them off and on, paired.
+
+    tools/run.sh .venv/bin/python bench/bench_split.py                 # fast, given c, 2 threads
+    tools/run.sh .venv/bin/python bench/bench_split.py --estimate --rounds 30
+    GOMP_SPINCOUNT=300000 tools/run.sh .venv/bin/python bench/bench_split.py   # libgomp's default spin
+
+"Off" is the code as it runs on one thread: every compiled pass in one band (the renderer, the backbone
+input's pooling, the sparse event input) and nothing beside the caller (the threshold estimate and the
+normalization target in line); "on" is the shipped path. Both run in this process, alternating, on the
+ratio bench's input (bench_ratio.py), so the VM's phase moves both alike; the figure is the median of the
+per-round ratios on / off, with its quartiles, and ResNet-18 is timed in every round too. The process's
+libgomp spin count is the library's unless the environment sets one (deblursr_core/openmp.py): with
+libgomp's default the split passes gain nothing.
+"""
+
+from __future__ import annotations
+
+# isort: off
+import deblursr_core  # noqa: F401 - before torch loads: the library's OpenMP policy (openmp.py)
+
+# isort: on
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_ratio import FRAMES, THRESHOLD, exposure, set_threads
+from common import machine_info
+from resnet18 import ResNet18, resnet18_input
+
+from deblursr_core import compiled, render_cpu
+from deblursr_core.deblurrer import Deblurrer
+from deblursr_core.network import layout_cpu
+
+
+def _one_band(rows: int, threads: int, least: int = 1) -> list[tuple[int, int]]:
+    return [(0, rows)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
+    parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
+    parser.add_argument('--threads', type=int, default=2)
+    parser.add_argument('--rounds', type=int, default=30)
+    parser.add_argument(
+        '--out', type=Path, default=Path(__file__).parent / 'results' / 'split.json'
+    )
+    args = parser.parse_args(argv)
+    set_threads(args.threads)
+    sample = exposure()
+    window = tuple(int(t) for t in sample['exposure_ns'])
+    stamps = np.linspace(*window, FRAMES).astype(np.int64)
+    model = Deblurrer.load(args.model)
+    model.warm_up()
+    given = None if args.estimate else THRESHOLD
+    shipped = (compiled.thread_bands, Deblurrer._beside)
+
+    def deblur(split: bool) -> float:
+        bands, beside = shipped if split else (_one_band, lambda self: False)
+        render_cpu.thread_bands = layout_cpu.thread_bands = bands
+        Deblurrer._beside = beside
+        start = time.perf_counter()
+        model.deblur(sample['blurry'], sample['events'], window, stamps, contrast_threshold=given)
+        return time.perf_counter() - start
+
+    net, image = ResNet18().eval(), resnet18_input()
+    off, on, yard = [], [], []
+    try:
+        with torch.inference_mode():
+            for _ in range(3):
+                net(image)
+                deblur(False)
+                deblur(True)
+            for k in range(args.rounds):
+                start = time.perf_counter()
+                net(image)
+                yard.append(time.perf_counter() - start)
+                for split in (False, True) if k % 2 == 0 else (True, False):
+                    (on if split else off).append(deblur(split))
+    finally:
+        render_cpu.thread_bands = layout_cpu.thread_bands = shipped[0]
+        Deblurrer._beside = shipped[1]
+    ratios = [b / a for a, b in zip(off, on, strict=True)]
+    q1, _, q3 = statistics.quantiles(ratios, n=4)
+    record = machine_info(
+        model=args.model,
+        estimate=args.estimate,
+        threads=args.threads,
+        rounds=args.rounds,
+        off_ms=1e3 * statistics.median(off),
+        on_ms=1e3 * statistics.median(on),
+        resnet18_ms=1e3 * statistics.median(yard),
+        on_over_off=statistics.median(ratios),
+        on_over_off_quartiles=[q1, q3],
+    )
+    print(
+        f'{args.model}, c {"estimated" if args.estimate else "given"}, {args.threads} threads, '
+        f'{args.rounds} rounds: split passes off {record["off_ms"]:.1f} ms, on {record["on_ms"]:.1f} '
+        f'ms, on / off {record["on_over_off"]:.3f} (quartiles {q1:.3f}-{q3:.3f}); ResNet-18 '
+        f'{record["resnet18_ms"]:.1f} ms'
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=2) + '\n')
+    print(f'wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
