@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from bench_ratio import FRAMES, THRESHOLD, exposure, set_threads
-from common import machine_info
+from common import add_model_arguments, machine_info
 from resnet18 import ResNet18, resnet18_input
 
 from deblursr_core import compiled, render_cpu
@@ -43,9 +43,7 @@ def _one_band(rows: int, threads: int, least: int = 1) -> list[tuple[int, int]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
-    parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
-    parser.add_argument('--threads', type=int, default=2)
+    add_model_arguments(parser, threads=2)
     parser.add_argument('--rounds', type=int, default=30)
     parser.add_argument(
         '--out', type=Path, default=Path(__file__).parent / 'results' / 'split.json'

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_ratio import FRAMES, exposure, set_threads
-from common import machine_info
+from common import add_model_arguments, machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
 from deblursr_core import threshold_cpu, voxel
@@ -86,9 +86,7 @@ def default_out(model: str, estimate: bool) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
-    parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
-    parser.add_argument('--threads', type=int, default=1)
+    add_model_arguments(parser, threads=1)
     parser.add_argument('--calls', type=int, default=30)
     parser.add_argument(
         '--out',

@@ -4,6 +4,7 @@ process set-up every bench shares: glibc's malloc tuned as the node and the CLI 
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 from pathlib import Path
@@ -53,3 +54,11 @@ def machine_info(**extra: Any) -> dict[str, Any]:
         allocator_tuned=ALLOCATOR_TUNED,
         **extra,
     )
+
+
+def add_model_arguments(parser: argparse.ArgumentParser, threads: int) -> None:
+    """--model, --estimate and --threads: which shipped model a bench deblurs with, whether it
+    estimates the threshold, on how many threads (default ``threads``)."""
+    parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
+    parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
+    parser.add_argument('--threads', type=int, default=threads)
