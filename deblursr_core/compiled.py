@@ -3,8 +3,10 @@ pool that runs them on several threads at once.
 
 The kernels are compiled serial and release the GIL (``nogil=True``); a pass that takes several
 threads splits its work into independent parts (bands of rows, chunks of events) and hands them
-to ``run_parallel``, which runs the first on the calling thread and the others on one shared
-pool. numba's own parallel kernels (``prange``) are not used: its workqueue threading layer gave
+to ``run_parallel``, which runs them on the calling thread and on one shared pool, each thread
+taking the next part as it finishes one; ``start`` runs one piece of work beside the caller's
+(a deblur's threshold estimate beside its event tensor). They pay only where torch's idle OpenMP
+threads do not spin through them: ``openmp.py``. numba's own parallel kernels (``prange``) are not used: its workqueue threading layer gave
 no speed-up at 2 threads on a 2-vCPU AMD EPYC VM (the renderer 4.08 ms against 4.20 on one
 thread, where two bands on this pool took 2.46), aborts the process when two threads launch
 parallel kernels at once ("Concurrent access has been detected"), and its OpenMP layer spins its
