@@ -8,8 +8,10 @@ yardstick measured beside it moves far less. The yardstick: ResNet-18 (torchvisi
 random weights, eval, batch 1, 224 x 224, plain torch; bench/resnet18.py). Each round runs, for
 each torch thread count in turn, the yardstick and then every case once; a case's ratio is the
 median over the rounds of (case / the yardstick of its round). numba's kernels and OpenCV's
-filters get the same thread count. The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the
-same seed every run) with 14 timestamps across it.
+filters get the same thread count. It also prints ResNet-18's own speed-up from one thread to
+the most measured (``yardstick_thread_gain`` in the JSON): a 2-thread ratio reads against it.
+The input: one simulated 260 x 346 exposure (the data set's sensor, c = 0.27; the same seed
+every run) with 14 timestamps across it.
 
 Cases and targets (ratios): ``fast`` (the shipped real-time model, 14 frames, estimating the
 threshold from the frame as it does when none is given) <= 0.5, goal 0.3; ``fast_c`` (the same,
@@ -164,6 +166,16 @@ def _stream_case(blurry, events, window, stamps) -> Callable:
     return run
 
 
+def yardstick_gain(rows: list[dict]) -> tuple[int, float] | None:
+    """(threads, ResNet-18's speed-up there over one thread) for the most threads measured
+    beside one; None without both."""
+    ms = {row['threads']: row['ms_median'] for row in rows if row['case'] == 'resnet18'}
+    if 1 not in ms or len(ms) < 2:
+        return None
+    most = max(ms)
+    return most, ms[1] / ms[most]
+
+
 def set_threads(threads: int) -> None:
     """torch's, numba's and OpenCV's threads (OpenCV's filters take one per core unless told)."""
     torch.set_num_threads(threads)
@@ -253,6 +265,10 @@ def main(argv: list[str] | None = None) -> None:
             f'{row["case"]:>{width}} {row["threads"]:>7} {row["ms_median"]:>8.1f} '
             f'{row["ms_min"]:>8.1f} {row["ratio_median"]:>7.3f} {target:>7} {_check(row)}'
         )
+    gain = yardstick_gain(rows)
+    if gain is not None:
+        # the VM's phase moves this between 1.3x and 1.9x: a 2-thread ratio reads against it
+        print(f'ResNet-18 at {gain[0]} threads: {gain[1]:.2f}x its speed on one')
     result = {
         'machine': machine_info(torch=torch.__version__, load_average_before=load_before),
         'size': [HEIGHT, WIDTH],
@@ -260,6 +276,7 @@ def main(argv: list[str] | None = None) -> None:
         'events': int(sample['events'].size),
         'rounds': args.rounds,
         'rows': rows,
+        'yardstick_thread_gain': None if gain is None else {'threads': gain[0], 'gain': gain[1]},
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
