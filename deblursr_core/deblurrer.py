@@ -500,19 +500,12 @@ class Deblurrer:
         if ts.size == 0:
             return np.empty((0, h * scale, w * scale), dtype=np.float32)
         beside = self._beside()
-        # Where the Deblurrer has a second thread: this window's threshold estimate, if it makes
-        # one, runs there beside the event tensor (which does not depend on it), then the
-        # normalization's target (the frame's read noise, its filter) beside the network.
-        estimating = (
-            self.takes_threshold
-            and contrast_threshold is None
-            and self.contrast_threshold is None
-            and self.threshold_tracker.due()
-        )
+        # Where the Deblurrer has a second thread: this window's thresholds (an estimate, where
+        # it makes one) are found there beside the event tensor, which does not depend on them,
+        # then the normalization's target (the frame's read noise, its filter) beside the network.
         thresholds = compiled.start(
-            self.thresholds_for, frame, window, (t0, t1), contrast_threshold,
-            beside=beside and estimating,
-        )  # fmt: skip
+            self.thresholds_for, frame, window, (t0, t1), contrast_threshold, beside=beside
+        )
         with self._event_tensor(window, t0, t1, h, w) as voxel_t:
             used = self.last_threshold = thresholds.result()
             target = compiled.start(self._normalization_target, frame, used, beside=beside)

@@ -188,12 +188,11 @@ def _zero(grid):
         grid[np.uint64(i)] = np.float32(0.0)
 
 
-def _scale_kernel(flat, pattern, first, last):
-    # flat[first:last] times ``pattern`` repeated (first a multiple of its length): a loop over
-    # each block's views that LLVM vectorizes
+def _scale_kernel(flat, pattern):
+    # flat times ``pattern`` repeated: a loop over each block's views that LLVM vectorizes
     size = pattern.size
-    for start in range(first, last, size):
-        block = flat[start : min(start + size, last)]
+    for start in range(0, flat.size, size):
+        block = flat[start : min(start + size, flat.size)]
         for j in range(block.size):
             block[j] *= pattern[j]
 
@@ -354,9 +353,8 @@ def scale_channels(grid: NDArray[np.float32], factors: NDArray[np.float32]) -> N
     in one compiled pass over memory: at 260 x 346 x 26, 0.28 ms against 0.47 for torch's
     multiply on one thread (and up to 1.07 at two threads in a deblur, where its parallel loop
     waited for the second thread); split over two threads it took 0.37 (memory-bound)."""
-    pixels, channels = grid.shape
     pattern = np.tile(np.ascontiguousarray(factors, np.float32), 16)  # 16 pixels' factors
-    _scale(grid.reshape(-1), pattern, 0, pixels * channels)
+    _scale(grid.reshape(-1), pattern)
 
 
 def zero(grid: NDArray[np.float32]) -> None:

@@ -460,8 +460,7 @@ def pooled_input_and_cells(
             lo, hi,
         )  # fmt: skip
         if gather and counts[k] > 0:  # the cells' log1p on the band's thread too
-            logged = values[starts[k] : starts[k] + counts[k]]
-            log1p_in_place(logged, np.empty(counts[k], np.float32), np.empty(counts[k], np.int32))
+            _logged_cells(columns[region], values[region], counts[k])
 
     run_parallel([(band, (k,)) for k in range(len(bands))], threads)
     _replicate_padding(out, hb, wb)
