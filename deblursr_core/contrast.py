@@ -24,6 +24,7 @@ import torch
 
 from deblursr_core import voxel_cpu
 from deblursr_core.errors import InputError
+from deblursr_core.voxel import BinnedEvents
 
 __all__ = [
     'ThresholdTracker',
@@ -77,11 +78,12 @@ def check_thresholds(spec: ThresholdSpec, name: str = 'contrast_threshold') -> T
 
 
 def scale_event_tensor(
-    voxel: torch.Tensor, thresholds: torch.Tensor | Thresholds, reference: float
-) -> torch.Tensor:
+    voxel: torch.Tensor | BinnedEvents, thresholds: torch.Tensor | Thresholds, reference: float
+) -> torch.Tensor | BinnedEvents:
     """``voxel`` (B, 2m, H, W) or (2m, H, W) with channels [bin0+, bin0-, bin1+, ...], scaled in
     place: ON channels by c_on / reference, OFF channels by c_off / reference. ``thresholds``:
-    (c_on, c_off) for all, or a (B, 2) tensor, one pair per sample. Returns ``voxel``."""
+    (c_on, c_off) for all, or a (B, 2) tensor, one pair per sample. Returns ``voxel``; for
+    ``BinnedEvents`` (not written out, immutable) a copy that carries the factors."""
     if not reference > 0:
         raise InputError(f'threshold reference must be > 0, got {reference!r}')
     if isinstance(thresholds, torch.Tensor) and thresholds.dim() == 2:
@@ -95,13 +97,15 @@ def scale_event_tensor(
         voxel[:, 1::2].mul_(factors[:, 1].view(-1, 1, 1, 1))
         return voxel
     c_on, c_off = (float(v) for v in thresholds)
+    if isinstance(
+        voxel, BinnedEvents
+    ):  # the factors go with the events, for the pass reading them
+        return voxel.scaled(_channel_factors(c_on, c_off, reference, voxel.shape[1]))
     pixel_last = _pixel_last_grid(voxel)
     if pixel_last is not None:  # the CPU inference's channels-last tensor: one compiled pass
-        channels = pixel_last.shape[1]
-        factors = np.tile(
-            np.array([c_on, c_off], np.float32) / np.float32(reference), channels // 2
+        voxel_cpu.scale_channels(
+            pixel_last, _channel_factors(c_on, c_off, reference, pixel_last.shape[1])
         )
-        voxel_cpu.scale_channels(pixel_last, factors)
         return voxel
     if c_on == c_off:
         return voxel.mul_(c_on / reference)
@@ -111,6 +115,11 @@ def scale_event_tensor(
     factors = torch.tensor([c_on / reference, c_off / reference], dtype=voxel.dtype)
     factors = factors.repeat(channels // 2).to(voxel.device).view(channels, 1, 1)
     return voxel.mul_(factors)
+
+
+def _channel_factors(c_on: float, c_off: float, reference: float, channels: int) -> np.ndarray:
+    """The float32 factor of each of ``channels`` channels [ON, OFF, ON, ...]."""
+    return np.tile(np.array([c_on, c_off], np.float32) / np.float32(reference), channels // 2)
 
 
 def _pixel_last_grid(voxel: torch.Tensor) -> np.ndarray | None:

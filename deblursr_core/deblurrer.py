@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from deblursr_core import compiled, render_cpu
+from deblursr_core import compiled, render_cpu, voxel_cpu
 from deblursr_core.checkpoint import load_checkpoint
 from deblursr_core.contrast import (
     ThresholdSpec,
@@ -41,13 +41,14 @@ from deblursr_core.events import (
 )
 from deblursr_core.frame_noise import AUTO as FRAME_NOISE_AUTO
 from deblursr_core.frame_noise import check_frame_noise, denoise_frame, estimate_frame_noise
+from deblursr_core.network import layout_cpu
 from deblursr_core.network.build import Network
 from deblursr_core.network.config import ModelConfig
 from deblursr_core.network.head import padded_width
 from deblursr_core.network.model import autocast_dtype_for
 from deblursr_core.spiking import heuristic_keypoints
 from deblursr_core.threshold import estimate_thresholds
-from deblursr_core.voxel import Voxelizer, voxelize_events_torch
+from deblursr_core.voxel import BinnedEvents, Voxelizer, bin_events, voxelize_events_torch
 
 __all__ = [
     'ENSEMBLES',
@@ -285,6 +286,14 @@ class Deblurrer:
         # concurrent call from another thread gets a fresh tensor.
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
+        # On the CPU, where the network's pooled backbone input takes them (the sub-pixel head
+        # at a backbone scale of 2, 4, ...; ``_binned_shift``), a window's events go to the
+        # network sorted by band of rows (voxel.BinnedEvents), the tensor never written: it is
+        # 9 MB at 260 x 346, written, scaled and read back for 89 k events
+        # (docs/PERFORMANCE.md). False: always the tensor (the reference; the same frames). The
+        # sort's slots are kept per thread, so concurrent deblurs need no lock for them.
+        self.binned_events = True
+        self._bin_scratch = threading.local()
         # The per-pixel head's result (69 MB for ``default`` at 260 x 346), kept per thread for
         # the next deblur: a fresh one is above glibc's largest mmap threshold, so in a process
         # that has not called tune_allocator it is mapped and faulted in page by page on every
@@ -506,14 +515,41 @@ class Deblurrer:
         thresholds = compiled.start(
             self.thresholds_for, frame, window, (t0, t1), contrast_threshold, beside=beside
         )
-        with self._event_tensor(window, t0, t1, h, w) as voxel_t:
+        binned = self._binned_shift(len(window), h, w, scale)
+        with self._event_tensor(window, t0, t1, h, w, binned) as voxel_t:
             used = self.last_threshold = thresholds.result()
             target = compiled.start(self._normalization_target, frame, used, beside=beside)
             if used['source'] != 'unused':
-                scale_event_tensor(
+                voxel_t = scale_event_tensor(
                     voxel_t, (used['on'], used['off']), self.cfg.threshold_reference
                 )
             return self._deblur_tensor(frame, window, (t0, t1), ts, scale, voxel_t, target)
+
+    def _binned_shift(self, events: int, h: int, w: int, scale: int) -> int | None:
+        """log2 of the rows per band in which this deblur's events go to the network binned
+        (``binned_events``), or None for the tensor: on the CPU, one fp32 pass through the fused
+        renderer, the sub-pixel head at a backbone scale 2**k, and a window sparse enough that
+        the pooling pass keeps its event cells (else it would go back to the tensor)."""
+        cfg, s = self.cfg, self.cfg.backbone_scale
+        if not (
+            self.binned_events
+            and self.device.type == 'cpu'
+            and layout_cpu.AVAILABLE
+            and self.fused_render
+            and scale == 1
+            and self.ensemble == 'none'
+            and self.precision == 'fp32'
+            and cfg.head_grid == 'subpixel'
+            and s >= 2
+            and s & (s - 1) == 0
+            and cfg.bins <= 16  # a bit a channel in the pooling pass's masks
+        ):
+            return None
+        channels = 2 * cfg.bins
+        weights = events * (2 if cfg.voxel_mode == 'bilinear' else 1)  # the most non-empty cells
+        if weights + s * s * channels > layout_cpu.SPARSE_LIMIT * h * w * channels:
+            return None
+        return s.bit_length() - 1
 
     def _beside(self) -> bool:
         """Whether work of a deblur's may run on a second thread (``compiled.start``): on the
@@ -544,15 +580,26 @@ class Deblurrer:
 
     @contextlib.contextmanager
     def _event_tensor(
-        self, window: NDArray, t0: int, t1: int, h: int, w: int
-    ) -> Iterator[torch.Tensor]:
-        """The (1, 2m, H, W) event tensor on the model's device, valid inside the ``with``.
+        self, window: NDArray, t0: int, t1: int, h: int, w: int, binned: int | None = None
+    ) -> Iterator[torch.Tensor | BinnedEvents]:
+        """The (1, 2m, H, W) event tensor on the model's device, valid inside the ``with``; with
+        ``binned`` (``_binned_shift``) on the CPU its events sorted by band of 2**binned rows
+        instead (``BinnedEvents``, in this thread's scratch).
 
         On the CPU: (1, H, W, 2m) memory seen as (1, 2m, H, W), channels_last without a copy.
         unsqueeze before permute gives the batch stride H*W*2m: with any other batch stride
         some CPU kernels (avg_pool2d) fall back to a 15x slower path."""
         cfg = self.cfg
         on_cpu = self.device.type == 'cpu'
+        if binned is not None:
+            scratch = getattr(self._bin_scratch, 'slots', None)
+            if scratch is None:
+                scratch = self._bin_scratch.slots = voxel_cpu.BandScratch()
+            yield bin_events(
+                window, t0, t1, binned, h, w, cfg.bins, cfg.voxel_mode, scratch,
+                torch.get_num_threads(),
+            )  # fmt: skip
+            return
         # a fresh tensor off the CPU, or while another thread holds the reused buffer
         if not on_cpu or not self._voxelizer_lock.acquire(blocking=False):
             voxel = voxelize_events_torch(

@@ -10,6 +10,8 @@ events) and keep the total count.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 from numpy.typing import NDArray
@@ -18,7 +20,14 @@ from deblursr_core import voxel_cpu
 from deblursr_core.errors import InputError
 from deblursr_core.events import slice_window, validate_events
 
-__all__ = ['VOXEL_MODES', 'Voxelizer', 'voxelize_events', 'voxelize_events_torch']
+__all__ = [
+    'VOXEL_MODES',
+    'BinnedEvents',
+    'Voxelizer',
+    'bin_events',
+    'voxelize_events',
+    'voxelize_events_torch',
+]
 
 VOXEL_MODES = ('count', 'bilinear')
 
@@ -175,6 +184,80 @@ def _add_events(
             upper_weight = (position[a:b] - k).astype(np.float32)
             np.add.at(grid[k * bin_step :], index[a:b], np.float32(1.0) - upper_weight)
             np.add.at(grid[min(k + 1, bins - 1) * bin_step :], index[a:b], upper_weight)
+
+
+@dataclasses.dataclass(frozen=True)
+class BinnedEvents:
+    """A window's channels-last event tensor not written out: its events sorted by band of
+    ``2**shift`` rows, each with its cell and weight (``voxel_cpu.band_sort``), and the factor
+    each channel is scaled by (None: unscaled). For a pass that reads the tensor band by band
+    (``layout_cpu.pooled_input_and_cells``): the tensor is 9 MB at 260 x 346 x 26, written,
+    scaled and read again, for a window of 89 k events. ``shape`` is the (1, 2m, H, W) tensor's;
+    ``dense()`` writes it out for any other reader. Made by ``bin_events``; valid while its
+    scratch is not used again."""
+
+    height: int
+    width: int
+    bins: int
+    bilinear: bool
+    shift: int
+    slots: voxel_cpu.BandSlots
+    factors: NDArray[np.float32] | None = None
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return (1, 2 * self.bins, self.height, self.width)
+
+    def scaled(self, factors: NDArray[np.float32]) -> BinnedEvents:
+        """These events with channel k scaled by ``factors[k]`` (float32, 2m), as
+        ``voxel_cpu.scale_channels`` scales a tensor (replacing earlier factors)."""
+        factors = np.ascontiguousarray(factors, dtype=np.float32)
+        if factors.shape != (2 * self.bins,):
+            raise InputError(f'need {2 * self.bins} channel factors, got shape {factors.shape}')
+        return dataclasses.replace(self, factors=factors)
+
+    def dense(self) -> torch.Tensor:
+        """The (1, 2m, H, W) float32 tensor (channels-last memory, a fresh buffer), scaled."""
+        channels, plane = 2 * self.bins, self.height * self.width
+        grid = np.zeros(plane * channels, dtype=np.float32)
+        voxel_cpu.fill_bands(
+            grid, self.slots, self.width, plane, self.bins, self.bilinear, True, self.shift,
+            clear=False,
+        )  # fmt: skip
+        if self.factors is not None:
+            voxel_cpu.scale_channels(grid.reshape(plane, channels), self.factors)
+        last = torch.from_numpy(grid.reshape(self.height, self.width, channels))
+        return last.unsqueeze(0).permute(0, 3, 1, 2)
+
+
+def bin_events(
+    events: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    shift: int,
+    height: int,
+    width: int,
+    bins: int,
+    mode: str,
+    scratch: voxel_cpu.BandScratch | None = None,
+    threads: int = 1,
+) -> BinnedEvents:
+    """The exposure's validated, time-sorted events (as a ``Voxelizer`` takes them with
+    ``checked``) sorted by band of ``2**shift`` rows instead of written into a tensor: a
+    ``BinnedEvents`` of the channels-last tensor, unscaled. ``scratch``: where the slots live
+    (kept by a caller that calls again; valid until its next use). Needs the compiled kernels."""
+    if not voxel_cpu.AVAILABLE:
+        raise ValueError('binned events need the compiled kernels (numba)')
+    _check_args(t0_ns, t1_ns, height, width, bins, mode)
+    _check_threads(threads)
+    if height * width * 2 * bins >= 1 << 32:
+        raise ValueError(f'binned events index cells with uint32; {height} x {width} x {2 * bins}')
+    bilinear = mode == 'bilinear'
+    slots = voxel_cpu.band_sort(
+        events, t0_ns, t1_ns, shift, width, height * width, bins, bilinear, True, scratch,
+        threads,
+    )  # fmt: skip
+    return BinnedEvents(height, width, bins, bilinear, shift, slots)
 
 
 class Voxelizer:

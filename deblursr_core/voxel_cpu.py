@@ -37,6 +37,8 @@ shared thread pool (``compiled.run_parallel``).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -47,9 +49,12 @@ __all__ = [
     'BAND_BYTES',
     'MIN_EVENTS_PER_THREAD',
     'BandScratch',
+    'BandSlots',
     'band_shift',
+    'band_sort',
     'clear_cells',
     'clear_step',
+    'fill_bands',
     'scale_channels',
     'voxelize_banded_into',
     'voxelize_into',
@@ -294,13 +299,68 @@ def voxelize_banded_into(
     it within every band (so the sort stays stable), and the bands are filled in that many
     interleaved sets, each on its own thread (the kernels release the GIL); windows under
     ``MIN_EVENTS_PER_THREAD`` events a thread use fewer threads."""
-    channels = 2 * bins
     if grid.size >= 1 << 32:
         raise ValueError(f'the banded pass indexes cells with uint32; {grid.size} cells')
+    shift = band_shift(width, 2 * bins) if shift is None else shift
+    slots = band_sort(
+        window, t0_ns, t1_ns, shift, width, plane, bins, bilinear, channels_last, scratch,
+        threads,
+    )  # fmt: skip
+    fill_bands(grid, slots, width, plane, bins, bilinear, channels_last, shift, clear)
+
+
+def fill_bands(
+    grid: NDArray[np.float32],
+    slots: BandSlots,
+    width: int,
+    plane: int,
+    bins: int,
+    bilinear: bool,
+    channels_last: bool,
+    shift: int,
+    clear: bool,
+) -> None:
+    """The banded pass's second step: the sorted events (``band_sort``) added into ``grid`` band
+    by band, each band zeroed first with ``clear`` (else ``grid`` must be zero), on the threads
+    that sorted them, interleaved bands a thread."""
+    threads = slots.threads
+    fill = (slots.starts, slots.cells, slots.uppers, np.int64(width), np.int64(plane))
+    fill += (np.int64(2 * bins), bool(bilinear), bool(channels_last), np.uint16(shift))
+    run_parallel([(_band_fill, (grid, k, threads, *fill, bool(clear))) for k in range(threads)])
+
+
+class BandSlots(NamedTuple):
+    """A window's events sorted by band of ``2**shift`` rows (``band_sort``): band b's events
+    are slots ``starts[b]`` to ``starts[b + 1]``, in time order, each with its (lower) cell's
+    flat index and, in bilinear mode, the weight of the bin above (0 where there is none);
+    ``threads``: the threads that sorted them."""
+
+    starts: NDArray[np.int64]
+    cells: NDArray[np.uint32]
+    uppers: NDArray[np.float32]
+    threads: int
+
+
+def band_sort(
+    window: NDArray,
+    t0_ns: int,
+    t1_ns: int,
+    shift: int,
+    width: int,
+    plane: int,
+    bins: int,
+    bilinear: bool,
+    channels_last: bool,
+    scratch: BandScratch | None = None,
+    threads: int = 1,
+) -> BandSlots:
+    """The banded pass's counting sort of the (validated, time-sorted) events by band of
+    ``2**shift`` rows: stable, in ``threads`` contiguous chunks (fewer under
+    ``MIN_EVENTS_PER_THREAD`` events a thread). The slots live in ``scratch`` (a fresh one
+    without it): valid until its next use."""
     if threads < 1:
         raise ValueError(f'threads must be >= 1, got {threads}')
     height = plane // width
-    shift = band_shift(width, channels) if shift is None else shift
     bands = -(-height // (1 << shift))
     n = len(window)
     cells, uppers = (scratch or BandScratch()).slots(n, bilinear)
@@ -332,8 +392,7 @@ def voxelize_banded_into(
             for k in range(threads)
         ]
     )
-    fill = (starts, *slots, *sizes, np.int64(channels), *modes, shifted)
-    run_parallel([(_band_fill, (grid, k, threads, *fill, bool(clear))) for k in range(threads)])
+    return BandSlots(starts, cells, uppers, threads)
 
 
 def clear_step(plane: int, bilinear: bool, channels_last: bool) -> int:

@@ -25,6 +25,15 @@ non-empty event cells in that pass (``EventCells``, in the gather's order, so th
 the same): a second pass over the event tensor, the head's own gather, cost what the pooling did
 (`fast` at 260 x 346: the whole deblur 0.96x, paired).
 
+The pooling pass also takes the window's events binned instead of the tensor
+(``voxel.BinnedEvents``: sorted by band of s rows, each with its cell and weight): band by band
+it adds them into s rows of the tensor held in the cache, marks each pixel's channels with
+events in a bit mask, and visits only those pixels and channels (``_binned_kernel``). The
+tensor (9 MB at 260 x 346 x 26, 89 k events) is then never written, scaled nor read, and the
+input and cells are the tensor's bit for bit: at 260 x 346, 0.6 ms for the sort and 2.4 for the
+pass against 1.0 + 0.3 + 4.1 for the voxelizer, the threshold scaling and the pooling over the
+tensor (one thread; the whole `fast` deblur 0.87x, paired).
+
 At several torch threads the pooling pass and the sparse product run in bands of backbone-pixel
 rows at once (``compiled.run_parallel``): each band of the pooling lays out its cells in its own
 stretch of the buffers (in proportion to its rows), and the bands are joined into one CSR after;
@@ -47,6 +56,7 @@ import torch
 
 from deblursr_core.compiled import numba, run_parallel, thread_bands
 from deblursr_core.vector_math import log1p_in_place
+from deblursr_core.voxel import BinnedEvents
 
 __all__ = [
     'AVAILABLE',
@@ -100,6 +110,27 @@ def _log1p_scatter(values, places, n, scratch, bits, flat):  # pragma: no cover 
         flat[places[k]] = values[k]
 
 
+def _row_buffers(size):  # pragma: no cover (compiled)
+    # a row of cells' compacted means: their places, values and log1p_in_place's scratch
+    return (
+        np.empty(size, np.int64),
+        np.empty(size, np.float32),
+        np.empty(size, np.float32),
+        np.empty(size, np.int32),
+    )
+
+
+def _start_cell(cell, gather, n, pointers, index, most, capacity):  # pragma: no cover (compiled)
+    # a backbone pixel's cell zeroed and, gathering, the first slot of its event cells recorded;
+    # returns the slot, or -1 where ``most`` more might not fit in ``capacity`` (too dense: the
+    # pooling goes on, the cells are dropped)
+    cell[:] = np.float32(0.0)
+    if not gather:
+        return n
+    pointers[index] = n
+    return -1 if n + most > capacity else n
+
+
 def _replicate_padding(out, rows, cols):  # pragma: no cover (compiled)
     # out's rows and columns past the first (rows, cols) copied from the last ones written
     for y in range(rows):
@@ -128,10 +159,7 @@ def _pooled_kernel(
     wb_count = (width + s - 1) // s
     zero = np.float32(0.0)
     stride = out.shape[2]
-    places = np.empty(wb_count * channels, np.int64)
-    means = np.empty(wb_count * channels, np.float32)
-    scratch = np.empty(wb_count * channels, np.float32)
-    scratch_bits = np.empty(wb_count * channels, np.int32)
+    places, means, scratch, scratch_bits = _row_buffers(wb_count * channels)
     capacity = values.shape[0]
     n = 0
     for hb in range(first, last):
@@ -141,12 +169,10 @@ def _pooled_kernel(
         flat = row_out.reshape(-1)
         for wb in range(wb_count):
             cell = row_out[wb]
-            cell[:] = zero
-            if gather:
-                pointers[hb * wb_count + wb] = n
-                if n + s * s * channels > capacity:
-                    gather = False  # too dense: the pooling goes on, the cells are dropped
-                    n = -1
+            n = _start_cell(
+                cell, gather, n, pointers, hb * wb_count + wb, s * s * channels, capacity
+            )
+            gather = gather and n >= 0
             for y in range(y0, y1):
                 src_row = src[y]
                 bits_row = bits[y]
@@ -181,6 +207,127 @@ def _pooled_kernel(
                 means[k] = mean
                 k += mean > zero
         _log1p_scatter(means, places, k, scratch, scratch_bits, flat)
+    return n
+
+
+# The index of a 32-bit word's lowest set bit from its isolated bit (de Bruijn's multiply: the
+# sequence 0x077CB531 puts a distinct 5-bit pattern in the top bits for each power of two).
+_DE_BRUIJN = np.uint32(0x077CB531)
+_LOW_BIT = np.array(
+    [0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8, 31, 27, 13, 23, 21, 19, 16, 7, 26,
+     12, 18, 6, 11, 5, 10, 9],
+    np.int64,
+)  # fmt: skip
+
+
+def _binned_kernel(
+    blurry,
+    starts,
+    cells,
+    uppers,
+    bilinear,
+    pattern,
+    local,
+    masks,
+    gather,
+    out,
+    pointers,
+    columns,
+    values,
+    first,
+    last,
+):  # pragma: no cover (compiled)
+    # ``_pooled_kernel`` from the events sorted by band of s rows (``voxel_cpu.band_sort``, one
+    # band a row of cells) instead of a laid-out tensor, rows of cells first to last - 1. Each
+    # band's slots are added into ``local`` (the band's s rows of the tensor, zero, in the
+    # cache) in the slots' order, which is the one-pass voxelizer's for every cell (bitwise the
+    # same sums), and each pixel's channels with events are marked in ``masks`` (a bit a
+    # channel, at most 32). The pooling then visits only the marked pixels and, lowest bit
+    # first, their marked channels: each value scaled by ``pattern`` (as
+    # ``voxel_cpu.scale_channels`` scales the tensor), added to its cell's sum, laid out as an
+    # event cell (the gather's order) and zeroed for the next band; then the cells' marked
+    # means. Skipped additions would have added +0.0 and skipped means are the zeros the cell
+    # starts as, so the input and the cells are ``_pooled_kernel``'s bit for bit. The tensor
+    # (9 MB at 260 x 346 x 26) is never written, scaled nor read, and a pixel costs in
+    # proportion to its events, not to its 26 channels.
+    height = blurry.shape[0]
+    s, width, channels = local.shape
+    wb_count = (width + s - 1) // s
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    stride = out.shape[2]
+    flat = local.reshape(-1)
+    mask_flat = masks.reshape(-1)
+    inv_channels = 1.0 / channels
+    capacity = values.shape[0]
+    places, means, scratch, scratch_bits = _row_buffers(wb_count * channels)
+    n = 0
+    for hb in range(first, last):
+        y0 = hb * s
+        y1 = min(y0 + s, height)
+        offset = np.int64(y0) * width * channels
+        for q in range(starts[hb], starts[hb + 1]):
+            cell = np.int64(cells[q]) - offset
+            # the pixel by a float product, not an int64 division per event: exact for a cell
+            # index far below 2**40 ((cell + 0.5) / channels is 0.5 / channels from an integer)
+            pixel = np.int64((cell + 0.5) * inv_channels)
+            bit = np.uint32(1) << np.uint32(cell - pixel * channels)
+            if not bilinear:
+                flat[cell] += one
+                mask_flat[pixel] |= bit
+                continue
+            upper = uppers[q]
+            flat[cell] += one - upper
+            if upper != 0:  # as the banded pass: adding +0.0 would not change the cell
+                flat[cell + 2] += upper
+                bit |= bit << np.uint32(2)
+            mask_flat[pixel] |= bit
+        row_out = out[hb]
+        k = 0
+        for wb in range(wb_count):
+            cell_out = row_out[wb]
+            n = _start_cell(
+                cell_out, gather, n, pointers, hb * wb_count + wb, s * s * channels, capacity
+            )
+            gather = gather and n >= 0
+            marked = np.uint32(0)
+            for y in range(y0, y1):
+                frame_row = blurry[y]
+                for x in range(wb * s, min(wb * s + s, width)):
+                    cell_out[0] += frame_row[x]
+                    at = (y - y0) * width + x
+                    mask = mask_flat[at]
+                    if mask == 0:
+                        continue
+                    marked |= mask
+                    mask_flat[at] = np.uint32(0)
+                    pixel_at = at * channels
+                    base = ((y - y0) * s + x - wb * s) * channels
+                    while mask:
+                        low = mask & (np.uint32(0) - mask)
+                        c = _LOW_BIT[np.uint32(low * _DE_BRUIJN) >> np.uint32(27)]
+                        mask ^= low
+                        value = flat[pixel_at + c]
+                        if pattern is not None:
+                            value *= pattern[c]
+                        flat[pixel_at + c] = zero
+                        cell_out[1 + c] += value
+                        if gather:
+                            columns[n] = base + c
+                            values[n] = value
+                            n += value != 0.0
+            inv = np.float32(1.0) / np.float32((y1 - y0) * (min(wb * s + s, width) - wb * s))
+            cell_out[0] *= inv
+            while marked:
+                low = marked & (np.uint32(0) - marked)
+                c = _LOW_BIT[np.uint32(low * _DE_BRUIJN) >> np.uint32(27)] + 1
+                marked ^= low
+                mean = max(cell_out[c] * inv, zero)
+                cell_out[c] = mean  # log1p(0) = 0
+                places[k] = wb * stride + c  # written at k, kept where the mean is not 0
+                means[k] = mean
+                k += mean > zero
+        _log1p_scatter(means, places, k, scratch, scratch_bits, row_out.reshape(-1))
     return n
 
 
@@ -316,11 +463,14 @@ def _accumulate_kernel(pointers, columns, values, weight_t, relu, x):  # pragma:
 if AVAILABLE:
     _log1p_scatter = numba.njit(cache=True, nogil=True, inline='always')(_log1p_scatter)
     _replicate_padding = numba.njit(cache=True, nogil=True, inline='always')(_replicate_padding)
+    _row_buffers = numba.njit(cache=True, nogil=True, inline='always')(_row_buffers)
+    _start_cell = numba.njit(cache=True, nogil=True, inline='always')(_start_cell)
     _gather = numba.njit(cache=True, nogil=True)(_gather_kernel)
     _accumulate = numba.njit(cache=True, nogil=True, error_model='numpy')(_accumulate_kernel)
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
     _phases = numba.njit(cache=True, nogil=True)(_phases_kernel)
     _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
+    _binned = numba.njit(cache=True, nogil=True, error_model='numpy')(_binned_kernel)
     _laid_out = numba.njit(cache=True, nogil=True, error_model='numpy')(_laid_out_kernel)
 
 
@@ -397,15 +547,16 @@ class EventCells:
     """An event tensor's non-empty space-to-depth cells (``sparse_log1p_product``'s layout):
     backbone pixel p's cells are ``columns[pointers[p]:pointers[p + 1]]`` (index
     (dy * s + dx) * C + c) with log1p(value) in ``values``; ``source``: the (1, C, H, W) tensor
-    they were read from, ``scale``: s."""
+    (or ``BinnedEvents``) they were read from, ``scale``: s."""
 
     pointers: np.ndarray
     columns: np.ndarray
     values: np.ndarray
-    source: torch.Tensor
+    source: torch.Tensor | BinnedEvents
     scale: int
+    shape: tuple[int, int, int]  # the source's (H, W, C)
 
-    def belong_to(self, x_in: torch.Tensor, scale: int) -> bool:
+    def belong_to(self, x_in: torch.Tensor | BinnedEvents, scale: int) -> bool:
         """Whether these are the cells of ``x_in`` at ``scale``: the same tensor object. They are
         made and used within one forward pass (``DeblurSRNet._backbone`` to its head), where
         nothing writes the event tensor; an inference-mode tensor keeps no version counter to
@@ -424,18 +575,32 @@ def pooled_backbone_input(
 
 
 def pooled_input_and_cells(
-    blurry: torch.Tensor, voxel: torch.Tensor, scale: int, multiple: int, cells: bool = True
+    blurry: torch.Tensor,
+    voxel: torch.Tensor | BinnedEvents,
+    scale: int,
+    multiple: int,
+    cells: bool = True,
 ) -> tuple[torch.Tensor, EventCells | None] | None:
     """``pooled_backbone_input`` and, with ``cells`` at scale > 1, from the same pass over the
     event tensor its non-empty cells at ``scale`` for the sub-pixel head's event input
     (``EventCells``; None above ``SPARSE_LIMIT`` or without ``cells``); None where the layout
-    does not apply."""
-    if not usable(blurry, voxel):
+    does not apply. ``voxel``: the tensor, or its events binned by band of ``scale`` rows
+    (``BinnedEvents``, scaled by its factors), which the pass adds up band by band instead of
+    reading a written tensor."""
+    binned = isinstance(voxel, BinnedEvents)
+    if binned:
+        # a band a row of cells; a bit a channel in the pass's masks
+        if not usable(blurry) or scale < 2 or 1 << voxel.shift != scale or voxel.bins > 16:
+            return None
+        src = None
+        h, w, c = voxel.height, voxel.width, 2 * voxel.bins
+    else:
+        src = _pixel_last(voxel) if usable(blurry, voxel) else None
+        if src is None:
+            return None
+        h, w, c = src.shape
+    if not blurry[0, 0].is_contiguous() or tuple(blurry.shape[-2:]) != (h, w):
         return None
-    src = _pixel_last(voxel)
-    if src is None or not blurry[0, 0].is_contiguous():
-        return None
-    h, w, c = src.shape
     hb, wb = -(-h // scale), -(-w // scale)
     hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
     out = np.empty((hp, wp, 1 + c), np.float32)
@@ -450,15 +615,24 @@ def pooled_input_and_cells(
     # each band's cells in its own stretch of the buffers, in proportion to its rows
     starts = [len(values) * lo // hb for lo, _ in bands] + [len(values)]
     counts = [-1] * len(bands)
-    frame, bits = blurry[0, 0].numpy(), src.view(np.uint32)
+    frame = blurry[0, 0].numpy()
 
     def band(k: int) -> None:
         lo, hi = bands[k]
         region = slice(starts[k], starts[k + 1])
-        counts[k] = _pooled(
-            frame, src, bits, scale, gather, out, pointers, columns[region], values[region],
-            lo, hi,
-        )  # fmt: skip
+        if binned:
+            slots = voxel.slots
+            local = np.zeros((scale, w, c), np.float32)  # the band's s rows of the tensor
+            masks = np.zeros((scale, w), np.uint32)  # their pixels' channels with events
+            counts[k] = _binned(
+                frame, slots.starts, slots.cells, slots.uppers, voxel.bilinear, voxel.factors,
+                local, masks, gather, out, pointers, columns[region], values[region], lo, hi,
+            )  # fmt: skip
+        else:
+            counts[k] = _pooled(
+                frame, src, src.view(np.uint32), scale, gather, out, pointers, columns[region],
+                values[region], lo, hi,
+            )  # fmt: skip
         if gather and counts[k] > 0:  # the cells' log1p on the band's thread too
             _logged_cells(columns[region], values[region], counts[k])
 
@@ -467,7 +641,8 @@ def pooled_input_and_cells(
     if not gather or min(counts) < 0:
         return padded, None
     count = _join_bands(bands, wb, starts, counts, pointers, columns, values)
-    return padded, EventCells(pointers, columns[:count], values[:count], voxel, scale)
+    cells_out = EventCells(pointers, columns[:count], values[:count], voxel, scale, (h, w, c))
+    return padded, cells_out
 
 
 def _join_bands(bands, wb, starts, counts, pointers, columns, values) -> int:
@@ -504,7 +679,7 @@ def _logged_cells(
 
 
 def sparse_log1p_product(
-    x_in: torch.Tensor,
+    x_in: torch.Tensor | BinnedEvents,
     scale: int,
     weight: torch.Tensor,
     add: torch.Tensor,
@@ -515,16 +690,17 @@ def sparse_log1p_product(
     (1, C, H, W) ``x_in`` and a (D, s*s*C) ``weight``, ``add`` (1, Hb, Wb, D) contiguous: updated
     in place and returned; None where the layout does not apply or the cells are dense.
     ``cells``: ``x_in``'s cells already laid out (``pooled_input_and_cells``), else gathered."""
-    src = _pixel_last(x_in) if usable(x_in) else None
+    own = cells is not None and cells.belong_to(x_in, scale)
+    src = None if own or not usable(x_in) else _pixel_last(x_in)
     if (
-        src is None
+        (src is None and not own)
         or add.dtype != torch.float32
         or add.requires_grad
         or not add.is_contiguous()
         or weight.requires_grad
     ):
         return None
-    h, w, c = src.shape
+    h, w, c = cells.shape if own else src.shape
     hb, wb = -(-h // scale), -(-w // scale)
     hidden = add.shape[-1]
     if tuple(add.shape) != (1, hb, wb, hidden) or tuple(weight.shape) != (
@@ -532,7 +708,7 @@ def sparse_log1p_product(
         scale * scale * c,
     ):
         return None
-    if cells is not None and cells.belong_to(x_in, scale):
+    if own:
         pointers, columns, values = cells.pointers, cells.columns, cells.values
     else:
         pointers, columns, values = _cell_buffers(hb * wb, h * w * c)

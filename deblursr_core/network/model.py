@@ -23,6 +23,7 @@ from deblursr_core.network.subpixel import SubpixelHead, depth_to_space
 from deblursr_core.network.unet import UNet
 from deblursr_core.polynomial import render_polynomial
 from deblursr_core.spiking import keypoints_from_logits, render_spikes
+from deblursr_core.voxel import BinnedEvents
 
 __all__ = [
     'PRECISIONS',
@@ -218,7 +219,7 @@ class DeblurSRNet(NetworkBase):
         cfg = self.cfg
         h, w = blurry.shape[-2:]
         out_hw = (h * scale, w * scale)
-        features, event_cells = self._backbone(blurry, voxel)
+        features, event_cells, voxel = self._backbone(blurry, voxel)
         if cfg.head_grid == 'output':
             return self._cells(blurry, voxel, features, scale, planes=True), out_hw, keypoints
         # 'subpixel': parameters on the input grid, from the coarse one; a super-resolution model
@@ -261,16 +262,18 @@ class DeblurSRNet(NetworkBase):
                 'super-resolution model: use predict'
             )
         with self._autocast(blurry.device):
-            features, event_cells = self._backbone(blurry, voxel)
+            features, event_cells, voxel = self._backbone(blurry, voxel)
             cells = self._cells(blurry, voxel, features, 1, out=out, event_cells=event_cells)
         return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
     def _backbone(
-        self, blurry: torch.Tensor, voxel: torch.Tensor
-    ) -> tuple[torch.Tensor, layout_cpu.EventCells | None]:
+        self, blurry: torch.Tensor, voxel: torch.Tensor | BinnedEvents
+    ) -> tuple[torch.Tensor, layout_cpu.EventCells | None, torch.Tensor | BinnedEvents]:
         """Backbone features (B, d, Hb, Wb) of [blurry, log(1 + counts)] (the log tames hot
-        pixels), and where the CPU inference layout read them on the way, the event tensor's
-        non-empty cells for the sub-pixel head's event input (else None)."""
+        pixels); where the CPU inference layout read them on the way, the event tensor's
+        non-empty cells for the sub-pixel head's event input (else None); and the event input
+        the head is to take: ``voxel``, or where it came binned (``BinnedEvents``) and the
+        binned pass did not apply, its tensor written out."""
         cfg = self.cfg
         if isinstance(self.backbone, UNet):
             # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one
@@ -284,14 +287,18 @@ class DeblurSRNet(NetworkBase):
                 2**self.backbone.levels,
                 cells=cfg.head_grid == 'subpixel',
             )
-            if made is not None:
+            if made is not None and (made[1] is not None or not isinstance(voxel, BinnedEvents)):
                 h, w = (-(-n // cfg.backbone_scale) for n in blurry.shape[-2:])
-                return self.backbone(made[0])[..., :h, :w], made[1]
+                return self.backbone(made[0])[..., :h, :w], made[1], voxel
+        if isinstance(voxel, BinnedEvents):  # only the head's sparse input takes them as they are
+            return self._backbone(blurry, voxel.dense())
         if cfg.backbone_scale > 1:  # pool first: the concatenation and the log see fewer pixels
-            blurry = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
-            voxel = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
-        events = torch.log1p(voxel.clamp_min(0))
-        return self.backbone(torch.cat([blurry, events], 1)), None
+            pooled = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)
+            events = F.avg_pool2d(voxel, cfg.backbone_scale, ceil_mode=True)
+        else:
+            pooled, events = blurry, voxel
+        events = torch.log1p(events.clamp_min(0))
+        return self.backbone(torch.cat([pooled, events], 1)), None, voxel
 
     def _cells(
         self,

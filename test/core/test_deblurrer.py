@@ -168,7 +168,6 @@ def test_the_head_result_buffer_is_reused_per_thread_and_never_leaks_into_a_resu
     """The per-pixel head writes into a buffer kept per thread (Deblurrer._head_buffer): a
     result stays what it was after later deblurs, and two threads deblurring different windows
     at once each get their own window's frames."""
-    import threading
 
     ts = np.linspace(*scene.exposure, 5).astype(np.int64)
     fresh = Deblurrer.from_model(deblurrer.model, TINY)
@@ -179,20 +178,7 @@ def test_the_head_result_buffer_is_reused_per_thread_and_never_leaks_into_a_resu
     deblurrer.deblur(scene.blurry, windows[1], scene.exposure, ts)
     assert deblurrer._head_buffers.buffer is buffer  # reused, not made again
     np.testing.assert_array_equal(first, expected[0])
-    got: dict[int, list] = {0: [], 1: []}
-
-    def work(k: int) -> None:
-        for _ in range(4):
-            got[k].append(deblurrer.deblur(scene.blurry, windows[k], scene.exposure, ts))
-
-    threads = [threading.Thread(target=work, args=(k,)) for k in (0, 1)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    for k in (0, 1):
-        for frames in got[k]:
-            np.testing.assert_array_equal(frames, expected[k])
+    _check_two_threads_at_once(deblurrer, scene, windows, ts, expected)
 
 
 @pytest.mark.parametrize('fused', [True, False])
@@ -256,3 +242,76 @@ def test_two_threads_give_one_threads_frames_and_thresholds(scene, monkeypatch) 
     assert len(where_two) == 2 and all(name.startswith('deblursr') for name in where_two)
     for a, b in zip(one, two, strict=True):
         np.testing.assert_allclose(b, a, atol=2e-5)
+
+
+@pytest.mark.parametrize('threads', [1, 2])
+def test_binned_events_give_the_tensors_frames_and_are_taken_only_where_they_apply(
+    scene, monkeypatch, threads
+) -> None:
+    """`fast` (the sub-pixel head at backbone scale 2) takes a window's events binned by band
+    (voxel.BinnedEvents) instead of the written tensor: the same frames bit for bit, given and
+    estimated thresholds; the tensor for a window too dense for the pooling pass's cells, and
+    with the flip ensemble (which mirrors the tensor)."""
+    binned_calls: list[int] = []
+    real = deblurrer_module.bin_events
+    monkeypatch.setattr(
+        deblurrer_module, 'bin_events', lambda *a: binned_calls.append(1) or real(*a)
+    )
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    events = scene.events[::2]  # 6 k weights: within the cells' room at 40 x 48 (0.2 of 50 k)
+    kept = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        model = Deblurrer.load('fast')
+        for c in (0.27, (0.32, 0.22), None):
+            model.binned_events = False
+            want = model.deblur(scene.blurry, events, scene.exposure, ts, contrast_threshold=c)
+            assert not binned_calls
+            model.binned_events = True
+            got = model.deblur(scene.blurry, events, scene.exposure, ts, contrast_threshold=c)
+            assert binned_calls == [1]
+            binned_calls.clear()
+            np.testing.assert_array_equal(got, want)
+        h, w = scene.blurry.shape
+        crowded = np.repeat(scene.events, -(-h * w * 26 // (10 * len(scene.events))))
+        crowded['t'] = np.sort(crowded['t'])
+        model.deblur(scene.blurry, crowded, scene.exposure, ts, contrast_threshold=0.27)
+        assert not binned_calls  # more weights than the cells' room: the tensor
+        flips = Deblurrer.load('fast', ensemble='flips')
+        flips.deblur(scene.blurry, events, scene.exposure, ts, contrast_threshold=0.27)
+        assert not binned_calls
+    finally:
+        torch.set_num_threads(kept)
+
+
+def test_binned_windows_deblurred_at_once_on_two_threads_keep_their_own_events(scene) -> None:
+    """Each thread sorts its window's events into its own scratch (Deblurrer._bin_scratch):
+    two threads deblurring different windows at once each get their own window's frames."""
+
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    model = Deblurrer.load('fast', contrast_threshold=0.27)
+    windows = [scene.events[::2], scene.events[1::3]]
+    expected = [model.deblur(scene.blurry, e, scene.exposure, ts) for e in windows]
+    _check_two_threads_at_once(model, scene, windows, ts, expected)
+
+
+def _check_two_threads_at_once(model, scene, windows, ts, expected) -> None:
+    """Two threads deblur ``windows[0]`` and ``windows[1]`` four times each, at once: every
+    result is ``expected[k]``."""
+    import threading
+
+    got: dict[int, list] = {0: [], 1: []}
+
+    def work(k: int) -> None:
+        for _ in range(4):
+            got[k].append(model.deblur(scene.blurry, windows[k], scene.exposure, ts))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for k in (0, 1):
+        assert len(got[k]) == 4
+        for frames in got[k]:
+            np.testing.assert_array_equal(frames, expected[k])

@@ -7,7 +7,7 @@ import torch
 from deblursr_core import voxel_cpu
 from deblursr_core.errors import EventError, InputError
 from deblursr_core.events import make_events
-from deblursr_core.voxel import Voxelizer, voxelize_events, voxelize_events_torch
+from deblursr_core.voxel import Voxelizer, bin_events, voxelize_events, voxelize_events_torch
 
 
 def _random_events(n: int, t0: int, t1: int, h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -251,3 +251,24 @@ def test_the_threaded_banded_pass_works_in_a_forked_child(monkeypatch) -> None:
             voxelize_events, (events, 0, 1000, h, w, bins, 'bilinear', False, None, 2)
         ).get(timeout=30)
     np.testing.assert_array_equal(got, reference)
+
+
+@pytest.mark.parametrize('mode', ['count', 'bilinear'])
+def test_binned_events_written_out_are_the_tensor(mode) -> None:
+    h, w = 21, 30
+    # the exposure's events (``checked``, as the Deblurrer passes them)
+    events = _random_events(3000, 50, 950, h, w, seed=3)
+    binned = bin_events(events, 0, 1000, 1, h, w, 5, mode)
+    want = voxelize_events(events, 0, 1000, h, w, 5, mode, channels_last=True)
+    dense = binned.dense()
+    assert binned.shape == tuple(dense.shape) == (1, 10, h, w)
+    assert dense.is_contiguous(memory_format=torch.channels_last)
+    np.testing.assert_array_equal(dense[0].numpy(), want)
+    factors = np.linspace(0.5, 1.5, 10, dtype=np.float32)
+    scaled = want.transpose(1, 2, 0).copy()
+    voxel_cpu.scale_channels(scaled.reshape(h * w, 10), factors)
+    np.testing.assert_array_equal(binned.scaled(factors).dense()[0].permute(1, 2, 0), scaled)
+    with pytest.raises(InputError, match='10 channel factors'):
+        binned.scaled(np.ones(4, np.float32))
+    with pytest.raises(InputError, match='voxel mode'):
+        bin_events(events, 0, 1000, 1, h, w, 5, 'nearest')

@@ -9,8 +9,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from deblursr_core import voxel_cpu
+from deblursr_core.events import make_events
 from deblursr_core.network import DeblurSRNet, ModelConfig, layout_cpu
 from deblursr_core.network.subpixel import space_to_depth_last
+from deblursr_core.voxel import Voxelizer, bin_events
 
 pytestmark = pytest.mark.skipif(not layout_cpu.AVAILABLE, reason='needs numba')
 
@@ -176,3 +179,114 @@ def test_the_fast_network_gives_the_same_cells_on_either_path(size, density) -> 
         reference = net.predict_cells(blurry, voxel.contiguous())
     assert compiled.shape == reference.shape
     np.testing.assert_allclose(compiled.numpy(), reference.numpy(), atol=2e-5, rtol=1e-4)
+
+
+def _random_events(h: int, w: int, n: int, seed: int, t1: int = 1_000_000):
+    """``n`` time-sorted events over an h x w sensor in [0, t1], both polarities, some pixels
+    hit several times, the exposure's ends included."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.integers(0, t1 + 1, n))
+    if n >= 2:
+        t[0], t[-1] = 0, t1
+    hot = rng.integers(0, h * w, max(1, n // 4))  # a quarter of the pixels get most events
+    pixel = np.where(rng.random(n) < 0.7, rng.choice(hot, n), rng.integers(0, h * w, n))
+    return make_events(t, pixel % w, pixel // w, np.where(rng.random(n) < 0.5, 1, -1))
+
+
+def _binned_and_tensor(events, h, w, mode, scale, factors):
+    """The window binned by band of ``scale`` rows and, from a second Voxelizer, as the scaled
+    channels-last tensor the Deblurrer would make of it."""
+    binned = bin_events(events, 0, 1_000_000, scale.bit_length() - 1, h, w, 13, mode)
+    grid = Voxelizer(h, w, 13, mode, channels_last=True)(events, 0, 1_000_000, checked=True)
+    tensor = torch.from_numpy(grid.transpose(1, 2, 0).copy()).unsqueeze(0).permute(0, 3, 1, 2)
+    if factors is not None:
+        binned = binned.scaled(factors)
+        voxel_cpu.scale_channels(tensor[0].permute(1, 2, 0).numpy().reshape(h * w, 26), factors)
+    return binned, tensor
+
+
+@pytest.mark.parametrize('threads', [1, 3])
+@pytest.mark.parametrize('mode', ['bilinear', 'count'])
+@pytest.mark.parametrize(
+    ('size', 'scale', 'events'), [((16, 16), 2, 300), ((37, 53), 2, 2000), ((70, 90), 4, 4000)]
+)
+@pytest.mark.parametrize('scaled', [False, True])
+def test_binned_events_give_the_tensors_pooled_input_and_cells_bit_for_bit(
+    size, scale, events, mode, threads, scaled
+) -> None:
+    # the pass that adds a band's events up in the cache and visits only the marked pixels and
+    # channels (layout_cpu._binned_kernel) against the pooling pass over the written tensor
+    h, w = size
+    window = _random_events(h, w, events, seed=events + scale)
+    factors = np.tile(np.array([1.3, 0.7], np.float32), 13) if scaled else None
+    binned, tensor = _binned_and_tensor(window, h, w, mode, scale, factors)
+    blurry = torch.rand(1, 1, h, w)
+    kept = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        with torch.inference_mode():
+            got, got_cells = layout_cpu.pooled_input_and_cells(blurry, binned, scale, 8)
+            want, want_cells = layout_cpu.pooled_input_and_cells(blurry, tensor, scale, 8)
+    finally:
+        torch.set_num_threads(kept)
+    assert torch.equal(got, want)
+    assert got_cells is not None and want_cells is not None
+    for name in ('pointers', 'columns', 'values'):
+        np.testing.assert_array_equal(getattr(got_cells, name), getattr(want_cells, name))
+    assert got_cells.belong_to(binned, scale) and got_cells.shape == (h, w, 26)
+    # the head's product reads the binned events' own cells, and gives the tensor's sums
+    weight, add = (
+        torch.randn(8, scale * scale * 26),
+        torch.randn(1, -(-h // scale), -(-w // scale), 8),
+    )
+    with torch.inference_mode():
+        sums = layout_cpu.sparse_log1p_product(binned, scale, weight, add.clone(), True, got_cells)
+        expected = layout_cpu.sparse_log1p_product(tensor, scale, weight, add.clone(), True)
+    assert torch.equal(sums, expected)
+
+
+def test_the_low_bit_table_indexes_every_channel_bit() -> None:
+    for c in range(32):
+        low = np.uint32(1 << c)
+        index = int(
+            np.uint32(np.uint64(low) * np.uint64(0x077CB531) & np.uint64(0xFFFFFFFF)) >> 27
+        )
+        assert layout_cpu._LOW_BIT[index] == c
+
+
+def test_binned_events_the_pass_does_not_take_go_back_to_the_tensor() -> None:
+    h, w = 20, 24
+    window = _random_events(h, w, 500, seed=3)
+    binned, tensor = _binned_and_tensor(window, h, w, 'bilinear', 2, None)
+    blurry = torch.rand(1, 1, h, w)
+    with torch.inference_mode():
+        # another scale than the bands' rows: not this pass
+        assert layout_cpu.pooled_input_and_cells(blurry, binned, 4, 8) is None
+        # a frame of another size
+        assert layout_cpu.pooled_input_and_cells(torch.rand(1, 1, h, w + 2), binned, 2, 8) is None
+        # written out, they are the tensor
+        assert torch.equal(binned.dense(), tensor)
+        # too dense for the event cells: the pooled input still, no cells (the head then needs
+        # the tensor: the network writes it out, test below)
+        crowded = _random_events(h, w, 20 * h * w, seed=4)
+        busy, busy_tensor = _binned_and_tensor(crowded, h, w, 'bilinear', 2, None)
+        padded, cells = layout_cpu.pooled_input_and_cells(blurry, busy, 2, 8)
+        assert cells is None
+        assert torch.equal(padded, layout_cpu.pooled_backbone_input(blurry, busy_tensor, 2, 8))
+
+
+@pytest.mark.parametrize('events', [800, 40_000])  # sparse, and too dense for the cells
+def test_the_fast_network_gives_the_same_cells_from_binned_events_and_the_tensor(events) -> None:
+    torch.manual_seed(0)
+    net = DeblurSRNet(ModelConfig.preset('fast')).eval()
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, 0.05)
+    h, w = 45, 61
+    window = _random_events(h, w, events, seed=9)
+    factors = np.tile(np.array([1.1, 0.9], np.float32), 13)
+    binned, tensor = _binned_and_tensor(window, h, w, 'bilinear', 2, factors)
+    blurry = torch.rand(1, 1, h, w)
+    with torch.inference_mode():
+        got = net.predict_cells(blurry, binned)
+        want = net.predict_cells(blurry, tensor)
+    assert torch.equal(got, want)
