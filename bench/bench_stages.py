@@ -38,6 +38,7 @@ from deblursr_core.network import head, layout_cpu, subpixel, unet
 # (label, owner, attribute): where each stage's function lives when deblur calls it
 STAGES = [
     ('event tensor (Voxelizer)', voxel.Voxelizer, '__call__'),
+    ('events binned by band of rows (bin_events)', deblurrer_module, 'bin_events'),
     ('threshold scaling of the event tensor', deblurrer_module, 'scale_event_tensor'),
     ('ON/OFF threshold estimate', deblurrer_module, 'estimate_thresholds'),
     ('  pass 1 over the events (pixel_pass)', threshold_cpu, 'pixel_pass'),
