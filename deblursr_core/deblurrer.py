@@ -286,12 +286,12 @@ class Deblurrer:
         # concurrent call from another thread gets a fresh tensor.
         self._voxelizer: Voxelizer | None = None
         self._voxelizer_lock = threading.Lock()
-        # On the CPU, where the network's pooled backbone input takes them (the sub-pixel head
-        # at a backbone scale of 2, 4, ...; ``_binned_shift``), a window's events go to the
-        # network sorted by band of rows (voxel.BinnedEvents), the tensor never written: it is
-        # 9 MB at 260 x 346, written, scaled and read back for 89 k events
-        # (docs/PERFORMANCE.md). False: always the tensor (the reference; the same frames). The
-        # sort's slots are kept per thread, so concurrent deblurs need no lock for them.
+        # On the CPU, where the network reads the events only in its backbone input's compiled
+        # pass (``_binned_shift``: `fast`'s pooling, `default`'s layout), a window's events go
+        # to it sorted by band of rows (voxel.BinnedEvents), the tensor never written: it is
+        # 9 MB at 260 x 346, written, scaled and read back for 89 k events (docs/PERFORMANCE.md:
+        # `fast` 0.89x, `default` 0.98x). False: always the tensor (the reference; the same
+        # frames). The sort's slots are kept per thread: concurrent deblurs need no lock.
         self.binned_events = True
         self._bin_scratch = threading.local()
         # The per-pixel head's result (69 MB for ``default`` at 260 x 346), kept per thread for
@@ -528,8 +528,10 @@ class Deblurrer:
     def _binned_shift(self, events: int, h: int, w: int, scale: int) -> int | None:
         """log2 of the rows per band in which this deblur's events go to the network binned
         (``binned_events``), or None for the tensor: on the CPU, one fp32 pass through the fused
-        renderer, the sub-pixel head at a backbone scale 2**k, and a window sparse enough that
-        the pooling pass keeps its event cells (else it would go back to the tensor)."""
+        renderer of a network whose only reader of the tensor is its backbone input's compiled
+        pass (the sub-pixel head at a backbone scale 2**k, reading the pass's event cells, in a
+        window sparse enough for the pass to keep them, else it would go back to the tensor; or
+        the per-pixel head at backbone scale 1 without an input skip)."""
         cfg, s = self.cfg, self.cfg.backbone_scale
         if not (
             self.binned_events
@@ -539,11 +541,13 @@ class Deblurrer:
             and scale == 1
             and self.ensemble == 'none'
             and self.precision == 'fp32'
-            and cfg.head_grid == 'subpixel'
-            and s >= 2
+            and cfg.bins <= 16  # a bit a channel in the pass's masks
             and s & (s - 1) == 0
-            and cfg.bins <= 16  # a bit a channel in the pooling pass's masks
         ):
+            return None
+        if cfg.head_grid == 'output':
+            return 0 if s == 1 and not cfg.input_skip else None
+        if s == 1:
             return None
         channels = 2 * cfg.bins
         weights = events * (2 if cfg.voxel_mode == 'bilinear' else 1)  # the most non-empty cells

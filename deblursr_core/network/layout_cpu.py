@@ -32,7 +32,8 @@ events in a bit mask, and visits only those pixels and channels (``_binned_kerne
 tensor (9 MB at 260 x 346 x 26, 89 k events) is then never written, scaled nor read, and the
 input and cells are the tensor's bit for bit: at 260 x 346, 0.6 ms for the sort and 2.4 for the
 pass against 1.0 + 0.3 + 4.1 for the voxelizer, the threshold scaling and the pooling over the
-tensor (one thread; the whole `fast` deblur 0.87x, paired).
+tensor (one thread; the whole `fast` deblur 0.89x, paired). At scale 1 (`default`) the laid-out
+input comes from the events binned by row the same way (``_binned_laid_out_kernel``; 0.98x).
 
 At several torch threads the pooling pass and the sparse product run in bands of backbone-pixel
 rows at once (``compiled.run_parallel``): each band of the pooling lays out its cells in its own
@@ -220,6 +221,49 @@ _LOW_BIT = np.array(
 )  # fmt: skip
 
 
+def _add_band(starts, cells, uppers, bilinear, band, offset, flat, masks):  # pragma: no cover
+    # band ``band``'s sorted events (``voxel_cpu.band_sort``) added into ``flat``, the band's rows
+    # of the tensor (its cell 0 is the tensor's ``offset``), in the slots' order, which is the
+    # one-pass voxelizer's for every cell (bitwise the same sums), and each pixel's channels
+    # with events marked in ``masks`` (a bit a channel)
+    channels = flat.size // masks.size
+    inv_channels = 1.0 / channels
+    mask_flat = masks.reshape(-1)
+    one = np.float32(1.0)
+    for q in range(starts[band], starts[band + 1]):
+        cell = np.int64(cells[q]) - offset
+        # the pixel by a float product, not an int64 division per event: exact for a cell
+        # index far below 2**40 ((cell + 0.5) / channels is 0.5 / channels from an integer)
+        pixel = np.int64((cell + 0.5) * inv_channels)
+        bit = np.uint32(1) << np.uint32(cell - pixel * channels)
+        if not bilinear:
+            flat[cell] += one
+            mask_flat[pixel] |= bit
+            continue
+        upper = uppers[q]
+        flat[cell] += one - upper
+        if upper != 0:  # as the banded pass: adding +0.0 would not change the cell
+            flat[cell + 2] += upper
+            bit |= bit << np.uint32(2)
+        mask_flat[pixel] |= bit
+
+
+def _low_bit(word):  # pragma: no cover (compiled)
+    # the index of the lowest set bit of a non-zero uint32 and the word without it
+    low = word & (np.uint32(0) - word)
+    return _LOW_BIT[np.uint32(low * _DE_BRUIJN) >> np.uint32(27)], word ^ low
+
+
+def _take(flat, pixel_at, c, pattern):  # pragma: no cover (compiled)
+    # a marked value of the band's tensor, scaled by ``pattern`` (as ``voxel_cpu.scale_channels``
+    # scales a tensor, None: unscaled), and its cell zeroed for the next band
+    value = flat[pixel_at + c]
+    if pattern is not None:
+        value *= pattern[c]
+    flat[pixel_at + c] = np.float32(0.0)
+    return value
+
+
 def _binned_kernel(
     blurry,
     starts,
@@ -254,34 +298,18 @@ def _binned_kernel(
     s, width, channels = local.shape
     wb_count = (width + s - 1) // s
     zero = np.float32(0.0)
-    one = np.float32(1.0)
     stride = out.shape[2]
     flat = local.reshape(-1)
     mask_flat = masks.reshape(-1)
-    inv_channels = 1.0 / channels
     capacity = values.shape[0]
     places, means, scratch, scratch_bits = _row_buffers(wb_count * channels)
     n = 0
     for hb in range(first, last):
         y0 = hb * s
         y1 = min(y0 + s, height)
-        offset = np.int64(y0) * width * channels
-        for q in range(starts[hb], starts[hb + 1]):
-            cell = np.int64(cells[q]) - offset
-            # the pixel by a float product, not an int64 division per event: exact for a cell
-            # index far below 2**40 ((cell + 0.5) / channels is 0.5 / channels from an integer)
-            pixel = np.int64((cell + 0.5) * inv_channels)
-            bit = np.uint32(1) << np.uint32(cell - pixel * channels)
-            if not bilinear:
-                flat[cell] += one
-                mask_flat[pixel] |= bit
-                continue
-            upper = uppers[q]
-            flat[cell] += one - upper
-            if upper != 0:  # as the banded pass: adding +0.0 would not change the cell
-                flat[cell + 2] += upper
-                bit |= bit << np.uint32(2)
-            mask_flat[pixel] |= bit
+        _add_band(
+            starts, cells, uppers, bilinear, hb, np.int64(y0) * width * channels, flat, masks
+        )
         row_out = out[hb]
         k = 0
         for wb in range(wb_count):
@@ -304,13 +332,8 @@ def _binned_kernel(
                     pixel_at = at * channels
                     base = ((y - y0) * s + x - wb * s) * channels
                     while mask:
-                        low = mask & (np.uint32(0) - mask)
-                        c = _LOW_BIT[np.uint32(low * _DE_BRUIJN) >> np.uint32(27)]
-                        mask ^= low
-                        value = flat[pixel_at + c]
-                        if pattern is not None:
-                            value *= pattern[c]
-                        flat[pixel_at + c] = zero
+                        c, mask = _low_bit(mask)
+                        value = _take(flat, pixel_at, c, pattern)
                         cell_out[1 + c] += value
                         if gather:
                             columns[n] = base + c
@@ -319,9 +342,8 @@ def _binned_kernel(
             inv = np.float32(1.0) / np.float32((y1 - y0) * (min(wb * s + s, width) - wb * s))
             cell_out[0] *= inv
             while marked:
-                low = marked & (np.uint32(0) - marked)
-                c = _LOW_BIT[np.uint32(low * _DE_BRUIJN) >> np.uint32(27)] + 1
-                marked ^= low
+                c, marked = _low_bit(marked)
+                c += 1
                 mean = max(cell_out[c] * inv, zero)
                 cell_out[c] = mean  # log1p(0) = 0
                 places[k] = wb * stride + c  # written at k, kept where the mean is not 0
@@ -329,6 +351,46 @@ def _binned_kernel(
                 k += mean > zero
         _log1p_scatter(means, places, k, scratch, scratch_bits, row_out.reshape(-1))
     return n
+
+
+def _binned_laid_out_kernel(
+    blurry, starts, cells, uppers, bilinear, pattern, local, masks, out
+):  # pragma: no cover (compiled)
+    # ``_laid_out_kernel`` from the events binned by row (``voxel_cpu.band_sort`` at shift 0):
+    # each row's events added into ``local`` (one row of the tensor, zero) and marked in
+    # ``masks`` (``_add_band``), then the row laid out, [blurry, zeros], with log1p(max(value,
+    # 0)) of the marked channels only, each value scaled by ``pattern`` first and zeroed for
+    # the next row: the input ``_laid_out_kernel`` makes of the scaled tensor, bit for bit.
+    height = blurry.shape[0]
+    width, channels = local.shape[1], local.shape[2]
+    zero = np.float32(0.0)
+    stride = out.shape[2]
+    flat = local.reshape(-1)
+    mask_flat = masks.reshape(-1)
+    places, values, scratch, bits = _row_buffers(width * channels)
+    for y in range(height):
+        _add_band(starts, cells, uppers, bilinear, y, np.int64(y) * width * channels, flat, masks)
+        row_out = out[y]
+        frame_row = blurry[y]
+        n = 0
+        for x in range(width):
+            pixel_out = row_out[x]
+            pixel_out[0] = frame_row[x]
+            for c in range(channels):
+                pixel_out[1 + c] = zero
+            mask = mask_flat[x]
+            if mask == 0:
+                continue
+            mask_flat[x] = np.uint32(0)
+            pixel_at = x * channels
+            while mask:
+                c, mask = _low_bit(mask)
+                value = max(_take(flat, pixel_at, c, pattern), zero)
+                places[n] = x * stride + 1 + c  # written at n, kept where the value is not 0
+                values[n] = value
+                n += value > zero
+        _log1p_scatter(values, places, n, scratch, bits, row_out.reshape(-1))
+    _replicate_padding(out, height, width)
 
 
 def _laid_out_kernel(blurry, src, out):  # pragma: no cover (compiled)
@@ -470,7 +532,13 @@ if AVAILABLE:
     _s2d = numba.njit(cache=True, nogil=True)(_s2d_kernel)
     _phases = numba.njit(cache=True, nogil=True)(_phases_kernel)
     _pooled = numba.njit(cache=True, nogil=True, error_model='numpy')(_pooled_kernel)
+    _add_band = numba.njit(cache=True, nogil=True, inline='always')(_add_band)
+    _low_bit = numba.njit(cache=True, nogil=True, inline='always')(_low_bit)
+    _take = numba.njit(cache=True, nogil=True, inline='always')(_take)
     _binned = numba.njit(cache=True, nogil=True, error_model='numpy')(_binned_kernel)
+    _binned_laid_out = numba.njit(cache=True, nogil=True, error_model='numpy')(
+        _binned_laid_out_kernel
+    )
     _laid_out = numba.njit(cache=True, nogil=True, error_model='numpy')(_laid_out_kernel)
 
 
@@ -590,7 +658,7 @@ def pooled_input_and_cells(
     binned = isinstance(voxel, BinnedEvents)
     if binned:
         # a band a row of cells; a bit a channel in the pass's masks
-        if not usable(blurry) or scale < 2 or 1 << voxel.shift != scale or voxel.bins > 16:
+        if not usable(blurry) or 1 << voxel.shift != scale or voxel.bins > 16:
             return None
         src = None
         h, w, c = voxel.height, voxel.width, 2 * voxel.bins
@@ -605,6 +673,13 @@ def pooled_input_and_cells(
     hp, wp = hb + (-hb % multiple), wb + (-wb % multiple)
     out = np.empty((hp, wp, 1 + c), np.float32)
     padded = torch.from_numpy(out)[None].permute(0, 3, 1, 2)
+    if scale == 1 and binned:
+        slots = voxel.slots
+        _binned_laid_out(
+            blurry[0, 0].numpy(), slots.starts, slots.cells, slots.uppers, voxel.bilinear,
+            voxel.factors, np.zeros((1, w, c), np.float32), np.zeros((1, w), np.uint32), out,
+        )  # fmt: skip
+        return padded, None
     if scale == 1:
         _laid_out(blurry[0, 0].numpy(), src, out)
         return padded, None

@@ -273,8 +273,11 @@ class DeblurSRNet(NetworkBase):
         pixels); where the CPU inference layout read them on the way, the event tensor's
         non-empty cells for the sub-pixel head's event input (else None); and the event input
         the head is to take: ``voxel``, or where it came binned (``BinnedEvents``) and the
-        binned pass did not apply, its tensor written out."""
+        binned pass did not apply or the head reads the tensor, its tensor written out."""
         cfg = self.cfg
+        subpixel = cfg.head_grid == 'subpixel'
+        if isinstance(voxel, BinnedEvents) and self.skip is not None:  # the skip reads the tensor
+            voxel = voxel.dense()
         if isinstance(self.backbone, UNet):
             # at inference on a CPU: pooling, log, concatenation and the UNet's padding in one
             # pass, channels-last (at backbone_scale 1 too: the UNet's last 1x1 conv then takes
@@ -285,12 +288,15 @@ class DeblurSRNet(NetworkBase):
                 voxel,
                 cfg.backbone_scale,
                 2**self.backbone.levels,
-                cells=cfg.head_grid == 'subpixel',
+                cells=subpixel,
             )
-            if made is not None and (made[1] is not None or not isinstance(voxel, BinnedEvents)):
+            # binned events reach the sub-pixel head only with their cells (it reads no tensor)
+            if made is not None and (
+                made[1] is not None or not (subpixel and isinstance(voxel, BinnedEvents))
+            ):
                 h, w = (-(-n // cfg.backbone_scale) for n in blurry.shape[-2:])
                 return self.backbone(made[0])[..., :h, :w], made[1], voxel
-        if isinstance(voxel, BinnedEvents):  # only the head's sparse input takes them as they are
+        if isinstance(voxel, BinnedEvents):  # not taken by the compiled input pass
             return self._backbone(blurry, voxel.dense())
         if cfg.backbone_scale > 1:  # pool first: the concatenation and the log see fewer pixels
             pooled = F.avg_pool2d(blurry, cfg.backbone_scale, ceil_mode=True)

@@ -310,6 +310,10 @@ def test_warm_up_runs_the_threshold_estimate_and_leaves_the_stream_as_it_was(
 def test_warm_up_at_a_size_runs_a_window_of_that_size() -> None:
     net, cfg = _threshold_model()
     d = Deblurrer.from_model(net, cfg, threshold_interval=4)
+    d.binned_events = False  # the events written into the reused tensor: its buffer made
     d.warm_up((40, 56))
-    assert (d._voxelizer.height, d._voxelizer.width) == (40, 56)  # the event tensor's buffer
+    assert (d._voxelizer.height, d._voxelizer.width) == (40, 56)
     assert d.threshold_tracker.pair is None and d.last_threshold is None
+    binned = Deblurrer.from_model(net, cfg, threshold_interval=4)
+    binned.warm_up((40, 56))  # the events binned (this network's input pass takes them)
+    assert binned._voxelizer is None and binned._bin_scratch.slots.cells.size > 0

@@ -315,3 +315,28 @@ def _check_two_threads_at_once(model, scene, windows, ts, expected) -> None:
         assert len(got[k]) == 4
         for frames in got[k]:
             np.testing.assert_array_equal(frames, expected[k])
+
+
+def test_a_per_pixel_network_takes_binned_events_by_row_with_the_tensors_frames(
+    deblurrer, scene, monkeypatch
+) -> None:
+    """A network with the per-pixel head at backbone scale 1 (`default`'s layout) reads the
+    events only in its backbone input's pass: they go to it binned by row, with the same frames;
+    with an input skip (which reads the tensor) they do not."""
+    binned_calls: list[int] = []
+    real = deblurrer_module.bin_events
+    monkeypatch.setattr(
+        deblurrer_module, 'bin_events', lambda *a: binned_calls.append(a[3]) or real(*a)
+    )
+    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+    deblurrer.binned_events = False
+    want = deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert not binned_calls
+    deblurrer.binned_events = True
+    got = deblurrer.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert binned_calls == [0]  # bands of one row
+    np.testing.assert_array_equal(got, want)
+    skip_cfg = TINY.replace(input_skip=True)
+    skipping = Deblurrer.from_model(DeblurSRNet(skip_cfg), skip_cfg)
+    skipping.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    assert binned_calls == [0]

@@ -290,3 +290,45 @@ def test_the_fast_network_gives_the_same_cells_from_binned_events_and_the_tensor
         got = net.predict_cells(blurry, binned)
         want = net.predict_cells(blurry, tensor)
     assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize('mode', ['bilinear', 'count'])
+@pytest.mark.parametrize('scaled', [False, True])
+@pytest.mark.parametrize(('size', 'multiple'), [((16, 16), 8), ((37, 53), 8)])
+def test_binned_events_by_row_give_the_tensors_laid_out_input_at_scale_1(
+    size, multiple, mode, scaled
+) -> None:
+    # `default`'s backbone input (scale 1): [blurry, log1p(events)] from the events binned by
+    # row (layout_cpu._binned_laid_out_kernel) against the pass over the written tensor
+    h, w = size
+    window = _random_events(h, w, 6 * h * w, seed=h)
+    factors = np.tile(np.array([1.3, 0.7], np.float32), 13) if scaled else None
+    binned, tensor = _binned_and_tensor(window, h, w, mode, 1, factors)
+    blurry = torch.rand(1, 1, h, w)
+    with torch.inference_mode():
+        got, got_cells = layout_cpu.pooled_input_and_cells(blurry, binned, 1, multiple)
+        want, _ = layout_cpu.pooled_input_and_cells(blurry, tensor, 1, multiple)
+    assert got_cells is None
+    assert torch.equal(got, want)
+
+
+def test_a_per_pixel_network_gives_the_same_cells_from_binned_events_and_the_tensor() -> None:
+    cfg = ModelConfig(feature_dim=16, unet_widths=(8, 16), decoder_out=8, head_depth=1)
+    torch.manual_seed(0)
+    net = DeblurSRNet(cfg).eval()
+    with torch.no_grad():
+        net.head.out.weight.normal_(0.0, 0.05)
+    h, w = 30, 41
+    window = _random_events(h, w, 3000, seed=2)
+    factors = np.tile(np.array([1.1, 0.9], np.float32), 13)
+    binned, tensor = _binned_and_tensor(window, h, w, 'bilinear', 1, factors)
+    blurry = torch.rand(1, 1, h, w)
+    skipping = DeblurSRNet(cfg.replace(input_skip=True)).eval()
+    with torch.inference_mode():
+        got = net.predict_cells(blurry, binned)
+        want = net.predict_cells(blurry, tensor)
+        # with an input skip the network reads the tensor: it writes the binned events out
+        torch.testing.assert_close(
+            skipping.predict_cells(blurry, binned), skipping.predict_cells(blurry, tensor)
+        )
+    assert torch.equal(got, want)
