@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from deblursr_core.compiled import numba
 from deblursr_core.errors import InputError
 
 __all__ = ['AUTO', 'BILATERAL_DIAMETER', 'RANGE_SIGMAS', 'SPATIAL_SIGMA_PX', 'check_frame_noise',
@@ -71,6 +72,47 @@ def _quantile(values: NDArray[np.float32], q: float) -> float:
     return float(b - (b - a) * (one - t) if t >= 0.5 else a + (b - a) * t)
 
 
+def _response_kernel(f, out):  # pragma: no cover (compiled)
+    # |f * Immerkaer's mask| over the interior, row by row into ``out``, the float32 operations
+    # in numpy's order (the numpy expression's result, bit for bit)
+    h, w = f.shape
+    two, four = np.float32(2.0), np.float32(4.0)
+    k = 0
+    for y in range(1, h - 1):
+        up, row, down = f[y - 1], f[y], f[y + 1]
+        for x in range(1, w - 1):
+            v = up[x - 1] - two * up[x] + up[x + 1]
+            v = v - two * row[x - 1] + four * row[x] - two * row[x + 1]
+            v = v + down[x - 1] - two * down[x] + down[x + 1]
+            out[k + x - 1] = abs(v)
+        k += w - 2
+
+
+def _sum_to_kernel(values, cut):  # pragma: no cover (compiled)
+    # the sum (float64) and count of the values at most ``cut``
+    total = 0.0
+    count = 0
+    for v in values:
+        if v <= cut:
+            total += v
+            count += 1
+    return total, count
+
+
+def _sum_to(values: NDArray[np.float32], cut: np.float32) -> tuple[float, int]:
+    """(sum, count) of ``values`` <= ``cut``: compiled where numba is, else numpy's."""
+    if numba is not None:
+        total, count = _sum_to_compiled(values, cut)
+        return float(total), int(count)
+    kept = values[values <= cut]
+    return float(kept.sum(dtype=np.float64)), int(kept.size)
+
+
+if numba is not None:
+    _response = numba.njit(cache=True, nogil=True)(_response_kernel)
+    _sum_to_compiled = numba.njit(cache=True, nogil=True)(_sum_to_kernel)
+
+
 def estimate_frame_noise(frame: NDArray[np.float32]) -> float:
     """The std of additive white noise in ``frame`` (H, W) in [0, 1], from the frame alone.
 
@@ -85,17 +127,21 @@ def estimate_frame_noise(frame: NDArray[np.float32]) -> float:
         raise InputError(
             f'estimate_frame_noise needs an (H, W) frame of at least 3x3, got {frame.shape}'
         )
-    f = frame
-    response = np.abs(
-        f[:-2, :-2] - 2 * f[:-2, 1:-1] + f[:-2, 2:]
-        - 2 * f[1:-1, :-2] + 4 * f[1:-1, 1:-1] - 2 * f[1:-1, 2:]
-        + f[2:, :-2] - 2 * f[2:, 1:-1] + f[2:, 2:]
-    ).ravel()  # fmt: skip
+    if numba is not None:  # one compiled pass for the response (numpy's takes nine)
+        response = np.empty((frame.shape[0] - 2) * (frame.shape[1] - 2), np.float32)
+        _response(np.ascontiguousarray(frame), response)
+    else:
+        f = frame
+        response = np.abs(
+            f[:-2, :-2] - 2 * f[:-2, 1:-1] + f[:-2, 2:]
+            - 2 * f[1:-1, :-2] + 4 * f[1:-1, 1:-1] - 2 * f[1:-1, 2:]
+            + f[2:, :-2] - 2 * f[2:, 1:-1] + f[2:, 2:]
+        ).ravel()  # fmt: skip
     cut = _quantile(response, _IMMERKAER_EDGE_QUANTILE)
-    kept = response[response <= cut]
+    total, kept = _sum_to(response, np.float32(cut))
     # E|X| of a half-normal truncated at its 90th percentile over E|X| untruncated:
     # 2 (phi(0) - phi(1.645)) / 0.9 / sqrt(2 / pi) = 0.8237
-    mean_abs = float(kept.mean()) / 0.8237 if kept.size else 0.0
+    mean_abs = total / kept / 0.8237 if kept else 0.0
     sigma = np.sqrt(np.pi / 2.0) / 6.0 * mean_abs
     quantization = 1.0 / (255.0 * np.sqrt(12.0))
     return float(np.sqrt(max(sigma * sigma - quantization * quantization, 0.0)))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from deblursr_core import EVENT_DTYPE, Deblurrer
+from deblursr_core import EVENT_DTYPE, Deblurrer, frame_noise
 from deblursr_core.errors import InputError
 from deblursr_core.frame_noise import (
     _quantile,
@@ -107,3 +107,25 @@ def test_the_edge_quantile_is_numpys_linear_quantile() -> None:
         for q in (0.0, 0.1, 0.5, 0.9, 1.0):
             # the same order statistics; the interpolation within float32 rounding of numpy's
             assert _quantile(values, q) == pytest.approx(float(np.quantile(values, q)), rel=1e-6)
+
+
+@pytest.mark.skipif(frame_noise.numba is None, reason='needs numba')
+@pytest.mark.parametrize('shape', [(3, 3), (5, 200), (37, 53), (96, 128)])
+def test_the_compiled_estimate_is_the_numpy_one(shape, monkeypatch) -> None:
+    """The compiled response is numpy's expression bit for bit; the kept mean, summed in
+    float64 there, gives the estimate numpy's path gives to float32 rounding."""
+    rng = np.random.default_rng(shape[0])
+    f = np.clip(0.4 + 0.2 * rng.random(shape) + rng.normal(0, 0.02, shape), 0, 1).astype(
+        np.float32
+    )
+    response = np.empty((shape[0] - 2) * (shape[1] - 2), np.float32)
+    frame_noise._response(f, response)
+    expected = np.abs(
+        f[:-2, :-2] - 2 * f[:-2, 1:-1] + f[:-2, 2:]
+        - 2 * f[1:-1, :-2] + 4 * f[1:-1, 1:-1] - 2 * f[1:-1, 2:]
+        + f[2:, :-2] - 2 * f[2:, 1:-1] + f[2:, 2:]
+    ).ravel()  # fmt: skip
+    np.testing.assert_array_equal(response, expected)
+    compiled = estimate_frame_noise(f)
+    monkeypatch.setattr(frame_noise, 'numba', None)
+    assert estimate_frame_noise(f) == pytest.approx(compiled, rel=1e-6)
