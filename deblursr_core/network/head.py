@@ -169,16 +169,26 @@ class PixelHead(nn.Module):
         feature_last = features.permute(0, 2, 3, 1)
         coords_last = coords.permute(0, 2, 3, 1)
         skip_last = None if skip is None else skip.permute(0, 2, 3, 1)
+        # where the feature grid is the output grid the coordinates are exact zeros
+        # (coordinate_grid), and their product adds nothing: x = features + bias in one pass
+        # (the copy, the bias and the K = 2 product were 3 of `default`'s 208 ms)
+        still = not bool(coords.any())
         for i in range(b):
             c = min(i, coords_last.shape[0] - 1)  # coordinates broadcast over the batch
             for r0 in range(0, h, rows):
                 r1 = min(h, r0 + rows)
                 m = (r1 - r0) * w
                 x = x_buf[:m]
-                x.view(r1 - r0, w, d).copy_(feature_last[i, r0:r1])
-                if skip_last is not None:
-                    x.view(r1 - r0, w, d).add_(skip_last[i, r0:r1])
-                x.add_(coords_b).addmm_(coords_last[c, r0:r1].reshape(m, -1), coords_w).relu_()
+                if still and skip_last is None:
+                    torch.add(feature_last[i, r0:r1], coords_b, out=x.view(r1 - r0, w, d)).relu_()
+                else:
+                    x.view(r1 - r0, w, d).copy_(feature_last[i, r0:r1])
+                    if skip_last is not None:
+                        x.view(r1 - r0, w, d).add_(skip_last[i, r0:r1])
+                    x.add_(coords_b)
+                    if not still:
+                        x.addmm_(coords_last[c, r0:r1].reshape(m, -1), coords_w)
+                    x.relu_()
                 for w1, b1, w2, b2 in blocks:
                     hidden = torch.addmm(b1, x, w1, out=hidden_buf[:m]).relu_()
                     x.add_(b2).addmm_(hidden, w2).relu_()

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from deblursr_core.errors import InputError
+from deblursr_core.network import coordinate_grid
 from deblursr_core.network import head as head_module
 from deblursr_core.network.head import PixelHead, padded_width
 
@@ -34,6 +35,7 @@ def _whole_frame(head: PixelHead, *args, **kwargs) -> torch.Tensor:
             return head(*args, **kwargs).detach()
 
 
+@pytest.mark.parametrize('zero_coords', [False, True])  # True: the grids coincide (scale 1)
 @pytest.mark.parametrize('planes', [False, True])
 @pytest.mark.parametrize(
     ('batch', 'coords_batch', 'skip', 'h', 'w', 'rows'),
@@ -45,12 +47,15 @@ def _whole_frame(head: PixelHead, *args, **kwargs) -> torch.Tensor:
     ],
 )
 def test_row_wise_inference_equals_the_training_path(
-    monkeypatch, planes, batch, coords_batch, skip, h, w, rows
+    monkeypatch, planes, batch, coords_batch, skip, h, w, rows, zero_coords
 ) -> None:
     # chunks of `rows` rows (the last one short), coordinates broadcast or per sample
     monkeypatch.setattr(head_module, 'ROW_PIXELS', rows * w)
     head = _head()
     features, coords, extra = _inputs(batch, 16, h, w, coords_batch, skip)
+    if zero_coords:
+        coords = coordinate_grid((h, w), (h, w), features).expand(coords_batch, -1, -1, -1)
+        assert not coords.any()
     expected = _whole_frame(head, features, coords, extra, planes=planes)
     with torch.inference_mode():
         got = head(features, coords, extra, planes=planes)
