@@ -97,9 +97,8 @@ def scale_event_tensor(
         voxel[:, 1::2].mul_(factors[:, 1].view(-1, 1, 1, 1))
         return voxel
     c_on, c_off = (float(v) for v in thresholds)
-    if isinstance(
-        voxel, BinnedEvents
-    ):  # the factors go with the events, for the pass reading them
+    # binned events carry the factors to the pass that reads them
+    if isinstance(voxel, BinnedEvents):
         return voxel.scaled(_channel_factors(c_on, c_off, reference, voxel.shape[1]))
     pixel_last = _pixel_last_grid(voxel)
     if pixel_last is not None:  # the CPU inference's channels-last tensor: one compiled pass
