@@ -21,8 +21,9 @@ bounding box; the kernels are in ``threshold_cpu.py``.
 The search is EDI's: a grid in log c, then golden-section steps between the best value's
 neighbours (phi interpolated, cubic in log c, between the grid's values). The models' estimate
 (``estimate_thresholds``: a wider Gaussian for a real sensor's noise) sums its energy over a
-quarter of the moving pixels and cuts its Gaussian shorter (``SENSOR_ENERGY_STEP``,
-``SENSOR_TRUNCATE``): 0.7x the time, the same accuracy on a validation grid.
+quarter of the moving pixels, cuts its Gaussian shorter and searches with one basis image and
+one golden-section step fewer (``SENSOR_ENERGY_STEP``, ``SENSOR_TRUNCATE``, ``SENSOR_RANK``,
+``SENSOR_REFINEMENTS``): about 0.6x the time, the same accuracy on a validation grid.
 
 Agreement with the exact energy search, measured on simulated exposures (thresholds 0.1-0.5,
 ON != OFF): the same c within 1-2 % in the median; they part by up to about 25 % where a dark
@@ -40,12 +41,13 @@ from numpy.typing import NDArray
 
 from deblursr_core import threshold_cpu as kernels
 from deblursr_core.errors import InputError
-from deblursr_core.events import time_index
 from deblursr_core.vector_math import log_in_place
 
 __all__ = [
     'C_RANGE',
     'SENSOR_ENERGY_STEP',
+    'SENSOR_RANK',
+    'SENSOR_REFINEMENTS',
     'SENSOR_SMOOTHING',
     'SENSOR_TRUNCATE',
     'balance_polarities',
@@ -73,6 +75,15 @@ REFINEMENTS = 4  # golden-section steps between the grid neighbours of the best 
 # then the parabola through the best three points
 INTERPOLATION_POINTS = 4  # grid values of phi(c) in its Lagrange interpolation (cubic in log c)
 RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, the exact one)
+# The sensor estimate's search is coarser than EDI's: its error is the first-order energy's and
+# the sensor's, not the search's. On the validation grid (66 exposures, 11 conditions;
+# bench/threshold_accuracy.py) rank 4 and 3 golden-section steps gave an rms log error of
+# 0.1973 against 0.1972 at 5 and 4 (no condition's moving by more than 0.003) and `fast` the
+# same PSNR given the estimate (28.515 / 28.514 dB), for one basis image and one energy
+# evaluation fewer, each 20 % cheaper. Rank 3 (28.510 dB) and 6 or 7 references instead of 8
+# (28.46, 28.49 dB) cost accuracy.
+SENSOR_RANK = 4
+SENSOR_REFINEMENTS = 3
 # The sensor estimate's energy sums run over the moving pixels on every SENSOR_ENERGY_STEP-th row
 # and column of the frame: its gradients, smoothed over 1.2 pixels, vary slowly enough that a
 # quarter of the pixels estimates the sums' ratio as well as all of them (measured on a validation
@@ -81,10 +92,11 @@ RANK = 5  # basis images of U_c (measured: the chosen c within 3 % of rank 8's, 
 # the gradients' sampling. EDI's sigma of 0.7 does not: on every 2nd pixel its estimate moved by
 # over 2 % on exact scenes, so EDI's search takes every pixel.
 SENSOR_ENERGY_STEP = 2
-# and its Gaussian is cut at 2.5 sigma (7 taps at 1.2 instead of scipy's 11 at 4 sigma: the taps
-# left out hold 0.3 % of its weight; the same rms log error, 0.197, on that grid), a third less
-# filtering for each of its 14 images
-SENSOR_TRUNCATE = 2.5
+# and its Gaussian is cut at 2 sigma: 5 taps at 1.2 instead of scipy's 11 at 4 sigma (the taps
+# left out hold 3 % of its weight). On that grid, against 7 taps (2.5 sigma): rms log error
+# 0.201 against 0.197, the models' PSNR given the estimate 28.530 against 28.515 dB (`fast`) and
+# 29.559 against 29.539 (`default`), for 6 % of the estimate's time (its 13 filtered images).
+SENSOR_TRUNCATE = 2.0
 MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
 # c_off / c_on from the event counts: ratios within this factor of 1 are read as 1 (scenes that
 # darken or brighten during an exposure tilt the counts by up to about 1.4 on symmetric sensors:
@@ -121,9 +133,12 @@ class _Problem:
         truncate: float = 4.0,
     ):
         h, w = frame.shape
-        t, x, y, p = window['t'], window['x'], window['y'], window['p']
-        snap, win_lo, win_hi = _reference_indices(t, references)
-        state = kernels.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
+        t = window['t']
+        snap, win_lo, win_hi = kernels.reference_indices(t, references)
+        pixel, share, p = kernels.event_arrays(
+            t, window['x'], window['y'], window['p'], w, t0, 1.0 / float(t1 - t0)
+        )
+        state = kernels.pixel_pass(pixel, p, h * w, win_lo, win_hi)
         grown = kernels.dilated_masks(state, h, w, MASK_MARGIN)
         self.weights = gaussian_weights(smoothing, truncate).astype(np.float32)
         moving_rows = np.flatnonzero((grown >> 15).any(axis=1))
@@ -145,7 +160,7 @@ class _Problem:
         flat = log_frame.reshape(-1)
         log_in_place(flat, np.empty_like(flat), np.empty(flat.size, np.int32))
         self.hist, stack = kernels.reference_stack(
-            t, x, y, p, t0, t1, w, snap,
+            share, pixel, p, snap,
             (self.local, pixel_of, self.beta, start, self.offset, cursor), log_frame,
         )  # fmt: skip
         gradients = np.empty((2, references + 1, self.padded.size), np.float32)
@@ -161,8 +176,8 @@ class _Problem:
         cs = np.ascontiguousarray(cs, np.float64)
         log_sums = kernels.log_level_sums(self.hist, self.offset, cs)
         values, gram = kernels.basis_values(log_sums, cs, self.beta, self.top)
-        _, vectors = np.linalg.eigh(gram)  # ascending
-        weights = np.ascontiguousarray(vectors[:, ::-1][:, : min(rank, cs.size)])  # (C, Q)
+        vectors = kernels.eigenvectors(gram)  # descending
+        weights = np.ascontiguousarray(vectors[:, : min(rank, cs.size)])  # (C, Q)
         stack = kernels.basis_stack(values, weights, self.local, self.shape)
         basis = np.empty((2, weights.shape[1], self.padded.size), np.float32)
         kernels.gradients_at(stack, self.weights, self.padded, basis)
@@ -170,29 +185,6 @@ class _Problem:
 
     def energy(self, c: float, phi: NDArray[np.float64], basis: NDArray[np.float32]) -> float:
         return float(kernels.energy(self.ax, self.ay, basis, phi, self.dx, self.dy, self.bits, c))
-
-
-def _reference_indices(
-    t: NDArray[np.int64], references: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """edi.reference_windows' windows as event indices: for each reference, the events up to
-    its time (ascending: the windows follow each other), and the first and end index of its
-    window's events."""
-    n = t.size
-    bounds = np.linspace(0, n, references + 1).astype(np.int64)
-    times = np.empty(references, np.int64)
-    win_lo = np.zeros(references, np.int64)
-    win_hi = np.zeros(references, np.int64)
-    for j in range(references):
-        if bounds[j + 1] <= bounds[j]:  # fewer events than windows
-            times[j] = int(t[min(bounds[j], n - 1)])
-            continue
-        first, last = int(t[bounds[j]]), int(t[bounds[j + 1] - 1])
-        times[j] = (first + last) // 2
-        win_lo[j] = time_index(t, first, 'left')
-        win_hi[j] = time_index(t, last + 1, 'right', int(win_lo[j]))
-    snap = np.array([time_index(t, int(v), 'right') for v in times], np.int64)
-    return snap, win_lo, win_hi
 
 
 def _lagrange(grid: NDArray[np.float64], u: float, points: int) -> tuple[int, NDArray]:
@@ -222,6 +214,7 @@ def estimate_contrast_threshold(
     smoothing: float = SMOOTHING,
     energy_step: int = 1,
     truncate: float = 4.0,
+    rank: int = RANK,
 ) -> float:
     """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
 
@@ -231,16 +224,17 @@ def estimate_contrast_threshold(
     neighbours, on ``references`` latent frames, the energy's Gaussian of ``smoothing`` pixels
     (EDI's; ``SENSOR_SMOOTHING`` for a real sensor's noise) cut at ``truncate`` sigmas, its
     sums over the moving pixels on every ``energy_step``-th row and column
-    (``SENSOR_TRUNCATE`` and ``SENSOR_ENERGY_STEP`` with the sensor's sigma). Where nothing moves every c gives the blurry frame: then the geometric mean of
+    (``SENSOR_TRUNCATE`` and ``SENSOR_ENERGY_STEP`` with the sensor's sigma), U_c of ``rank``
+    basis images. Where nothing moves every c gives the blurry frame: then the geometric mean of
     ``c_range``. Without numba: the exact energy search
     (``edi.energy_threshold``, about 100x slower)."""
     low, high = c_range
     if not 0 < low < high:
         raise InputError(f'c_range must be (low, high) with 0 < low < high, got {c_range!r}')
-    if not 1 <= references <= MAX_REFERENCES or candidates < 2 or refinements < 0:
+    if not 1 <= references <= MAX_REFERENCES or candidates < 2 or refinements < 0 or rank < 1:
         raise InputError(
-            f'need 1 <= references <= {MAX_REFERENCES}, candidates >= 2, refinements >= 0; '
-            f'got {references}, {candidates}, {refinements}'
+            f'need 1 <= references <= {MAX_REFERENCES}, candidates >= 2, refinements >= 0, '
+            f'rank >= 1; got {references}, {candidates}, {refinements}, {rank}'
         )
     neutral = float(np.sqrt(low * high))
     if window.size == 0:
@@ -270,7 +264,7 @@ def estimate_contrast_threshold(
     if problem.padded.size == 0:
         return neutral
     grid = np.linspace(np.log(low), np.log(high), candidates)
-    phis, basis = problem.basis(np.exp(grid), RANK)
+    phis, basis = problem.basis(np.exp(grid), rank)
     grid_energy = [problem.energy(float(np.exp(u)), phis[i], basis) for i, u in enumerate(grid)]
 
     seen: dict[float, float] = dict(zip(grid.tolist(), grid_energy, strict=True))
@@ -291,7 +285,8 @@ def polarity_ratio(window: NDArray) -> float:
     balance over an exposure (a moving camera's edges enter and leave). 1.0 within
     ``POLARITY_DEAD_ZONE`` of 1, with fewer than ``MIN_EVENTS_PER_POLARITY`` events of a
     polarity, or where the ratio is not trusted; clipped to ``POLARITY_RATIO_RANGE``."""
-    n_on = int(np.count_nonzero(window['p'] > 0))
+    p = window['p']
+    n_on = int(kernels.count_positive(p) if kernels.AVAILABLE else np.count_nonzero(p > 0))
     n_off = int(window.size) - n_on
     if min(n_on, n_off) < MIN_EVENTS_PER_POLARITY:
         return 1.0
@@ -341,6 +336,8 @@ def estimate_thresholds(
     smoothing: float = SENSOR_SMOOTHING,
     energy_step: int = SENSOR_ENERGY_STEP,
     truncate: float = SENSOR_TRUNCATE,
+    rank: int = SENSOR_RANK,
+    refinements: int = SENSOR_REFINEMENTS,
     **search: Any,
 ) -> tuple[float, float]:
     """(c_on, c_off) for this exposure: their ratio from the event counts (``polarity_ratio``),
@@ -357,6 +354,8 @@ def estimate_thresholds(
         smoothing=smoothing,
         energy_step=energy_step,
         truncate=truncate,
+        rank=rank,
+        refinements=refinements,
         **search,
     )
     if ratio > 1.0:  # ON thinned: c is c_off

@@ -4,7 +4,7 @@ Everything is per pixel or per event, float32 where the values allow it, and wri
 the inner loops vectorize: views rather than offset indices (numba checks ``a[i + r]`` for a
 negative index, which stops LLVM from vectorizing: 10x slower), contiguous rows, no BLAS (its
 threads spin after each call, beside numba's and torch's). The events are visited in time
-order, twice: pass 1 (``pixel_pass``) finds each pixel's level range, count and reference
+order, twice, as contiguous arrays (``event_arrays``): pass 1 (``pixel_pass``) finds each pixel's level range, count and reference
 windows; pass 2 (``level_pass``) fills the level histogram. ``test/core/test_threshold.py``
 checks the kernels against numpy and scipy.
 """
@@ -21,12 +21,16 @@ __all__ = [
     'basis_stack',
     'basis_values',
     'box_tables',
+    'count_positive',
     'dilated_masks',
+    'eigenvectors',
     'energy',
+    'event_arrays',
     'gradients_at',
     'log_level_sums',
     'pixel_pass',
     'polarity_keep',
+    'reference_indices',
     'reference_stack',
 ]
 
@@ -37,64 +41,171 @@ def gradients_at(stack, weights, at, out):
     """np.gradient(gaussian_filter(image, sigma)) (scipy's 'reflect' mode) at the flat indices
     ``at`` of the padded image (H + 2, W + 2), for each image of a (C, H, W) float32 stack, into
     out (2, C, M) (x, then y). The smoothing is OpenCV's separable filter (its 'reflect' border
-    is scipy's), written into the middle of (H + 2, W + 2) buffers: 0.14 ms an image at
-    260 x 346 against 0.3 for numba's loops, which LLVM vectorizes less well; then one compiled
-    pass continues each buffer's rows and columns linearly and takes the differences."""
+    is scipy's), written into the middle of an (H + 2, W + 2) buffer: 0.14 ms an image at
+    260 x 346 against 0.3 for numba's loops, which LLVM vectorizes less well; then a compiled
+    pass continues the buffer's rows and columns linearly and takes the differences, while the
+    buffer is still in cache (one buffer for every image: 10 % faster than one per image)."""
     import cv2  # opencv-python-headless: a requirement
 
     channels, h, w = stack.shape
-    smooth = np.empty((channels, h + 2, w + 2), np.float32)
+    smooth = np.empty((h + 2, w + 2), np.float32)
     kernel = np.ascontiguousarray(weights, dtype=np.float32)
     for c in range(channels):
         cv2.sepFilter2D(
             np.ascontiguousarray(stack[c], dtype=np.float32), cv2.CV_32F, kernel, kernel,
-            dst=smooth[c, 1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
+            dst=smooth[1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
         )  # fmt: skip
-    _border_gradients(smooth, at, out)
+        _border_gradients(smooth, at, out[0, c], out[1, c])
 
 
-def _border_gradients_kernel(smooth, at, out):  # pragma: no cover - compiled
-    """Each (H + 2, W + 2) buffer's border continues its rows and columns linearly
+def _border_gradients_kernel(image, at, out_x, out_y):  # pragma: no cover - compiled
+    """The (H + 2, W + 2) buffer's border continues its rows and columns linearly
     (f[-1] = 2 f[0] - f[1]), so that np.gradient's one-sided differences at the image's borders
     are central ones there too; then the central differences at ``at``."""
-    channels = smooth.shape[0]
-    h, w = smooth.shape[1] - 2, smooth.shape[2] - 2
+    h, w = image.shape[0] - 2, image.shape[1] - 2
     two = np.float32(2.0)
     half = np.float32(0.5)
     stride = w + 2
-    for c in range(channels):
-        image = smooth[c]
-        for yy in range(1, h + 1):
-            row = image[yy]
-            if w == 1:
-                row[0] = row[2] = row[1]
-            else:
-                row[0] = two * row[1] - row[2]
-                row[w + 1] = two * row[w] - row[w - 1]
-        if h == 1:
-            image[0] = image[1]
-            image[2] = image[1]
+    for yy in range(1, h + 1):
+        row = image[yy]
+        if w == 1:
+            row[0] = row[2] = row[1]
         else:
-            top, first, second = image[0], image[1], image[2]
-            bottom, last, before = image[h + 1], image[h], image[h - 1]
-            for xx in range(w + 2):
-                top[xx] = two * first[xx] - second[xx]
-                bottom[xx] = two * last[xx] - before[xx]
-        flat = image.reshape(-1)
-        out_x = out[0, c]
-        out_y = out[1, c]
-        for k in range(at.size):
-            i = at[k]
-            out_x[k] = half * (flat[i + 1] - flat[i - 1])
-            out_y[k] = half * (flat[i + stride] - flat[i - stride])
+            row[0] = two * row[1] - row[2]
+            row[w + 1] = two * row[w] - row[w - 1]
+    if h == 1:
+        image[0] = image[1]
+        image[2] = image[1]
+    else:
+        top, first, second = image[0], image[1], image[2]
+        bottom, last, before = image[h + 1], image[h], image[h - 1]
+        for xx in range(w + 2):
+            top[xx] = two * first[xx] - second[xx]
+            bottom[xx] = two * last[xx] - before[xx]
+    flat = image.reshape(-1)
+    for k in range(at.size):
+        i = at[k]
+        out_x[k] = half * (flat[i + 1] - flat[i - 1])
+        out_y[k] = half * (flat[i + stride] - flat[i - stride])
 
 
-def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cover - compiled
-    """Pass 1 over the events: per pixel (level, lowest level, highest level, flags), flags =
-    events (saturating at 2) | bit (2 + j) where the pixel fires among events win_lo[j]:
-    win_hi[j] (the reference windows, in order; empty ones are (0, 0))."""
-    refs = win_lo.size
+def _reference_indices_kernel(t, references):  # pragma: no cover - compiled
+    """edi.reference_windows' windows as event indices: window j holds the j-th
+    ``references``-quantile of the events by count, its reference time the middle of its first
+    and last event's; returns, per reference, the number of events up to its time (ascending:
+    the windows follow each other) and the first and end index of the events in its window's
+    time span (ties at its ends included; an empty window is (0, 0))."""
+    n = t.size
+    step = n / references  # np.linspace(0, n, R + 1).astype(np.int64): j * step, then n
+    snap = np.empty(references, np.int64)
+    win_lo = np.zeros(references, np.int64)
+    win_hi = np.zeros(references, np.int64)
+    for j in range(references):
+        lo = np.int64(j * step)
+        hi = n if j + 1 == references else np.int64((j + 1) * step)
+        if hi <= lo:  # fewer events than windows
+            time = t[min(lo, n - 1)]
+        else:
+            first, last = t[lo], t[hi - 1]
+            time = (first + last) // 2
+            win_lo[j] = _search(t, first, False, 0)
+            win_hi[j] = _search(t, last + 1, True, win_lo[j])
+        snap[j] = _search(t, time, True, 0)
+    return snap, win_lo, win_hi
+
+
+def _search_kernel(t, value, right, lo):  # pragma: no cover - compiled
+    """np.searchsorted(t[lo:], value, 'right' if right else 'left') + lo, on a strided field."""
+    hi = t.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t[mid] < value or (right and t[mid] == value):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+def _count_positive_kernel(p):  # pragma: no cover - compiled
+    """The number of ON events (p > 0): numpy's comparison on the strided field costs 0.1 ms at
+    90 k events."""
+    count = 0
+    for i in range(p.size):
+        count += p[i] > 0
+    return count
+
+
+def _eigenvectors_kernel(gram):  # pragma: no cover - compiled
+    """The eigenvectors of a small symmetric matrix as columns, by descending eigenvalue
+    (cyclic Jacobi rotations to machine precision): numpy's LAPACK call costs 30-100 us for
+    the 8 x 8 Gram matrix, this a few."""
+    n = gram.shape[0]
+    a = gram.copy()
+    v = np.eye(n)
+    for _ in range(100):
+        off = 0.0
+        scale = 0.0
+        for i in range(n):
+            scale += a[i, i] * a[i, i]
+            for j in range(i + 1, n):
+                off += a[i, j] * a[i, j]
+        if off <= 1e-30 * scale or off == 0.0:
+            break
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                if a[i, j] == 0.0:
+                    continue
+                theta = (a[j, j] - a[i, i]) / (2.0 * a[i, j])
+                tan = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta == 0.0:
+                    tan = 1.0
+                cos = 1.0 / np.sqrt(tan * tan + 1.0)
+                sin = tan * cos
+                for k in range(n):  # columns i, j of a R
+                    aki, akj = a[k, i], a[k, j]
+                    a[k, i] = cos * aki - sin * akj
+                    a[k, j] = sin * aki + cos * akj
+                for k in range(n):  # rows i, j of R^T a R
+                    aik, ajk = a[i, k], a[j, k]
+                    a[i, k] = cos * aik - sin * ajk
+                    a[j, k] = sin * aik + cos * ajk
+                for k in range(n):
+                    vki, vkj = v[k, i], v[k, j]
+                    v[k, i] = cos * vki - sin * vkj
+                    v[k, j] = sin * vki + cos * vkj
+    values = np.empty(n)
+    for i in range(n):
+        values[i] = a[i, i]
+    order = np.argsort(-values)
+    out = np.empty((n, n))
+    for q in range(n):
+        out[:, q] = v[:, order[q]]
+    return out
+
+
+def _event_arrays_kernel(t, x, y, p, width, t0, scale):  # pragma: no cover - compiled
+    """The events' fields as the passes read them: the flat pixel (int32), the time in
+    exposures since t0 (float32) and the polarity, each contiguous. The event records are
+    packed (13 bytes: every field unaligned, strided); converted once here, both passes run
+    about 2x faster than on the records' fields."""
     n = x.size
+    pixel = np.empty(n, np.int32)
+    share = np.empty(n, np.float32)
+    polarity = np.empty(n, np.int8)
+    for i in range(n):
+        pixel[i] = np.int32(y[i]) * np.int32(width) + np.int32(x[i])
+        share[i] = np.float32((t[i] - t0) * scale)
+        polarity[i] = p[i]
+    return pixel, share, polarity
+
+
+def _pixel_pass_kernel(pixel, p, size, win_lo, win_hi):  # pragma: no cover - compiled
+    """Pass 1 over the events (flat ``pixel``, polarity ``p``): per pixel (level, lowest
+    level, highest level, flags), flags = events (saturating at 2) | bit (2 + j) where the
+    pixel fires among events win_lo[j]: win_hi[j] (the reference windows, in order; empty ones
+    are (0, 0))."""
+    refs = win_lo.size
+    n = pixel.size
     state = np.zeros((size, 4), np.int32)
     # The events cut where a window starts or ends: each stretch lies wholly inside or outside
     # every window, so its bits are found once, not per event (windows may share tied events).
@@ -113,7 +224,7 @@ def _pixel_pass_kernel(x, y, p, width, size, win_lo, win_hi):  # pragma: no cove
             if win_lo[j] < win_hi[j] and win_lo[j] <= lo and hi <= win_hi[j]:
                 bits |= 1 << (j + 2)
         for i in range(lo, hi):
-            row = state[np.int64(y[i]) * width + np.int64(x[i])]
+            row = state[pixel[i]]
             level = row[0] + p[i]
             row[0] = level
             row[1] = min(row[1], level)
@@ -156,77 +267,71 @@ def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover
     ``step``-th row and column (flat indices in the box padded by one pixel) and their window
     bits; the pixels with events (box-flat and frame-flat indices),
     their beta = B / (B + eps), top level, histogram slots (``offset``) and the slot of level
-    0; the frame-wide ``cursor`` (that slot; -1 outside the box)."""
+    0; the frame-wide ``cursor`` (that slot; -1 outside the box). One pass over the box into
+    arrays of its size, returned as their filled heads (a counting pass first cost 0.15 ms)."""
     h, w = frame.shape
     y0, y1, x0, x1 = box[0], box[1], box[2], box[3]
     bw = x1 - x0
-    m = 0
-    events = 0
-    on_column = np.zeros(x1 - x0, np.bool_)  # the lattice's columns, without a division a pixel
-    for xx in range(x0 + (step - x0 % step) % step, x1, step):
-        on_column[xx - x0] = True
-    for yy in range(y0, y1):
-        on_row = yy % step == 0
-        for xx in range(x0, x1):
-            if on_row and on_column[xx - x0]:
-                m += np.int64(grown[yy, xx] >> 15)
-            events += np.int64(state[yy * w + xx, 3] & 3 > 0)
-    padded = np.empty(m, np.int32)  # moving pixels, flat in the (bh + 2, bw + 2) padded box
-    bits = np.empty(m, np.uint16)
-    local = np.empty(events, np.int64)
-    pixel_of = np.empty(events, np.int64)
-    beta = np.empty(events, np.float32)
-    top = np.empty(events, np.int32)
-    start = np.empty(events, np.int32)
-    offset = np.empty(events + 1, np.int64)
+    size = (y1 - y0) * bw
+    padded = np.empty(size, np.int32)  # moving pixels, flat in the (bh + 2, bw + 2) padded box
+    bits = np.empty(size, np.uint16)
+    local = np.empty(size, np.int64)
+    pixel_of = np.empty(size, np.int64)
+    beta = np.empty(size, np.float32)
+    top = np.empty(size, np.int32)
+    start = np.empty(size, np.int32)
+    offset = np.empty(size + 1, np.int64)
     cursor = np.full(h * w, -1, np.int32)  # 4 bytes: the pass over the events stays in cache
     offset[0] = 0
+    first_column = x0 + (step - x0 % step) % step  # the lattice's first column in the box
+    e = np.float32(eps)
     i = 0
     k = 0
     for yy in range(y0, y1):
-        on_row = yy % step == 0
+        if yy % step == 0:
+            flags = grown[yy]
+            for xx in range(first_column, x1, step):
+                if flags[xx] >> 15:
+                    bits[i] = flags[xx] & np.uint16(0x7FFF)
+                    padded[i] = (yy - y0 + 1) * (bw + 2) + (xx - x0 + 1)
+                    i += 1
+        row = frame[yy]
         for xx in range(x0, x1):
-            here = (yy - y0) * bw + (xx - x0)
-            if on_row and on_column[xx - x0] and grown[yy, xx] >> 15:
-                bits[i] = grown[yy, xx] & np.uint16(0x7FFF)
-                padded[i] = (yy - y0 + 1) * (bw + 2) + (xx - x0 + 1)
-                i += 1
             pixel = yy * w + xx
             if state[pixel, 3] & 3:
-                local[k] = here
+                local[k] = (yy - y0) * bw + (xx - x0)
                 pixel_of[k] = pixel
-                b = np.float32(frame[yy, xx])
-                beta[k] = b / (b + np.float32(eps))
+                b = row[xx]
+                beta[k] = b / (b + e)
                 top[k] = state[pixel, 2]
                 offset[k + 1] = offset[k] + state[pixel, 2] - state[pixel, 1] + 1
                 start[k] = offset[k] - state[pixel, 1]
                 cursor[pixel] = start[k]
                 k += 1
-    return padded, bits, local, pixel_of, beta, top, start, offset, cursor
+    return (
+        padded[:i], bits[:i], local[:k], pixel_of[:k], beta[:k], top[:k], start[:k],
+        offset[: k + 1], cursor,
+    )  # fmt: skip
 
 
-def _level_pass_kernel(
-    t, x, y, p, t0, scale, width, start, stop, cursor, hist
-):  # pragma: no cover
+def _level_pass_kernel(share, pixel, p, start, stop, cursor, hist):  # pragma: no cover
     """Pass 2, events ``start:stop``: each ends its pixel's piece at the current level (+ its
-    time, in exposures) and starts one at the next (- its time), so no per-pixel "last event
-    time" is kept; pixels outside the box (cursor -1) are skipped. float32: the histogram and
-    the cursors stay in cache; the shares are exact to about 1e-7."""
+    time, ``share``: in exposures) and starts one at the next (- its time), so no per-pixel
+    "last event time" is kept; pixels outside the box (cursor -1) are skipped. float32: the
+    histogram and the cursors stay in cache; the shares are exact to about 1e-7."""
     for i in range(start, stop):
-        pixel = np.int64(y[i]) * width + np.int64(x[i])
-        slot = cursor[pixel]
+        here = pixel[i]
+        slot = cursor[here]
         if slot < 0:
             continue
-        now = np.float32((t[i] - t0) * scale)
+        now = share[i]
         hist[slot] += now
         slot += p[i]
-        cursor[pixel] = slot
+        cursor[here] = slot
         hist[slot] -= now
 
 
-def _reference_stack_kernel(
-    t, x, y, p, t0, t1, width, snap, tables, log_frame
-):  # pragma: no cover
+def _reference_stack_kernel(share, pixel, p, snap, tables, log_frame):  # pragma: no cover
     """Pass 2, taking the levels S_r at the reference times on the way; the histogram (shares
     of the exposure). Returns it and the (R + 1, H, W) stack beta S_r | log(B + eps) on the box,
     whose smoothed gradients are D_r and A."""
@@ -234,16 +339,15 @@ def _reference_stack_kernel(
     bh, bw = log_frame.shape
     refs = snap.size
     hist = np.zeros(offset[-1], np.float32)
-    scale = 1.0 / float(t1 - t0)
     stack = np.zeros((refs + 1, bh, bw), np.float32)
     done = 0
     for j in range(refs):
-        _level_pass(t, x, y, p, t0, scale, width, done, snap[j], cursor, hist)
+        _level_pass(share, pixel, p, done, snap[j], cursor, hist)
         done = snap[j]
         flat = stack[j].reshape(-1)  # each pixel's level now, into the stack at once
         for k in range(local.size):
             flat[local[k]] = beta[k] * np.float32(cursor[pixel_of[k]] - start[k])
-    _level_pass(t, x, y, p, t0, scale, width, done, t.size, cursor, hist)
+    _level_pass(share, pixel, p, done, pixel.size, cursor, hist)
     for k in range(local.size):
         hist[cursor[pixel_of[k]]] += np.float32(1.0)  # the last piece ends with the exposure
     stack[refs] = log_frame
@@ -252,29 +356,26 @@ def _reference_stack_kernel(
 
 def _log_sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
     """(C, P): the log of the sum over pixel k's levels l of h_l exp(c (l - top_k)) for each c,
-    log m_c without its largest term c top (every term of the sum is <= 1)."""
+    log m_c without its largest term c top (every term of the sum is <= 1). Horner's rule in
+    x = exp(-c) from the lowest level up, float32, the candidates innermost: no table of powers
+    to read, and every term is positive (the float64 table's sums to about 5e-7)."""
     count = cs.size
-    span = 1
-    for k in range(offset.size - 1):
-        span = max(span, offset[k + 1] - offset[k])
-    table = np.empty((span, count), np.float64)  # exp(-c n), n = 0 .. span - 1
-    for n in range(span):
-        for i in range(count):
-            table[n, i] = np.exp(-cs[i] * n)
-    sums = np.empty((count, offset.size - 1), np.float32)
-    acc = np.empty(count, np.float64)
-    for k in range(offset.size - 1):
-        last = offset[k + 1] - 1  # the slot of the top level
+    pixels = offset.size - 1
+    x = np.empty(count, np.float32)
+    for i in range(count):
+        x[i] = np.float32(np.exp(-cs[i]))
+    sums = np.empty((count, pixels), np.float32)
+    acc = np.empty(count, np.float32)
+    for k in range(pixels):
         acc[:] = 0.0
         for j in range(offset[k], offset[k + 1]):
             share = hist[j]
-            row = table[last - j]
             for i in range(count):
-                acc[i] += share * row[i]
+                acc[i] = acc[i] * x[i] + share
         for i in range(count):
-            sums[i, k] = max(acc[i], 1e-37)
-    scratch = np.empty(offset.size - 1, np.float32)
-    bits = np.empty(offset.size - 1, np.int32)
+            sums[i, k] = max(acc[i], np.float32(1e-37))
+    scratch = np.empty(pixels, np.float32)
+    bits = np.empty(pixels, np.int32)
     for i in range(count):
         log_in_place(sums[i], scratch, bits)
     return sums
@@ -372,6 +473,11 @@ if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
     _border_gradients = _fast(_border_gradients_kernel)
+    _search = _jit(_search_kernel)
+    reference_indices = _jit(_reference_indices_kernel)
+    count_positive = _jit(_count_positive_kernel)
+    eigenvectors = _jit(_eigenvectors_kernel)
+    event_arrays = _jit(_event_arrays_kernel)
     pixel_pass = _jit(_pixel_pass_kernel)
     polarity_keep = _jit(polarity_keep)
     dilated_masks = _fast(_masks_kernel)

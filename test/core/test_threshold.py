@@ -77,6 +77,74 @@ def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigm
     np.testing.assert_allclose(out[1, 0], gy.ravel(), atol=1e-6)
 
 
+def _reference_indices(t: np.ndarray, references: int):
+    """edi.reference_windows' windows as event indices, in numpy."""
+    n, t = t.size, np.ascontiguousarray(t)
+    bounds = np.linspace(0, n, references + 1).astype(np.int64)
+    times, lo, hi = (
+        np.empty(references, np.int64),
+        np.zeros(references, np.int64),
+        np.zeros(references, np.int64),
+    )
+    for j in range(references):
+        if bounds[j + 1] <= bounds[j]:
+            times[j] = t[min(bounds[j], n - 1)]
+            continue
+        first, last = t[bounds[j]], t[bounds[j + 1] - 1]
+        times[j] = (first + last) // 2
+        lo[j] = np.searchsorted(t, first, 'left')
+        hi[j] = np.searchsorted(t, last + 1, 'right')
+    return np.searchsorted(t, times, 'right'), lo, hi
+
+
+@pytest.mark.parametrize(('n', 'references'), [(1, 8), (5, 8), (8, 8), (1000, 8), (997, 15)])
+def test_the_reference_indices_are_numpys_on_the_strided_time_field(n: int, references: int):
+    rng = np.random.default_rng(n)
+    times = np.sort(rng.integers(0, 50, n))  # many ties, and events one ns after a window's
+    events = make_events(times, np.zeros(n, int), np.zeros(n, int), np.ones(n, int))
+    got = threshold_cpu.reference_indices(events['t'], references)
+    for mine, theirs in zip(got, _reference_indices(events['t'], references), strict=True):
+        np.testing.assert_array_equal(mine, theirs)
+
+
+def test_the_eigenvectors_are_numpys_up_to_sign_by_descending_eigenvalue() -> None:
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 5, 8):
+        a = rng.standard_normal((n, 40))
+        gram = a @ a.T
+        vectors = threshold_cpu.eigenvectors(gram)
+        values, expected = np.linalg.eigh(gram)
+        expected = expected[:, ::-1]
+        np.testing.assert_allclose(np.abs((vectors * expected).sum(0)), 1.0, atol=1e-9)
+        np.testing.assert_allclose(vectors.T @ gram @ vectors, np.diag(values[::-1]), atol=1e-9)
+    assert np.array_equal(threshold_cpu.eigenvectors(np.zeros((3, 3))), np.eye(3))
+
+
+def test_the_on_count_is_numpys() -> None:
+    p = np.random.default_rng(4).choice(np.array([-1, 1], np.int8), 1001)
+    events = make_events(np.arange(p.size), np.zeros(p.size, int), np.zeros(p.size, int), p)
+    assert threshold_cpu.count_positive(events['p']) == np.count_nonzero(p > 0)
+
+
+def test_the_event_arrays_are_the_records_fields() -> None:
+    # the passes read these instead of the packed records: the same pixel, time share, polarity
+    rng = np.random.default_rng(5)
+    n, h, w, t0, t1 = 500, 260, 346, 10_000, 50_010_000
+    events = make_events(
+        np.sort(rng.integers(t0, t1 + 1, n)), rng.integers(0, w, n), rng.integers(0, h, n),
+        rng.choice([-1, 1], n),
+    )  # fmt: skip
+    scale = 1.0 / (t1 - t0)
+    pixel, share, p = threshold_cpu.event_arrays(
+        events['t'], events['x'], events['y'], events['p'], w, t0, scale
+    )
+    assert pixel.dtype == np.int32 and share.dtype == np.float32 and p.dtype == np.int8
+    np.testing.assert_array_equal(pixel, events['y'].astype(np.int64) * w + events['x'])
+    np.testing.assert_array_equal(share, ((events['t'] - t0) * scale).astype(np.float32))
+    np.testing.assert_array_equal(p, events['p'])
+    assert share[0] >= 0 and share[-1] <= 1
+
+
 @pytest.mark.skipif(not threshold_cpu.AVAILABLE, reason='needs numba')
 def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_windows() -> None:
     # windows from tied timestamps share events; a window of no events is (0, 0)
@@ -86,7 +154,7 @@ def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_window
     p = rng.choice(np.array([-1, 1], np.int8), n)
     win_lo = np.array([0, 40, 95, 0, 200, 260], np.int64)
     win_hi = np.array([50, 100, 180, 0, 270, 400], np.int64)
-    state = threshold_cpu.pixel_pass(x, y, p, w, h * w, win_lo, win_hi)
+    state = threshold_cpu.pixel_pass((y * w + x).astype(np.int32), p, h * w, win_lo, win_hi)
     for pixel in range(h * w):
         mine = np.flatnonzero(y * w + x == pixel)
         levels = np.cumsum(p[mine].astype(np.int64))
@@ -100,6 +168,39 @@ def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_window
             else [0, 0, 0, 0]
         )
         assert state[pixel].tolist() == expected, pixel
+
+
+@pytest.mark.parametrize('step', [1, 2, 3])
+def test_the_box_tables_list_the_boxs_moving_and_event_pixels_in_row_order(step: int) -> None:
+    rng = np.random.default_rng(9)
+    h, w, n = 11, 13, 300
+    x, y = rng.integers(0, w, n), rng.integers(0, h, n)
+    p = rng.choice(np.array([-1, 1], np.int8), n)
+    state = threshold_cpu.pixel_pass(
+        (y * w + x).astype(np.int32), p, h * w, *([np.zeros(1, np.int64)] * 2)
+    )
+    state[rng.random(h * w) < 0.3] = 0  # pixels without events
+    grown = rng.integers(0, 1 << 16, (h, w)).astype(np.uint16)
+    frame = rng.random((h, w), dtype=np.float32)
+    y0, y1, x0, x1 = 2, 10, 1, 12
+    tables = threshold_cpu.box_tables(state, grown, frame, np.array([y0, y1, x0, x1]), 0.01, step)
+    padded, bits, local, pixel_of, beta, top, start, offset, cursor = tables
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    lattice = (ys % step == 0) & (xs % step == 0) & (grown[y0:y1, x0:x1] >> 15 == 1)
+    np.testing.assert_array_equal(padded, ((ys - y0 + 1) * (x1 - x0 + 2) + xs - x0 + 1)[lattice])
+    np.testing.assert_array_equal(bits, grown[y0:y1, x0:x1][lattice] & 0x7FFF)
+    fired = (state[:, 3] & 3 > 0).reshape(h, w)[y0:y1, x0:x1]
+    np.testing.assert_array_equal(local, np.flatnonzero(fired))
+    np.testing.assert_array_equal(pixel_of, (ys * w + xs)[fired])
+    b = frame[y0:y1, x0:x1][fired]
+    np.testing.assert_allclose(beta, b / (b + np.float32(0.01)), rtol=1e-6)
+    np.testing.assert_array_equal(top, state[pixel_of, 2])
+    extent = state[pixel_of, 2] - state[pixel_of, 1] + 1
+    np.testing.assert_array_equal(offset, np.r_[0, np.cumsum(extent)])
+    np.testing.assert_array_equal(start, offset[:-1] - state[pixel_of, 1])
+    expected = np.full(h * w, -1, np.int32)
+    expected[pixel_of] = start
+    np.testing.assert_array_equal(cursor, expected)
 
 
 def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
@@ -226,6 +327,8 @@ def test_the_estimate_rejects_bad_search_settings() -> None:
         estimate_contrast_threshold(frame, empty, 0, 100, c_range=(0.5, 0.1))
     with pytest.raises(InputError, match=r'need 1 <= references <= 15, candidates >= 2'):
         estimate_contrast_threshold(frame, empty, 0, 100, references=16)
+    with pytest.raises(InputError, match=r'rank >= 1; got 8, 8, 4, 0'):
+        estimate_contrast_threshold(frame, empty, 0, 100, rank=0)
 
 
 def test_without_numba_the_estimate_is_the_exact_search(monkeypatch) -> None:
@@ -313,6 +416,8 @@ def test_on_a_symmetric_sensor_the_pair_estimate_is_the_single_estimate() -> Non
         smoothing=threshold.SENSOR_SMOOTHING,
         energy_step=threshold.SENSOR_ENERGY_STEP,
         truncate=threshold.SENSOR_TRUNCATE,
+        rank=threshold.SENSOR_RANK,
+        refinements=threshold.SENSOR_REFINEMENTS,
     )
     assert estimate_thresholds(frame, window, t0, t1) == (c, c)
 
