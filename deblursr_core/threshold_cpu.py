@@ -223,9 +223,10 @@ def _pixel_pass_kernel(pixel, p, size, win_lo, win_hi):  # pragma: no cover - co
         for j in range(refs):
             if win_lo[j] < win_hi[j] and win_lo[j] <= lo and hi <= win_hi[j]:
                 bits |= 1 << (j + 2)
-        for i in range(lo, hi):
-            row = state[pixel[i]]
-            level = row[0] + p[i]
+        stretch, polarity = pixel[lo:hi], p[lo:hi]  # views: LLVM's loop from 0 is 15 % faster
+        for i in range(stretch.size):
+            row = state[stretch[i]]
+            level = row[0] + polarity[i]
             row[0] = level
             row[1] = min(row[1], level)
             row[2] = max(row[2], level)
@@ -319,14 +320,15 @@ def _level_pass_kernel(share, pixel, p, start, stop, cursor, hist):  # pragma: n
     time, ``share``: in exposures) and starts one at the next (- its time), so no per-pixel
     "last event time" is kept; pixels outside the box (cursor -1) are skipped. float32: the
     histogram and the cursors stay in cache; the shares are exact to about 1e-7."""
-    for i in range(start, stop):
-        here = pixel[i]
+    times, pixels, polarity = share[start:stop], pixel[start:stop], p[start:stop]
+    for i in range(pixels.size):  # from 0 over views: 30 % faster than range(start, stop)
+        here = pixels[i]
         slot = cursor[here]
         if slot < 0:
             continue
-        now = share[i]
+        now = times[i]
         hist[slot] += now
-        slot += p[i]
+        slot += polarity[i]
         cursor[here] = slot
         hist[slot] -= now
 
@@ -357,23 +359,39 @@ def _reference_stack_kernel(share, pixel, p, snap, tables, log_frame):  # pragma
 def _log_sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
     """(C, P): the log of the sum over pixel k's levels l of h_l exp(c (l - top_k)) for each c,
     log m_c without its largest term c top (every term of the sum is <= 1). Horner's rule in
-    x = exp(-c) from the lowest level up, float32, the candidates innermost: no table of powers
-    to read, and every term is positive (the float64 table's sums to about 5e-7)."""
+    x = exp(-c) from the lowest level up, float32, eight candidates at a time in scalars
+    (LLVM keeps them in one vector register: 0.6 against 0.77 ms for an array of them; a
+    float64 table of powers, 0.9): every term is positive, the sums agree to about 5e-7."""
     count = cs.size
     pixels = offset.size - 1
-    x = np.empty(count, np.float32)
+    sums = np.empty((count, pixels), np.float32)
+    tiny = np.float32(1e-37)
+    x = np.zeros(count + 8, np.float32)  # past the candidates: x = 0, rows not written
     for i in range(count):
         x[i] = np.float32(np.exp(-cs[i]))
-    sums = np.empty((count, pixels), np.float32)
-    acc = np.empty(count, np.float32)
-    for k in range(pixels):
-        acc[:] = 0.0
-        for j in range(offset[k], offset[k + 1]):
-            share = hist[j]
-            for i in range(count):
-                acc[i] = acc[i] * x[i] + share
-        for i in range(count):
-            sums[i, k] = max(acc[i], np.float32(1e-37))
+    for first in range(0, count, 8):
+        x0, x1, x2, x3 = x[first], x[first + 1], x[first + 2], x[first + 3]
+        x4, x5, x6, x7 = x[first + 4], x[first + 5], x[first + 6], x[first + 7]
+        block = min(count - first, 8)
+        for k in range(pixels):
+            a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = np.float32(0.0)
+            for j in range(offset[k], offset[k + 1]):
+                h = hist[j]
+                a0, a1, a2, a3 = a0 * x0 + h, a1 * x1 + h, a2 * x2 + h, a3 * x3 + h
+                a4, a5, a6, a7 = a4 * x4 + h, a5 * x5 + h, a6 * x6 + h, a7 * x7 + h
+            sums[first, k] = max(a0, tiny)
+            if block == 8:
+                sums[first + 1, k] = max(a1, tiny)
+                sums[first + 2, k] = max(a2, tiny)
+                sums[first + 3, k] = max(a3, tiny)
+                sums[first + 4, k] = max(a4, tiny)
+                sums[first + 5, k] = max(a5, tiny)
+                sums[first + 6, k] = max(a6, tiny)
+                sums[first + 7, k] = max(a7, tiny)
+            else:
+                values = (a1, a2, a3, a4, a5, a6, a7)
+                for i in range(block - 1):
+                    sums[first + 1 + i, k] = max(values[i], tiny)
     scratch = np.empty(pixels, np.float32)
     bits = np.empty(pixels, np.int32)
     for i in range(count):
