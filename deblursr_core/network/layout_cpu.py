@@ -230,8 +230,10 @@ def _add_band(starts, cells, uppers, bilinear, band, offset, flat, masks):  # pr
     inv_channels = 1.0 / channels
     mask_flat = masks.reshape(-1)
     one = np.float32(1.0)
-    for q in range(starts[band], starts[band + 1]):
-        cell = np.int64(cells[q]) - offset
+    lo, hi = starts[band], starts[band + 1]
+    band_cells, band_uppers = cells[lo:hi], uppers[lo:hi]  # from 0 over views: LLVM's loop
+    for q in range(band_cells.size):  # is about 10 % faster than range(lo, hi)'s
+        cell = np.int64(band_cells[q]) - offset
         # the pixel by a float product, not an int64 division per event: exact for a cell
         # index far below 2**40 ((cell + 0.5) / channels is 0.5 / channels from an integer)
         pixel = np.int64((cell + 0.5) * inv_channels)
@@ -240,7 +242,7 @@ def _add_band(starts, cells, uppers, bilinear, band, offset, flat, masks):  # pr
             flat[cell] += one
             mask_flat[pixel] |= bit
             continue
-        upper = uppers[q]
+        upper = band_uppers[q]
         flat[cell] += one - upper
         if upper != 0:  # as the banded pass: adding +0.0 would not change the cell
             flat[cell + 2] += upper
