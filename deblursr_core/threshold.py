@@ -50,6 +50,7 @@ __all__ = [
     'SENSOR_REFINEMENTS',
     'SENSOR_SMOOTHING',
     'SENSOR_TRUNCATE',
+    'TRUNCATE',
     'balance_polarities',
     'estimate_contrast_threshold',
     'estimate_thresholds',
@@ -61,6 +62,11 @@ __all__ = [
 C_RANGE = (0.05, 1.0)  # the search range of c (log units)
 LOG_EPS = 0.01  # log(I + 0.01), the simulator's log intensity (as edi.LOG_EPS)
 SMOOTHING = 0.7  # sigma (pixels) of the Gaussian on the log latent (as edi.SMOOTHING)
+# EDI's estimate cuts that Gaussian at 3 sigma: 5 taps instead of scipy's 7 at 4 sigma, the taps
+# left out holding 0.01 % of its weight; against the exact energy search (edi.energy_threshold)
+# on 33 validation-grid exposures the same agreement (median |log ratio| 0.0131, p90 0.144 at
+# both), for 0.95x of the estimate's time
+TRUNCATE = 3.0
 # sigma for a real sensor's events (``estimate_thresholds``, the models' automatic threshold).
 # The EDI model's own per-pixel error (per-pixel thresholds, noise events) grows with a pixel's
 # event count and is high-frequency; a wrong c's ghost edges are not. At 0.7 the search read c
@@ -213,7 +219,7 @@ def estimate_contrast_threshold(
     refinements: int = REFINEMENTS,
     smoothing: float = SMOOTHING,
     energy_step: int = 1,
-    truncate: float = 4.0,
+    truncate: float = TRUNCATE,
     rank: int = RANK,
 ) -> float:
     """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
