@@ -15,7 +15,49 @@ from torch import nn
 from deblursr_core.network import layout_cpu
 from deblursr_core.network.linear import matmul_last
 
-__all__ = ['ResidualBlock', 'UNet']
+__all__ = ['ResidualBlock', 'UNet', 'conv_relu']
+
+
+def _fused_available() -> bool:
+    try:
+        ops = torch.ops.mkldnn
+        return torch.backends.mkldnn.is_available() and all(
+            hasattr(ops, name)
+            for name in ('_convolution_pointwise', '_convolution_transpose_pointwise')
+        )
+    except (AttributeError, RuntimeError):
+        return False
+
+
+_FUSED = _fused_available()
+
+
+def conv_relu(conv: nn.Conv2d | nn.ConvTranspose2d, x: torch.Tensor) -> torch.Tensor:
+    """relu(conv(x)). At inference on a CPU in float32 (no autocast), through oneDNN's
+    convolution with the ReLU as its post-op: the same numbers (bitwise, measured) without a
+    second pass over the output; `default`'s last transposed convolution writes a 12 MB map at
+    272 x 352, and its separate ReLU took 3.7 of its 207 ms (11.1 -> 9.8 ms for both)."""
+    if not (
+        _FUSED
+        and x.device.type == 'cpu'
+        and x.dtype == torch.float32
+        and conv.weight.dtype == torch.float32
+        and not torch.is_grad_enabled()
+        and not torch.is_autocast_enabled('cpu')
+        and isinstance(conv.padding, tuple)  # not 'same' / 'valid'
+        and conv.padding_mode == 'zeros'
+    ):
+        return torch.relu(conv(x))
+    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+    if isinstance(conv, nn.ConvTranspose2d):
+        padding, stride, dilation, groups = args
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            x, conv.weight, conv.bias, padding, list(conv.output_padding), stride, dilation,
+            groups, 'relu', [], '',
+        )  # fmt: skip
+    return torch.ops.mkldnn._convolution_pointwise(
+        x, conv.weight, conv.bias, *args, 'relu', [], ''
+    )
 
 
 class ResidualBlock(nn.Module):
@@ -66,7 +108,7 @@ class _Up(nn.Module):
             return self._phased(x, skip)
         if self.mode != 'transpose':
             x = F.interpolate(x, scale_factor=2.0, mode='nearest')
-        y = torch.relu(self.conv(x))
+        y = conv_relu(self.conv, x)
         return y if skip is None else torch.cat([y, skip], 1)
 
     def _phase_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -162,7 +204,7 @@ class UNet(nn.Module):
         y = padded
         skips = []
         for conv in self.encoder:
-            y = torch.relu(conv(y))
+            y = conv_relu(conv, y)
             skips.append(y)
         y = self.bottleneck(y)
         skips = skips[:-1][::-1]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from deblursr_core.network import unet
 from deblursr_core.network.unet import UNet
 
 
@@ -65,3 +66,37 @@ def test_the_phase_kernels_under_bfloat16_autocast_take_torchs_copies() -> None:
     with torch.enable_grad(), torch.autocast('cpu', dtype=torch.bfloat16):
         plain = net(x).detach().float()
     torch.testing.assert_close(phased, plain, rtol=0.05, atol=0.05)
+
+
+@pytest.mark.parametrize('channels_last', [True, False])
+@pytest.mark.parametrize('transposed', [True, False])
+def test_the_fused_conv_relu_is_the_conv_then_the_relu(channels_last: bool, transposed) -> None:
+    torch.manual_seed(1)
+    conv = (
+        torch.nn.ConvTranspose2d(6, 4, 3, stride=2, padding=1, output_padding=1)
+        if transposed
+        else torch.nn.Conv2d(6, 4, 3, stride=2, padding=1)
+    ).eval()
+    x = torch.randn(1, 6, 15, 22)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        fused = unet.conv_relu(conv, x)
+        plain = torch.relu(conv(x))
+    assert unet._FUSED  # the CPU build has oneDNN: the fused op is what ran
+    assert fused.shape == plain.shape and bool((fused >= 0).all())
+    torch.testing.assert_close(fused, plain, rtol=1e-6, atol=1e-6)
+    with torch.enable_grad():  # training: torch's ops, with gradients
+        assert unet.conv_relu(conv, x).requires_grad
+
+
+def test_a_transposed_unet_at_inference_gives_its_training_paths_output() -> None:
+    torch.manual_seed(2)
+    net = UNet(5, 8, widths=(8, 16, 32), kernel=3, res_blocks=1, up='transpose', decoder_out=8)
+    x = torch.randn(1, 5, 19, 33).contiguous(memory_format=torch.channels_last)
+    net.eval()
+    with torch.no_grad():
+        fused = net(x)
+    with torch.enable_grad():
+        plain = net(x).detach()
+    torch.testing.assert_close(fused, plain, rtol=1e-5, atol=1e-5)
