@@ -44,24 +44,44 @@ def gradients_at(stack, weights, at, out):
     is scipy's), written into the middle of an (H + 2, W + 2) buffer: 0.14 ms an image at
     260 x 346 against 0.3 for numba's loops, which LLVM vectorizes less well; then a compiled
     pass continues the buffer's rows and columns linearly and takes the differences, while the
-    buffer is still in cache (one buffer for every image: 10 % faster than one per image)."""
+    buffer is still in cache (one buffer for every image: 10 % faster than one per image), along
+    the runs of consecutive indices in ``at`` (``_runs``: the moving pixels come in stretches of
+    rows, and a stretch's differences vectorize where a gather per index does not)."""
     import cv2  # opencv-python-headless: a requirement
 
     channels, h, w = stack.shape
     smooth = np.empty((h + 2, w + 2), np.float32)
     kernel = np.ascontiguousarray(weights, dtype=np.float32)
+    runs = _runs(at)
+    if 4 * (runs.size - 1) > at.size:  # runs of under 4 on average (every 2nd column): a gather
+        runs = runs[:0]
     for c in range(channels):
         cv2.sepFilter2D(
             np.ascontiguousarray(stack[c], dtype=np.float32), cv2.CV_32F, kernel, kernel,
             dst=smooth[1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
         )  # fmt: skip
-        _border_gradients(smooth, at, out[0, c], out[1, c])
+        _border_gradients(smooth, at, runs, out[0, c], out[1, c])
 
 
-def _border_gradients_kernel(image, at, out_x, out_y):  # pragma: no cover - compiled
+def _runs_kernel(at):  # pragma: no cover - compiled
+    """The first position of each run of consecutive values in ``at`` (at[k + 1] = at[k] + 1),
+    and at.size after the last."""
+    starts = np.empty(at.size + 1, np.int64)
+    n = 0
+    for k in range(at.size):
+        if k == 0 or at[k] != at[k - 1] + 1:
+            starts[n] = k
+            n += 1
+    starts[n] = at.size
+    return starts[: n + 1]
+
+
+def _border_gradients_kernel(image, at, runs, out_x, out_y):  # pragma: no cover - compiled
     """The (H + 2, W + 2) buffer's border continues its rows and columns linearly
     (f[-1] = 2 f[0] - f[1]), so that np.gradient's one-sided differences at the image's borders
-    are central ones there too; then the central differences at ``at``."""
+    are central ones there too; then the central differences at ``at``, a run of consecutive
+    indices at a time (``runs``: each run's first position in ``at``, then at.size), over
+    views from index 0, which LLVM vectorizes; with ``runs`` empty, a gather per index."""
     h, w = image.shape[0] - 2, image.shape[1] - 2
     two = np.float32(2.0)
     half = np.float32(0.5)
@@ -83,10 +103,22 @@ def _border_gradients_kernel(image, at, out_x, out_y):  # pragma: no cover - com
             top[xx] = two * first[xx] - second[xx]
             bottom[xx] = two * last[xx] - before[xx]
     flat = image.reshape(-1)
-    for k in range(at.size):
-        i = at[k]
-        out_x[k] = half * (flat[i + 1] - flat[i - 1])
-        out_y[k] = half * (flat[i + stride] - flat[i - stride])
+    if runs.size == 0:  # no runs given: a gather per index
+        for k in range(at.size):
+            i = at[k]
+            out_x[k] = half * (flat[i + 1] - flat[i - 1])
+            out_y[k] = half * (flat[i + stride] - flat[i - stride])
+        return
+    for r in range(runs.size - 1):
+        k0, k1 = runs[r], runs[r + 1]
+        i = np.int64(at[k0])
+        n = k1 - k0
+        left, right = flat[i - 1 : i - 1 + n], flat[i + 1 : i + 1 + n]
+        up, down = flat[i - stride : i - stride + n], flat[i + stride : i + stride + n]
+        gx, gy = out_x[k0:k1], out_y[k0:k1]
+        for k in range(n):
+            gx[k] = half * (right[k] - left[k])
+            gy[k] = half * (down[k] - up[k])
 
 
 def _reference_indices_kernel(t, references):  # pragma: no cover - compiled
@@ -490,6 +522,7 @@ def polarity_keep(x, y, p, width, height, thin_on, fraction):  # pragma: no cove
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
+    _runs = _jit(_runs_kernel)
     _border_gradients = _fast(_border_gradients_kernel)
     _search = _jit(_search_kernel)
     reference_indices = _jit(_reference_indices_kernel)

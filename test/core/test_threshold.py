@@ -77,6 +77,30 @@ def test_the_smoothed_gradient_is_numpys_gradient_of_scipys_gaussian(shape, sigm
     np.testing.assert_allclose(out[1, 0], gy.ravel(), atol=1e-6)
 
 
+@pytest.mark.parametrize('pick', ['stretches', 'every 2nd column', 'scattered'])
+def test_the_gradients_at_a_subset_are_the_full_images_there(pick: str) -> None:
+    # runs of consecutive indices (stretches of rows) take the vectorized differences, short
+    # runs (a lattice of every 2nd column, scattered pixels) a gather: the same values
+    rng = np.random.default_rng(4)
+    h, w = 30, 41
+    stack = rng.random((3, h, w), dtype=np.float32)
+    yy, xx = np.mgrid[:h, :w]
+    every = ((yy + 1) * (w + 2) + xx + 1).astype(np.int32)
+    if pick == 'stretches':
+        chosen = (xx > rng.integers(0, w, (h, 1))) & (xx < rng.integers(0, w, (h, 1)) + 10)
+    elif pick == 'every 2nd column':
+        chosen = (yy % 2 == 0) & (xx % 2 == 0)
+    else:
+        chosen = rng.random((h, w)) < 0.2
+    at = every[chosen]
+    weights = threshold.gaussian_weights(threshold.SENSOR_SMOOTHING, 2.0).astype(np.float32)
+    full = np.empty((2, 3, every.size), np.float32)
+    threshold_cpu.gradients_at(stack, weights, every.ravel(), full)
+    part = np.empty((2, 3, at.size), np.float32)
+    threshold_cpu.gradients_at(stack, weights, at, part)
+    np.testing.assert_array_equal(part, full[:, :, chosen.ravel()])
+
+
 def _reference_indices(t: np.ndarray, references: int):
     """edi.reference_windows' windows as event indices, in numpy."""
     n, t = t.size, np.ascontiguousarray(t)
