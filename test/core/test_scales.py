@@ -123,7 +123,7 @@ def test_a_deblurring_checkpoint_starts_a_super_resolution_model_as_itself_inter
     target = DeblurSRNet(SR)
     record = _init_weights(str(path), target, SR)
     assert record['changed'] == {'sr_scale': {'checkpoint': 1, 'run': 2}}
-    assert float(target.head.fine.weight.abs().max()) == 0.0
+    assert float(target.head.fine.weight.detach().abs().max()) == 0.0
     target.eval()
     blurry = torch.rand(1, 1, 10, 14)
     voxel = torch.poisson(torch.full((1, 26, 10, 14), 0.5))
