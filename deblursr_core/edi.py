@@ -292,8 +292,8 @@ class EDI:
         h, w = frame.shape
         c = self.c if self.c is not None else self._choose_c(frame, window, t0, t1)
         self.last_c = c
-        if edi_cpu.AVAILABLE:  # one compiled pass over the events
-            latent = edi_cpu.edi_frames(frame, window, t0, t1, ts, c)
+        if edi_cpu.AVAILABLE:  # one compiled pass over the events, in bands at several threads
+            latent = edi_cpu.edi_frames(frame, window, t0, t1, ts, c, torch.get_num_threads())
         else:
             integrals = EventIntegrals.from_events(window, t0, t1, h, w)
             frame64 = frame.astype(np.float64)

@@ -98,3 +98,6 @@ def test_the_compiled_latent_frames_equal_the_event_integrals_ones() -> None:
         counts = integrals.counts_at(timestamps)
         reference = np.clip(_latent(frame.astype(np.float64), integrals, counts, c), 0.0, 1.0)
         np.testing.assert_allclose(compiled, reference.reshape(-1, h, w), rtol=1e-5, atol=1e-6)
+        for threads in (2, 3, 20):  # bands of rows, each reading every event: the same frames
+            banded = edi_cpu.edi_frames(frame, events, t0, t1, timestamps, c, threads=threads)
+            assert np.array_equal(banded, compiled), threads
