@@ -145,17 +145,15 @@ class _Problem:
             t, window['x'], window['y'], window['p'], w, t0, 1.0 / float(t1 - t0)
         )
         state = kernels.pixel_pass(pixel, p, h * w, win_lo, win_hi)
-        grown = kernels.dilated_masks(state, h, w, MASK_MARGIN)
+        grown, moving = kernels.dilated_masks(state, h, w, MASK_MARGIN)
         self.weights = gaussian_weights(smoothing, truncate).astype(np.float32)
-        moving_rows = np.flatnonzero((grown >> 15).any(axis=1))
         self.padded = np.empty(0, np.int32)
-        if moving_rows.size == 0:
+        if moving[1] == 0:  # nothing moves
             return
-        moving_cols = np.flatnonzero((grown[moving_rows[0] : moving_rows[-1] + 1] >> 15).any(0))
         # the box: every pixel whose value reaches a moving pixel's smoothed gradient
         reach = self.weights.size // 2 + 1
-        y0, y1 = max(moving_rows[0] - reach, 0), min(moving_rows[-1] + 1 + reach, h)
-        x0, x1 = max(moving_cols[0] - reach, 0), min(moving_cols[-1] + 1 + reach, w)
+        y0, y1 = max(int(moving[0]) - reach, 0), min(int(moving[1]) + reach, h)
+        x0, x1 = max(int(moving[2]) - reach, 0), min(int(moving[3]) + reach, w)
         self.shape = (int(y1 - y0), int(x1 - x0))
         box = np.array([y0, y1, x0, x1], np.int64)
         tables = kernels.box_tables(state, grown, frame, box, LOG_EPS, step)

@@ -269,12 +269,21 @@ def _pixel_pass_kernel(pixel, p, size, win_lo, win_hi):  # pragma: no cover - co
 def _masks_kernel(state, height, width, margin):  # pragma: no cover - compiled
     """(H, W) uint16: bit 15 where a pixel with >= 2 events is within ``margin`` (the moving
     mask), bit j where reference window j's events are (edi.reference_windows' dilations:
-    (2 margin + 1)^2 maximum filters)."""
+    (2 margin + 1)^2 maximum filters); and the moving mask's bounding box (y0, y1, x0, x1),
+    (0, 0, 0, 0) where nothing moves (numpy's reductions over the mask took 0.09 ms)."""
     flags = np.empty((height, width), np.uint16)
+    y0, y1, x0, x1 = height, -1, width, -1
     for yy in range(height):
         for xx in range(width):
             value = state[yy * width + xx, 3]
             flags[yy, xx] = np.uint16(((value >> 2) & 0x7FFF) | ((value & 2) << 14))
+            if value & 2:  # two events or more: moving, and within the margin of it too
+                y0, y1 = min(y0, yy), max(y1, yy)
+                x0, x1 = min(x0, xx), max(x1, xx)
+    box = np.zeros(4, np.int64)
+    if y1 >= 0:
+        box[0], box[1] = max(y0 - margin, 0), min(y1 + margin + 1, height)
+        box[2], box[3] = max(x0 - margin, 0), min(x1 + margin + 1, width)
     rows = np.zeros((height, width), np.uint16)
     line = np.zeros(width + 2 * margin, np.uint16)
     middle = line[margin : margin + width]
@@ -292,7 +301,7 @@ def _masks_kernel(state, height, width, margin):  # pragma: no cover - compiled
             row = rows[src]
             for xx in range(width):
                 out[xx] |= row[xx]
-    return grown
+    return grown, box
 
 
 def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover - compiled

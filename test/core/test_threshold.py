@@ -194,6 +194,19 @@ def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_window
         assert state[pixel].tolist() == expected, pixel
 
 
+@pytest.mark.parametrize('moving', [0, 1, 5, 60])
+def test_the_masks_box_is_the_moving_masks_bounding_box(moving: int) -> None:
+    rng = np.random.default_rng(moving)
+    h, w = 13, 17
+    state = np.zeros((h * w, 4), np.int32)
+    state[rng.choice(h * w, 40, replace=False), 3] = 1  # one event: not moving
+    state[rng.choice(h * w, moving, replace=False), 3] = 2 | 4
+    grown, box = threshold_cpu.dilated_masks(state, h, w, 2)
+    rows, cols = np.flatnonzero((grown >> 15).any(1)), np.flatnonzero((grown >> 15).any(0))
+    expected = [rows[0], rows[-1] + 1, cols[0], cols[-1] + 1] if rows.size else [0, 0, 0, 0]
+    assert box.tolist() == expected
+
+
 @pytest.mark.parametrize('step', [1, 2, 3])
 def test_the_box_tables_list_the_boxs_moving_and_event_pixels_in_row_order(step: int) -> None:
     rng = np.random.default_rng(9)
