@@ -32,6 +32,7 @@ from bench_ratio import FRAMES, exposure, set_threads
 from common import add_model_arguments, machine_info
 
 import deblursr_core.deblurrer as deblurrer_module
+from deblursr_core import threshold as threshold_module
 from deblursr_core import threshold_cpu, voxel
 from deblursr_core.network import head, layout_cpu, subpixel, unet
 
@@ -41,7 +42,7 @@ STAGES = [
     ('events binned by band of rows (bin_events)', deblurrer_module, 'bin_events'),
     ('threshold scaling of the event tensor', deblurrer_module, 'scale_event_tensor'),
     ('ON/OFF threshold estimate', deblurrer_module, 'estimate_thresholds'),
-    ('  the events as contiguous arrays (event_arrays)', threshold_cpu, 'event_arrays'),
+    ('  the events as contiguous arrays (event_fields)', threshold_module, 'event_fields'),
     ('  pass 1 over the events (pixel_pass)', threshold_cpu, 'pixel_pass'),
     ("  the moving box's tables (box_tables)", threshold_cpu, 'box_tables'),
     ('  pass 2 over the events (reference_stack)', threshold_cpu, 'reference_stack'),

@@ -18,25 +18,11 @@ from numpy.typing import NDArray
 
 from deblursr_core.compiled import numba, row_bands, run_parallel
 from deblursr_core.events import time_index
+from deblursr_core.events_scan import event_fields
 
 __all__ = ['AVAILABLE', 'edi_frames']
 
 AVAILABLE = numba is not None
-
-
-def _events_kernel(t, x, y, p, width, t0, scale):  # pragma: no cover - compiled
-    """The events' fields as the pass reads them: the flat pixel, the time in exposures since t0
-    (float64, as the pass computed it) and the polarity, each contiguous (the packed 13-byte
-    records' fields are unaligned and strided: the pass ran 1.5x slower on them)."""
-    n = x.size
-    pixel = np.empty(n, np.int64)
-    now = np.empty(n, np.float64)
-    polarity = np.empty(n, np.int8)
-    for i in range(n):
-        pixel[i] = np.int64(y[i]) * width + np.int64(x[i])
-        now[i] = float(t[i] - t0) * scale
-        polarity[i] = p[i]
-    return pixel, now, polarity
 
 
 def _advance_kernel(pixel, now, p, lo, hi, up, down, state, levels):  # pragma: no cover
@@ -101,7 +87,6 @@ def _frames_kernel(pixel, now, p, frame, c, snap, order, first, last, out):  # p
 
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
-    _events = _jit(_events_kernel)
     _advance = _jit(_advance_kernel)
     _kernel = _jit(_frames_kernel)
 
@@ -124,9 +109,7 @@ def edi_frames(
     snap = np.array([time_index(t, int(v), 'right') for v in timestamps[order]], np.int64)
     h, w = frame.shape
     out = np.empty((timestamps.size, h, w), np.float32)
-    pixel, now, p = _events(
-        t, window['x'], window['y'], window['p'], np.int64(w), int(t0), 1.0 / float(t1 - t0)
-    )
+    pixel, now, p = event_fields(window, w, t0, t1, np.float64)  # float64: EDI's own times
     args = (pixel, now, p, np.ascontiguousarray(frame, np.float32), float(c), snap,
             order.astype(np.int64))  # fmt: skip
     bands = row_bands(h, threads)

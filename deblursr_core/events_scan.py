@@ -1,8 +1,9 @@
-"""One compiled pass (numba) over an event array for what ``validate_events`` checks: is it
-time-sorted, are the polarities +1 / -1, how far do x and y reach.
+"""Compiled passes (numba) over an event array: what ``validate_events`` checks (is it
+time-sorted, are the polarities +1 / -1, how far do x and y reach), and the fields as the
+per-event passes read them (``event_fields``).
 
-The numpy checks take five passes over the packed 15-byte records (a sortedness compare, two
-polarity compares, two maxima), each with its temporary array; at 10 M events they cost more than
+The numpy checks take five passes over the packed records (a sortedness compare, two polarity
+compares, two maxima), each with its temporary array; at 10 M events they cost more than
 voxelizing them. Without numba ``validate_events`` keeps the numpy checks.
 """
 
@@ -16,7 +17,7 @@ try:
 except ImportError:  # numba is a requirement; without it validate_events uses numpy
     numba = None
 
-__all__ = ['AVAILABLE', 'scan_events']
+__all__ = ['AVAILABLE', 'event_fields', 'scan_events']
 
 AVAILABLE = numba is not None
 
@@ -36,7 +37,15 @@ def _scan_kernel(t, x, y, p):
     return is_sorted, good_p, top_x, top_y
 
 
+def _fields_kernel(t, x, y, p, width, t0, scale, pixel, time, polarity):  # pragma: no cover
+    for i in range(x.size):
+        pixel[i] = np.int32(y[i]) * np.int32(width) + np.int32(x[i])
+        time[i] = (t[i] - t0) * scale  # in float64, stored in ``time``'s type
+        polarity[i] = p[i]
+
+
 _kernel = numba.njit(cache=True, nogil=True)(_scan_kernel) if AVAILABLE else None
+_fields = numba.njit(cache=True, nogil=True)(_fields_kernel) if AVAILABLE else None
 
 
 def scan_events(events: NDArray) -> tuple[bool, bool, int, int]:
@@ -44,3 +53,21 @@ def scan_events(events: NDArray) -> tuple[bool, bool, int, int]:
     array."""
     is_sorted, good_p, top_x, top_y = _kernel(events['t'], events['x'], events['y'], events['p'])
     return bool(is_sorted), bool(good_p), int(top_x), int(top_y)
+
+
+def event_fields(
+    events: NDArray, width: int, t0: int, t1: int, time_dtype: type = np.float32
+) -> tuple[NDArray[np.int32], NDArray, NDArray[np.int8]]:
+    """(flat pixel y * width + x, time in exposures (t - t0) / (t1 - t0) as ``time_dtype``,
+    polarity), each contiguous, for the compiled passes that visit every event: the packed
+    records' fields are unaligned and strided, and the threshold estimate's two passes and
+    EDI's latent pass ran 1.5-2x slower on them. Needs numba."""
+    n = len(events)
+    pixel = np.empty(n, np.int32)
+    time = np.empty(n, time_dtype)
+    polarity = np.empty(n, np.int8)
+    _fields(
+        events['t'], events['x'], events['y'], events['p'], np.int64(width), np.int64(t0),
+        1.0 / float(t1 - t0), pixel, time, polarity,
+    )  # fmt: skip
+    return pixel, time, polarity

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from deblursr_core import threshold_cpu as kernels
 from deblursr_core.errors import InputError
+from deblursr_core.events_scan import event_fields
 from deblursr_core.vector_math import log_in_place
 
 __all__ = [
@@ -141,9 +142,7 @@ class _Problem:
         h, w = frame.shape
         t = window['t']
         snap, win_lo, win_hi = kernels.reference_indices(t, references)
-        pixel, share, p = kernels.event_arrays(
-            t, window['x'], window['y'], window['p'], w, t0, 1.0 / float(t1 - t0)
-        )
+        pixel, share, p = event_fields(window, w, t0, t1)
         state = kernels.pixel_pass(pixel, p, h * w, win_lo, win_hi)
         grown, moving = kernels.dilated_masks(state, h, w, MASK_MARGIN)
         self.weights = gaussian_weights(smoothing, truncate).astype(np.float32)

@@ -4,8 +4,9 @@ Everything is per pixel or per event, float32 where the values allow it, and wri
 the inner loops vectorize: views rather than offset indices (numba checks ``a[i + r]`` for a
 negative index, which stops LLVM from vectorizing: 10x slower), contiguous rows, no BLAS (its
 threads spin after each call, beside numba's and torch's). The events are visited in time
-order, twice, as contiguous arrays (``event_arrays``): pass 1 (``pixel_pass``) finds each pixel's level range, count and reference
-windows; pass 2 (``level_pass``) fills the level histogram. ``test/core/test_threshold.py``
+order, twice, as contiguous arrays (``events_scan.event_fields``): pass 1 (``pixel_pass``)
+finds each pixel's level range, count and reference windows; pass 2 (``level_pass``) fills the
+level histogram. ``test/core/test_threshold.py``
 checks the kernels against numpy and scipy.
 """
 
@@ -25,7 +26,6 @@ __all__ = [
     'dilated_masks',
     'eigenvectors',
     'energy',
-    'event_arrays',
     'gradients_at',
     'log_level_sums',
     'pixel_pass',
@@ -213,22 +213,6 @@ def _eigenvectors_kernel(gram):  # pragma: no cover - compiled
     for q in range(n):
         out[:, q] = v[:, order[q]]
     return out
-
-
-def _event_arrays_kernel(t, x, y, p, width, t0, scale):  # pragma: no cover - compiled
-    """The events' fields as the passes read them: the flat pixel (int32), the time in
-    exposures since t0 (float32) and the polarity, each contiguous. The event records are
-    packed (13 bytes: every field unaligned, strided); converted once here, both passes run
-    about 2x faster than on the records' fields."""
-    n = x.size
-    pixel = np.empty(n, np.int32)
-    share = np.empty(n, np.float32)
-    polarity = np.empty(n, np.int8)
-    for i in range(n):
-        pixel[i] = np.int32(y[i]) * np.int32(width) + np.int32(x[i])
-        share[i] = np.float32((t[i] - t0) * scale)
-        polarity[i] = p[i]
-    return pixel, share, polarity
 
 
 def _pixel_pass_kernel(pixel, p, size, win_lo, win_hi):  # pragma: no cover - compiled
@@ -537,7 +521,6 @@ if AVAILABLE:
     reference_indices = _jit(_reference_indices_kernel)
     count_positive = _jit(_count_positive_kernel)
     eigenvectors = _jit(_eigenvectors_kernel)
-    event_arrays = _jit(_event_arrays_kernel)
     pixel_pass = _jit(_pixel_pass_kernel)
     polarity_keep = _jit(polarity_keep)
     dilated_masks = _fast(_masks_kernel)

@@ -10,19 +10,20 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ['linear_last', 'matmul_last']
+__all__ = ['linear_last', 'matmul_last', 'mkldnn_has']
 
 
-def _fused_available() -> bool:
+def mkldnn_has(*ops: str) -> bool:
+    """Whether this torch build has oneDNN and its fused inference ops ``ops``
+    (``torch.ops.mkldnn``)."""
     try:
-        return torch.backends.mkldnn.is_available() and hasattr(
-            torch.ops.mkldnn, '_linear_pointwise'
-        )
+        mkldnn = torch.ops.mkldnn
+        return torch.backends.mkldnn.is_available() and all(hasattr(mkldnn, op) for op in ops)
     except (AttributeError, RuntimeError):
         return False
 
 
-_FUSED = _fused_available()
+_FUSED = mkldnn_has('_linear_pointwise')
 
 
 def linear_last(

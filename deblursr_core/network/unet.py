@@ -13,23 +13,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from deblursr_core.network import layout_cpu
-from deblursr_core.network.linear import matmul_last
+from deblursr_core.network.linear import matmul_last, mkldnn_has
 
 __all__ = ['ResidualBlock', 'UNet', 'conv_relu']
 
 
-def _fused_available() -> bool:
-    try:
-        ops = torch.ops.mkldnn
-        return torch.backends.mkldnn.is_available() and all(
-            hasattr(ops, name)
-            for name in ('_convolution_pointwise', '_convolution_transpose_pointwise')
-        )
-    except (AttributeError, RuntimeError):
-        return False
-
-
-_FUSED = _fused_available()
+_FUSED = mkldnn_has('_convolution_pointwise', '_convolution_transpose_pointwise')
 
 
 def conv_relu(conv: nn.Conv2d | nn.ConvTranspose2d, x: torch.Tensor) -> torch.Tensor:

@@ -128,3 +128,22 @@ def test_time_index_is_searchsorted_on_the_strided_field(times: list[int], value
         assert time_index(t, value, side) == int(np.searchsorted(t, value, side))
     with pytest.raises(ValueError, match="side must be 'left' or 'right'"):
         time_index(t, value, 'middle')
+
+
+@pytest.mark.skipif(not events_scan.AVAILABLE, reason='numba is not installed')
+@pytest.mark.parametrize('time_dtype', [np.float32, np.float64])
+def test_the_event_fields_are_the_records_fields(time_dtype) -> None:
+    # the compiled passes read these instead of the packed records: pixel, time share, polarity
+    rng = np.random.default_rng(5)
+    n, h, w, t0, t1 = 500, 260, 346, 10_000, 50_010_000
+    events = make_events(
+        np.sort(rng.integers(t0, t1 + 1, n)), rng.integers(0, w, n), rng.integers(0, h, n),
+        rng.choice([-1, 1], n),
+    )  # fmt: skip
+    pixel, time, p = events_scan.event_fields(events, w, t0, t1, time_dtype)
+    assert pixel.dtype == np.int32 and time.dtype == time_dtype and p.dtype == np.int8
+    np.testing.assert_array_equal(pixel, events['y'].astype(np.int64) * w + events['x'])
+    expected = ((events['t'] - t0) * (1.0 / (t1 - t0))).astype(time_dtype)
+    np.testing.assert_array_equal(time, expected)
+    np.testing.assert_array_equal(p, events['p'])
+    assert time[0] >= 0 and time[-1] <= 1

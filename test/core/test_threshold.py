@@ -150,25 +150,6 @@ def test_the_on_count_is_numpys() -> None:
     assert threshold_cpu.count_positive(events['p']) == np.count_nonzero(p > 0)
 
 
-def test_the_event_arrays_are_the_records_fields() -> None:
-    # the passes read these instead of the packed records: the same pixel, time share, polarity
-    rng = np.random.default_rng(5)
-    n, h, w, t0, t1 = 500, 260, 346, 10_000, 50_010_000
-    events = make_events(
-        np.sort(rng.integers(t0, t1 + 1, n)), rng.integers(0, w, n), rng.integers(0, h, n),
-        rng.choice([-1, 1], n),
-    )  # fmt: skip
-    scale = 1.0 / (t1 - t0)
-    pixel, share, p = threshold_cpu.event_arrays(
-        events['t'], events['x'], events['y'], events['p'], w, t0, scale
-    )
-    assert pixel.dtype == np.int32 and share.dtype == np.float32 and p.dtype == np.int8
-    np.testing.assert_array_equal(pixel, events['y'].astype(np.int64) * w + events['x'])
-    np.testing.assert_array_equal(share, ((events['t'] - t0) * scale).astype(np.float32))
-    np.testing.assert_array_equal(p, events['p'])
-    assert share[0] >= 0 and share[-1] <= 1
-
-
 @pytest.mark.skipif(not threshold_cpu.AVAILABLE, reason='needs numba')
 def test_the_pixel_pass_equals_numpy_per_pixel_with_overlapping_and_empty_windows() -> None:
     # windows from tied timestamps share events; a window of no events is (0, 0)
