@@ -19,11 +19,13 @@ of exp(c n) and a multiply-add per level, not an exp per event. All of it on the
 bounding box; the kernels are in ``threshold_cpu.py``.
 
 The search is EDI's: a grid in log c, then golden-section steps between the best value's
-neighbours (phi interpolated, cubic in log c, between the grid's values). The models' estimate
-(``estimate_thresholds``: a wider Gaussian for a real sensor's noise) sums its energy over a
-quarter of the moving pixels, cuts its Gaussian shorter and searches with one basis image and
-one golden-section step fewer (``SENSOR_ENERGY_STEP``, ``SENSOR_TRUNCATE``, ``SENSOR_RANK``,
-``SENSOR_REFINEMENTS``): about 0.6x the time, the same accuracy on a validation grid.
+neighbours (phi interpolated, cubic in log c, between the grid's values); the grid's
+energies, which only choose that bracket, sum over the moving pixels of every ``SCREEN``-th
+row. The models' estimate (``estimate_thresholds``: a wider Gaussian for a real sensor's noise)
+sums its energy over a quarter of the moving pixels, cuts its Gaussian shorter and searches
+with one basis image and one golden-section step fewer (``SENSOR_ENERGY_STEP``,
+``SENSOR_TRUNCATE``, ``SENSOR_RANK``, ``SENSOR_REFINEMENTS``): about 0.6x the time, the same
+accuracy on a validation grid.
 
 Agreement with the exact energy search, measured on simulated exposures (thresholds 0.1-0.5,
 ON != OFF): the same c within 1-2 % in the median; they part by up to about 25 % where a dark
@@ -46,9 +48,11 @@ from deblursr_core.vector_math import log_in_place
 
 __all__ = [
     'C_RANGE',
+    'SCREEN',
     'SENSOR_ENERGY_STEP',
     'SENSOR_RANK',
     'SENSOR_REFINEMENTS',
+    'SENSOR_SCREEN',
     'SENSOR_SMOOTHING',
     'SENSOR_TRUNCATE',
     'TRUNCATE',
@@ -104,6 +108,16 @@ SENSOR_ENERGY_STEP = 2
 # 0.201 against 0.197, the models' PSNR given the estimate 28.530 against 28.515 dB (`fast`) and
 # 29.559 against 29.539 (`default`), for 6 % of the estimate's time (its 13 filtered images).
 SENSOR_TRUNCATE = 2.0
+# The grid's energies only choose the bracket of the golden-section search: summed over the
+# moving pixels on every SCREEN-th row (of the lattice's) they chose the same bracket as over all
+# of them. EDI's estimate on the 33 validation exposures of its agreement figures: the same c
+# (median |log ratio| to the exact search 0.0131, p90 0.144), 0.88x of its time; the models' on
+# the 66 of the validation grid: rms log error 0.2013 against 0.2012, `fast` and `default` the
+# same PSNR given it (28.530, 29.559 dB), 0.96x. Below SCREEN_MIN_PIXELS screened pixels the
+# grid takes them all.
+SCREEN = 4
+SENSOR_SCREEN = 4
+SCREEN_MIN_PIXELS = 500
 MAX_REFERENCES = 15  # one bit each in the kernels' 16-bit masks, one for the moving mask
 # c_off / c_on from the event counts: ratios within this factor of 1 are read as 1 (scenes that
 # darken or brighten during an exposure tilt the counts by up to about 1.4 on symmetric sensors:
@@ -138,6 +152,7 @@ class _Problem:
         smoothing: float = SMOOTHING,
         step: int = 1,
         truncate: float = 4.0,
+        screen: int = 1,
     ):
         h, w = frame.shape
         t = window['t']
@@ -155,9 +170,9 @@ class _Problem:
         x0, x1 = max(int(moving[2]) - reach, 0), min(int(moving[3]) + reach, w)
         self.shape = (int(y1 - y0), int(x1 - x0))
         box = np.array([y0, y1, x0, x1], np.int64)
-        tables = kernels.box_tables(state, grown, frame, box, LOG_EPS, step)
+        tables = kernels.box_tables(state, grown, frame, box, LOG_EPS, step, screen)
         self.padded, self.bits, self.local, pixel_of, self.beta, self.top, start = tables[:7]
-        self.offset, cursor = tables[7:]
+        self.offset, cursor, self.screened = tables[7:]
         # vector_math's log: numpy's float32 log is vectorized only with AVX-512 (0.45 ms here)
         log_frame = frame[y0:y1, x0:x1] + np.float32(LOG_EPS)
         flat = log_frame.reshape(-1)
@@ -186,8 +201,15 @@ class _Problem:
         kernels.gradients_at(stack, self.weights, self.padded, basis)
         return weights, basis
 
-    def energy(self, c: float, phi: NDArray[np.float64], basis: NDArray[np.float32]) -> float:
-        return float(kernels.energy(self.ax, self.ay, basis, phi, self.dx, self.dy, self.bits, c))
+    def energy(
+        self, c: float, phi: NDArray[np.float64], basis: NDArray[np.float32], screened=False
+    ) -> float:
+        """The first-order energy at c over the moving pixels; with ``screened`` over those on
+        the screened rows only (``box_tables``)."""
+        count = self.screened if screened else self.padded.size
+        return float(
+            kernels.energy(self.ax, self.ay, basis, phi, self.dx, self.dy, self.bits, c, count)
+        )
 
 
 def _lagrange(grid: NDArray[np.float64], u: float, points: int) -> tuple[int, NDArray]:
@@ -218,6 +240,7 @@ def estimate_contrast_threshold(
     energy_step: int = 1,
     truncate: float = TRUNCATE,
     rank: int = RANK,
+    screen: int = SCREEN,
 ) -> float:
     """The contrast threshold c (log units) that minimizes EDI's energy for this exposure.
 
@@ -228,9 +251,10 @@ def estimate_contrast_threshold(
     (EDI's; ``SENSOR_SMOOTHING`` for a real sensor's noise) cut at ``truncate`` sigmas, its
     sums over the moving pixels on every ``energy_step``-th row and column
     (``SENSOR_TRUNCATE`` and ``SENSOR_ENERGY_STEP`` with the sensor's sigma), U_c of ``rank``
-    basis images. Where nothing moves every c gives the blurry frame: then the geometric mean of
-    ``c_range``. Without numba: the exact energy search
-    (``edi.energy_threshold``, about 100x slower)."""
+    basis images, the grid's energies over the moving pixels on every ``screen``-th of those
+    rows (``SCREEN``; the golden-section steps over all of them). Where nothing moves every c
+    gives the blurry frame: then the geometric mean of ``c_range``. Without numba: the exact
+    energy search (``edi.energy_threshold``, about 100x slower)."""
     low, high = c_range
     if not 0 < low < high:
         raise InputError(f'c_range must be (low, high) with 0 < low < high, got {c_range!r}')
@@ -254,6 +278,8 @@ def estimate_contrast_threshold(
         raise InputError(f'energy_step must be an integer >= 1, got {energy_step!r}')
     if not truncate > 0:
         raise InputError(f'truncate must be a positive number of sigmas, got {truncate!r}')
+    if not (isinstance(screen, int) and screen >= 1):
+        raise InputError(f'screen must be an integer >= 1, got {screen!r}')
     problem = _Problem(
         np.ascontiguousarray(frame, np.float32),
         window,
@@ -263,14 +289,21 @@ def estimate_contrast_threshold(
         smoothing,
         energy_step,
         truncate,
+        screen,
     )
     if problem.padded.size == 0:
         return neutral
     grid = np.linspace(np.log(low), np.log(high), candidates)
     phis, basis = problem.basis(np.exp(grid), rank)
-    grid_energy = [problem.energy(float(np.exp(u)), phis[i], basis) for i, u in enumerate(grid)]
-
-    seen: dict[float, float] = dict(zip(grid.tolist(), grid_energy, strict=True))
+    # the grid only picks the bracket: on the screened rows where they hold enough pixels, and
+    # then its energies (another sum) are not among the points of the final parabola
+    screened = problem.screened >= SCREEN_MIN_PIXELS and problem.screened < problem.padded.size
+    grid_energy = [
+        problem.energy(float(np.exp(u)), phis[i], basis, screened) for i, u in enumerate(grid)
+    ]
+    seen: dict[float, float] = {}
+    if not screened:
+        seen.update(zip(grid.tolist(), grid_energy, strict=True))
 
     def energy(u: float) -> float:
         first, weights = _lagrange(grid, u, INTERPOLATION_POINTS)
@@ -341,6 +374,7 @@ def estimate_thresholds(
     truncate: float = SENSOR_TRUNCATE,
     rank: int = SENSOR_RANK,
     refinements: int = SENSOR_REFINEMENTS,
+    screen: int = SENSOR_SCREEN,
     **search: Any,
 ) -> tuple[float, float]:
     """(c_on, c_off) for this exposure: their ratio from the event counts (``polarity_ratio``),
@@ -359,6 +393,7 @@ def estimate_thresholds(
         truncate=truncate,
         rank=rank,
         refinements=refinements,
+        screen=screen,
         **search,
     )
     if ratio > 1.0:  # ON thinned: c is c_off

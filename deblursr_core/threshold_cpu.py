@@ -288,13 +288,16 @@ def _masks_kernel(state, height, width, margin):  # pragma: no cover - compiled
     return grown, box
 
 
-def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover - compiled
+def _box_tables_kernel(state, grown, frame, box, eps, step, screen):  # pragma: no cover
     """Inside the box (y0, y1, x0, x1): the moving pixels on the frame's lattice of every
     ``step``-th row and column (flat indices in the box padded by one pixel) and their window
-    bits; the pixels with events (box-flat and frame-flat indices),
+    bits, those on every ``screen``-th row of the lattice first (``screened``: how many; the
+    search's grid sums its energy over them), each part in row order; the pixels with events
+    (box-flat and frame-flat indices),
     their beta = B / (B + eps), top level, histogram slots (``offset``) and the slot of level
     0; the frame-wide ``cursor`` (that slot; -1 outside the box). One pass over the box into
-    arrays of its size, returned as their filled heads (a counting pass first cost 0.15 ms)."""
+    arrays of its size, returned as their filled heads (a counting pass first cost 0.15 ms),
+    then ``screened``."""
     h, w = frame.shape
     y0, y1, x0, x1 = box[0], box[1], box[2], box[3]
     bw = x1 - x0
@@ -312,15 +315,21 @@ def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover
     first_column = x0 + (step - x0 % step) % step  # the lattice's first column in the box
     e = np.float32(eps)
     i = 0
-    k = 0
-    for yy in range(y0, y1):
-        if yy % step == 0:
+    screened = 0
+    for part in range(2):  # the screened rows, then the others
+        for yy in range(y0 + (step - y0 % step) % step, y1, step):
+            if (((yy // step) % screen) == 0) != (part == 0):
+                continue
             flags = grown[yy]
             for xx in range(first_column, x1, step):
                 if flags[xx] >> 15:
                     bits[i] = flags[xx] & np.uint16(0x7FFF)
                     padded[i] = (yy - y0 + 1) * (bw + 2) + (xx - x0 + 1)
                     i += 1
+        if part == 0:
+            screened = i
+    k = 0
+    for yy in range(y0, y1):
         row = frame[yy]
         for xx in range(x0, x1):
             pixel = yy * w + xx
@@ -336,7 +345,7 @@ def _box_tables_kernel(state, grown, frame, box, eps, step):  # pragma: no cover
                 k += 1
     return (
         padded[:i], bits[:i], local[:k], pixel_of[:k], beta[:k], top[:k], start[:k],
-        offset[: k + 1], cursor,
+        offset[: k + 1], cursor, screened,
     )  # fmt: skip
 
 
@@ -466,14 +475,16 @@ def _project_kernel(values, weights, local, shape):  # pragma: no cover - compil
     return stack
 
 
-def _energy_kernel(ax, ay, basis, phi, dx, dy, bits, c):  # pragma: no cover - compiled
-    """The energy on the moving pixels: per reference r, the gradient magnitude |A - U_c + c D_r|
-    (U_c = sum_q phi_q basis_q) off events (bit r of ``bits`` clear) over the square root of all
-    of it, averaged over r. float32 sums (vectorized; they agree with float64 ones to about
-    1e-7). One thread: split over two, the references measured no faster."""
-    refs, m = dx.shape
-    bx = ax.copy()
-    by = ay.copy()
+def _energy_kernel(ax, ay, basis, phi, dx, dy, bits, c, count):  # pragma: no cover - compiled
+    """The energy on the first ``count`` moving pixels: per reference r, the gradient magnitude
+    |A - U_c + c D_r| (U_c = sum_q phi_q basis_q) off events (bit r of ``bits`` clear) over the
+    square root of all of it, averaged over r. float32 sums (vectorized; they agree with
+    float64 ones to about 1e-7). One thread: split over two, the references measured no
+    faster."""
+    refs = dx.shape[0]
+    m = count
+    bx = ax[:m].copy()
+    by = ay[:m].copy()
     for q in range(phi.size):
         wq = np.float32(phi[q])
         ux = basis[0, q]

@@ -188,8 +188,10 @@ def test_the_masks_box_is_the_moving_masks_bounding_box(moving: int) -> None:
     assert box.tolist() == expected
 
 
-@pytest.mark.parametrize('step', [1, 2, 3])
-def test_the_box_tables_list_the_boxs_moving_and_event_pixels_in_row_order(step: int) -> None:
+@pytest.mark.parametrize(('step', 'screen'), [(1, 1), (2, 1), (3, 1), (1, 4), (2, 3)])
+def test_the_box_tables_list_the_boxs_moving_and_event_pixels_in_row_order(
+    step: int, screen: int
+) -> None:
     rng = np.random.default_rng(9)
     h, w, n = 11, 13, 300
     x, y = rng.integers(0, w, n), rng.integers(0, h, n)
@@ -201,12 +203,19 @@ def test_the_box_tables_list_the_boxs_moving_and_event_pixels_in_row_order(step:
     grown = rng.integers(0, 1 << 16, (h, w)).astype(np.uint16)
     frame = rng.random((h, w), dtype=np.float32)
     y0, y1, x0, x1 = 2, 10, 1, 12
-    tables = threshold_cpu.box_tables(state, grown, frame, np.array([y0, y1, x0, x1]), 0.01, step)
-    padded, bits, local, pixel_of, beta, top, start, offset, cursor = tables
+    box = np.array([y0, y1, x0, x1])
+    tables = threshold_cpu.box_tables(state, grown, frame, box, 0.01, step, screen)
+    padded, bits, local, pixel_of, beta, top, start, offset, cursor, screened = tables
     ys, xs = np.mgrid[y0:y1, x0:x1]
     lattice = (ys % step == 0) & (xs % step == 0) & (grown[y0:y1, x0:x1] >> 15 == 1)
-    np.testing.assert_array_equal(padded, ((ys - y0 + 1) * (x1 - x0 + 2) + xs - x0 + 1)[lattice])
-    np.testing.assert_array_equal(bits, grown[y0:y1, x0:x1][lattice] & 0x7FFF)
+    chosen = (ys // step) % screen == 0  # the screened rows' pixels come first, in row order
+    padded_index = (ys - y0 + 1) * (x1 - x0 + 2) + xs - x0 + 1
+    order = np.r_[padded_index[lattice & chosen], padded_index[lattice & ~chosen]]
+    np.testing.assert_array_equal(padded, order)
+    assert screened == np.count_nonzero(lattice & chosen)
+    flags = grown[y0:y1, x0:x1]
+    expected_bits = np.r_[flags[lattice & chosen], flags[lattice & ~chosen]] & 0x7FFF
+    np.testing.assert_array_equal(bits, expected_bits)
     fired = (state[:, 3] & 3 > 0).reshape(h, w)[y0:y1, x0:x1]
     np.testing.assert_array_equal(local, np.flatnonzero(fired))
     np.testing.assert_array_equal(pixel_of, (ys * w + xs)[fired])
@@ -243,10 +252,12 @@ def test_the_level_histogram_gives_the_exact_exposure_mean_of_exp_cs() -> None:
         np.testing.assert_allclose(log_m[i], exact, rtol=1e-5, atol=1e-5)
 
 
-def _first_order_energy(frame, window, t0, t1, c, references, step=1, sigma=SMOOTHING) -> float:
+def _first_order_energy(
+    frame, window, t0, t1, c, references, step=1, sigma=SMOOTHING, screen=1
+) -> float:
     """The reference: edi_energy's formula on log(B + eps) + beta (c S_r - log m_c), float64,
     with scipy's filter and numpy's gradient on the whole frame, summed over the pixels on every
-    ``step``-th row and column."""
+    ``step``-th row and column (of those rows every ``screen``-th only)."""
     h, w = frame.shape
     integrals = EventIntegrals.from_events(window, t0, t1, h, w)
     times, active, moving = reference_windows(integrals.events, references, h, w)
@@ -257,7 +268,7 @@ def _first_order_energy(frame, window, t0, t1, c, references, step=1, sigma=SMOO
     logs = gaussian_filter(np.log(frame + LOG_EPS) + beta * z, (0, sigma, sigma))
     _, gy, gx = np.gradient(logs)
     lattice = np.zeros((h, w), bool)
-    lattice[::step, ::step] = True
+    lattice[:: step * screen, ::step] = True
     edges = np.hypot(gx, gy) * (moving & lattice)
     off = (edges * ~active).sum(axis=(1, 2))
     return float((off / np.sqrt(edges.sum(axis=(1, 2)))).mean())
@@ -286,6 +297,39 @@ def test_the_energy_on_a_lattice_sums_over_its_pixels_only(step: int) -> None:
     for i in (1, 4):
         expected = _first_order_energy(frame, window, t0, t1, cs[i], 8, step, sigma)
         assert problem.energy(float(cs[i]), phis[i], basis) == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize(('step', 'screen'), [(1, 4), (2, 4), (1, 3)])
+def test_the_screened_energy_sums_over_the_screened_rows_only(step: int, screen: int) -> None:
+    frame, window, t0, t1 = _sample(0.3, 0.3, 0)
+    sigma = threshold.SENSOR_SMOOTHING
+    problem = threshold._Problem(frame, window, t0, t1, 8, sigma, step, screen=screen)
+    lattice = threshold._Problem(frame, window, t0, t1, 8, sigma, step)
+    assert 0 < problem.screened < problem.padded.size / screen * 1.5
+    np.testing.assert_array_equal(np.sort(problem.padded), lattice.padded)  # only the order
+    cs = np.exp(np.linspace(np.log(0.05), 0.0, 6))
+    phis, basis = problem.basis(cs, rank=cs.size)
+    for i in (1, 4):
+        every = _first_order_energy(frame, window, t0, t1, cs[i], 8, step, sigma)
+        assert problem.energy(float(cs[i]), phis[i], basis) == pytest.approx(every, rel=1e-4)
+        screened = _first_order_energy(frame, window, t0, t1, cs[i], 8, step, sigma, screen)
+        assert problem.energy(float(cs[i]), phis[i], basis, screened=True) == pytest.approx(
+            screened, rel=1e-4
+        )
+
+
+@pytest.mark.parametrize(('c_pos', 'c_neg'), [(0.1, 0.1), (0.35, 0.35), (0.15, 0.3)])
+def test_screening_the_grid_leaves_the_estimate_where_it_was(c_pos: float, c_neg: float):
+    # the grid's energies on every 4th row only choose the bracket; the steps take every pixel
+    for index in (0, 1):
+        frame, window, t0, t1 = _sample(c_pos, c_neg, index)
+        problem = threshold._Problem(
+            frame, window, t0, t1, 8, truncate=threshold.TRUNCATE, screen=4
+        )
+        assert problem.screened >= threshold.SCREEN_MIN_PIXELS  # the grid is screened here
+        every = estimate_contrast_threshold(frame, window, t0, t1, screen=1)
+        screened = estimate_contrast_threshold(frame, window, t0, t1, screen=4)
+        assert screened == pytest.approx(every, rel=0.01), index
 
 
 @pytest.mark.parametrize(
@@ -339,6 +383,9 @@ def test_the_estimate_rejects_bad_search_settings() -> None:
             estimate_contrast_threshold(frame, window, t0, t1, energy_step=step)
     with pytest.raises(InputError, match='truncate'):
         estimate_contrast_threshold(frame, window, t0, t1, truncate=0.0)
+    for screen in (0, 2.0):
+        with pytest.raises(InputError, match='screen must be an integer >= 1'):
+            estimate_contrast_threshold(frame, window, t0, t1, screen=screen)
     frame = np.zeros((4, 4), np.float32)
     empty = make_events([], [], [], [])
     with pytest.raises(InputError, match=r'c_range must be \(low, high\) with 0 < low < high'):
