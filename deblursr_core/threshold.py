@@ -212,20 +212,6 @@ class _Problem:
         )
 
 
-def _lagrange(grid: NDArray[np.float64], u: float, points: int) -> tuple[int, NDArray]:
-    """(first node, weights): the ``points`` grid nodes around u and their Lagrange weights."""
-    points = min(points, grid.size)
-    right = int(np.searchsorted(grid, u))
-    first = min(max(right - points // 2, 0), grid.size - points)
-    nodes = grid[first : first + points]
-    weights = np.ones(points)
-    for i in range(points):
-        for j in range(points):
-            if i != j:
-                weights[i] *= (u - nodes[j]) / (nodes[i] - nodes[j])
-    return first, weights
-
-
 def estimate_contrast_threshold(
     frame: NDArray[np.float32],
     window: NDArray,
@@ -306,8 +292,7 @@ def estimate_contrast_threshold(
         seen.update(zip(grid.tolist(), grid_energy, strict=True))
 
     def energy(u: float) -> float:
-        first, weights = _lagrange(grid, u, INTERPOLATION_POINTS)
-        phi = (weights[:, None] * phis[first : first + weights.size]).sum(axis=0)  # no BLAS
+        phi = kernels.interpolate(grid, phis, u, INTERPOLATION_POINTS)
         seen[u] = problem.energy(float(np.exp(u)), phi, basis)
         return seen[u]
 

@@ -144,6 +144,24 @@ def test_the_eigenvectors_are_numpys_up_to_sign_by_descending_eigenvalue() -> No
     assert np.array_equal(threshold_cpu.eigenvectors(np.zeros((3, 3))), np.eye(3))
 
 
+@pytest.mark.parametrize('u', [-3.1, -2.0, -1.37, -0.2, 0.0, 0.4])
+def test_the_interpolation_is_exact_on_cubics_with_its_nodes_around_u(u: float) -> None:
+    grid = np.linspace(np.log(0.05), 0.0, 8)
+    rng = np.random.default_rng(2)
+    coefficients = rng.normal(size=(4, 3))  # three cubics in log c, one per column
+    values = np.stack([np.polyval(coefficients[:, q], grid) for q in range(3)], axis=1)
+    expected = [np.polyval(coefficients[:, q], u) for q in range(3)]
+    np.testing.assert_allclose(threshold_cpu.interpolate(grid, values, u, 4), expected, atol=1e-9)
+    # on a quintic, only the four nodes around u count: the cubic through them
+    quintic = grid**5
+    right = int(np.searchsorted(grid, u))
+    first = min(max(right - 2, 0), grid.size - 4)
+    nodes = grid[first : first + 4]
+    cubic = np.polyfit(nodes, nodes**5, 3)
+    got = threshold_cpu.interpolate(grid, quintic[:, None], u, 4)[0]
+    assert got == pytest.approx(np.polyval(cubic, u), abs=1e-9)
+
+
 def test_the_on_count_is_numpys() -> None:
     p = np.random.default_rng(4).choice(np.array([-1, 1], np.int8), 1001)
     events = make_events(np.arange(p.size), np.zeros(p.size, int), np.zeros(p.size, int), p)
