@@ -41,26 +41,119 @@ AVAILABLE = numba is not None
 def gradients_at(stack, weights, at, out):
     """np.gradient(gaussian_filter(image, sigma)) (scipy's 'reflect' mode) at the flat indices
     ``at`` of the padded image (H + 2, W + 2), for each image of a (C, H, W) float32 stack, into
-    out (2, C, M) (x, then y). The smoothing is OpenCV's separable filter (its 'reflect' border
-    is scipy's), written into the middle of an (H + 2, W + 2) buffer: 0.14 ms an image at
-    260 x 346 against 0.3 for numba's loops, which LLVM vectorizes less well; then a compiled
-    pass continues the buffer's rows and columns linearly and takes the differences, while the
-    buffer is still in cache (one buffer for every image: 10 % faster than one per image), along
-    the runs of consecutive indices in ``at`` (``_runs``: the moving pixels come in stretches of
-    rows, and a stretch's differences vectorize where a gather per index does not)."""
-    import cv2  # opencv-python-headless: a requirement
-
+    out (2, C, M) (x, then y). One compiled call for the stack (``_gradients``): each image
+    smoothed by the separable ``weights`` into the middle of one (H + 2, W + 2) buffer (the rows'
+    pass, then the columns', each a multiply-add of whole rows that LLVM vectorizes: 9 images at
+    260 x 346 in 0.55 ms against 0.59 for OpenCV's filter called per image), then its rows and
+    columns continued linearly and the differences taken while the buffer is in cache, along the
+    runs of consecutive indices in ``at`` (``_runs``: the moving pixels come in stretches of
+    rows, and a stretch's differences vectorize where a gather per index does not). Images
+    smaller than the Gaussian's radius take OpenCV's filter (its borders reflect repeatedly)."""
     channels, h, w = stack.shape
-    smooth = np.empty((h + 2, w + 2), np.float32)
-    kernel = np.ascontiguousarray(weights, dtype=np.float32)
+    taps = weights.size
     runs = _runs(at)
     if 4 * (runs.size - 1) > at.size:  # runs of under 4 on average (every 2nd column): a gather
         runs = runs[:0]
+    if min(h, w) < taps // 2:  # reflected more than once: OpenCV's filter, then the differences
+        import cv2  # opencv-python-headless: a requirement
+
+        smooth = np.empty((h + 2, w + 2), np.float32)
+        kernel = np.ascontiguousarray(weights, dtype=np.float32)
+        for c in range(channels):
+            cv2.sepFilter2D(
+                np.ascontiguousarray(stack[c], dtype=np.float32), cv2.CV_32F, kernel, kernel,
+                dst=smooth[1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
+            )  # fmt: skip
+            _border_gradients(smooth, at, runs, out[0, c], out[1, c])
+        return
+    _gradients(
+        np.ascontiguousarray(stack, dtype=np.float32),
+        np.ascontiguousarray(weights, dtype=np.float32),
+        at, runs, out,
+        np.empty((h + 2, w + 2), np.float32),  # the smoothed image, padded by one pixel
+        np.empty((h, w), np.float32),  # the rows' pass
+        np.empty(w + taps, np.float32),  # a row with its reflected ends
+    )  # fmt: skip
+
+
+def _reflected(i, n):  # pragma: no cover - compiled
+    """scipy.ndimage's 'reflect' index (d c b a | a b c d) for -n <= i < 2n (the general,
+    periodic one, with its division, cost the smoothing 20 %: ``gradients_at`` takes OpenCV's
+    filter for images that a reflection does not cover)."""
+    if i < 0:
+        i = -i - 1
+    if i >= n:
+        i = 2 * n - i - 1
+    return min(max(i, 0), n - 1)
+
+
+def _row_taps_kernel(weights, line, dst, w):  # pragma: no cover - compiled
+    """The rows' pass: dst[x] = sum_k weights[k] line[x + k] (``line``: the row with its
+    reflected ends); five taps (the estimates' Gaussians) in one pass, any other count a pass a
+    tap."""
+    if weights.size == 5:
+        w0, w1, w2, w3, w4 = weights[0], weights[1], weights[2], weights[3], weights[4]
+        a, b, c, d, e = (
+            line[0:w],
+            line[1 : w + 1],
+            line[2 : w + 2],
+            line[3 : w + 3],
+            line[4 : w + 4],
+        )
+        for x in range(w):
+            dst[x] = w0 * a[x] + w1 * b[x] + w2 * c[x] + w3 * d[x] + w4 * e[x]
+        return
+    w0 = weights[0]
+    for x in range(w):
+        dst[x] = w0 * line[x]
+    for k in range(1, weights.size):
+        src = line[k : k + w]
+        wk = weights[k]
+        for x in range(w):
+            dst[x] += wk * src[x]
+
+
+def _column_taps_kernel(weights, rows, y, dst):  # pragma: no cover - compiled
+    """The columns' pass for output row y: dst = sum_k weights[k] rows[y - r + k] (rows
+    reflected at the image's ends), as ``_row_taps``."""
+    h, w = rows.shape
+    r = weights.size // 2
+    if weights.size == 5:
+        w0, w1, w2, w3, w4 = weights[0], weights[1], weights[2], weights[3], weights[4]
+        a, b = rows[_reflected(y - 2, h)], rows[_reflected(y - 1, h)]
+        c, d, e = rows[_reflected(y, h)], rows[_reflected(y + 1, h)], rows[_reflected(y + 2, h)]
+        for x in range(w):
+            dst[x] = w0 * a[x] + w1 * b[x] + w2 * c[x] + w3 * d[x] + w4 * e[x]
+        return
+    first = rows[_reflected(y - r, h)]
+    w0 = weights[0]
+    for x in range(w):
+        dst[x] = w0 * first[x]
+    for k in range(1, weights.size):
+        src = rows[_reflected(y - r + k, h)]
+        wk = weights[k]
+        for x in range(w):
+            dst[x] += wk * src[x]
+
+
+def _gradients_kernel(stack, weights, at, runs, out, smooth, rows, line):  # pragma: no cover
+    """gradients_at's compiled part: per image the separable smoothing (scipy's 'reflect'
+    borders) into the middle of ``smooth``, then ``_border_gradients``."""
+    channels, h, w = stack.shape
+    r = weights.size // 2
     for c in range(channels):
-        cv2.sepFilter2D(
-            np.ascontiguousarray(stack[c], dtype=np.float32), cv2.CV_32F, kernel, kernel,
-            dst=smooth[1 : h + 1, 1 : w + 1], borderType=cv2.BORDER_REFLECT,
-        )  # fmt: skip
+        image = stack[c]
+        for y in range(h):
+            src = image[y]
+            middle = line[r : r + w]
+            for x in range(w):
+                middle[x] = src[x]
+            for i in range(r):
+                line[r - 1 - i] = src[_reflected(-1 - i, w)]
+                line[r + w + i] = src[_reflected(w + i, w)]
+            _row_taps(weights, line, rows[y], w)
+        for y in range(h):
+            _column_taps(weights, rows, y, smooth[y + 1][1 : w + 1])
         _border_gradients(smooth, at, runs, out[0, c], out[1, c])
 
 
@@ -548,6 +641,12 @@ if AVAILABLE:
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
     _runs = _jit(_runs_kernel)
     _border_gradients = _fast(_border_gradients_kernel)
+    # inlined into the rows' loops: a call per row cost about 20 % of the smoothing
+    _inline = numba.njit(cache=True, nogil=True, fastmath=True, inline='always')
+    _reflected = _inline(_reflected)
+    _row_taps = _inline(_row_taps_kernel)
+    _column_taps = _inline(_column_taps_kernel)
+    _gradients = _fast(_gradients_kernel)
     _search = _jit(_search_kernel)
     reference_indices = _jit(_reference_indices_kernel)
     count_positive = _jit(_count_positive_kernel)
