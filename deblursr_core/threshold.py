@@ -176,7 +176,7 @@ class _Problem:
         # vector_math's log: numpy's float32 log is vectorized only with AVX-512 (0.45 ms here)
         log_frame = frame[y0:y1, x0:x1] + np.float32(LOG_EPS)
         flat = log_frame.reshape(-1)
-        log_in_place(flat, np.empty_like(flat), np.empty(flat.size, np.int32))
+        log_in_place(flat)
         self.hist, stack = kernels.reference_stack(
             share, pixel, p, snap,
             (self.local, pixel_of, self.beta, start, self.offset, cursor), log_frame,

@@ -520,10 +520,8 @@ def _log_sums_kernel(hist, offset, cs):  # pragma: no cover - compiled
                 values = (a1, a2, a3, a4, a5, a6, a7)
                 for i in range(block - 1):
                     sums[first + 1 + i, k] = max(values[i], tiny)
-    scratch = np.empty(pixels, np.float32)
-    bits = np.empty(pixels, np.int32)
     for i in range(count):
-        log_in_place(sums[i], scratch, bits)
+        log_in_place(sums[i])
     return sums
 
 

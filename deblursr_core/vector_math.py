@@ -5,7 +5,7 @@ float32 exp, log and log1p are vectorized only with AVX-512 (about 3 and 5 ns a 
 CPU). These are Cephes' expf and logf (S. L. Moshier, Cephes Math Library: polynomial
 coefficients from ``expf.c`` and ``logf.c``), relative error about 1e-7, each as plain loops of
 arithmetic: the power of two and the exponent are made and read through an int32 view of float32
-scratch. ``test/core/test_vector_math.py`` checks them against numpy's float64 functions.
+memory. ``test/core/test_vector_math.py`` checks them against numpy's float64 functions.
 
 Compiled with ``inline='always'``: called inside a kernel, the loops are the caller's.
 """
@@ -57,41 +57,43 @@ def _exp_shifted(values, shift, out, bits):  # pragma: no cover - compiled
         out[x] *= scales[x]
 
 
-def _log_of_bits(bits, scratch):  # pragma: no cover - compiled
-    """The float32 values that ``bits`` (int32) holds, positive and normal, replaced by their
-    natural logs; ``scratch``: float32 of the same length."""
+def _log_of_mantissa(m, e):  # pragma: no cover - compiled
+    """log(m 2^e) for m in [1, 2): Cephes' logf after its range reduction."""
     q0, q1, q2, q3, q4, q5, q6, q7, q8 = _LOG_POLY
     one = np.float32(1.0)
     half = np.float32(0.5)
+    low = m < _SQRT_HALF + _SQRT_HALF  # m in [1, sqrt 2): keep, else halve it
+    m = m if low else m * half
+    e = e if low else e + one
+    f = m - one
+    z = f * f
+    y = (((((((q0 * f + q1) * f + q2) * f + q3) * f + q4) * f + q5) * f + q6) * f + q7) * f + q8
+    y = y * f * z + e * _LN2_LOW - half * z
+    return f + y + e * _LN2_HIGH
+
+
+def _log_in_place(values):  # pragma: no cover - compiled
+    """values = log(values) for positive normal float32 values (>= 1.2e-38), contiguous. One
+    pass: each value's exponent read and its mantissa set to [1, 2) through an int32 view of
+    the same memory, then the polynomial (0.6x the time of the pass a step through scratch that
+    ``log1p_in_place`` takes, which needs x beside u = 1 + x)."""
+    bits = values.view(np.int32)
+    for i in range(values.size):
+        word = bits[i]
+        bits[i] = (word & np.int32(0x007FFFFF)) | np.int32(0x3F800000)
+        values[i] = _log_of_mantissa(values[i], np.float32((word >> np.int32(23)) - np.int32(127)))
+
+
+def _log_of_bits(bits, scratch):  # pragma: no cover - compiled
+    """The float32 values that ``bits`` (int32) holds, positive and normal, replaced by their
+    natural logs; ``scratch``: float32 of the same length."""
     mantissa = bits.view(np.float32)
     for i in range(bits.size):
         word = bits[i]
         scratch[i] = np.float32((word >> np.int32(23)) - np.int32(127))  # the exponent
         bits[i] = (word & np.int32(0x007FFFFF)) | np.int32(0x3F800000)  # mantissa in [1, 2)
     for i in range(bits.size):
-        m = mantissa[i]
-        e = scratch[i]
-        low = m < _SQRT_HALF + _SQRT_HALF  # m in [1, sqrt 2): keep, else halve it
-        m = m if low else m * half
-        e = e if low else e + one
-        f = m - one
-        z = f * f
-        y = (
-            ((((((q0 * f + q1) * f + q2) * f + q3) * f + q4) * f + q5) * f + q6) * f + q7
-        ) * f + q8
-        y = y * f * z + e * _LN2_LOW - half * z
-        mantissa[i] = f + y + e * _LN2_HIGH
-
-
-def _log_in_place(values, scratch, bits):  # pragma: no cover - compiled
-    """values = log(values) for positive normal float32 values (>= 1.2e-38). ``scratch``
-    (float32) and ``bits`` (int32) of the same length."""
-    logs = bits.view(np.float32)
-    for i in range(values.size):
-        logs[i] = values[i]
-    _log_of_bits(bits, scratch)
-    for i in range(values.size):
-        values[i] = logs[i]
+        mantissa[i] = _log_of_mantissa(mantissa[i], scratch[i])
 
 
 def _log1p_in_place(values, scratch, bits):  # pragma: no cover - compiled
@@ -110,18 +112,16 @@ def _log1p_in_place(values, scratch, bits):  # pragma: no cover - compiled
 
 
 if AVAILABLE:
-    exp_shifted = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
-        _exp_shifted
-    )
-    _log_of_bits = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
-        _log_of_bits
-    )
-    log_in_place = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
-        _log_in_place
-    )
-    log1p_in_place = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')(
-        _log1p_in_place
-    )
+    _inline = numba.njit(cache=True, nogil=True, inline='always', error_model='numpy')
+    exp_shifted = _inline(_exp_shifted)
+    _log_of_mantissa = _inline(_log_of_mantissa)
+    _log_of_bits = _inline(_log_of_bits)
+    log1p_in_place = _inline(_log1p_in_place)
+    # called from Python too: there its multiply-adds fused ('contract', within the tests'
+    # float32 bounds); inside a kernel the kernel's own flags apply
+    log_in_place = numba.njit(
+        cache=True, nogil=True, inline='always', error_model='numpy', fastmath={'contract'}
+    )(_log_in_place)
 else:  # the callers are compiled kernels: without numba they are not called
     exp_shifted = _exp_shifted
     log_in_place = _log_in_place

@@ -47,7 +47,7 @@ def test_log_in_place_is_within_float32_rounding_of_log() -> None:
         np.linspace(0.5, 2.0, 100_001),  # near 1, where log is near 0
     ]).astype(np.float32)  # fmt: skip
     values = x.copy()
-    vector_math.log_in_place(values, np.empty_like(values), np.empty(x.size, np.int32))
+    vector_math.log_in_place(values)
     exact = np.log(x.astype(np.float64))
     error = np.abs(values - exact)
     # relative where the log is away from 0, absolute near 1 (the float32 input's own rounding)
