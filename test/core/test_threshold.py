@@ -303,6 +303,27 @@ def test_the_compiled_energy_equals_the_first_order_energy_in_numpy() -> None:
         assert problem.energy(float(c), phis[i], basis) == pytest.approx(expected, rel=1e-4)
 
 
+def test_on_a_box_inside_the_frame_the_energy_is_the_first_order_energy() -> None:
+    # events in one corner of a larger frame: the box starts at a row and column past 0 and is
+    # narrower than the frame, so the reference images are read from the frame-wide cursors
+    rng = np.random.default_rng(12)
+    h, w, n, t0, t1 = 48, 64, 4000, 0, 40_000_000
+    frame = rng.uniform(0.05, 1.0, (h, w)).astype(np.float32)
+    events = make_events(
+        np.sort(rng.integers(t0, t1 + 1, n)),
+        rng.integers(30, 55, n),
+        rng.integers(18, 36, n),
+        rng.choice([-1, 1], n),
+    )
+    problem = threshold._Problem(frame, events, t0, t1, references=8)
+    assert problem.shape[0] < h and problem.shape[1] < w  # a box inside the frame
+    cs = np.exp(np.linspace(np.log(0.05), 0.0, 6))
+    phis, basis = problem.basis(cs, rank=cs.size)
+    for i in (1, 4):
+        expected = _first_order_energy(frame, events, t0, t1, cs[i], 8)
+        assert problem.energy(float(cs[i]), phis[i], basis) == pytest.approx(expected, rel=1e-4)
+
+
 @pytest.mark.parametrize('step', [2, 3])
 def test_the_energy_on_a_lattice_sums_over_its_pixels_only(step: int) -> None:
     frame, window, t0, t1 = _sample(0.3, 0.3, 0)
