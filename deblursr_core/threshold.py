@@ -202,7 +202,11 @@ class _Problem:
         return weights, basis
 
     def energy(
-        self, c: float, phi: NDArray[np.float64], basis: NDArray[np.float32], screened=False
+        self,
+        c: float,
+        phi: NDArray[np.float64],
+        basis: NDArray[np.float32],
+        screened: bool = False,
     ) -> float:
         """The first-order energy at c over the moving pixels; with ``screened`` over those on
         the screened rows only (``box_tables``)."""
