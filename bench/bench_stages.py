@@ -63,6 +63,9 @@ STAGES = [
     ('per-pixel head', head.PixelHead, 'forward'),
     ('  sparse event input', layout_cpu, 'sparse_log1p_product'),
     ('fused renderer', deblurrer_module.render_cpu, 'render_cells'),
+    # one thread: the per-pixel head's chunks rendered as it hands them over
+    ('per-pixel head by chunks, their rendering included', head.PixelHead, 'forward_chunks'),
+    ("  the chunks' rendering (render_planes)", deblurrer_module.render_cpu, 'render_planes'),
 ]
 
 

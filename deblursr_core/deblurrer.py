@@ -294,7 +294,8 @@ class Deblurrer:
         # frames). The sort's slots are kept per thread: concurrent deblurs need no lock.
         self.binned_events = True
         self._bin_scratch = threading.local()
-        # The per-pixel head's result (69 MB for ``default`` at 260 x 346), kept per thread for
+        # The per-pixel head's result at several threads (69 MB for ``default`` at 260 x 346;
+        # on one its chunks are rendered as they come, ``_renders_chunks``), kept per thread for
         # the next deblur: a fresh one is above glibc's largest mmap threshold, so in a process
         # that has not called tune_allocator it is mapped and faulted in page by page on every
         # call (16.7 k faults; allocator.py). Up to HEAD_BUFFER_BYTES.
@@ -664,6 +665,18 @@ class Deblurrer:
             total = out.copy() if total is None else np.add(total, out, out=total)
         return np.multiply(total, 0.25, out=total)
 
+    def _renders_chunks(self) -> bool:
+        """Whether the fused renderer takes the per-pixel head's output a chunk of rows at a
+        time (``DeblurSRNet.predict_chunks``): its CPU float32 inference on one thread. On more
+        the renderer's bands of rows on every thread after the head measured faster than each
+        chunk's rendered on one (`default` at 2 threads: 1.07x) or in bands (1.07-1.09x)."""
+        return (
+            self.cfg.head_grid == 'output'
+            and self.precision == 'fp32'
+            and self.device.type == 'cpu'
+            and torch.get_num_threads() == 1
+        )
+
     def _head_buffer(self, hw: tuple[int, int]) -> torch.Tensor | None:
         """This thread's reused result buffer for the per-pixel head at ``hw`` (None for the
         sub-pixel head, other precisions, or above HEAD_BUFFER_BYTES: allocated per call)."""
@@ -695,6 +708,21 @@ class Deblurrer:
         # 'auto': the fused renderer wherever it can run (measured faster than the torch path at
         # 1 and 2 threads since the width logits' exponentials are vectorized)
         fused = self.fused_render
+        if fused and scale == 1 and self._renders_chunks():
+            # the per-pixel head's rows rendered a chunk at a time while in the cache
+            frames = np.empty((tau_np.size, h, w), dtype=np.float32)
+            resolved: list[NDArray[np.float32]] = []
+
+            def render(_: int, r0: int, r1: int, planes: torch.Tensor) -> None:
+                if not resolved:
+                    resolved.append(target.result() if isinstance(target, Future) else target)
+                render_cpu.render_planes(
+                    planes.numpy(), r0, resolved[0], tau_np,
+                    cfg.n_segments, cfg.kernel_size, cfg.normalization, frames,
+                )  # fmt: skip
+
+            self.model.predict_chunks(blurry_t, voxel_t, render)
+            return frames
         if fused and scale == 1:
             out = self._head_buffer(blurry_t.shape[-2:])
             cells = self.model.predict_cells(blurry_t, voxel_t, out=out)[0].numpy()

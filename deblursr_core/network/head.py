@@ -19,9 +19,13 @@ new (pixels x 64) tensor of 23 MB at 260 x 346, which the allocator maps fresh o
 page fault every 4 kB: 22 k a call), and the output layer's 190 columns ran 2x slower in the GEMM
 than 192: its weights are padded to a multiple of 16 there. ``default``'s head at 260 x 346, one
 thread, on the network's own features: 167 -> 100 ms (paired, docs/PERFORMANCE.md).
+``forward_chunks`` hands each chunk's output over channel-first instead, for the fused renderer
+to take while it is in the cache (`default`'s whole deblur on one thread 0.96x).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Iterator
 
 import torch
 from torch import nn
@@ -131,8 +135,41 @@ class PixelHead(nn.Module):
             padded_b = out_b.new_zeros(width)
             padded_b[: out_b.shape[0]] = out_b
             blocks = [tuple(mats[2 + 4 * i : 6 + 4 * i]) for i in range(len(self.blocks))]
-            self._packed = (key, (mats[0], mats[1], blocks, padded_w, padded_b))
+            # the output layer channel-first for forward_chunks: (P, d) and its bias as a column
+            channel_first = (out_w.t().contiguous(), out_b[:, None].contiguous())
+            self._packed = (key, (mats[0], mats[1], blocks, padded_w, padded_b, channel_first))
         return self._packed[1]
+
+    def forward_chunks(
+        self,
+        features: torch.Tensor,
+        coords: torch.Tensor,
+        skip: torch.Tensor | None,
+        sink: Callable[[int, int, int, torch.Tensor], None],
+    ) -> None:
+        """``forward`` at CPU inference (float32, no autograd, no autocast) handed over a chunk
+        of rows at a time, channel-first: ``sink(i, r0, r1, planes)`` with image i's rows r0 ..
+        r1 - 1 as planes (P, r1 - r0, W), one buffer reused for every chunk. Its consumer (the
+        fused renderer, ``render_cpu.render_planes``) reads them while they are in the cache:
+        ``default``'s 190 parameters a pixel are never written out whole (69 MB at 260 x 346)
+        nor read back pixel by pixel. The output layer is one GEMM a chunk, (P, d) x (d, m),
+        the same products as ``forward``'s up to float32 rounding."""
+        if not (
+            features.device.type == 'cpu'
+            and features.dtype == torch.float32
+            and not torch.is_grad_enabled()
+            and not torch.is_autocast_enabled('cpu')
+        ):
+            raise InputError('forward_chunks is the CPU float32 inference path (no autograd)')
+        *_, (weight, bias) = self._packed_weights()
+        w = features.shape[-1]
+        channels = weight.shape[0]
+        planes = features.new_empty(channels * max(1, ROW_PIXELS // w) * w)
+        for i, r0, r1, x in self._hidden_chunks(features, coords, skip):
+            m = (r1 - r0) * w
+            chunk = planes[: channels * m].view(channels, m)
+            torch.addmm(bias, weight, x.t(), out=chunk)
+            sink(i, r0, r1, chunk.view(channels, r1 - r0, w))
 
     def _forward_rows(
         self,
@@ -144,8 +181,8 @@ class PixelHead(nn.Module):
     ) -> torch.Tensor:
         """``forward`` a chunk of rows at a time (module docstring): the same arithmetic up to
         float32 rounding (the biases are added in another order)."""
-        coords_w, coords_b, blocks, out_w, out_b = self._packed_weights()
-        b, d, h, w = features.shape
+        *_, out_w, out_b, _ = self._packed_weights()
+        b, _, h, w = features.shape
         channels = self.out.out_channels
         width = out_w.shape[1]
         if planes:
@@ -163,9 +200,26 @@ class PixelHead(nn.Module):
                 )
             result = out
         rows = max(1, ROW_PIXELS // w)
+        chunk_out = features.new_empty(rows * w, width) if planes else None
+        for i, r0, r1, x in self._hidden_chunks(features, coords, skip):
+            m = (r1 - r0) * w
+            if planes:
+                o = torch.addmm(out_b, x, out_w, out=chunk_out[:m])
+                result[i, :, r0:r1].copy_(o[:, :channels].t().view(channels, r1 - r0, w))
+            else:
+                torch.addmm(out_b, x, out_w, out=result[i, r0:r1].view(m, width))
+        return result if planes else result[..., :channels]
+
+    def _hidden_chunks(
+        self, features: torch.Tensor, coords: torch.Tensor, skip: torch.Tensor | None
+    ) -> Iterator[tuple[int, int, int, torch.Tensor]]:
+        """The row-wise inference's last hidden activations, (i, r0, r1, x): image i's rows r0 ..
+        r1 - 1 as x (m, d), pixel-last, in one buffer reused for every chunk."""
+        coords_w, coords_b, blocks, *_ = self._packed_weights()
+        b, d, h, w = features.shape
+        rows = max(1, ROW_PIXELS // w)
         x_buf = features.new_empty(rows * w, d)
         hidden_buf = features.new_empty(rows * w, d)
-        chunk_out = features.new_empty(rows * w, width) if planes else None
         feature_last = features.permute(0, 2, 3, 1)
         coords_last = coords.permute(0, 2, 3, 1)
         skip_last = None if skip is None else skip.permute(0, 2, 3, 1)
@@ -192,9 +246,4 @@ class PixelHead(nn.Module):
                 for w1, b1, w2, b2 in blocks:
                     hidden = torch.addmm(b1, x, w1, out=hidden_buf[:m]).relu_()
                     x.add_(b2).addmm_(hidden, w2).relu_()
-                if planes:
-                    o = torch.addmm(out_b, x, out_w, out=chunk_out[:m])
-                    result[i, :, r0:r1].copy_(o[:, :channels].t().view(channels, r1 - r0, w))
-                else:
-                    torch.addmm(out_b, x, out_w, out=result[i, r0:r1].view(m, width))
-        return result if planes else result[..., :channels]
+                yield i, r0, r1, x

@@ -8,6 +8,7 @@ once and render many timestamps in chunks.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -266,6 +267,25 @@ class DeblurSRNet(NetworkBase):
             cells = self._cells(blurry, voxel, features, 1, out=out, event_cells=event_cells)
         return cells.to(blurry.dtype)  # a no-op unless the head ran under autocast
 
+    def predict_chunks(
+        self,
+        blurry: torch.Tensor,
+        voxel: torch.Tensor | BinnedEvents,
+        sink: Callable[[int, int, int, torch.Tensor], None],
+    ) -> None:
+        """``predict_cells`` of the per-pixel head at CPU inference (float32, no autograd),
+        handed over a chunk of rows at a time as channel-first planes (P, R, W) instead of
+        whole (``PixelHead.forward_chunks``): ``sink(i, r0, r1, planes)`` for image i's rows
+        r0 .. r1 - 1, the buffer reused for the next chunk."""
+        self._check_inputs(blurry, voxel, 1)
+        if self.cfg.sr_scale > 1 or self.cfg.head_grid != 'output':
+            raise InputError(
+                'predict_chunks is the per-pixel head on the input grid; this model has '
+                f'head_grid={self.cfg.head_grid!r}, sr_scale={self.cfg.sr_scale}: use predict_cells'
+            )
+        features, _, voxel = self._backbone(blurry, voxel)
+        self._cells(blurry, voxel, features, 1, sink=sink)
+
     def _backbone(
         self, blurry: torch.Tensor, voxel: torch.Tensor | BinnedEvents
     ) -> tuple[torch.Tensor, layout_cpu.EventCells | None, torch.Tensor | BinnedEvents]:
@@ -315,10 +335,12 @@ class DeblurSRNet(NetworkBase):
         planes: bool = False,
         out: torch.Tensor | None = None,
         event_cells: layout_cpu.EventCells | None = None,
-    ) -> torch.Tensor:
+        sink: Callable[[int, int, int, torch.Tensor], None] | None = None,
+    ) -> torch.Tensor | None:
         """The head's raw parameters as (B, Hb, Wb, s, s, P) cells; with ``planes`` (the
         'output' head only) as the (B, P, H, W) planes ``predict`` decodes; ``out``: see
-        ``predict_cells``; ``event_cells``: ``voxel``'s, from ``_backbone``."""
+        ``predict_cells``; ``event_cells``: ``voxel``'s, from ``_backbone``; ``sink``: the
+        'output' head's chunks of rows handed to it instead (``predict_chunks``; None returned)."""
         if self.cfg.head_grid == 'subpixel':
             groups = [(blurry, 'replicate', False), (voxel, 'constant', True)]
             return self.head(features, groups, event_cells=event_cells)
@@ -333,6 +355,9 @@ class DeblurSRNet(NetworkBase):
             if skip.shape[-2:] != features.shape[-2:]:
                 skip = F.interpolate(skip, out_hw, mode='bilinear', align_corners=False)
         coords = coordinate_grid(out_hw, grid_hw, features)
+        if sink is not None:
+            self.head.forward_chunks(features, coords, skip, sink)
+            return None
         if planes:
             return self.head(features, coords, skip, planes=True)
         return self.head(features, coords, skip, out=out)[:, :, :, None, None]

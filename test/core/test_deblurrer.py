@@ -162,23 +162,31 @@ def test_consecutive_deblurs_reuse_the_event_tensor_without_leaking_a_window(
     np.testing.assert_array_equal(got, expected)
 
 
+@pytest.mark.parametrize('threads', [2, 1])
 def test_the_head_result_buffer_is_reused_per_thread_and_never_leaks_into_a_result(
-    deblurrer, scene
+    deblurrer, scene, threads
 ) -> None:
-    """The per-pixel head writes into a buffer kept per thread (Deblurrer._head_buffer): a
-    result stays what it was after later deblurs, and two threads deblurring different windows
-    at once each get their own window's frames."""
+    """At several torch threads the per-pixel head writes into a buffer kept per thread
+    (Deblurrer._head_buffer); on one its chunks are rendered as they come, with no such buffer.
+    Either way a result stays what it was after later deblurs, and two threads deblurring
+    different windows at once each get their own window's frames."""
 
-    ts = np.linspace(*scene.exposure, 5).astype(np.int64)
-    fresh = Deblurrer.from_model(deblurrer.model, TINY)
-    windows = [scene.events, scene.events[::3]]
-    expected = [fresh.deblur(scene.blurry, e, scene.exposure, ts) for e in windows]
-    first = deblurrer.deblur(scene.blurry, windows[0], scene.exposure, ts)
-    buffer = deblurrer._head_buffers.buffer
-    deblurrer.deblur(scene.blurry, windows[1], scene.exposure, ts)
-    assert deblurrer._head_buffers.buffer is buffer  # reused, not made again
-    np.testing.assert_array_equal(first, expected[0])
-    _check_two_threads_at_once(deblurrer, scene, windows, ts, expected)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        ts = np.linspace(*scene.exposure, 5).astype(np.int64)
+        fresh = Deblurrer.from_model(deblurrer.model, TINY)
+        windows = [scene.events, scene.events[::3]]
+        expected = [fresh.deblur(scene.blurry, e, scene.exposure, ts) for e in windows]
+        first = deblurrer.deblur(scene.blurry, windows[0], scene.exposure, ts)
+        buffer = getattr(deblurrer._head_buffers, 'buffer', None)
+        assert (buffer is None) == (threads == 1)
+        deblurrer.deblur(scene.blurry, windows[1], scene.exposure, ts)
+        assert getattr(deblurrer._head_buffers, 'buffer', None) is buffer  # reused, not remade
+        np.testing.assert_array_equal(first, expected[0])
+        _check_two_threads_at_once(deblurrer, scene, windows, ts, expected)
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize('fused', [True, False])

@@ -120,6 +120,95 @@ def test_the_deblurrer_uses_the_fused_path_on_the_cpu_with_the_same_frames(scene
     assert not Deblurrer.from_model(DeblurSRNet(heuristic), heuristic).fused_render
 
 
+@pytest.mark.parametrize(
+    'changes',
+    [
+        {},  # n = 10, k = 3
+        {'normalization': 'discrete'},
+        {'normalization': 'none', 'kernel_size': 5, 'n_segments': 3},
+        {'backbone_scale': 2, 'input_skip': True},
+    ],
+)
+@pytest.mark.parametrize('size', [(17, 23), (24, 32)])
+def test_the_head_s_chunks_of_planes_render_the_frames_of_its_cells(
+    changes: dict, size: tuple, monkeypatch
+) -> None:
+    from deblursr_core.network import head
+
+    # chunks of 2 rows (3 at the narrower width): several, the last one short
+    monkeypatch.setattr(head, 'ROW_PIXELS', 70)
+    cfg = TINY.replace(**changes)
+    net = _random_model(cfg)
+    h, w = size
+    blurry = torch.rand(1, 1, h, w)
+    voxel = torch.poisson(torch.rand(1, cfg.event_channels, h, w) * 2)
+    tau = np.array([-1.0, 0.999, 0.0, -0.37, 1.0], np.float32)
+    args = (tau, cfg.n_segments, cfg.kernel_size, cfg.normalization)
+    frame = blurry[0, 0].numpy()
+    seen = []
+    chunked = np.full((tau.size, h, w), np.nan, np.float32)
+
+    def sink(i: int, r0: int, r1: int, planes: torch.Tensor) -> None:
+        assert i == 0 and planes.shape == (net.head.out.out_channels, r1 - r0, w)
+        seen.append((r0, r1))
+        render_cpu.render_planes(planes.numpy(), r0, frame, *args, chunked)
+
+    with torch.inference_mode():
+        cells = net.predict_cells(blurry, voxel)[0].numpy()
+        net.predict_chunks(blurry, voxel, sink)
+    assert seen == [(r, min(r + 70 // w, h)) for r in range(0, h, 70 // w)]
+    expected = render_cpu.render_cells(cells, frame, *args)
+    np.testing.assert_allclose(chunked, expected, atol=1e-6)
+
+
+def test_the_deblurrer_renders_the_per_pixel_head_s_chunks_on_one_thread(scene, monkeypatch):
+    d = Deblurrer.from_model(_random_model(TINY, std=0.05), TINY)
+    ts = np.linspace(*scene.exposure, 6).astype(np.int64)
+    calls = []
+    render = render_cpu.render_planes
+    monkeypatch.setattr(render_cpu, 'render_planes', lambda *a: calls.append(a[1]) or render(*a))
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        chunked = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+        assert calls and calls[0] == 0  # the head's chunks, from the first row
+        monkeypatch.setattr(d, '_renders_chunks', lambda: False)
+        whole = d.deblur(scene.blurry, scene.events, scene.exposure, ts)
+    finally:
+        torch.set_num_threads(threads)
+    np.testing.assert_allclose(chunked, whole, atol=1e-6)
+
+
+def test_the_chunked_head_is_the_cpu_inference_of_the_per_pixel_head_only() -> None:
+    net = _random_model(TINY)
+    blurry, voxel = torch.rand(1, 1, 8, 8), torch.rand(1, TINY.event_channels, 8, 8)
+    with pytest.raises(InputError, match='forward_chunks is the CPU float32 inference path'):
+        net.predict_chunks(blurry, voxel, lambda *a: None)  # autograd on
+    subpixel = TINY.replace(backbone_scale=2, head_grid='subpixel', kernel_size=1)
+    with torch.inference_mode(), pytest.raises(InputError, match="head_grid='subpixel'"):
+        DeblurSRNet(subpixel).eval().predict_chunks(blurry, voxel, lambda *a: None)
+
+
+def test_bad_planes_are_refused_with_the_reason() -> None:
+    blurry = np.zeros((4, 5), np.float32)
+    tau = np.zeros(2, np.float32)
+    out = np.zeros((2, 4, 5), np.float32)
+    with pytest.raises(InputError, match=r'planes must be \(P=3, R, W=5\)'):
+        render_cpu.render_planes(
+            np.zeros((5, 2, 5), np.float32), 0, blurry, tau, 1, 1, 'exact', out
+        )
+    with pytest.raises(InputError, match=r'rows 3 \.\. 3 \+ R inside the 4-row frame'):
+        render_cpu.render_planes(
+            np.zeros((3, 2, 5), np.float32), 3, blurry, tau, 1, 1, 'exact', out
+        )
+    with pytest.raises(InputError, match=r'out must be float32 \(2, 4, 5\)'):
+        render_cpu.render_planes(
+            np.zeros((3, 2, 5), np.float32), 0, blurry, tau, 1, 1, 'exact', out[:1]
+        )
+    with pytest.raises(InputError, match='normalization must be one of'):
+        render_cpu.render_planes(np.zeros((3, 2, 5), np.float32), 0, blurry, tau, 1, 1, 'x', out)
+
+
 def test_bad_cells_are_refused_with_the_reason() -> None:
     blurry = np.zeros((4, 4), np.float32)
     tau = np.zeros(1, np.float32)
