@@ -49,7 +49,9 @@ AVAILABLE = numba is not None
 def _render_row(params, r, blurry, y, tau, n, k, normalization, out, scratch):  # pragma: no cover
     """Output row y of every frame from its pixels' raw parameters ``params[:, r]`` (a (P, R, W)
     C-contiguous array: ``params[q, r]`` is parameter q's row, a C-contiguous view that LLVM
-    vectorizes). ``scratch``: ``_scratch``'s buffers."""
+    vectorizes). Each timestamp's value is chosen among the n segments by a select per keypoint
+    (the last one at or before it), not a search per pixel. ``scratch``: ``_scratch``'s
+    buffers."""
     height, width = blurry.shape
     taps = k * k
     radius = k // 2
@@ -176,7 +178,7 @@ def _render_row(params, r, blurry, y, tau, n, k, normalization, out, scratch):  
                 dst[x] = min(max(here[x] + mean[x], zero), one_)
 
 
-def _scratch(params, width, n, k, frames, normalization):  # pragma: no cover - compiled
+def _scratch(width, n, k, frames, normalization):  # pragma: no cover - compiled
     """A row's working planes for ``_render_row``: one plane per quantity, so that every step
     is a loop over the row's pixels that LLVM vectorizes (rows of C-contiguous arrays: a view
     with a stride is not vectorized)."""
@@ -198,10 +200,8 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, first, last, out):  
     width = blurry.shape[1]
     s = cells.shape[2]
     params = cells.shape[4]
-    # each timestamp's value is chosen among the n segments by a select per keypoint (the last
-    # one at or before it), not a search per pixel
-    raw = np.empty((params, 1, width), np.float32)
-    scratch = _scratch(params, width, n, k, tau.shape[0], normalization)
+    raw = np.empty((params, 1, width), np.float32)  # the row's parameters, one plane each
+    scratch = _scratch(width, n, k, tau.shape[0], normalization)
     for y in range(first, last):
         yb = y // s
         dy_cell = y - yb * s
@@ -222,7 +222,7 @@ def _render_kernel(cells, blurry, tau, n, k, normalization, first, last, out):  
 
 def _render_planes_kernel(planes, row0, blurry, tau, n, k, normalization, out):  # pragma: no cover
     # planes (P, R, W): the raw parameters of output rows row0 .. row0 + R - 1
-    scratch = _scratch(planes.shape[0], blurry.shape[1], n, k, tau.shape[0], normalization)
+    scratch = _scratch(blurry.shape[1], n, k, tau.shape[0], normalization)
     for j in range(planes.shape[1]):
         _render_row(planes, j, blurry, row0 + j, tau, n, k, normalization, out, scratch)
 
