@@ -24,8 +24,11 @@ What is measured, per run:
   here, minus its ``frames_accepted``) and event packets (gaps in EventPacket.seq, the node's
   ``fault_lost_packets``); the sustained input frame rate is the highest one of the runs with no
   overload drop and no input lost;
-- CPU use of the node and of the replay (psutil, % of one core) and the node's RSS (max, and the
-  slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event rate);
+- CPU use of the node and of the replay (psutil, % of one core), the node's by thread (its main
+  thread, which spins the executor and runs every callback; its other Python threads, the inference
+  workers and the compiled passes' pool, busiest first; DDS's threads together), and the node's RSS
+  (max, and the slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event
+  rate);
 - the machine's speed then: ResNet-18 on one thread in this process just before and after each
   run (``resnet18.Yardstick``), and the node's inference p50 / p99 as ratios to it.
 The model: ``--model`` (default: the shipped ``fast`` if present, else a ``fast``-preset
@@ -246,6 +249,53 @@ def cpu_seconds(proc: psutil.Process) -> float:
         return float('nan')
 
 
+def thread_cpu_seconds(proc: psutil.Process) -> dict[int, tuple[str, float]]:
+    """{thread id: (its name, user + system CPU seconds)} of a running process ({} once it
+    has gone). Linux names a thread in /proc/PID/task/TID/comm: Python's threads keep the
+    process's name there, DDS's threads their own."""
+    out = {}
+    try:
+        threads = proc.threads()
+    except psutil.Error:
+        return out
+    for t in threads:
+        try:
+            name = Path(f'/proc/{proc.pid}/task/{t.id}/comm').read_text().strip()
+        except OSError:
+            name = '?'
+        out[t.id] = (name, t.user_time + t.system_time)
+    return out
+
+
+def thread_cpu_percent(
+    pid: int,
+    before: dict[int, tuple[str, float]],
+    after: dict[int, tuple[str, float]],
+    wall: float,
+) -> dict:
+    """The node's CPU between two ``thread_cpu_seconds`` samples, % of one core: its main
+    thread (the executor and every callback), its other threads (inference workers, the
+    compiled passes' pool) busiest first where over 1 %, and DDS's together."""
+    used = {
+        tid: (name, cpu - before.get(tid, (name, 0.0))[1]) for tid, (name, cpu) in after.items()
+    }
+    main = 100 * used.get(pid, ('', 0.0))[1] / wall
+    dds = 100 * sum(cpu for name, cpu in used.values() if name.startswith('dds.')) / wall
+    others = sorted(
+        (
+            100 * cpu / wall
+            for tid, (name, cpu) in used.items()
+            if tid != pid and not name.startswith('dds.')
+        ),
+        reverse=True,
+    )
+    return {
+        'main': round(main, 1),
+        'other_threads': [round(c, 1) for c in others if c > 1.0],
+        'dds': round(dds, 1),
+    }
+
+
 def stop(child: subprocess.Popen, timeout: float = 10.0) -> None:
     if child.poll() is None:
         child.send_signal(signal.SIGINT)
@@ -330,6 +380,7 @@ def run_one(
             time.sleep(0.05)
         start = time.monotonic()
         node_cpu0, replay_cpu0 = cpu_seconds(node_proc), cpu_seconds(replay_proc)
+        threads0 = thread_cpu_seconds(node_proc)
         with listener.traffic.lock:
             diag0, diag0_rx = dict(listener.traffic.diagnostics), listener.traffic.diagnostics_rx
         rss: list[tuple[float, float]] = []
@@ -338,6 +389,7 @@ def run_one(
             time.sleep(min(1.0, seconds / 20))
         node_cpu = cpu_seconds(node_proc) - node_cpu0
         replay_cpu = cpu_seconds(replay_proc) - replay_cpu0
+        threads1 = thread_cpu_seconds(node_proc)
         wall = time.monotonic() - start
         stop(replay)
         time.sleep(1.5)  # the last windows drain, the node reports once more
@@ -390,6 +442,7 @@ def run_one(
         event_packets_lost=count('fault_lost_packets', diag) - count('fault_lost_packets', diag0),
         node_cpu_percent=100 * node_cpu / wall,
         replay_cpu_percent=100 * replay_cpu / wall,
+        node_thread_cpu_percent=thread_cpu_percent(node.pid, threads0, threads1, wall),
         node_rss_max_mb=max((m for _, m in rss), default=float('nan')),
         node_rss_first_half_max_mb=max((m for _, m in rss[:half]), default=float('nan')),
         node_rss_second_half_max_mb=max((m for _, m in rss[half:]), default=float('nan')),
@@ -443,6 +496,14 @@ def print_row(r: dict) -> None:
             f'    ResNet-18, 1 thread, before / after: {yard["before"]:.1f} / {yard["after"]:.1f} ms;'
             f' inference p50 {r["inference_p50_ratio"]:.2f}x, p99 '
             f'{r.get("inference_p99_ratio", float("nan")):.2f}x of it',
+            flush=True,
+        )
+    threads = r.get('node_thread_cpu_percent')
+    if threads:
+        others = ' '.join(f'{c:.0f}' for c in threads['other_threads']) or '-'
+        print(
+            f'    node threads, % of a core: main (executor, callbacks) {threads["main"]:.0f}, '
+            f'others {others}, DDS {threads["dds"]:.0f}',
             flush=True,
         )
     if r['overload_drops_at_s']:
