@@ -670,18 +670,20 @@ class Deblurrer:
         time (``DeblurSRNet.predict_chunks``): its CPU float32 inference on one thread. On more
         the renderer's bands of rows on every thread after the head measured faster than each
         chunk's rendered on one (`default` at 2 threads: 1.07x) or in bands (1.07-1.09x)."""
+        return self._per_pixel_head_on_cpu() and torch.get_num_threads() == 1
+
+    def _per_pixel_head_on_cpu(self) -> bool:
+        """Whether the per-pixel head runs its row-wise CPU inference here: float32 on the CPU."""
         return (
             self.cfg.head_grid == 'output'
             and self.precision == 'fp32'
             and self.device.type == 'cpu'
-            and torch.get_num_threads() == 1
         )
 
     def _head_buffer(self, hw: tuple[int, int]) -> torch.Tensor | None:
         """This thread's reused result buffer for the per-pixel head at ``hw`` (None for the
         sub-pixel head, other precisions, or above HEAD_BUFFER_BYTES: allocated per call)."""
-        cfg = self.cfg
-        if cfg.head_grid != 'output' or self.precision != 'fp32' or self.device.type != 'cpu':
+        if not self._per_pixel_head_on_cpu():
             return None
         shape = (1, *hw, padded_width(self.model.head.out.out_channels))
         if 4 * math.prod(shape) > HEAD_BUFFER_BYTES:
@@ -709,15 +711,14 @@ class Deblurrer:
         # 1 and 2 threads since the width logits' exponentials are vectorized)
         fused = self.fused_render
         if fused and scale == 1 and self._renders_chunks():
-            # the per-pixel head's rows rendered a chunk at a time while in the cache
+            # the per-pixel head's rows rendered a chunk at a time while in the cache; on one
+            # thread the target was made before the network (nothing runs beside it)
             frames = np.empty((tau_np.size, h, w), dtype=np.float32)
-            resolved: list[NDArray[np.float32]] = []
+            done = target.result() if isinstance(target, Future) else target
 
             def render(_: int, r0: int, r1: int, planes: torch.Tensor) -> None:
-                if not resolved:
-                    resolved.append(target.result() if isinstance(target, Future) else target)
                 render_cpu.render_planes(
-                    planes.numpy(), r0, resolved[0], tau_np,
+                    planes.numpy(), r0, done, tau_np,
                     cfg.n_segments, cfg.kernel_size, cfg.normalization, frames,
                 )  # fmt: skip
 

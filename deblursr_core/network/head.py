@@ -46,6 +46,22 @@ def padded_width(channels: int) -> int:
     return -(-channels // _PAD) * _PAD
 
 
+def _chunk_rows(width: int) -> int:
+    """Rows of pixels in a chunk of the row-wise CPU inference (whole rows, at least one)."""
+    return max(1, ROW_PIXELS // width)
+
+
+def _cpu_inference(features: torch.Tensor) -> bool:
+    """Whether the head runs its row-wise CPU inference on ``features``: float32 on the CPU,
+    no autograd, no autocast."""
+    return (
+        features.device.type == 'cpu'
+        and features.dtype == torch.float32
+        and not torch.is_grad_enabled()
+        and not torch.is_autocast_enabled('cpu')
+    )
+
+
 class ResidualMLP(nn.Module):
     """One residual block of a per-pixel MLP, pixel-last: x -> relu(x + fc2(relu(fc1(x))))."""
 
@@ -90,12 +106,7 @@ class PixelHead(nn.Module):
         P-channel output, forward or backward, as permuting (B, H, W, P) would need. ``out``: a
         (B, H, W, padded_width(P)) float32 buffer for the row-wise CPU inference's result (a
         view of it is returned), pixel-last only."""
-        if (
-            features.device.type == 'cpu'
-            and features.dtype == torch.float32
-            and not torch.is_grad_enabled()
-            and not torch.is_autocast_enabled('cpu')
-        ):
+        if _cpu_inference(features):
             return self._forward_rows(features, coords, skip, planes, out)
         x = linear_last(coords.permute(0, 2, 3, 1), self.coords)  # (1 or B, H, W, d)
         x = x + features.permute(0, 2, 3, 1)  # broadcast over the batch; a new tensor
@@ -154,17 +165,12 @@ class PixelHead(nn.Module):
         ``default``'s 190 parameters a pixel are never written out whole (69 MB at 260 x 346)
         nor read back pixel by pixel. The output layer is one GEMM a chunk, (P, d) x (d, m),
         the same products as ``forward``'s up to float32 rounding."""
-        if not (
-            features.device.type == 'cpu'
-            and features.dtype == torch.float32
-            and not torch.is_grad_enabled()
-            and not torch.is_autocast_enabled('cpu')
-        ):
+        if not _cpu_inference(features):
             raise InputError('forward_chunks is the CPU float32 inference path (no autograd)')
         *_, (weight, bias) = self._packed_weights()
         w = features.shape[-1]
         channels = weight.shape[0]
-        planes = features.new_empty(channels * max(1, ROW_PIXELS // w) * w)
+        planes = features.new_empty(channels * _chunk_rows(w) * w)
         for i, r0, r1, x in self._hidden_chunks(features, coords, skip):
             m = (r1 - r0) * w
             chunk = planes[: channels * m].view(channels, m)
@@ -199,8 +205,7 @@ class PixelHead(nn.Module):
                     f'out must be a contiguous float32 {(b, h, w, width)}, got {tuple(out.shape)}'
                 )
             result = out
-        rows = max(1, ROW_PIXELS // w)
-        chunk_out = features.new_empty(rows * w, width) if planes else None
+        chunk_out = features.new_empty(_chunk_rows(w) * w, width) if planes else None
         for i, r0, r1, x in self._hidden_chunks(features, coords, skip):
             m = (r1 - r0) * w
             if planes:
@@ -217,7 +222,7 @@ class PixelHead(nn.Module):
         r1 - 1 as x (m, d), pixel-last, in one buffer reused for every chunk."""
         coords_w, coords_b, blocks, *_ = self._packed_weights()
         b, d, h, w = features.shape
-        rows = max(1, ROW_PIXELS // w)
+        rows = _chunk_rows(w)
         x_buf = features.new_empty(rows * w, d)
         hidden_buf = features.new_empty(rows * w, d)
         feature_last = features.permute(0, 2, 3, 1)
