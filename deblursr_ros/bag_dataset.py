@@ -24,6 +24,7 @@ from deblursr_core.errors import InputError
 from deblursr_core.events import EVENT_DTYPE
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders import EventDecoder
+from deblursr_ros.decoders.cdr import read_event_message
 from deblursr_ros.images import image_to_luminance
 from deblursr_ros.msgdefs import EVENT_MESSAGE_TYPES
 
@@ -61,14 +62,15 @@ def read_bag_stream(
         image_topic = _pick(topics, image_topic, (IMAGE_TYPE,), 'image')
         event_topic = _pick(topics, event_topic, EVENT_TYPES, 'event')
         for topic, msgtype, _, raw in bag.messages([image_topic, event_topic]):
+            if topic == event_topic:  # read in place: no message objects (decoders.cdr)
+                chunks.append(decoder.decode(read_event_message(raw, msgtype)))
+                continue
             msg = bag.deserialize(raw, msgtype)
             if topic == image_topic:
                 frames.append(image_to_luminance(msg))
                 stamps.append(
                     int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
                 )
-            else:
-                chunks.append(decoder.decode(msg))
     if not frames:
         raise InputError(f'{path}: no frames on {image_topic}')
     events = np.concatenate(chunks) if chunks else np.zeros(0, dtype=EVENT_DTYPE)

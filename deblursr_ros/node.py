@@ -117,6 +117,11 @@ def _event_message_type(kind: str) -> type:
     return EventPacket
 
 
+def _ros_type_name(cls: type) -> str:
+    """'pkg/msg/Name' of an rclpy message class (its module is pkg.msg._name)."""
+    return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+
+
 class DeblurNode(Node):
     def __init__(self, *, model: Model | None = None, **kwargs: Any) -> None:
         super().__init__('deblur_node', **kwargs)
@@ -192,13 +197,19 @@ class DeblurNode(Node):
             reliability=_reliability(p.image_qos),
             durability=DurabilityPolicy.VOLATILE,
         )
+        # The events come as their serialized bytes, read in place by the pipeline
+        # (decoders.cdr): rclpy's conversion built Python objects field by field, about 40 us
+        # an EventPacket and 6 us a dvs Event under the GIL.
+        event_type = _event_message_type(p.event_msg_type)
+        self._event_msgtype = _ros_type_name(event_type)
         self.create_subscription(
-            _event_message_type(p.event_msg_type),
+            event_type,
             '~/events',
             self._on_events,
             event_qos,
             callback_group=self._inputs,
             event_callbacks=self._qos_events('~/events', 'event_qos', p.event_qos),
+            raw=True,
         )
         # ~/exposure before ~/image_raw: an exposure published with a frame is taken first.
         self.create_subscription(
@@ -322,11 +333,11 @@ class DeblurNode(Node):
 
     # -- callbacks (group _inputs: never concurrent with each other) ------------------------------
     @_guarded
-    def _on_events(self, msg: Any) -> None:
+    def _on_events(self, raw: bytes) -> None:
         now = time.monotonic()
         self._rates['event_packets'].add()
         events_before = self.inputs.windower.events_in
-        self._handle(self.inputs.on_events(msg, now))
+        self._handle(self.inputs.on_event_bytes(raw, self._event_msgtype, now))
         added = self.inputs.windower.events_in - events_before
         self._rates['events'].add(added)
         if added:

@@ -26,7 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from deblursr_ros.clock import EventClock
-from deblursr_ros.decoders import EventDecoder, UnknownEncodingError
+from deblursr_ros.decoders import DecodeError, EventDecoder, UnknownEncodingError
+from deblursr_ros.decoders.cdr import read_event_message
 from deblursr_ros.homography import EventToFrameMap
 from deblursr_ros.params import NodeParams
 from deblursr_ros.triggers import TriggerExposures
@@ -122,8 +123,19 @@ class InputPipeline:
         self._last_seq: int | None = None
 
     # -- inputs -----------------------------------------------------------------------------------
+    def on_event_bytes(self, raw: Any, msgtype: str, now_s: float) -> list[Report]:
+        """One event message as its serialized bytes (what the node's subscription and a bag
+        give), of the ROS 2 type ``msgtype``: read in place (``decoders.cdr``), no message
+        objects built."""
+        try:
+            msg = read_event_message(raw, msgtype)
+        except DecodeError as error:
+            return [self._fault('bad_event_packet', f'dropped an event packet: {error}')]
+        return self.on_events(msg, now_s)
+
     def on_events(self, msg: Any, now_s: float) -> list[Report]:
-        """One event message (EventPacket, legacy EventArray or dvs EventArray)."""
+        """One event message (EventPacket, legacy EventArray or dvs EventArray: an rclpy or
+        rosbags message, or a ``decoders.cdr`` view)."""
         reports: list[Report] = []
         stamp_ns = header_stamp_ns(msg)
         seq = getattr(msg, 'seq', None)

@@ -219,6 +219,10 @@ class NodeHarness:
         msg.events = encode_mono(events, time_base) if data is None else data
         self.events_pub.publish(msg)
 
+    def publish_serialized(self, raw: bytes) -> None:
+        """Bytes on ~/events as they are: what a driver's message looks like on the wire."""
+        self.events_pub.publish(raw)
+
     def publish_frame(
         self,
         pixels: Any,

@@ -69,4 +69,8 @@ def as_words(
             'packet is truncated; drop it and decode the next one'
         )
     words = data.view(dtype)
-    return words if dtype.isnative else words.astype(dtype.newbyteorder('='))
+    if not dtype.isnative:
+        return words.astype(dtype.newbyteorder('='))
+    # a view into a message's bytes starts where its field does (e.g. 4-aligned in CDR): the
+    # compiled decoders take aligned words
+    return words if words.flags.aligned else words.copy()

@@ -320,6 +320,7 @@ def write_outputs(
     from deblursr_core.metrics import psnr
     from deblursr_ros.bagio import BagWriter, open_bag
     from deblursr_ros.decoders import EventDecoder
+    from deblursr_ros.decoders.cdr import read_event_message
     from deblursr_ros.images import image_to_luminance
     from deblursr_ros.params import NodeParams
     from deblursr_ros.tools.contact_sheet import (
@@ -354,10 +355,11 @@ def write_outputs(
     decoder = EventDecoder()
     with open_bag(bag) as reader:
         for topic, msgtype, _t, raw in reader.messages():
-            msg = reader.deserialize(raw, msgtype)
             if topic == topics.events:
-                events.append(decoder.decode(msg))
-            elif topic == topics.exposure and int(msg.data) > 0:
+                events.append(decoder.decode(read_event_message(raw, msgtype)))
+                continue
+            msg = reader.deserialize(raw, msgtype)
+            if topic == topics.exposure and int(msg.data) > 0:
                 exposure_ns = int(msg.data) * 1000
             elif topic in (topics.frames, topics.ground_truth):
                 stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)

@@ -215,6 +215,11 @@ class OfflineRun:
         for report in reports:
             self.bar.write(f'deblur_bag: {report.kind}: {report.message}')
 
+    def on_event_bytes(self, raw: Any, msgtype: str) -> None:
+        """An event message of the bag as its CDR bytes, read in place as the node reads its
+        subscription's (a corrupt one is reported and dropped, as live)."""
+        self._report(self.inputs.on_event_bytes(raw, msgtype, 0.0))
+
     def on_message(self, topic: str, msg: Any) -> None:
         from deblursr_ros.images import image_to_luminance
 
@@ -320,7 +325,10 @@ def run_offline(
             run = OfflineRun(params, topics, sheet, (writer, video, bar))
             for topic, msgtype, _t_ns, raw in bag.messages(wanted):
                 bar.update(1)
-                run.on_message(topic, bag.deserialize(raw, msgtype))
+                if topic == topics.events:
+                    run.on_event_bytes(raw, msgtype)
+                else:
+                    run.on_message(topic, bag.deserialize(raw, msgtype))
                 run.serve(0.0)
             # The bag has ended: nothing more can arrive, so every waiting frame times out now.
             run.serve(float('inf'))

@@ -174,6 +174,11 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     harness.publish_events(
         events[:10], width=W, height=H, data=b'\x01\x02\x03'
     )  # truncated mono word
+    from event_camera_msgs.msg import EventPacket
+    from rclpy.serialization import serialize_message
+
+    whole = serialize_message(EventPacket(encoding='mono', events=b'\x00' * 16))
+    harness.publish_serialized(whole[:-3])  # cut short on the wire: its events field
     harness.publish_frame(pixels, bad, encoding='yuv422')
     harness.publish_frame(
         pixels[:, :10].copy(), bad, data=pixels[:, :10].tobytes()[:-7]
@@ -200,7 +205,7 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     for msg, frame in zip(good, frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
     faults, dropped = harness.node.counts()
-    assert faults['unknown_encoding'] == 1 and faults['bad_event_packet'] == 1
+    assert faults['unknown_encoding'] == 1 and faults['bad_event_packet'] == 2
     assert dropped['bad_image'] == 3 and dropped['frame_size_mismatch'] == 1
     # The frame without events in its exposure, while the events went on past it: published as
     # it is at each of its instants (static_frames), not dropped.
