@@ -29,6 +29,8 @@ RESULTS = ROOT / 'bench' / 'results'
 # name -> (script, arguments of the default run, arguments of --full)
 BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     'decoders': ('bench_decoders.py', ['--repeat', '5'], ['--repeat', '9']),
+    # from a message's bytes to its events: rclpy's conversion against the in-place read
+    'message_read': ('bench_message_read.py', ['--repeat', '5'], ['--repeat', '9']),
     'voxel': (
         'bench_voxel.py',
         ['--repeat', '5', '--events', '100000', '1000000', '10000000'],
@@ -49,6 +51,36 @@ BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     ),
     'node': ('bench_node.py', ['--seconds', '8'], ['--seconds', '15', '--soak']),
     'node_overload': ('bench_node_overload.py', ['--rate-mev', '2', '--seconds', '4'], []),
+    # events/s the node takes on ~/events from a dvs camera (10,000 events a message)
+    'event_input_dvs': (
+        'bench_event_input.py',
+        [
+            '--msg-type',
+            'dvs',
+            '--rates',
+            '1',
+            '4',
+            '12',
+            '--seconds',
+            '4',
+            '--out',
+            str(RESULTS / 'event_input_dvs.json'),
+        ],
+        [
+            '--msg-type',
+            'dvs',
+            '--rates',
+            '0.25',
+            '1',
+            '4',
+            '8',
+            '12',
+            '--seconds',
+            '4',
+            '--out',
+            str(RESULTS / 'event_input_dvs.json'),
+        ],
+    ),
     # the 2-minute soak at 10x the davis346_cars recording's event rate: --full only
     'node_soak_10x': (
         'bench_node_overload.py',
@@ -95,6 +127,20 @@ def rows_decoders(d: dict) -> list[Row]:
             )
         )
     return out
+
+
+def rows_message_read(d: dict) -> list[Row]:
+    return [
+        ('message_read', f'{r["case"]}, in place / rclpy', r['ratio'], 'x', '')
+        for r in d.get('rows', [])
+    ]
+
+
+def rows_event_input(d: dict) -> list[Row]:
+    name = f'{d.get("msg_type")}, {d.get("events_per_message", 0):,} events a message'
+    value = d.get('highest_kept_up_mev_s')
+    return [('event_input', f'{name}: highest rate kept up with', math.nan if value is None
+             else value, 'M ev/s', '')]  # fmt: skip
 
 
 def rows_voxel(d: dict) -> list[Row]:
@@ -221,6 +267,7 @@ def rows_node_soak(d: dict) -> list[Row]:
 
 READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'decoders': ('decoders.json', rows_decoders),
+    'message_read': ('message_read.json', rows_message_read),
     'voxel': ('voxel.json', rows_voxel),
     'model': ('model.json', rows_model),
     'ratio': ('ratio.json', rows_ratio),
@@ -229,6 +276,7 @@ READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'train': ('train.json', rows_train),
     'node': ('node.json', rows_node),
     'node_overload': ('node_overload.json', rows_node_overload),
+    'event_input_dvs': ('event_input_dvs.json', rows_event_input),
     'node_soak_10x': ('node_soak_10x.json', rows_node_soak),
 }
 
