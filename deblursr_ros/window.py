@@ -44,7 +44,11 @@ __all__ = [
 
 STAMP_POSITIONS: tuple[str, ...] = ('mid', 'start', 'end')
 _SMALL_CHUNK = 65536  # packets smaller than this are merged, so the buffer holds few chunks
-_MERGE_RUN = 16  # ... once this many small ones are in a row
+_MERGE_RUN = 16  # ... once this many small ones are in a row; then the merged one with the chunk
+# before it while that is no larger and the two fit in _SMALL_CHUNK (a binary counter: each event
+# copied about log2(_SMALL_CHUNK / (16 x packet size)) times; merged into one growing chunk
+# instead, a DAVIS346's 39-event packets cost 53-87 us each in copies with 2 s of them buffered:
+# 14-16 us now, bench/bench_buffer.py)
 _RECENT_SIGNATURES = 64  # duplicate packets are recognised among this many recent ones
 # Packets of one publisher arrive in order (DDS keeps a writer's order); evt3 times may step back
 # a few ms where the sensor's TIME_HIGH jitters. Anything further back is a new stream.
@@ -141,7 +145,7 @@ class EventBuffer:
 
     def clear(self) -> None:
         self._chunks: list[np.ndarray] = []
-        self._small_run = 0  # trailing chunks smaller than _SMALL_CHUNK
+        self._fresh = 0  # trailing small chunks added since the last merge
         self._count = 0
         self._ordered = True  # every chunk starts at or after the previous one's end
         self.newest_ns: int | None = None
@@ -169,9 +173,9 @@ class EventBuffer:
         self._chunks.append(events)
         self._count += len(events)
         self.newest_ns = int(t[-1]) if self.newest_ns is None else max(self.newest_ns, int(t[-1]))
-        self._small_run = self._small_run + 1 if len(events) < _SMALL_CHUNK else 0
-        if self._small_run >= _MERGE_RUN:
-            self._merge_tail(self._small_run)
+        self._fresh = self._fresh + 1 if len(events) < _SMALL_CHUNK else 0
+        if self._fresh >= _MERGE_RUN:
+            self._merge_tail(self._fresh)
         return self._enforce_bounds()
 
     def slice(self, t0_ns: int, t1_ns: int) -> np.ndarray:
@@ -214,7 +218,7 @@ class EventBuffer:
             else:
                 kept.append(chunk)
         self._chunks = kept
-        self._small_run = min(self._small_run, len(kept))
+        self._fresh = min(self._fresh, len(kept))
         self._count -= dropped
         if dropped:
             self._raise_complete_from(t_ns)
@@ -232,7 +236,7 @@ class EventBuffer:
             oldest = self._chunks[0]
             if len(oldest) <= excess:
                 self._chunks.pop(0)
-                self._small_run = min(self._small_run, len(self._chunks))
+                self._fresh = min(self._fresh, len(self._chunks))
                 self._count -= len(oldest)
                 dropped += len(oldest)
                 cut = int(oldest['t'][-1]) + 1
@@ -245,22 +249,33 @@ class EventBuffer:
         return dropped
 
     def _merge_tail(self, count: int) -> None:
-        """Merge the last ``count`` chunks into one sorted chunk (small packets, merged by
-        doubling).
-        """
+        """Merge the last ``count`` chunks into one sorted chunk, then it with the chunk before
+        it while that one is no larger and the two hold at most _SMALL_CHUNK events (small
+        packets, merged by doubling)."""
+        self._merge_last(count)
+        chunks = self._chunks
+        while (
+            len(chunks) > 1
+            and len(chunks[-2]) <= len(chunks[-1])
+            and len(chunks[-2]) + len(chunks[-1]) <= _SMALL_CHUNK
+        ):
+            self._merge_last(2)
+        self._fresh = 0
+        # merging neighbours keeps chunks in order; out of order, the merge may have sorted it
+        if not self._ordered:
+            self._ordered = all(
+                int(b['t'][0]) >= int(a['t'][-1]) for a, b in itertools.pairwise(chunks)
+            )
+
+    def _merge_last(self, count: int) -> None:
         tail = self._chunks[-count:]
-        merged = np.concatenate(tail)
+        # as bytes: numpy concatenates structured arrays field by field, and promotes their
+        # dtypes once per array (10 us each)
+        merged = np.concatenate([np.ascontiguousarray(c).view(np.uint8) for c in tail])
+        merged = merged.view(tail[0].dtype)
         if any(int(b['t'][0]) < int(a['t'][-1]) for a, b in itertools.pairwise(tail)):
             merged = merged[np.argsort(merged['t'], kind='stable')]
         self._chunks[-count:] = [merged]
-        self._small_run = 1 if len(merged) < _SMALL_CHUNK else 0
-        if len(self._chunks) > 1 and int(merged['t'][0]) < int(self._chunks[-2]['t'][-1]):
-            self._ordered = False
-        elif all(
-            int(b['t'][0]) >= int(a['t'][-1])
-            for a, b in zip(self._chunks, self._chunks[1:], strict=False)
-        ):
-            self._ordered = True
 
 
 @dataclass(frozen=True)

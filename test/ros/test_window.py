@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from deblursr_core.events import EVENT_DTYPE
+from deblursr_ros.window import _SMALL_CHUNK as SMALL_CHUNK
 from deblursr_ros.window import (
     REORDER_NS,
     DropOldestQueue,
@@ -138,6 +139,27 @@ def test_many_small_packets_are_compacted_without_losing_events() -> None:
         buffer.add(make_events([k * 10, k * 10 + 5]))
     assert buffer.chunk_count < 300 and len(buffer) == 1200
     assert buffer.slice(100, 200)['t'].tolist() == list(range(100, 201, 5))
+
+
+def test_small_packets_are_merged_by_doubling_into_chunks_no_larger_than_the_small_size() -> None:
+    # a DAVIS346's packets (39 events): each event copied a few times, not once per merge
+    buffer = EventBuffer(10**7, 10**12)
+    for k in range(3000):
+        buffer.add(make_events(range(k * 40, k * 40 + 39)))
+    sizes = [len(chunk) for chunk in buffer._chunks]
+    assert sum(sizes) == 3000 * 39 and max(sizes) <= SMALL_CHUNK
+    assert sizes == sorted(sizes, reverse=True)  # the binary counter's levels, largest first
+    assert len(sizes) <= 3000 * 39 // (SMALL_CHUNK // 2) + 8 + 16
+    t = buffer.slice(0, 10**9)['t']
+    assert t.size == 3000 * 39 and np.all(np.diff(t) > 0)
+
+
+def test_a_late_packet_merged_with_its_neighbours_comes_out_sorted() -> None:
+    buffer = EventBuffer(10**6, 10**9)
+    for k in range(40):
+        buffer.add(make_events([k * 10 + 1, k * 10 + 2] if k != 20 else [5, 6]))  # 20 is late
+    t = buffer.slice(0, 10**6)['t']
+    assert t.size == 80 and np.all(np.diff(t) >= 0) and t[:4].tolist() == [1, 2, 5, 6]
 
 
 # -- windows --------------------------------------------------------------------------------------
