@@ -201,11 +201,12 @@ def read_dvs_event_array(raw: Any) -> DvsEventArrayView:
     # 4-aligned after the count: 13 bytes, the next x at +14. Every later one starts 2 past a
     # multiple of 4: x, y, 2 bytes to align sec, sec, nanosec, polarity, 1 byte to align the
     # next x: 16 bytes.
+    first = f.unpack(layout.dvs_event, 4)
+    rest = f.skip(16 * (count - 1) - 1, 2) if count > 1 else 0  # the bytes are there: allocate
     native = layout.order == '<'
     events = np.empty(count, DVS_EVENT_DTYPE if native else DVS_EVENT_DTYPE.newbyteorder('>'))
-    events[0] = f.unpack(layout.dvs_event, 4)
+    events[0] = first
     if count > 1:
-        rest = f.skip(16 * (count - 1) - 1, 2)
         later = np.dtype(
             {
                 'names': DVS_EVENT_DTYPE.names,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import struct
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,7 +22,9 @@ from hypothesis import strategies as st
 from deblursr_core.events import EVENT_DTYPE, make_events
 from deblursr_ros import EventDecoder
 from deblursr_ros.decoders import ENCODINGS, DecodeError
+from deblursr_ros.decoders.cdr import read_event_message
 from deblursr_ros.decoders.encode import encode_evt3, encode_libcaer_cmp, encode_mono
+from deblursr_ros.msgdefs import EVENT_MESSAGE_TYPES
 
 EXAMPLES = int(os.environ.get('DEBLURSR_FUZZ_EXAMPLES', '600'))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -228,3 +231,35 @@ def test_a_packet_of_only_vector_words_stays_bounded(encoding) -> None:
     dec = EventDecoder()
     events = dec.decode(packet(encoding, raw, 0, 0, 0))  # no bounds: every event is kept
     assert events.size == 10_000 * (12 if encoding == 'evt3' else 8)
+
+
+@FUZZ
+@given(
+    data=st.binary(max_size=200),
+    msgtype=st.sampled_from(EVENT_MESSAGE_TYPES),
+    prefix=st.sampled_from([b'', b'\x00\x01\x00\x00', b'\x00\x00\x00\x00']),
+)
+def test_arbitrary_message_bytes_read_or_raise_a_decode_error_and_never_allocate_more(
+    data, msgtype, prefix
+) -> None:
+    raw = prefix + data  # mostly a valid encapsulation, then anything
+    try:
+        msg = read_event_message(raw, msgtype)
+    except DecodeError:
+        return
+    assert msg.events.nbytes <= 2 * len(raw)  # no count believed beyond the bytes
+    try:
+        EventDecoder().decode(msg)
+    except DecodeError:
+        pass
+
+
+@FUZZ
+@given(count=st.integers(2, 2**32 - 1), little=st.booleans())
+def test_a_dvs_event_count_beyond_the_bytes_is_a_truncation(count, little) -> None:
+    order = '<' if little else '>'
+    raw = (b'\x00\x01' if little else b'\x00\x00') + b'\x00\x00'
+    raw += struct.pack(order + 'iII', 0, 0, 1) + b'\x00' + bytes(3)  # stamp, frame_id ''
+    raw += struct.pack(order + 'III', 260, 346, count) + bytes(14 + 16 * min(count - 2, 3))
+    with pytest.raises(DecodeError, match='truncated'):
+        read_event_message(raw, 'dvs_msgs/msg/EventArray')
