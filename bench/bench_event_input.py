@@ -10,8 +10,9 @@ bench/results/event_input.json.
     tools/run.sh .venv/bin/python bench/bench_event_input.py --msg-type dvs --rates 0.25 0.5 1 2 4
     tools/run.sh .venv/bin/python bench/bench_event_input.py --msg-type event_packet --rates 2 8
 
-Rates are in M events/s, ``--events`` a message (dvs EventArray or mono EventPacket, a
-346 x 260 sensor).
+Rates are in M events/s, ``--events`` a message (dvs EventArray, or EventPacket in
+``--encoding`` mono or evt3; a 346 x 260 sensor). The messages repeat every 20: the node sees time
+step back and resets its stream then (``fault_decoder_reset``), as for a looped bag.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import psutil
 from common import machine_info
 
 from deblursr_core.events import make_events
-from deblursr_ros.decoders.encode import encode_mono
+from deblursr_ros.decoders.encode import encode_evt3, encode_mono
 from deblursr_ros.msgdefs import typestore
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,14 +39,15 @@ MSGTYPES = {'dvs': 'dvs_msgs/msg/EventArray', 'event_packet': 'event_camera_msgs
 W, H = 346, 260
 
 
-def messages(kind: str, per_message: int, count: int) -> list[bytes]:
-    """``count`` serialized messages of ``per_message`` events each, 1 us apart across them."""
+def messages(kind: str, per_message: int, count: int, encoding: str = 'mono') -> list[bytes]:
+    """``count`` serialized messages of ``per_message`` events each, 1 us apart across them
+    (EventPacket: in ``encoding``, mono or evt3)."""
     store = typestore()
     Time, Header = store.types['builtin_interfaces/msg/Time'], store.types['std_msgs/msg/Header']
     rng = np.random.default_rng(0)
     out = []
     for m in range(count):
-        t_ns = (10**9 + m * per_message + np.arange(per_message)) * 1000
+        t_ns = (10**6 + m * per_message + np.arange(per_message)) * 1000
         x, y = rng.integers(0, W, per_message), rng.integers(0, H, per_message)
         on = rng.integers(0, 2, per_message)
         stamp = Time(int(t_ns[0] // 10**9), int(t_ns[0] % 10**9))
@@ -57,9 +59,11 @@ def messages(kind: str, per_message: int, count: int) -> list[bytes]:
             ]
             msg = store.types[MSGTYPES[kind]](Header(stamp, 'dvs'), H, W, events)
         else:
-            data = encode_mono(make_events(t_ns, x, y, on * 2 - 1), int(t_ns[0]))
+            events = make_events(t_ns, x, y, on * 2 - 1)
+            base = int(t_ns[0]) if encoding == 'mono' else 0
+            data = encode_mono(events, base) if encoding == 'mono' else encode_evt3(events)
             msg = store.types[MSGTYPES[kind]](
-                Header(stamp, 'cam'), H, W, m, int(t_ns[0]), 'mono', False,
+                Header(stamp, 'cam'), H, W, m, base, encoding, False,
                 np.frombuffer(data, np.uint8),
             )  # fmt: skip
         out.append(bytes(store.serialize_cdr(msg, MSGTYPES[kind])))
@@ -147,12 +151,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--msg-type', choices=list(MSGTYPES), default='dvs')
     parser.add_argument('--rates', type=float, nargs='+', default=[0.25, 0.5, 1.0, 2.0, 4.0])
     parser.add_argument('--events', type=int, default=10_000, help='events a message')
+    parser.add_argument(
+        '--encoding', choices=('mono', 'evt3'), default='mono', help='EventPacket encoding'
+    )
     parser.add_argument('--seconds', type=float, default=5.0, help='publishing time a rate')
     parser.add_argument(
         '--out', type=Path, default=ROOT / 'bench' / 'results' / 'event_input.json'
     )
     args = parser.parse_args(argv)
-    raws = messages(args.msg_type, args.events, 20)
+    raws = messages(args.msg_type, args.events, 20, args.encoding)
     node_proc = subprocess.Popen(
         [
             str(BIN / 'deblur_node'), '--ros-args',
@@ -171,7 +178,8 @@ def main(argv: list[str] | None = None) -> None:
                 raise RuntimeError('deblur_node did not come up')
             time.sleep(0.1)
         node = psutil.Process(node_proc.pid)
-        print(f'{args.msg_type}, {args.events:,} events a message; node: model edi, no frames')
+        kind = args.msg_type if args.msg_type == 'dvs' else f'EventPacket {args.encoding}'
+        print(f'{kind}, {args.events:,} events a message; node: model edi, no frames')
         print(f'{"M ev/s":>7} {"published":>10} {"decoded":>10} {"catch-up s":>10} {"cpu %":>6}')
         for rate in args.rates:
             row = run_rate(peer, node, raws, rate, args.seconds, args.events)
@@ -191,6 +199,7 @@ def main(argv: list[str] | None = None) -> None:
     result = dict(
         machine=machine_info(),
         msg_type=args.msg_type,
+        encoding=None if args.msg_type == 'dvs' else args.encoding,
         events_per_message=args.events,
         seconds=args.seconds,
         rows=rows,
