@@ -437,8 +437,22 @@ def _run_ros(
                 Image, options.step_answer_topic, on_answer, QoSProfile(depth=1000), raw=True
             )
 
+        last_spin = [float('-inf')]
+
         def wait(seconds: float) -> None:
-            executor.spin_once(timeout_sec=max(seconds, 0.0))
+            if answer_subscription is not None:  # step mode: the answers are taken while waiting
+                executor.spin_once(timeout_sec=max(seconds, 0.0))
+                return
+            # Nothing to take but the publishers' QoS events: handled ten times a second, the
+            # rest slept. Spinning rclpy's Python executor between every two messages (it builds
+            # its wait set on each call) took 19 % of a core at bags/davis346_cars' 1,400
+            # messages a second.
+            now = time.monotonic()
+            if now - last_spin[0] >= 0.1:
+                last_spin[0] = now
+                executor.spin_once(timeout_sec=0.0)
+            if seconds > 0:
+                time.sleep(seconds)
 
         # Volatile topics drop what is published before a subscriber matched: wait for the graph
         # first.
