@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 
 __all__ = [
@@ -125,6 +126,17 @@ class Pacer:
 
     def restart(self) -> None:
         self._origin = None
+
+
+LOOP_CACHE_BYTES = 256 * 2**20  # a looped bag up to this size on disk is read once
+
+
+def bag_bytes(path: str) -> int:
+    """The bytes of a bag on disk: its file, or every file of its folder."""
+    bag = Path(path)
+    if bag.is_dir():
+        return sum(f.stat().st_size for f in bag.rglob('*') if f.is_file())
+    return bag.stat().st_size if bag.exists() else 0
 
 
 def read_bag(path: str) -> tuple[dict[str, str], Iterator[BagMessage]]:
@@ -479,8 +491,16 @@ def _run_ros(
             publishers[message.topic].publish(message.raw)
 
         passes = [first_pass]
+        # A looped bag that fits in LOOP_CACHE_BYTES is read once and its messages kept: opened
+        # again on every pass (its typestore built, its metadata parsed), bags/davis346_cars took
+        # a third of the replay's CPU at 1.2x.
+        kept: list[BagMessage] = []
+        if options.loop and bag_bytes(args.bag) <= LOOP_CACHE_BYTES:
+            kept = [m for m in passes.pop() if m.topic in publishers]
 
         def messages() -> Iterable[BagMessage]:
+            if kept:
+                return iter(kept)
             selected = passes.pop() if passes else read_bag(args.bag)[1]
             return (m for m in selected if m.topic in publishers)
 

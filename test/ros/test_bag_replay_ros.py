@@ -137,6 +137,26 @@ def test_topic_selection_remap_and_clock() -> None:
     ]
 
 
+def test_a_looping_replay_publishes_the_recorded_bytes_again_on_every_pass() -> None:
+    # a small bag is read once and its messages kept for the later passes
+    expected = [raw for _t, _s, raw in _recorded(EVENTS_2)]
+    with Recorder({'/event_camera/events': EventPacket}) as recorder:
+        replay = subprocess.Popen(
+            [*REPLAY, str(EVENTS_2), '--loop', '--rate', '4'],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            assert _wait_for(
+                lambda: recorder.count('/event_camera/events') >= 3 * len(expected), 30.0
+            )
+        finally:
+            replay.send_signal(signal.SIGINT)
+            replay.wait(timeout=60.0)
+        received = recorder.messages['/event_camera/events'][: 3 * len(expected)]
+    assert _same_cdr(received, expected * 3)
+
+
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_signal_stops_a_looping_replay_leaving_nothing_of_its_own_behind(signum: int) -> None:
     # Only the replay's own shared-memory files are checked (fastdds_shm.py): other DDS processes
