@@ -127,6 +127,46 @@ class Pacer:
     def restart(self) -> None:
         self._origin = None
 
+    def next_pass(self, period_ns: int) -> None:
+        """The bag starts again ``period_ns`` of record time after the last pass started: its
+        messages keep their deadlines on the same clock (a pass that ran late is caught up)."""
+        if self._origin is None or self.rate == 0 or period_ns <= 0:
+            self._origin = None
+            return
+        t0_ns, wall0 = self._origin
+        self._origin = (t0_ns, wall0 + period_ns * 1e-9 / self.rate)
+
+
+class PassPeriod:
+    """How much record time one pass of a looped bag stands for: its frames' (the first Image
+    topic's) span and one frame period, so a camera's frame rate goes on across the loop; without
+    two frames, its messages' span and one mean gap."""
+
+    def __init__(self) -> None:
+        self.first_ns: int | None = None
+        self.last_ns = 0
+        self.count = 0
+        self.frame_topic: str | None = None
+        self.frames: list[int] = []
+
+    def add(self, message: BagMessage) -> None:
+        if self.first_ns is None:
+            self.first_ns = message.t_ns
+        self.last_ns = message.t_ns
+        self.count += 1
+        if self.frame_topic is None and message.msgtype == IMAGE_TYPE:
+            self.frame_topic = message.topic
+        if message.topic == self.frame_topic:
+            self.frames.append(message.t_ns)
+
+    def period_ns(self) -> int:
+        if len(self.frames) >= 2:
+            n = len(self.frames)
+            return round((self.frames[-1] - self.frames[0]) * n / (n - 1))
+        if self.first_ns is None or self.count < 2:
+            return 0
+        return round((self.last_ns - self.first_ns) * self.count / (self.count - 1))
+
 
 LOOP_CACHE_BYTES = 256 * 2**20  # a looped bag up to this size on disk is read once
 
@@ -253,9 +293,11 @@ def replay(
             wait(min(remaining, 0.05))
 
     while not stop.is_set():
+        span = PassPeriod()
         for message in messages():
             if stop.is_set():
                 break
+            span.add(message)
             if options.step and message.topic == frame_topic:
                 wait_for_answers()
             delay = pacer.delay_s(message.t_ns)
@@ -278,7 +320,9 @@ def replay(
             wait_for_answers()
         if not options.loop:
             break
-        pacer.restart()
+        # Started again at once, a pass of bags/davis346_cars (4 frames at 25 Hz in 174 ms of
+        # events) gave 23 frames/s at 1x; reopening the bag between passes had given 20.
+        pacer.next_pass(span.period_ns())
     stats.answers = answers()
     stats.stopped = stop.is_set()
     return stats

@@ -10,6 +10,7 @@ import pytest
 from deblursr_ros.tools.bag_replay import (
     BagMessage,
     Pacer,
+    PassPeriod,
     ReplayOptions,
     parse_remap,
     pick_frame_topic,
@@ -48,6 +49,32 @@ def test_pacer_waits_the_recorded_gaps_divided_by_the_rate() -> None:
     clock.now += 0.25
     assert pacer.delay_s(7_000_000_000) == pytest.approx(0.75)
     assert Pacer(0.0, now=clock).delay_s(9_000_000_000) == 0.0
+
+
+def test_a_looped_pass_stands_for_its_frames_span_and_one_frame_period() -> None:
+    frames_only = PassPeriod()
+    for message in _bag():
+        frames_only.add(message)
+    assert frames_only.period_ns() == 40 * MS  # frames at 10 and 30 ms: 2 frames, 2 periods
+    events_only = PassPeriod()
+    for message in _bag():
+        if message.topic == EVENTS:
+            events_only.add(message)
+    assert events_only.period_ns() == 60 * MS  # 3 messages 20 ms apart
+    assert PassPeriod().period_ns() == 0
+
+
+def test_the_next_pass_keeps_the_frame_rate_on_the_same_clock() -> None:
+    clock = FakeClock()
+    pacer = Pacer(2.0, now=clock)
+    assert pacer.delay_s(0) == 0.0
+    clock.now += 0.015  # the pass published its last frame (30 ms at 2x) late
+    pacer.next_pass(40 * MS)
+    # the second pass's first frame (10 ms) is due 25 ms after the first pass began: one
+    # frame period (20 ms of record time) after its last frame, late or not
+    assert pacer.delay_s(10 * MS) == pytest.approx(0.025 - 0.015)
+    pacer.next_pass(0)  # nothing to go by: the next pass starts when it is reached
+    assert pacer.delay_s(10 * MS) == 0.0
 
 
 def test_pacer_refuses_a_negative_rate() -> None:
