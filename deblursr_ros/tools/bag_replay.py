@@ -11,6 +11,10 @@ still flow (the node may need events recorded after the frame to know its exposu
 and frame k + 1 is held until the node has published `--step-count` answers since frame k went out,
 or `--step-timeout` has passed (a frame the node drops costs one timeout). At the end of the bag,
 the replay waits for the last frame's answers the same way.
+
+`--loop` starts the bag again one frame period after its last frame (`PassPeriod`; without frames
+one mean message gap after its last message), so a looped camera keeps its frame rate; a bag of up to
+`LOOP_CACHE_BYTES` on disk is read once.
 """
 
 from __future__ import annotations
@@ -348,7 +352,11 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
         default=1.0,
         help='speed factor of the recorded timing; 0 = as fast as possible (default 1)',
     )
-    parser.add_argument('--loop', action='store_true', help='start again at the end of the bag')
+    parser.add_argument(
+        '--loop',
+        action='store_true',
+        help='start again at the end of the bag, one frame period after its last frame',
+    )
     parser.add_argument('--clock', action='store_true', help='publish /clock for use_sim_time')
     parser.add_argument(
         '--topics', nargs='+', metavar='TOPIC', help='replay only these bag topics'
