@@ -47,8 +47,8 @@ _SMALL_CHUNK = 65536  # packets smaller than this are merged, so the buffer hold
 _MERGE_RUN = 16  # ... once this many small ones are in a row; then the merged one with the chunk
 # before it while that is no larger and the two fit in _SMALL_CHUNK (a binary counter: each event
 # copied about log2(_SMALL_CHUNK / (16 x packet size)) times; merged into one growing chunk
-# instead, a DAVIS346's 39-event packets cost 53-87 us each in copies with 2 s of them buffered:
-# 14-16 us now, bench/bench_buffer.py)
+# instead, a DAVIS346's 39-event packets cost 53-87 us each in copies with 2 s of them buffered,
+# merged by doubling 14-16 us: bench/bench_buffer.py)
 _RECENT_SIGNATURES = 64  # duplicate packets are recognised among this many recent ones
 # Packets of one publisher arrive in order (DDS keeps a writer's order); evt3 times may step back
 # a few ms where the sensor's TIME_HIGH jitters. Anything further back is a new stream.
