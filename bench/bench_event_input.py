@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 import psutil
-from common import machine_info
+from common import machine_info, serialized_dvs_array
 
 from deblursr_core.events import make_events
 from deblursr_ros.decoders.encode import encode_evt3, encode_mono
 from deblursr_ros.msgdefs import typestore
+from deblursr_ros.tools.bag_replay import message_class
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = ROOT / '.venv' / 'bin'
@@ -52,20 +53,14 @@ def messages(kind: str, per_message: int, count: int, encoding: str = 'mono') ->
         on = rng.integers(0, 2, per_message)
         stamp = Time(int(t_ns[0] // 10**9), int(t_ns[0] % 10**9))
         if kind == 'dvs':
-            Event = store.types['dvs_msgs/msg/Event']
-            events = [
-                Event(int(a), int(b), Time(int(t // 10**9), int(t % 10**9)), bool(p))
-                for t, a, b, p in zip(t_ns, x, y, on, strict=True)
-            ]
-            msg = store.types[MSGTYPES[kind]](Header(stamp, 'dvs'), H, W, events)
-        else:
-            events = make_events(t_ns, x, y, on * 2 - 1)
-            base = int(t_ns[0]) if encoding == 'mono' else 0
-            data = encode_mono(events, base) if encoding == 'mono' else encode_evt3(events)
-            msg = store.types[MSGTYPES[kind]](
-                Header(stamp, 'cam'), H, W, m, base, encoding, False,
-                np.frombuffer(data, np.uint8),
-            )  # fmt: skip
+            out.append(serialized_dvs_array(store, t_ns, x, y, on, int(t_ns[0]), H, W))
+            continue
+        events = make_events(t_ns, x, y, on * 2 - 1)
+        base = int(t_ns[0]) if encoding == 'mono' else 0
+        data = encode_mono(events, base) if encoding == 'mono' else encode_evt3(events)
+        msg = store.types[MSGTYPES[kind]](
+            Header(stamp, 'cam'), H, W, m, base, encoding, False, np.frombuffer(data, np.uint8)
+        )
         out.append(bytes(store.serialize_cdr(msg, MSGTYPES[kind])))
     return out
 
@@ -74,15 +69,12 @@ class Peer:
     """The publisher and a /diagnostics listener, spun in a thread."""
 
     def __init__(self, kind: str) -> None:
-        import importlib
-
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-        package, _, name = MSGTYPES[kind].split('/')
-        cls = getattr(importlib.import_module(f'{package}.msg'), name)
+        cls = message_class(MSGTYPES[kind])
         rclpy.init()
         self.node = rclpy.create_node('event_input_bench')
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

@@ -18,12 +18,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from common import machine_info
+from common import machine_info, serialized_dvs_array
 
 from deblursr_ros import EventDecoder
 from deblursr_ros.bagio import open_bag
 from deblursr_ros.decoders.cdr import read_event_message
 from deblursr_ros.msgdefs import typestore
+from deblursr_ros.tools.bag_replay import message_class
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = Path(os.environ.get('DEBLURSR_REAL_DATA') or ROOT.parent / 'shared' / 'data' / 'real')
@@ -41,36 +42,23 @@ def bag_case(label: str, path: Path) -> tuple[str, str, list[bytes]] | None:
 def dvs_case(per_message: int, messages: int) -> tuple[str, str, list[bytes]]:
     """dvs_msgs/EventArray messages of a DAVIS346 (346 x 260), 1 us apart."""
     store = typestore()
-    Event, Time = store.types['dvs_msgs/msg/Event'], store.types['builtin_interfaces/msg/Time']
-    Header, Array = store.types['std_msgs/msg/Header'], store.types[DVS]
     rng = np.random.default_rng(0)
     raws = []
     for m in range(messages):
-        t_us = m * per_message + np.arange(per_message)
-        events = [
-            Event(int(x), int(y), Time(int(t // 10**6), int(t % 10**6) * 1000), bool(on))
-            for t, x, y, on in zip(
-                t_us,
-                rng.integers(0, 346, per_message),
-                rng.integers(0, 260, per_message),
-                rng.integers(0, 2, per_message),
-                strict=True,
-            )
-        ]
-        msg = Array(Header(Time(0, 0), 'dvs'), 260, 346, events)
-        raws.append(bytes(store.serialize_cdr(msg, DVS)))
+        t_ns = (m * per_message + np.arange(per_message)) * 1000
+        x, y = rng.integers(0, 346, per_message), rng.integers(0, 260, per_message)
+        raws.append(serialized_dvs_array(store, t_ns, x, y, rng.integers(0, 2, per_message)))
     return f'dvs EventArray, {per_message:,} events a message', DVS, raws
 
 
 def rclpy_reader(msgtype: str) -> Callable[[bytes], object] | None:
+    """rclpy's deserialization of ``msgtype``; None where rclpy or the message package is
+    missing."""
     try:
-        import importlib
-
         from rclpy.serialization import deserialize_message
 
-        package, _, name = msgtype.split('/')
-        cls = getattr(importlib.import_module(f'{package}.msg'), name)
-    except ImportError:
+        cls = message_class(msgtype)
+    except (ImportError, ValueError):
         return None
     return lambda raw: deserialize_message(raw, cls)
 

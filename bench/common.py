@@ -14,7 +14,7 @@ import numpy as np
 
 from deblursr_core.allocator import tune_allocator
 
-__all__ = ['machine_info']
+__all__ = ['machine_info', 'serialized_dvs_array']
 
 ALLOCATOR_TUNED = tune_allocator()
 
@@ -62,3 +62,20 @@ def add_model_arguments(parser: argparse.ArgumentParser, threads: int) -> None:
     parser.add_argument('--model', default='fast', help="a shipped name ('fast', 'default')")
     parser.add_argument('--estimate', action='store_true', help='estimate c (default: given)')
     parser.add_argument('--threads', type=int, default=threads)
+
+
+def serialized_dvs_array(
+    store: Any, t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, on: np.ndarray, stamp_ns: int = 0,
+    height: int = 260, width: int = 346,
+) -> bytes:  # fmt: skip
+    """A dvs_msgs/EventArray of these events (one Event object each) as rosbags serializes it:
+    ``store`` a typestore with the event types (``deblursr_ros.msgdefs.typestore``)."""
+    Time, Header = store.types['builtin_interfaces/msg/Time'], store.types['std_msgs/msg/Header']
+    Event = store.types['dvs_msgs/msg/Event']
+    events = [
+        Event(int(a), int(b), Time(int(t // 10**9), int(t % 10**9)), bool(p))
+        for t, a, b, p in zip(t_ns, x, y, on, strict=True)
+    ]
+    stamp = Time(stamp_ns // 10**9, stamp_ns % 10**9)
+    msg = store.types['dvs_msgs/msg/EventArray'](Header(stamp, 'dvs'), height, width, events)
+    return bytes(store.serialize_cdr(msg, 'dvs_msgs/msg/EventArray'))

@@ -49,6 +49,7 @@ from deblursr_ros.model_loading import (
     prepare_scale,
     threshold_report,
 )
+from deblursr_ros.msgdefs import LEGACY_EVENT_ARRAY
 from deblursr_ros.params import (
     NodeParams,
     ParamError,
@@ -95,6 +96,14 @@ def _reliability(name: str) -> ReliabilityPolicy:
     return ReliabilityPolicy.RELIABLE if name == 'reliable' else ReliabilityPolicy.BEST_EFFORT
 
 
+# event_msg_type -> the ROS 2 type of ~/events, whose bytes the pipeline reads in place
+_EVENT_TYPE_NAMES = {
+    'event_packet': 'event_camera_msgs/msg/EventPacket',
+    'event_array': LEGACY_EVENT_ARRAY,
+    'dvs': 'dvs_msgs/msg/EventArray',
+}
+
+
 def _event_message_type(kind: str) -> type:
     """The rclpy class subscribed on ~/events for ``event_msg_type``."""
     if kind == 'dvs':
@@ -115,11 +124,6 @@ def _event_message_type(kind: str) -> type:
     from event_camera_msgs.msg import EventPacket
 
     return EventPacket
-
-
-def _ros_type_name(cls: type) -> str:
-    """'pkg/msg/Name' of an rclpy message class (its module is pkg.msg._name)."""
-    return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
 
 class DeblurNode(Node):
@@ -200,10 +204,9 @@ class DeblurNode(Node):
         # The events come as their serialized bytes, read in place by the pipeline
         # (decoders.cdr): rclpy's conversion built Python objects field by field, about 40 us
         # an EventPacket and 6 us a dvs Event under the GIL.
-        event_type = _event_message_type(p.event_msg_type)
-        self._event_msgtype = _ros_type_name(event_type)
+        self._event_msgtype = _EVENT_TYPE_NAMES[p.event_msg_type]
         self.create_subscription(
-            event_type,
+            _event_message_type(p.event_msg_type),
             '~/events',
             self._on_events,
             event_qos,

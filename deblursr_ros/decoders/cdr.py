@@ -102,7 +102,18 @@ class _Layout:
         self.two_u32 = struct.Struct(order + 'II')
         self.u32 = struct.Struct(order + 'I')
         self.seq_base_length = struct.Struct(order + 'QQI')  # seq, time_base, encoding length
-        self.dvs_event = struct.Struct(order + 'HHiIB')
+        self.dvs_event = struct.Struct(order + 'HHiIB')  # the first Event
+        self.dvs_records = DVS_EVENT_DTYPE.newbyteorder(order)
+        # every later Event on the wire: 2 bytes before sec, 1 after polarity (the last one's
+        # missing: 15 bytes each, 16 apart)
+        self.dvs_wire = np.dtype(
+            {
+                'names': DVS_EVENT_DTYPE.names,
+                'formats': [self.dvs_records[name] for name in DVS_EVENT_DTYPE.names],
+                'offsets': [0, 2, 6, 10, 14],
+                'itemsize': 15,
+            }
+        )
 
 
 _LAYOUTS = {head: _Layout(order) for head, order in _BYTE_ORDER.items()}
@@ -203,22 +214,13 @@ def read_dvs_event_array(raw: Any) -> DvsEventArrayView:
     # next x: 16 bytes.
     first = f.unpack(layout.dvs_event, 4)
     rest = f.skip(16 * (count - 1) - 1, 2) if count > 1 else 0  # the bytes are there: allocate
-    native = layout.order == '<'
-    events = np.empty(count, DVS_EVENT_DTYPE if native else DVS_EVENT_DTYPE.newbyteorder('>'))
+    events = np.empty(count, layout.dvs_records)
     events[0] = first
     if count > 1:
-        later = np.dtype(
-            {
-                'names': DVS_EVENT_DTYPE.names,
-                'formats': [events.dtype[name] for name in DVS_EVENT_DTYPE.names],
-                'offsets': [0, 2, 6, 10, 14],
-                'itemsize': 15,  # the last Event has no padding after it
-            }
-        )
-        events[1:] = np.ndarray((count - 1,), later, f.data, rest, (16,))
-    return DvsEventArrayView(
-        header, height, width, events if native else events.astype(DVS_EVENT_DTYPE)
-    )
+        events[1:] = np.ndarray((count - 1,), layout.dvs_wire, f.data, rest, (16,))
+    if layout.order != '<':
+        events = events.astype(DVS_EVENT_DTYPE)
+    return DvsEventArrayView(header, height, width, events)
 
 
 def read_event_message(raw: Any, msgtype: str) -> EventPacketView | DvsEventArrayView:

@@ -221,11 +221,10 @@ class OfflineRun:
         self._report(self.inputs.on_event_bytes(raw, msgtype, 0.0))
 
     def on_message(self, topic: str, msg: Any) -> None:
+        """A deserialized message of the bag's other topics (exposure, frames, ground truth)."""
         from deblursr_ros.images import image_to_luminance
 
-        if topic == self.topics.events:
-            self._report(self.inputs.on_events(msg, 0.0))
-        elif topic == self.topics.exposure:
+        if topic == self.topics.exposure:
             self._report(self.inputs.on_exposure(int(msg.data)))
         elif topic == self.topics.ground_truth:
             self.score.add_truth(_stamp_ns(msg), image_to_luminance(msg))
