@@ -78,6 +78,12 @@ def diag_values(harness) -> dict[str, str]:
     return {kv.key: kv.value for status in last.status for kv in status.values}
 
 
+def diag_messages(harness) -> str:
+    """Every status message /diagnostics has carried so far, joined."""
+    with harness.lock:
+        return ' | '.join(status.message for m in harness.diagnostics for status in m.status)
+
+
 def test_published_frames_equal_edi_on_the_same_window_with_exact_stamps(node_harness) -> None:
     harness = node_harness(
         {
@@ -514,10 +520,10 @@ def test_frames_without_events_are_skipped_after_the_timeout_and_diagnosed(node_
     harness.wait_for(
         lambda: harness.node.counts()[1].get('no_events') == 3, 10, 'three skipped frames'
     )
+    # any message since the frames: the diagnosis lasts only while the frames are recent, and on a
+    # loaded machine the three skips can be counted after it has passed
     harness.wait_for(
-        lambda: any(s.message == 'frames without events' for s in harness.diagnostics[-1].status),
-        10,
-        'the diagnosis',
+        lambda: 'frames without events' in diag_messages(harness), 10, 'the diagnosis'
     )
     assert harness.received() == []
     assert diag_values(harness)['windows_processed'] == '0'

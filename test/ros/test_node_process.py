@@ -109,6 +109,11 @@ class Peer:
         out['messages'] = ' | '.join(s.message for s in last.status)
         return out
 
+    def messages_heard(self) -> str:
+        """Every status message heard so far, joined: a diagnosis can pass before a wait for it."""
+        with self.lock:
+            return ' | '.join(s.message for m in self.diagnostics for s in m.status)
+
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=2)
         self.node.destroy_node()
@@ -237,7 +242,7 @@ def test_the_real_recording_without_frames_keeps_the_node_healthy_and_says_why_n
             child,
         )
         peer.wait_for(
-            lambda: 'events without frames' in peer.diag_values().get('messages', ''),
+            lambda: 'events without frames' in peer.messages_heard(),
             10,
             'the diagnosis',
             child,
