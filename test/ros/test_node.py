@@ -201,12 +201,16 @@ def test_a_bad_burst_is_reported_by_kind_and_the_next_good_window_is_still_right
     )
     good_pixels, good_events = scene(T_BASE, seed=7)
     feed(harness, good_pixels, good_events, T_BASE)
-    harness.wait_for(
-        lambda: any(stamp_ns(m) >= T_BASE - 3 * MS for m in harness.received()), 20, 'good'
-    )
-    time.sleep(0.5)
     stamps, frames = expected_frames(good_pixels, good_events, T_BASE, 5000, 4)
-    good = [m for m in harness.received() if stamp_ns(m) >= T_BASE - 3 * MS]
+
+    def good_frames() -> list:
+        return [m for m in harness.received() if stamp_ns(m) >= T_BASE - 3 * MS]
+
+    # all four (not a fixed sleep after the first: a loaded machine may take longer), then a
+    # moment for any frame beyond them
+    harness.wait_for(lambda: len(good_frames()) >= len(stamps), 20, 'the good window')
+    time.sleep(0.2)
+    good = good_frames()
     assert [stamp_ns(m) for m in good] == stamps.tolist()
     for msg, frame in zip(good, frames, strict=True):
         np.testing.assert_array_equal(as_float(msg), frame)
