@@ -344,7 +344,8 @@ def run_one(
         text=True,
     )
     log: list[str] = []
-    threading.Thread(target=lambda: log.extend(node.stdout), daemon=True).start()
+    reader = threading.Thread(target=lambda: log.extend(node.stdout), daemon=True)
+    reader.start()
     replay = None
     try:
         deadline = time.monotonic() + 90
@@ -398,6 +399,10 @@ def run_one(
         if replay is not None:
             stop(replay)
         stop(node)
+        if args.node_log is not None:  # the node's own log of the run, for its warnings' times
+            reader.join(5)
+            args.node_log.mkdir(parents=True, exist_ok=True)
+            (args.node_log / f'node_{bag.name}_{rate:g}x.log').write_text(''.join(log))
     diag = traffic.diagnostics
 
     def count(key: str, values: dict) -> int:
@@ -549,6 +554,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--soak-seconds', type=float, default=120.0)
     parser.add_argument('--soak-rate', type=float, default=10.0, help='replay rate of the soak')
     parser.add_argument('--keep-samples', action='store_true', help='RSS samples in the JSON')
+    parser.add_argument(
+        '--node-log', type=Path, default=None, help="a folder for each run's node log"
+    )
     parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'node.json')
     args = parser.parse_args(argv)
     if not (BIN / 'deblur_node').is_file():
