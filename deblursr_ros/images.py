@@ -25,6 +25,7 @@ __all__ = [
     'image_to_luminance',
     'luminance_stack_to_fields',
     'luminance_to_fields',
+    'warm_up',
 ]
 
 # encoding -> (numpy dtype (little-endian), channels, full-scale value); 32FC1 is taken as already
@@ -172,6 +173,17 @@ def _quantize(arr: NDArray, dtype_str: str, full_scale: float) -> NDArray:
     out = np.empty(src.shape, dtype)
     _quantize_compiled(src, np.float32(full_scale), out)
     return out
+
+
+def warm_up(encodings: tuple[str, ...] = OUTPUT_ENCODINGS) -> None:
+    """Compile (or load from numba's cache) the conversion to each of ``encodings``, for frames
+    of their own and for read-only ones (a static window's frame), which numba compiles apart:
+    the node does it at start-up, so that its first published window is not held up by it."""
+    frames = np.zeros((1, 2, 2), np.float32)
+    for writable in (True, False):
+        frames.setflags(write=writable)
+        for encoding in encodings:
+            luminance_stack_to_fields(frames, encoding)
 
 
 def luminance_to_fields(image: NDArray[np.floating], encoding: str) -> ImageFields:

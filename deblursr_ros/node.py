@@ -41,6 +41,7 @@ from deblursr_core.allocator import tune_allocator
 from deblursr_ros.decoders.jit import warm_up as decoder_warm_up
 from deblursr_ros.diagnostics import DiagnosticsSnapshot, build_statuses
 from deblursr_ros.images import ImageError, image_to_luminance, luminance_stack_to_fields
+from deblursr_ros.images import warm_up as images_warm_up
 from deblursr_ros.model_loading import (
     Model,
     ModelLoadError,
@@ -158,7 +159,9 @@ class DeblurNode(Node):
                 'with this error until the node runs with a supported scale'
             )
         self.inputs = InputPipeline(p)
-        decoder_warm_up()  # compile the decoders before the first packet, not on it
+        # compiled before the first packet and the first published window, not on them
+        decoder_warm_up()
+        images_warm_up((p.output_encoding,))
         self.queue: DropOldestQueue[Window] = DropOldestQueue(p.max_queued_windows)
         self.camera_info: CameraInfo | None = None
         # Counters shared with the worker threads (under _lock); the pipeline has its own,

@@ -374,12 +374,17 @@ def decode_libcaer_cmp_words(
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel, so the first packets of a live stream
     are not held up by it (about 2 s to compile, 0.3 s from the cache). Each packet here runs
-    out of room, so the counting kernels are compiled too."""
+    out of room, so the counting kernels are compiled too. Every kernel twice: on words of
+    their own and on read-only ones, which numba compiles apart and which a live stream gives
+    (a message's bytes read in place, ``cdr.py``): left to its first packet, that load held
+    the node's threads up in the first second of a stream and it dropped windows."""
     if not AVAILABLE:
         return
-    state = np.zeros(len(EVT3_STATE), dtype=np.int64)
     evt3 = np.array([0x8000, 0x6000, 0x4FFF], dtype=np.uint16)  # a time, then a 12-event vector
-    decode_evt3_words(evt3, state, 346, 260, 10)
     cmp = np.array([0x5FFF], dtype=np.uint16)  # an 8-event vector
     zero = np.zeros(1, dtype=np.int64)
-    decode_libcaer_cmp_words(cmp, zero, zero, np.zeros(3, dtype=np.int64), 346, 260)
+    for writable in (True, False):
+        for words in (evt3, cmp):
+            words.setflags(write=writable)
+        decode_evt3_words(evt3, np.zeros(len(EVT3_STATE), dtype=np.int64), 346, 260, 10)
+        decode_libcaer_cmp_words(cmp, zero, zero, np.zeros(3, dtype=np.int64), 346, 260)
