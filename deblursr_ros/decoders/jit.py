@@ -376,8 +376,9 @@ def warm_up() -> None:
     are not held up by it (about 2 s to compile, 0.3 s from the cache). Each packet here runs
     out of room, so the counting kernels are compiled too. Every kernel twice: on words of
     their own and on read-only ones, which numba compiles apart and which a live stream gives
-    (a message's bytes read in place, ``cdr.py``): left to its first packet, that load held
-    the node's threads up in the first second of a stream and it dropped windows."""
+    (a message's bytes read in place, ``cdr.py``): left to the first packet, compiling one took
+    0.7-1.0 s on the node's main thread (4-6 ms from the cache), the stream's first windows
+    waiting."""
     if not AVAILABLE:
         return
     evt3 = np.array([0x8000, 0x6000, 0x4FFF], dtype=np.uint16)  # a time, then a 12-event vector
