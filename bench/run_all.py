@@ -31,6 +31,8 @@ BENCHES: dict[str, tuple[str, list[str] | None, list[str]]] = {
     'decoders': ('bench_decoders.py', ['--repeat', '5'], ['--repeat', '9']),
     # from a message's bytes to its events: rclpy's conversion against the in-place read
     'message_read': ('bench_message_read.py', ['--repeat', '5'], ['--repeat', '9']),
+    # the node's spin loop and image publishing, old way and new, per message
+    'node_gil': ('bench_node_gil.py', ['--repeat', '3'], ['--repeat', '5']),
     'voxel': (
         'bench_voxel.py',
         ['--repeat', '5', '--events', '100000', '1000000', '10000000'],
@@ -132,6 +134,13 @@ def rows_decoders(d: dict) -> list[Row]:
 def rows_message_read(d: dict) -> list[Row]:
     return [
         ('message_read', f'{r["case"]}, in place / rclpy', r['ratio'], 'x', '')
+        for r in d.get('rows', [])
+    ]
+
+
+def rows_node_gil(d: dict) -> list[Row]:
+    return [
+        ('node_gil', f'{r["case"]}: {r["new"]} / {r["old"]}', r['ratio'], 'x', '')
         for r in d.get('rows', [])
     ]
 
@@ -268,6 +277,7 @@ def rows_node_soak(d: dict) -> list[Row]:
 READERS: dict[str, tuple[str, Callable[[dict], list[Row]]]] = {
     'decoders': ('decoders.json', rows_decoders),
     'message_read': ('message_read.json', rows_message_read),
+    'node_gil': ('node_gil.json', rows_node_gil),
     'voxel': ('voxel.json', rows_voxel),
     'model': ('model.json', rows_model),
     'ratio': ('ratio.json', rows_ratio),

@@ -61,10 +61,10 @@ from deblursr_ros.params import (
 from deblursr_ros.pipeline import InputPipeline, deblur_window, header_stamp_ns
 from deblursr_ros.ros_msgs import (
     make_diagnostics,
-    make_image,
     ns_to_time,
     parameter_descriptor,
     scale_camera_info,
+    serialize_image,
 )
 from deblursr_ros.spinning import spin_until_shutdown
 from deblursr_ros.window import DropOldestQueue, RateMeter, Report, RollingStats, Window
@@ -474,8 +474,8 @@ class DeblurNode(Node):
             converted = luminance_stack_to_fields(sharp[:1], p.output_encoding) * len(stamps)
         else:
             converted = luminance_stack_to_fields(sharp, p.output_encoding)
-        messages = [
-            make_image(fields, stamp_ns, frame.frame_id)
+        messages = [  # serialized: rclpy's conversion of a message holds the GIL (ros_msgs.py)
+            serialize_image(fields, stamp_ns, frame.frame_id)
             for stamp_ns, fields in zip(stamps, converted, strict=True)
         ]
         if not self._wait_turn(seq):

@@ -2,12 +2,17 @@
 parameter descriptors.
 
 Images are filled with ``msg.data = bytes``: assigning an ndarray to a uint8[] field copies element
-by element (about 1000x slower: 5.6 ms against 0.007 ms for 346x260 mono8, measured).
+by element (about 1000x slower: 5.6 ms against 0.007 ms for 346x260 mono8, measured). The node
+publishes its images serialized (``serialize_image``): rclpy's conversion of an Image message to
+C and its serialization hold the GIL; a window's 14 images at 346 x 260 mono8 took 1.96 ms to
+publish as messages against 1.54 as bytes, to a subscriber in another process
+(``bench/bench_node_gil.py``).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable
 
 from builtin_interfaces.msg import Time
@@ -26,6 +31,7 @@ __all__ = [
     'ns_to_time',
     'parameter_descriptor',
     'scale_camera_info',
+    'serialize_image',
     'time_to_ns',
 ]
 
@@ -58,6 +64,43 @@ def make_image(fields: ImageFields, stamp_ns: int, frame_id: str) -> Image:
     msg.header.frame_id = frame_id
     msg.data = fields.data
     return msg
+
+
+def _cdr_string(value: str) -> bytes:
+    """A CDR string (at a 4-aligned offset): its length with the NUL, its UTF-8 bytes, the NUL."""
+    raw = value.encode('utf-8')
+    return struct.pack('<I', len(raw) + 1) + raw + b'\0'
+
+
+def _pad4(parts: list[bytes], size: int) -> int:
+    """Pad the payload so far (``size`` bytes) to a multiple of 4 (zeros: rclpy leaves whatever
+    was in its buffer there); the new size."""
+    padding = -size % 4
+    if padding:
+        parts.append(bytes(padding))
+    return size + padding
+
+
+def serialize_image(fields: ImageFields, stamp_ns: int, frame_id: str) -> bytes:
+    """The sensor_msgs/Image of ``make_image(fields, stamp_ns, frame_id)`` serialized as rclpy's
+    ``serialize_message`` gives it (CDR, little-endian: the 4-byte encapsulation header, then the
+    fields, each aligned to its size from the header's end): for ``Publisher.publish(bytes)``."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    parts = [b'\0\1\0\0', struct.pack('<iI', sec, nanosec)]
+    size = 8
+    frame = _cdr_string(frame_id)
+    parts.append(frame)
+    size = _pad4(parts, size + len(frame))
+    parts.append(struct.pack('<II', fields.height, fields.width))
+    size += 8
+    encoding = _cdr_string(fields.encoding)
+    parts.append(encoding)
+    size += len(encoding)
+    parts.append(struct.pack('<B', fields.is_bigendian))
+    size = _pad4(parts, size + 1)
+    parts.append(struct.pack('<II', fields.step, len(fields.data)))
+    parts.append(fields.data)
+    return b''.join(parts)
 
 
 def scale_camera_info(info: CameraInfo, scale: int, stamp_ns: int, frame_id: str) -> CameraInfo:

@@ -140,9 +140,9 @@ class Recorder(Closing):
         return record
 
     def _spin(self) -> None:
-        from deblursr_ros.spinning import spin_once_unless_shutdown
+        from deblursr_ros.spinning import spin_for_unless_shutdown
 
-        while self._running and spin_once_unless_shutdown(self._executor, self.context, 0.05):
+        while self._running and spin_for_unless_shutdown(self._executor, self.context, 0.05):
             pass
 
     def count(self, topic: str) -> int:

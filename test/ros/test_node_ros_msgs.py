@@ -19,6 +19,7 @@ from deblursr_ros.ros_msgs import (
     make_image,
     ns_to_time,
     scale_camera_info,
+    serialize_image,
     time_to_ns,
 )
 
@@ -40,6 +41,32 @@ def test_make_image_carries_fields_stamp_and_frame_id() -> None:
         np.frombuffer(bytes(msg.data), '<u2').reshape(3, 4),
         np.rint(frame * 65535).astype(np.uint16),
     )
+
+
+@pytest.mark.parametrize('encoding', ['mono8', 'mono16', '32FC1'])
+@pytest.mark.parametrize(
+    'frame_id', ['', 'a', 'ab', 'abc', 'davis', 'camera_0_optical_frame', 'é']
+)
+@pytest.mark.parametrize('stamp_ns', [0, 1_744_227_144_744_040_812, -1_500_000_000])
+def test_a_serialized_image_is_the_message_rclpy_and_rosbags_read(
+    encoding: str, frame_id: str, stamp_ns: int
+) -> None:
+    # every alignment the two strings leave (lengths 0-22, a 2-byte character) and odd widths
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import Image
+
+    frame = np.random.default_rng(1).random((3, 5), dtype=np.float32)
+    fields = luminance_to_fields(frame, encoding)
+    expected = make_image(fields, stamp_ns, frame_id)
+    raw = serialize_image(fields, stamp_ns, frame_id)
+    assert deserialize_message(raw, Image) == expected
+    # rclpy leaves its buffer's bytes in the padding: equal length, equal bytes elsewhere
+    assert len(raw) == len(serialize_message(expected))
+    read = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(raw, 'sensor_msgs/msg/Image')
+    assert (read.header.frame_id, read.encoding, read.step) == (frame_id, encoding, fields.step)
+    assert read.header.stamp.sec * 1_000_000_000 + read.header.stamp.nanosec == stamp_ns
+    assert bytes(read.data) == fields.data
 
 
 def project(k, point) -> np.ndarray:

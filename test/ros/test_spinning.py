@@ -11,7 +11,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
 
-from deblursr_ros.spinning import spin_once_unless_shutdown, spin_until_shutdown  # noqa: E402
+from deblursr_ros.spinning import spin_for_unless_shutdown, spin_until_shutdown  # noqa: E402
 
 
 class StaleOk:
@@ -44,21 +44,28 @@ def test_rclpy_spin_once_on_a_shut_down_context_raises_rclerror(ros_context) -> 
 
 
 def test_the_race_ends_the_loop_instead_of_raising(ros_context) -> None:
+    # The executor's own loop checks its context, then builds the wait set: a shutdown between
+    # the two is the RCLError above, raised from inside spin_until_future_complete.
     _node, executor = make_executor(ros_context)
     executor.spin_once(timeout_sec=0.01)
     ros_context.shutdown()
+
+    class Racing:
+        def spin_until_future_complete(self, future, timeout_sec: float) -> None:
+            executor.spin_once(timeout_sec=timeout_sec)  # the real RCLError of a dead context
+
     stale = StaleOk(ros_context)
-    assert spin_once_unless_shutdown(executor, stale, 0.01) is False
+    assert spin_for_unless_shutdown(Racing(), stale, 0.01) is False
     assert stale.calls == 2  # it did spin, hit the RCLError and then asked again
 
 
 def test_an_rclerror_with_the_context_still_valid_propagates(ros_context) -> None:
     class Broken:
-        def spin_once(self, timeout_sec: float) -> None:
+        def spin_until_future_complete(self, future, timeout_sec: float) -> None:
             raise _rclpy.RCLError('something else failed')
 
     with pytest.raises(_rclpy.RCLError, match='something else'):
-        spin_once_unless_shutdown(Broken(), ros_context, 0.01)
+        spin_for_unless_shutdown(Broken(), ros_context, 0.01)
 
 
 @pytest.mark.parametrize('kind', ['single', 'events'])
@@ -83,3 +90,22 @@ def test_spin_until_shutdown_returns_when_another_thread_shuts_down(ros_context,
     executor.remove_node(node)
     executor.shutdown()
     node.destroy_node()
+
+
+@pytest.mark.parametrize('kind', ['single', 'events'])
+def test_one_turn_runs_every_callback_that_comes_in_it(ros_context, kind) -> None:
+    # what the loop is for: many callbacks a turn, not one (the EventsExecutor's spin_once)
+    from deblursr_ros.node import make_executor as node_executor
+
+    node = rclpy.create_node('spin_test', context=ros_context)
+    fired: list[int] = []
+    node.create_timer(0.01, lambda: fired.append(1))
+    executor = node_executor(kind, ros_context)
+    executor.add_node(node)
+    try:
+        assert spin_for_unless_shutdown(executor, ros_context, 0.3) is True
+        assert len(fired) >= 10, f'{len(fired)} timer callbacks in a 0.3 s turn'
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+        node.destroy_node()
