@@ -30,7 +30,10 @@ What is measured, per run:
   (max, and the slope over the run; ``--soak``: 2 minutes at ``--soak-rate`` x the recorded event
   rate);
 - the machine's speed then: ResNet-18 on one thread in this process just before and after each
-  run (``resnet18.Yardstick``), and the node's inference p50 / p99 as ratios to it.
+  run (``resnet18.Yardstick``), and the node's inference p50 / p99 as ratios to it;
+- with ``--watchdog DIR``: the node's stalls, every time a thread in it that sleeps 2 ms at a time
+  woke more than 15 ms late (kept off a CPU or the GIL), with what its other threads were doing
+  (``bench/watchdog/sitecustomize.py``, loaded into the node's process only).
 The model: ``--model`` (default: the shipped ``fast`` if present, else a ``fast``-preset
 checkpoint with random weights written to a temporary folder: the same cost, so the same timing).
 """
@@ -309,6 +312,16 @@ def stop(child: subprocess.Popen, timeout: float = 10.0) -> None:
 def run_one(
     listener: Listener, bag: Path, rate: float, seconds: float, model: str, args, env
 ) -> dict:
+    node_env = dict(env)
+    watchdog = None
+    if args.watchdog is not None:  # bench/watchdog/sitecustomize.py, in the node's process only
+        args.watchdog.mkdir(parents=True, exist_ok=True)
+        watchdog = args.watchdog / f'watchdog_{bag.name}_{rate:g}x.json'
+        watchdog.unlink(missing_ok=True)
+        node_env['DEBLURSR_WATCHDOG_OUT'] = str(watchdog)
+        node_env['PYTHONPATH'] = os.pathsep.join(
+            p for p in (str(ROOT / 'bench' / 'watchdog'), env.get('PYTHONPATH')) if p
+        )
     node = subprocess.Popen(
         [
             str(BIN / 'deblur_node'),
@@ -338,7 +351,7 @@ def run_one(
             '-p',
             'log_throttle_s:=5.0',
         ],
-        env=env,
+        env=node_env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -395,6 +408,7 @@ def run_one(
         stop(replay)
         time.sleep(1.5)  # the last windows drain, the node reports once more
         traffic = listener.reset()
+        stream_start_wall = time.time() - (time.monotonic() - start)
     finally:
         if replay is not None:
             stop(replay)
@@ -458,7 +472,22 @@ def run_one(
         overload_drops_at_s=[
             [round(rx - start, 1), n] for rx, n in traffic.overloads if rx - start <= wall + 2
         ],
+        # with --watchdog: the node's stalls of its Python threads (s after the replay's first
+        # message, ms late; the stacks are in the watchdog's file)
+        node_stalls=_stalls(watchdog, stream_start_wall) if watchdog is not None else None,
     )
+
+
+def _stalls(path: Path, start_wall: float) -> list[list[float]]:
+    """[s after the stream's start, ms late] of each late wake-up the watchdog saw then."""
+    if not path.is_file():
+        return []
+    events = json.loads(path.read_text())
+    return [
+        [round(e['t'] - start_wall, 2), round(e['late_ms'])]
+        for e in events
+        if e['t'] >= start_wall
+    ]
 
 
 def keeps_up(r: dict) -> bool:
@@ -514,6 +543,9 @@ def print_row(r: dict) -> None:
     if r['overload_drops_at_s']:
         at = ', '.join(f'{n} at {t:g} s' for t, n in r['overload_drops_at_s'])
         print(f'    overload drops: {at}', flush=True)
+    if r.get('node_stalls') is not None:
+        stalls = ', '.join(f'{ms:g} ms at {t:g} s' for t, ms in r['node_stalls']) or 'none'
+        print(f'    node stalls over 15 ms (watchdog): {stalls}', flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -556,6 +588,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--keep-samples', action='store_true', help='RSS samples in the JSON')
     parser.add_argument(
         '--node-log', type=Path, default=None, help="a folder for each run's node log"
+    )
+    parser.add_argument(
+        '--watchdog',
+        type=Path,
+        default=None,
+        help="a folder for the node's stall log: a thread in the node that records every wake-up "
+        'more than 15 ms late and what the other threads were doing (bench/watchdog)',
     )
     parser.add_argument('--out', type=Path, default=ROOT / 'bench' / 'results' / 'node.json')
     args = parser.parse_args(argv)
