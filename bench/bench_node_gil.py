@@ -1,11 +1,13 @@
-"""What the node's own Python costs on the threads that hold the GIL, per message, two ways each:
-the spin loop (one ``spin_once`` a callback with ``context.ok()`` before and after it, against ``spinning.spin_for_unless_shutdown``: every
-callback of 0.1 s from the EventsExecutor's C++ loop), measured as the spinning thread's CPU time
-per message while another process publishes ``--rate`` raw messages a second of ``--size`` bytes
-to an empty callback; and publishing a window's 14 sharp images at 346 x 260 (rclpy's Image
-message, against the bytes of ``ros_msgs.serialize_image``), wall time of the publish calls with a
-subscriber in another process. Medians over ``--repeat`` runs, and the ratio new / old. Prints a
-table, writes bench/results/node_gil.json.
+"""What the node's own Python costs on the threads that hold the GIL, per message, two ways each.
+
+The spin loop: one ``spin_once`` a callback with ``context.ok()`` before and after it, against
+``spinning.spin_for_unless_shutdown`` (every callback of 0.1 s from the EventsExecutor's C++
+loop), measured as the spinning thread's CPU time per message while another process publishes
+``--rate`` raw messages a second of ``--size`` bytes to an empty callback. Publishing a window's
+14 sharp images at 346 x 260: rclpy's Image messages against the bytes of
+``ros_msgs.serialize_image``, wall time of the publish calls with a subscriber in another
+process. Medians over ``--repeat`` runs, alternating, and the ratio new / old. Prints a table,
+writes bench/results/node_gil.json.
 
     tools/run.sh .venv/bin/python bench/bench_node_gil.py [--repeat 3]
 """

@@ -83,8 +83,9 @@ def _pad4(parts: list[bytes], size: int) -> int:
 
 def serialize_image(fields: ImageFields, stamp_ns: int, frame_id: str) -> bytes:
     """The sensor_msgs/Image of ``make_image(fields, stamp_ns, frame_id)`` serialized as rclpy's
-    ``serialize_message`` gives it (CDR, little-endian: the 4-byte encapsulation header, then the
-    fields, each aligned to its size from the header's end): for ``Publisher.publish(bytes)``."""
+    ``serialize_message`` lays it out (CDR, little-endian: the 4-byte encapsulation header, then
+    the fields, each aligned to its size from the header's end; the padding zeros here), for
+    ``Publisher.publish(bytes)``."""
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     parts = [b'\0\1\0\0', struct.pack('<iI', sec, nanosec)]
     size = 8

@@ -12,8 +12,9 @@ Each turn of the loop spins for up to ``timeout_sec`` (``spin_until_future_compl
 future that never completes): the EventsExecutor runs every callback in that time from its C++
 loop. ``spin_once`` per callback cost the main thread 61 us of CPU a message against 43 (1,000
 raw messages/s from another process, empty callback; ``bench/bench_node_gil.py``), time it holds
-the GIL that the inference workers wait for. The EventsExecutor's own ``spin()`` does not return when a signal
-shuts the context down (Jazzy), so the loop keeps a timeout and checks the context between turns.
+the GIL that the inference workers wait for. The EventsExecutor's own ``spin()`` does not return
+when a signal shuts the context down (Jazzy), so the loop keeps a timeout and checks the context
+between turns.
 """
 
 from __future__ import annotations
