@@ -111,7 +111,7 @@ def spin_cost(mode: str, rate: float, size: int, seconds: float) -> float:
     return cpu / max(messages, 1) * 1e6
 
 
-def publish_cost(mode: str, repeat: int) -> float:
+def publish_cost(mode: str) -> float:
     """ms of wall time to publish a window's 14 images at 346 x 260 mono8 (median of 30)."""
     import rclpy
     from sensor_msgs.msg import Image
@@ -170,7 +170,7 @@ def main() -> None:
         for mode in spins:
             spins[mode].append(spin_cost(mode, args.rate, args.size, args.seconds))
         for mode in publishes:
-            publishes[mode].append(publish_cost(mode, args.repeat))
+            publishes[mode].append(publish_cost(mode))
     rows = [
         {
             'case': f'spin loop, us of CPU a message ({args.rate:g}/s, {args.size} B)',
