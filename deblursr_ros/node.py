@@ -17,7 +17,6 @@ from __future__ import annotations
 import collections
 import functools
 import gc
-import importlib
 import os
 import sys
 import threading
@@ -107,19 +106,26 @@ _EVENT_TYPE_NAMES = {
 
 
 def _event_message_type(kind: str) -> type:
-    """The rclpy class subscribed on ~/events for ``event_msg_type``."""
-    package, _, name = _EVENT_TYPE_NAMES[kind].split('/')
-    try:
-        return getattr(importlib.import_module(f'{package}.msg'), name)
-    except ImportError as error:
-        if kind != 'event_array':
-            raise
-        raise ParamError(
-            f'event_msg_type event_array needs the event_array_msgs package ({error}): '
-            'build it (tools/build_msgs.sh), or replay legacy bags with bag_replay, which '
-            'publishes them as event_camera_msgs/EventPacket (the same fields) where '
-            'event_array_msgs is missing'
-        ) from None
+    """The rclpy class subscribed on ~/events for ``event_msg_type`` (imported by name, not from
+    ``_EVENT_TYPE_NAMES``: test_setup.py checks package.xml against the imports it finds)."""
+    if kind == 'dvs':
+        from dvs_msgs.msg import EventArray
+
+        return EventArray
+    if kind == 'event_array':
+        try:
+            from event_array_msgs.msg import EventArray
+        except ImportError as error:
+            raise ParamError(
+                f'event_msg_type event_array needs the event_array_msgs package ({error}): '
+                'build it (tools/build_msgs.sh), or replay legacy bags with bag_replay, which '
+                'publishes them as event_camera_msgs/EventPacket (the same fields) where '
+                'event_array_msgs is missing'
+            ) from None
+        return EventArray
+    from event_camera_msgs.msg import EventPacket
+
+    return EventPacket
 
 
 class DeblurNode(Node):
